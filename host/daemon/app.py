@@ -19,10 +19,11 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any
 
+from host.daemon.buscore import Bearing
 from host.daemon.busmaster import BusMaster
 from host.daemon.clock import HostClock
 from host.daemon.config import Config
-from host.daemon.fusion import Bearing, Fusion, build_estimator
+from host.daemon.fusion import Fusion, build_estimator
 from host.daemon.link import Backend, open_backend
 from host.daemon.server import PoseServer
 from host.daemon.sinks import Pose, Sink, SinkSet
@@ -47,7 +48,7 @@ class DaemonSettings:
     sinks: list[Sink] = field(default_factory=list)  # extra sinks (recorder, publisher, ...)
     serve: bool = True  # run the pose server (False: sinks only, e.g. a headless recorder)
     # A replay source (host.record.replay.ReplaySource) instead of a bus: recorded bytes go
-    # through the bus master's input path, the glue and the sinks exactly as live.
+    # through the bus core (host.daemon.buscore), the glue and the sinks exactly as live.
     replay: Any | None = None
 
 
@@ -82,22 +83,20 @@ class Daemon:
             self.fusion = Fusion(cfg, self.sinks, self.clock.now, estimator)
             replay = self.settings.replay
             if replay is not None:
-                self.backend = replay.backend()
+                replay.bind(cfg.beacons, on_bearing=self._bearing, sink=self.sinks)
             else:
                 self.backend = open_backend(cfg.bus.url, cfg.bus.baud, cfg.bus.rs485)
-            self.bus = BusMaster(cfg.bus, cfg.beacons, self.backend, on_bearing=self._bearing,
-                                 hint=self.fusion.hint if replay is None else None,
-                                 sink=self.sinks, clock=self.clock)
-            if replay is not None:
-                replay.bind(self.bus)
+                self.bus = BusMaster(cfg.bus, cfg.beacons, self.backend,
+                                     on_bearing=self._bearing, hint=self.fusion.hint,
+                                     sink=self.sinks, clock=self.clock)
             if self.settings.serve:
                 self.server = PoseServer(cfg.server, release=release(),
                                          nodes_provider=self.nodes_info,
                                          pose_provider=self.fusion.current,
-                                         bus_provider=self.bus.bus_info)
+                                         bus_provider=self.bus_info)
                 self.sinks.sinks.insert(0, self.server)
-            await self.backend.start()
-            if replay is None:
+            if self.backend is not None and self.bus is not None:
+                await self.backend.start()
                 await self.bus.open()
             # the server goes first in the fan-out (clients get a pose first) but starts last:
             # a recorder that cannot create its file stops the start before any socket exists
@@ -109,7 +108,7 @@ class Daemon:
         except BaseException:
             await self._close()
             raise
-        feed = self.bus.run(opened=True) if replay is None else self._replay(replay)
+        feed = self._replay(replay) if replay is not None else self.bus.run(opened=True)
         self._tasks = [
             asyncio.create_task(feed, name="optiloc-bus"),
             asyncio.create_task(self._heartbeat(), name="optiloc-heartbeat"),
@@ -162,7 +161,7 @@ class Daemon:
         self._tasks = []
         await self.sinks.close()
         if self.bus is not None:
-            self.bus._close_link()
+            self.bus.close_link()
             await self.bus.wait_closed()
         if self.backend is not None:
             await self.backend.stop()
@@ -191,15 +190,24 @@ class Daemon:
 
     # ------------------------------------------------------------------ health
     def nodes_info(self) -> list[dict[str, Any]]:
-        if self.bus is None:
-            return []
-        return self.bus.nodes_info()
+        if self.bus is not None:
+            return self.bus.nodes_info()
+        if self.settings.replay is not None:
+            return self.settings.replay.nodes_info()
+        return []
+
+    def bus_info(self) -> dict[str, Any]:
+        if self.bus is not None:
+            return self.bus.bus_info()
+        if self.settings.replay is not None:
+            return self.settings.replay.bus_info()
+        return {}
 
     def status(self) -> dict[str, Any]:
         d: dict[str, Any] = {}
-        if self.bus is not None:
-            d["bus"] = self.bus.bus_info()
-            d["nodes"] = self.bus.nodes_info()
+        if self.bus is not None or self.settings.replay is not None:
+            d["bus"] = self.bus_info()
+            d["nodes"] = self.nodes_info()
         if self.server is not None:
             d["server"] = self.server.stats()
         if self.fusion is not None:

@@ -11,7 +11,20 @@ feeds the node's clock map so bearings reach the estimator at their measurement 
 
 The port vanishing is not fatal: the session ends with LinkError, nodes go offline, the port is
 reopened with backoff and the nodes are re-probed (a node still tracking with the same boot id
-resumes at once). Everything runs on the event loop: no threads, no busy waiting.
+resumes at once). Everything runs on the event loop: no threads, no busy waiting, and every
+time is the running loop's ``loop.time()`` (an emulated board's loop may run slower than real
+time).
+
+Matching replies to requests and turning a BEARING into a ``Bearing`` (with the clock map, the
+timestamp checks and the reboot rule) is ``host.daemon.buscore``, which holds no I/O; this
+module keeps the transport, the timers, retries, bring-up and the schedule.
+
+Bus timing (protocol/SPEC.md): after a reply's last byte, or a reply timeout, the host keeps the
+line quiet for ``guard_time_s`` (``GUARD_BYTES`` byte times, at least ``GUARD_MIN_S``) before its
+next request, so a node's transceiver has released the line. A port that fails the same way
+again and again (``loop://``, a dead socket) is reopened with exponential backoff and the
+failure logged once, not per attempt. Bytes arriving faster than any bus can deliver them (an
+unpaced network bridge) are discarded beyond ``RX_BYTES_PER_S`` and counted.
 """
 
 from __future__ import annotations
@@ -19,39 +32,55 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from host.daemon.clock import DEFAULT_WRAP_BITS, HostClock, NodeClock
+from host.daemon.buscore import (
+    BAD_TIME,
+    BAU_TO_RAD,
+    LOST_SCAN,
+    MALFORMED,
+    REJECTED,
+    REPEAT,
+    Bearing,
+    BusCore,
+    NodeTrack,
+    Reply,
+    wire_text,
+    wrap_pi,
+)
+from host.daemon.clock import DEFAULT_WRAP_BITS, HostClock
 from host.daemon.config import BeaconConfig, BusConfig
-from host.daemon.fusion import Bearing
 from host.daemon.link import Backend
 from host.daemon.sinks import RX, TX, Sink
 from host.errors import LinkError, NodeError, NodeTimeout
 from protocol import messages as m
-from protocol.frames import FrameDecoder, encode_frame
+from protocol.frames import encode_frame
+from protocol.ticks import TICKS_PERIOD
 
 log = logging.getLogger(__name__)
 
-TWO_PI = 2.0 * math.pi
-BAU_TO_RAD = TWO_PI / m.BAU_PER_TURN
-REJECT_Q = m.Q_NONE | m.Q_MULTIPLE  # bearings with these flags never reach the estimator
+__all__ = ["Bearing", "BusMaster", "NodeLink", "NodeStats", "GUARD_BYTES", "GUARD_MIN_S"]
+
 TRACKING_STATES = (m.ST_SCANNING, m.ST_TRACKING, m.ST_LOST)
 REPLY_ALLOWANCE = 64  # bytes of reply assumed when sizing a request's timeout
 HOMING_CHECK_S = 0.05
 SEARCH_HINT_S = 0.05  # HINT period for a node that is SCANNING or LOST
 HINT_BYTES = 24  # about the wire length of a HINT request
+#: The host's guard time before its next request, after a reply's last byte or a reply timeout
+#: (protocol/SPEC.md): at least GUARD_BYTES byte times and at least GUARD_MIN_S.
+GUARD_BYTES = 2
+GUARD_MIN_S = 100e-6
+#: Received bytes processed per second at most (a 1 Mbaud bus delivers 100 kB/s); the excess
+#: in a burst beyond RX_BURST_BYTES is discarded and counted (``rx_flood_discarded``).
+RX_BYTES_PER_S = 200_000
+RX_BURST_BYTES = 16_384
 
 # Node phases as the bus master sees them.
 OFFLINE = "offline"
 HOMING = "homing"
 ONLINE = "online"
-
-
-def wrap_pi(a: float) -> float:
-    return (a + math.pi) % TWO_PI - math.pi
 
 
 def rad_to_bau(a: float) -> int:
@@ -66,16 +95,13 @@ def state_name(st: Any) -> str:
 
 @dataclass
 class NodeStats:
+    """The link-level counters of one node (the bearing counters are its NodeTrack's)."""
+
     frames: int = 0  # good frames from this node
-    bearings: int = 0  # new bearings passed on
-    repeats: int = 0  # polls that returned an already-seen measurement
-    rejected: int = 0  # bearings dropped for their quality flags
     timeouts: int = 0  # request attempts that got no reply
     retries: int = 0
     bad_frames: int = 0  # frames rejected by the decoder while waiting for this node
-    late: int = 0  # replies that came after their request timed out
     errors: int = 0  # ERROR replies
-    reboots: int = 0
     offline_count: int = 0
     hints: int = 0
 
@@ -85,68 +111,65 @@ class NodeLink:
     """What the bus master knows about one node."""
 
     beacon: BeaconConfig
-    index: int
-    wrap_bits: int = DEFAULT_WRAP_BITS
+    track: NodeTrack  # the bus core's view: clock map, boot id, bearing counters
     phase: str = OFFLINE
     state: int | None = None  # last state the node reported
     fw: str | None = None
     proto: int | None = None
-    boot: int | None = None
     spt: int | None = None
     missed: int = 0
-    next_due: float = 0.0  # monotonic: next poll / probe / homing check
+    next_due: float = 0.0  # loop time: next poll / probe / homing check
     backoff: float = 0.0
     homing_since: float = 0.0
     last_hint: float = -math.inf
-    last_mseq: int | None = None
-    last_bearing_mono: float | None = None
     last_error: str | None = None
     stats: NodeStats = field(default_factory=NodeStats)
-    clock: NodeClock = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.clock = NodeClock(self.wrap_bits)
 
     @property
     def address(self) -> int:
         return self.beacon.address
 
-    def info(self, now_mono: float) -> dict[str, Any]:
-        age = None if self.last_bearing_mono is None else round(now_mono - self.last_bearing_mono,
-                                                               4)
+    @property
+    def index(self) -> int:
+        return self.track.index
+
+    def info(self, now_mono: float, late: int = 0) -> dict[str, Any]:
         s = self.stats
-        return {
+        d: dict[str, Any] = {
             "address": self.address, "online": self.phase == ONLINE, "phase": self.phase,
             "state": state_name(self.state) if self.state is not None else None,
-            "bearing_age": age, "fw": self.fw, "boot": self.boot,
+            "fw": None if self.fw is None else wire_text(self.fw),
             "frames": s.frames, "bad_frames": s.bad_frames, "timeouts": s.timeouts,
-            "retries": s.retries, "late": s.late, "errors": s.errors, "bearings": s.bearings,
-            "repeats": s.repeats, "rejected": s.rejected, "reboots": s.reboots,
+            "retries": s.retries, "late": late, "errors": s.errors,
             "offline_count": s.offline_count, "hints": s.hints,
-            "clock_drift_ppm": round(-self.clock.skew * 1e6, 2), "clock_resets": self.clock.resets,
-            "last_error": self.last_error,
         }
-
-
-class _Pending:
-    __slots__ = ("addr", "seq", "fut", "bad_before")
-
-    def __init__(self, addr: int, seq: int, fut: asyncio.Future, bad_before: int) -> None:
-        self.addr = addr
-        self.seq = seq
-        self.fut = fut
-        self.bad_before = bad_before
+        d.update(self.track.info(now_mono))
+        d["last_error"] = self.last_error
+        return d
 
 
 class _BusProtocol(asyncio.Protocol):
-    """Bytes in from the port -> frames -> the bus master. Knows nothing else."""
+    """Bytes in from the port -> the bus master, at most RX_BYTES_PER_S of them."""
 
     def __init__(self, master: BusMaster) -> None:
         self.master = master
-        self.lost: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self.loop = asyncio.get_running_loop()
+        self.lost: asyncio.Future[None] = self.loop.create_future()
+        self.budget = float(RX_BURST_BYTES)  # token bucket, bytes
+        self.budget_t = self.loop.time()
 
     def data_received(self, data: bytes) -> None:
-        self.master._on_bytes(data, time.monotonic())
+        now = self.loop.time()
+        self.budget = min(RX_BURST_BYTES, self.budget + (now - self.budget_t) * RX_BYTES_PER_S)
+        self.budget_t = now
+        if len(data) > self.budget:
+            keep = max(int(self.budget), 0)
+            self.master._rx_flood(len(data) - keep)
+            data = data[:keep]
+            if not data:
+                return
+        self.budget -= len(data)
+        self.master._on_bytes(data, now)
 
     def connection_lost(self, exc: Exception | None) -> None:
         if not self.lost.done():
@@ -168,28 +191,30 @@ class BusMaster:
         self.hint_source = hint
         self.sink = sink or Sink()
         self.clock = clock or HostClock()
-        bits = wrap_bits or (getattr(m, "TICKS_PERIOD", 1 << DEFAULT_WRAP_BITS).bit_length() - 1)
-        self.nodes = [NodeLink(b, i, bits) for i, b in enumerate(beacons)]
+        bits = wrap_bits or (TICKS_PERIOD.bit_length() - 1) or DEFAULT_WRAP_BITS
+        self.core = BusCore(beacons, self.clock, backend.byte_time_s, bits)
+        self.nodes = [NodeLink(b, self.core.tracks[b.address]) for b in beacons]
         self.by_addr = {n.address: n for n in self.nodes}
-        self.decoder = FrameDecoder()
         self.transport: asyncio.Transport | None = None
         self.protocol: _BusProtocol | None = None
         self.link_up = False
         self.link_opens = 0
         self.link_losses = 0
-        self.echoes = 0
-        self.unsolicited = 0
-        self._pending: _Pending | None = None
+        self.rx_flood_discarded = 0  # bytes dropped beyond RX_BYTES_PER_S
+        #: quiet time before the next request (protocol/SPEC.md's guard time)
+        self.guard_s = max(GUARD_BYTES * backend.byte_time_s, GUARD_MIN_S)
+        self._quiet_until = -math.inf
+        self._reply: asyncio.Future[Reply] | None = None
         self._seq = 0
         self._stopping = False
         self._wake: asyncio.Future[None] | None = None
-        self._last_rx_len = 0
-        self._last_tx_len = 0
-        self._since_delim = 0
         self._next_sync = 0.0
-        self._old_frames = 0
-        self._old_discarded = 0
-        self._old_rejected: dict[str, int] = {}
+        self._said: str | None = None  # the link failure last logged (said once, not per retry)
+
+    @staticmethod
+    def _mono() -> float:
+        """Now, on the running event loop's clock (the one every time here is on)."""
+        return asyncio.get_running_loop().time()
 
     # ------------------------------------------------------------------ lifecycle
     def stop(self) -> None:
@@ -217,24 +242,16 @@ class BusMaster:
         self.transport, self.protocol = await self.backend.open(lambda: _BusProtocol(self))
         self.link_up = True
         self.link_opens += 1
-        self._retire_decoder()
+        self.core.matcher.new_link()
         self._event("link_open", {"url": self.backend.url, "opens": self.link_opens})
-
-    def _retire_decoder(self) -> None:
-        """A fresh decoder for a fresh link; its counters carry over into the totals."""
-        st = self.decoder.stats()
-        self._old_frames += st["frames"]
-        self._old_discarded += st["discarded"]
-        for k, v in st["rejected"].items():
-            self._old_rejected[k] = self._old_rejected.get(k, 0) + v
-        self.decoder = FrameDecoder()
-        self._since_delim = 0
 
     async def run(self, *, opened: bool = False) -> None:
         """Serve the bus until stop(): sessions, and reopen with backoff when the port vanishes.
 
         With ``opened`` the link is already open (``open()`` was awaited by the caller, so a
-        port that does not exist is a startup error rather than a retry).
+        port that does not exist is a startup error rather than a retry). A session that ends
+        before any node answered counts as a failure like a failed open: the delay doubles up to
+        ``reopen_max_s``, and a failure that repeats the last one is not logged again.
         """
         delay = self.cfg.reopen_min_s
         while not self._stopping:
@@ -242,23 +259,38 @@ class BusMaster:
                 try:
                     await self.open()
                 except LinkError as err:
-                    log.warning("%s; retrying in %.1f s", err, delay)
+                    self._say(str(err), delay)
                     await self._sleep(delay)
                     delay = min(delay * 2, self.cfg.reopen_max_s)
                     continue
             opened = False
-            delay = self.cfg.reopen_min_s
+            frames = sum(n.stats.frames for n in self.nodes)
+            why = "port closed"
             try:
                 await self._session()
             except LinkError as err:
-                if not self._stopping:
-                    log.warning("bus link lost: %s", err)
+                why = f"bus link lost: {err}"
             finally:
-                self._close_link()
-            if not self._stopping:
-                await self._sleep(delay)
+                self.close_link()
+            if self._stopping:
+                break
+            if sum(n.stats.frames for n in self.nodes) > frames:  # it worked for a while
+                delay = self.cfg.reopen_min_s
+                self._said = None
+            self._say(why, delay)
+            await self._sleep(delay)
+            delay = min(delay * 2, self.cfg.reopen_max_s)
 
-    def _close_link(self) -> None:
+    def _say(self, why: str, delay: float) -> None:
+        """Log a link failure once: again only when it changes (or after the link worked)."""
+        if why == self._said:
+            return
+        self._said = why
+        log.warning("%s; retrying in %.1f s (backing off up to %.1f s; the same failure is not "
+                    "logged again)", why, delay, self.cfg.reopen_max_s)
+
+    def close_link(self) -> None:
+        """Close the port (if open) and mark every node offline; run() reopens it."""
         was_up = self.link_up
         self.link_up = False
         self._abort_transport()
@@ -297,7 +329,7 @@ class BusMaster:
     # ------------------------------------------------------------------ the schedule
     async def _session(self) -> None:
         assert self.protocol is not None
-        now = time.monotonic()
+        now = self._mono()
         for n in self.nodes:
             n.phase = OFFLINE
             n.next_due = now
@@ -307,7 +339,7 @@ class BusMaster:
         while not self._stopping:
             if self.protocol.lost.done():
                 raise LinkError("port closed")
-            now = time.monotonic()
+            now = self._mono()
             if self.cfg.sync_interval_s > 0 and now >= self._next_sync:
                 self._sync()
                 self._next_sync = now + self.cfg.sync_interval_s
@@ -336,7 +368,7 @@ class BusMaster:
         n.phase = OFFLINE
         n.missed = 0
         n.backoff = min(max(n.backoff * 2, self.cfg.reprobe_min_s), self.cfg.reprobe_max_s)
-        n.next_due = time.monotonic() + n.backoff
+        n.next_due = self._mono() + n.backoff
         n.last_error = why
         if was == ONLINE:
             n.stats.offline_count += 1
@@ -347,64 +379,64 @@ class BusMaster:
         n.phase = ONLINE
         n.missed = 0
         n.backoff = 0.0
-        n.next_due = time.monotonic()
+        n.next_due = self._mono()
         n.last_error = None
-        log.info("node %d online (fw %s, boot %s)", n.address, n.fw, n.boot)
-        self._event("node_online", {"address": n.address, "boot": n.boot})
+        log.info("node %d online (fw %s, boot %s)", n.address, wire_text(n.fw),
+                 wire_text(n.track.boot))
+        self._event("node_online", {"address": n.address, "boot": n.track.boot})
 
     async def _probe(self, n: NodeLink) -> None:
         """PING; then either resume (same boot, still scanning) or HOME."""
         try:
-            frame, _t0, _t1 = await self.request(n, m.PING, {}, m.PONG, retries=0)
+            reply = await self.request(n, m.PING, {}, m.PONG, retries=0)
         except NodeTimeout:
             self._offline(n, "no answer to PING")
             return
         except NodeError as err:
             self._offline(n, f"PING: {err}")
             return
-        p = frame.payload if isinstance(frame.payload, dict) else {}
+        p = reply.frame.payload if isinstance(reply.frame.payload, dict) else {}
         proto = p.get(m.F_PROTO)
         n.fw, n.spt = p.get(m.F_FW), p.get(m.F_SPT)
         if proto != m.PROTOCOL_VERSION:
             n.proto = proto
             n.backoff = self.cfg.reprobe_max_s / 2  # re-check rarely: it needs new firmware
-            self._offline(n, f"protocol version {proto}, this host speaks {m.PROTOCOL_VERSION}")
-            log.error("node %d speaks protocol %r, host speaks %d: not used", n.address, proto,
-                      m.PROTOCOL_VERSION)
+            self._offline(n, f"protocol version {wire_text(proto)}, this host speaks "
+                             f"{m.PROTOCOL_VERSION}")
+            log.error("node %d speaks protocol %s, host speaks %d: not used", n.address,
+                      wire_text(proto), m.PROTOCOL_VERSION)
             return
         n.proto = proto
-        boot = p.get(m.F_BOOT)
-        rebooted = n.boot is not None and boot != n.boot
-        if rebooted:
-            n.stats.reboots += 1
-            n.clock.reset()
-            n.last_mseq = None
-            log.warning("node %d rebooted (boot id %s -> %s)", n.address, n.boot, boot)
-            self._event("node_rebooted", {"address": n.address, "boot": boot})
-        n.boot = boot
+        old_boot = n.track.boot
+        if self.core.pong(n.address, p):
+            log.warning("node %d rebooted (boot id %s -> %s)", n.address, wire_text(old_boot),
+                        wire_text(n.track.boot))
+            self._event("node_rebooted", {"address": n.address, "boot": n.track.boot})
         try:
-            frame, _t0, _t1 = await self.request(n, m.STATUS, {}, m.STATUS_REPLY)
+            reply = await self.request(n, m.STATUS, {}, m.STATUS_REPLY)
         except (NodeTimeout, NodeError) as err:
             self._offline(n, f"STATUS: {err}")
             return
-        st = frame.payload.get(m.F_STATE) if isinstance(frame.payload, dict) else None
+        pl = reply.frame.payload
+        st = pl.get(m.F_STATE) if isinstance(pl, dict) else None
         n.state = st
-        n.homing_since = time.monotonic()
+        n.homing_since = self._mono()
         await self._advance_init(n, st, sent_home=False)
 
     async def _check_homing(self, n: NodeLink) -> None:
         try:
-            frame, _t0, _t1 = await self.request(n, m.STATUS, {}, m.STATUS_REPLY)
+            reply = await self.request(n, m.STATUS, {}, m.STATUS_REPLY)
         except (NodeTimeout, NodeError) as err:
             self._offline(n, f"STATUS while starting: {err}")
             return
-        st = frame.payload.get(m.F_STATE) if isinstance(frame.payload, dict) else None
+        pl = reply.frame.payload
+        st = pl.get(m.F_STATE) if isinstance(pl, dict) else None
         n.state = st
         await self._advance_init(n, st, sent_home=True)
 
     async def _advance_init(self, n: NodeLink, st: Any, sent_home: bool) -> None:
         """One step of bringing a node up, from the state it reported."""
-        now = time.monotonic()
+        now = self._mono()
         if st in TRACKING_STATES:  # scanning already (resumed after a port loss, or auto_scan)
             self._online(n)
             return
@@ -442,13 +474,13 @@ class BusMaster:
 
     def _homing_check_later(self, n: NodeLink) -> None:
         n.phase = HOMING
-        n.next_due = time.monotonic() + HOMING_CHECK_S
+        n.next_due = self._mono() + HOMING_CHECK_S
 
     async def _poll(self, n: NodeLink, period: float) -> None:
-        now = time.monotonic()
+        now = self._mono()
         n.next_due = max(n.next_due + period, now - period)
         try:
-            frame, t_tx, t_rx = await self.request(n, m.GET_BEARING, {}, m.BEARING)
+            reply = await self.request(n, m.GET_BEARING, {}, m.BEARING)
         except NodeTimeout:
             n.missed += 1
             if n.missed >= self.cfg.offline_after:
@@ -457,62 +489,37 @@ class BusMaster:
         except NodeError as err:
             if err.code == m.E_BAD_STATE:  # not homed / not scanning: re-initialise it
                 n.phase = OFFLINE
-                n.next_due = time.monotonic()
+                n.next_due = self._mono()
             return
         n.missed = 0
-        self._bearing(n, frame, t_tx, t_rx)
+        self._bearing(n, reply)
         if self.hint_source is not None and n.state in TRACKING_STATES:
             # tracking: the hint only refreshes the node's rate; searching: it shows where
             interval = self.cfg.hint_interval_s
             if n.state != m.ST_TRACKING:
                 interval = min(interval, SEARCH_HINT_S)
-            if t_rx - n.last_hint >= interval:
+            if reply.t_rx - n.last_hint >= interval:
                 await self._hint(n)
 
-    def _bearing(self, n: NodeLink, frame: Any, t_tx: float, t_rx: float) -> None:
-        p = frame.payload
-        if not isinstance(p, dict):
-            return
-        st = p.get(m.F_STATE)
-        n.state = st
-        if st in (m.ST_BOOT, m.ST_IDLE, m.ST_HOMING, m.ST_FAULT):
+    def _bearing(self, n: NodeLink, reply: Reply) -> None:
+        p = reply.frame.payload
+        if isinstance(p, dict):
+            n.state = p.get(m.F_STATE)
+        b = self.core.bearing(reply)
+        if isinstance(b, Bearing):
+            self.on_bearing(b)
+        elif b == LOST_SCAN:
             # it lost its scan (reboot, reset): re-probe now, the boot id will tell
             log.warning("node %d reports %s while polled: re-initialising", n.address,
-                        state_name(st))
+                        state_name(n.state))
             n.phase = OFFLINE
-            n.next_due = time.monotonic()
-            return
-        now_ticks = p.get(m.F_NOW)
-        t_ticks = p.get(m.F_TIME)
-        if not isinstance(now_ticks, int):
-            return
-        bt = self.backend.byte_time_s
-        lo = self.clock.from_mono(t_tx) + self._last_tx_len * bt
-        hi = self.clock.from_mono(t_rx) - self._last_rx_len * bt
-        resets = n.clock.resets
-        h_now = n.clock.observe(now_ticks, lo, hi)
-        if n.clock.resets != resets:
-            log.info("node %d: clock model reset (counter jumped)", n.address)
-        mseq = p.get(m.F_MSEQ)
-        q = p.get(m.F_QUAL, 0)
-        a = p.get(m.F_ANGLE)
-        if mseq == n.last_mseq or not isinstance(a, int) or not isinstance(t_ticks, int):
-            n.stats.repeats += 1
-            return
-        n.last_mseq = mseq
-        if q & REJECT_Q:
-            n.stats.rejected += 1
-            return
-        t_meas = n.clock.to_host(h_now, now_ticks, t_ticks)
-        theta = wrap_pi(a * BAU_TO_RAD + n.beacon.heading_rad)
-        n.stats.bearings += 1
-        n.last_bearing_mono = t_rx
-        self.on_bearing(Bearing(address=n.address, index=n.index, t=t_meas, theta=theta,
-                                rx_mono=t_rx, quality=q, amplitude=p.get(m.F_AMP, 0)))
+            n.next_due = self._mono()
+        else:
+            assert b in (MALFORMED, REPEAT, REJECTED, BAD_TIME), b  # counted by the core
 
     async def _hint(self, n: NodeLink) -> None:
         assert self.hint_source is not None
-        now_mono = time.monotonic()
+        now_mono = self._mono()
         n.last_hint = now_mono
         # the node takes the hint as "now" when its last byte arrives
         t = self.clock.from_mono(now_mono) + HINT_BYTES * self.backend.byte_time_s
@@ -539,89 +546,77 @@ class BusMaster:
         self.transport.write(data)
         self.sink.wire(self.clock.now(), TX, data)
 
+    async def _guard(self) -> None:
+        """Keep the line quiet for the guard time after the last reply or timeout."""
+        wait = self._quiet_until - self._mono()
+        if wait > 0:
+            await asyncio.sleep(wait)
+
     async def request(self, n: NodeLink, kind: int, payload: Any, expect: int,
-                      retries: int | None = None) -> tuple[Any, float, float]:
-        """Send ``kind`` to node ``n`` and return (reply frame, t_sent, t_received) (monotonic).
+                      retries: int | None = None) -> Reply:
+        """Send ``kind`` to node ``n`` and return its reply (with send and receive times).
 
         Retries on silence; NodeTimeout after the last attempt; NodeError for an ERROR reply.
         """
         loop = asyncio.get_running_loop()
         attempts = 1 + (self.cfg.retries if retries is None else retries)
+        matcher = self.core.matcher
         for attempt in range(attempts):
             if attempt:
                 n.stats.retries += 1
             seq = self._next_seq()
             data = encode_frame(n.address, m.ADDR_HOST, seq, kind, payload)
-            fut: asyncio.Future[tuple[Any, float]] = loop.create_future()
-            self._pending = _Pending(n.address, seq, fut, self._bad_count())
+            await self._guard()
+            fut: asyncio.Future[Reply] = loop.create_future()
+            self._reply = fut
             timeout = self.cfg.timeout_s + (len(data) + REPLY_ALLOWANCE) * self.backend.byte_time_s
             timer = loop.call_later(timeout, _expire, fut)
-            t_tx = time.monotonic()
-            self._last_tx_len = len(data)
+            matcher.expect(n.address, seq, kind, loop.time(), len(data))
             try:
                 self._send(data)
-                frame, t_rx = await fut
+                reply = await fut
             except TimeoutError:
                 n.stats.timeouts += 1
+                self._quiet_until = loop.time() + self.guard_s
                 continue
             finally:
                 timer.cancel()
-                pend, self._pending = self._pending, None
-                if pend is not None:
-                    n.stats.bad_frames += self._bad_count() - pend.bad_before
+                self._reply = None
+                n.stats.bad_frames += matcher.settle()
             n.stats.frames += 1
+            frame = reply.frame
             if frame.kind == m.ERROR:
                 n.stats.errors += 1
                 pl = frame.payload if isinstance(frame.payload, dict) else {}
-                raise NodeError(pl.get(m.F_CODE, 0), str(pl.get(m.F_TEXT, "")), n.address)
+                raise NodeError(pl.get(m.F_CODE, 0), wire_text(pl.get(m.F_TEXT, "")), n.address)
             if frame.kind != expect:
                 n.stats.errors += 1
                 raise NodeError(0, f"answered {m.KIND_NAMES.get(frame.kind, frame.kind)} to "
                                    f"{m.KIND_NAMES.get(kind, kind)}", n.address)
-            return frame, t_tx, t_rx
+            return reply
         raise NodeTimeout(f"node {n.address} did not answer {m.KIND_NAMES.get(kind, kind)} "
                           f"({attempts} attempts)")
-
-    def _bad_count(self) -> int:
-        return sum(self.decoder.rejected.values())
 
     # ------------------------------------------------------------------ input path
     def _on_bytes(self, data: bytes, t_rx: float) -> None:
         self.sink.wire(self.clock.from_mono(t_rx), RX, data)
-        # wire length of the newest complete frame (the clock's bound subtracts its duration)
-        start = 0
-        while True:
-            z = data.find(0, start)
-            if z < 0:
-                break
-            self._last_rx_len = self._since_delim + z - start + 1
-            self._since_delim = 0
-            start = z + 1
-        self._since_delim += len(data) - start
-        for f in self.decoder.feed(data):
-            self._on_frame(f, t_rx)
+        reply = self.core.matcher.feed(data, t_rx)
+        if reply is not None:
+            self._quiet_until = t_rx + self.guard_s
+            fut = self._reply
+            if fut is not None and not fut.done():
+                fut.set_result(reply)
 
-    def _on_frame(self, f: Any, t_rx: float) -> None:
-        if f.src == m.ADDR_HOST:
-            self.echoes += 1  # our own frame heard back on a half-duplex line
-            return
-        if f.dst != m.ADDR_HOST:
-            self.unsolicited += 1
-            return
-        p = self._pending
-        if p is not None and f.src == p.addr and f.seq == p.seq and not p.fut.done():
-            p.fut.set_result((f, t_rx))
-            return
-        n = self.by_addr.get(f.src)
-        if n is not None:
-            n.stats.late += 1
-        else:
-            self.unsolicited += 1
+    def _rx_flood(self, nbytes: int) -> None:
+        if not self.rx_flood_discarded:
+            log.warning("bus %s delivers more than %d bytes/s: the excess is discarded and "
+                        "counted (bus rx_flood_discarded)", self.backend.url, RX_BYTES_PER_S)
+        self.rx_flood_discarded += nbytes
 
     def _on_lost(self, exc: Exception | None) -> None:
-        p = self._pending
-        if p is not None and not p.fut.done():
-            p.fut.set_exception(LinkError(f"port lost: {exc}" if exc else "port closed"))
+        fut = self._reply
+        if fut is not None and not fut.done():
+            fut.set_exception(LinkError(f"port lost: {exc}" if exc else "port closed"))
         self._wake_now()
 
     def _event(self, name: str, info: dict[str, Any]) -> None:
@@ -629,20 +624,18 @@ class BusMaster:
 
     # ------------------------------------------------------------------ health
     def nodes_info(self) -> list[dict[str, Any]]:
-        now = time.monotonic()
-        return [n.info(now) for n in self.nodes]
+        now = self._mono()
+        late = self.core.matcher.late
+        return [n.info(now, late[n.address]) for n in self.nodes]
 
     def bus_info(self) -> dict[str, Any]:
+        st = self.core.matcher.stats()
         d: dict[str, Any] = {"link_up": self.link_up, "opens": self.link_opens,
-                             "losses": self.link_losses, "echoes": self.echoes,
-                             "unsolicited": self.unsolicited}
-        st = self.decoder.stats()
-        d["frames"] = st["frames"] + self._old_frames
-        d["discarded_bytes"] = st["discarded"] + self._old_discarded
-        rej = dict(self._old_rejected)
-        for k, v in st["rejected"].items():
-            rej[k] = rej.get(k, 0) + v
-        d["rejected"] = rej
+                             "losses": self.link_losses, "echoes": st["echoes"],
+                             "unsolicited": st["unsolicited"], "frames": st["frames"],
+                             "discarded_bytes": st["discarded_bytes"],
+                             "rejected": st["rejected"],
+                             "rx_flood_discarded": self.rx_flood_discarded}
         d.update(self.backend.describe())
         return d
 

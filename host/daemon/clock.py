@@ -9,34 +9,59 @@ whose midpoint is the offset. A round trip that contradicts the model (a reboot,
 jumped) resets it. A bearing's lobe-centre time ``t`` is mapped through the same model, so every
 bearing enters the estimator at its measurement time in host seconds.
 
-Host time is ``HostClock.now()``: Unix seconds, but advancing with the monotonic clock so a
-wall-clock step does not make time run backwards inside the daemon.
+Host time is ``HostClock.now()``: Unix seconds, advancing with the running event loop's
+``loop.time()`` (the daemon's one clock; on an emulated board's loop it runs at the emulation's
+pace), so a wall-clock step does not make time run backwards inside the daemon. The wrapped
+tick arithmetic is protocol/ticks.py's.
 """
 
 from __future__ import annotations
 
+import asyncio
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
-DEFAULT_WRAP_BITS = 30  # node µs counters wrap at 2**30 (protocol/SPEC.md)
+from protocol.ticks import TICKS_PERIOD, ticks_diff
+
+DEFAULT_WRAP_BITS = TICKS_PERIOD.bit_length() - 1  # node µs counters wrap at 2**30
 
 
 class HostClock:
-    """Unix time that advances with ``time.monotonic()`` (immune to wall-clock steps)."""
+    """Unix time that advances with the event loop's ``time()`` (immune to wall-clock steps).
 
-    def __init__(self) -> None:
-        self._mono0 = time.monotonic()
-        self._unix0 = time.time()
+    ``mono`` gives the loop's time (default: the running loop's, looked up at first use); the
+    Unix time of that first use anchors the mapping.
+    """
+
+    def __init__(self, mono: Callable[[], float] | None = None) -> None:
+        self._mono = mono
+        self._mono0: float | None = None
+        self._unix0 = 0.0
+
+    def mono(self) -> float:
+        """The loop's time now (seconds, arbitrary origin)."""
+        if self._mono is None:
+            self._mono = asyncio.get_running_loop().time
+        return self._mono()
+
+    def _anchor(self) -> float:
+        if self._mono0 is None:
+            self._mono0 = self.mono()
+            self._unix0 = time.time()
+        return self._mono0
 
     def now(self) -> float:
-        return self._unix0 + (time.monotonic() - self._mono0)
+        return self.from_mono(self.mono())
 
     def from_mono(self, mono: float) -> float:
-        return self._unix0 + (mono - self._mono0)
+        mono0 = self._anchor()
+        return self._unix0 + (mono - mono0)
 
     def to_mono(self, t: float) -> float:
-        return self._mono0 + (t - self._unix0)
+        mono0 = self._anchor()
+        return mono0 + (t - self._unix0)
 
 
 @dataclass
@@ -57,7 +82,7 @@ class NodeClock:
 
     Parameters
     ----------
-    wrap_bits : the counter wraps at ``2**wrap_bits`` µs.
+    wrap_bits : the counter wraps at ``2**wrap_bits`` µs; only protocol/ticks.py's period (30).
     bucket_s : length of a bounds bucket (node seconds).
     buckets : how many buckets are kept for the drift fit (window = buckets * bucket_s).
     tolerance_s : how far a round trip may fall outside the model before the model resets.
@@ -65,8 +90,9 @@ class NodeClock:
 
     def __init__(self, wrap_bits: int = DEFAULT_WRAP_BITS, bucket_s: float = 1.0,
                  buckets: int = 30, tolerance_s: float = 0.005) -> None:
-        self.wrap = 1 << wrap_bits
-        self.half = self.wrap >> 1
+        if wrap_bits != DEFAULT_WRAP_BITS:
+            raise ValueError(f"wrap_bits={wrap_bits}: node counters wrap at 2**30 "
+                             "(protocol/ticks.py)")
         self.bucket_s = bucket_s
         self.max_buckets = buckets
         self.tolerance_s = tolerance_s
@@ -86,22 +112,15 @@ class NodeClock:
 
     # ---------------------------------------------------------------- unwrapping
     def _unwrap(self, ticks: int) -> int:
-        ticks %= self.wrap
+        ticks %= TICKS_PERIOD
         if self._last_ticks is None:
             self._last_ticks = ticks
             self._unwrapped = 0
             return 0
-        d = (ticks - self._last_ticks) % self.wrap
-        if d >= self.half:
-            d -= self.wrap  # a little backwards (an earlier timestamp)
+        d = ticks_diff(ticks, self._last_ticks)  # negative: a little backwards (earlier)
         self._last_ticks = ticks
         self._unwrapped += d
         return self._unwrapped
-
-    def ticks_before(self, ref_ticks: int, ticks: int) -> int:
-        """µs from ``ticks`` to ``ref_ticks`` (positive when ``ticks`` is earlier)."""
-        d = (ref_ticks - ticks) % self.wrap
-        return d - self.wrap if d >= self.half else d
 
     # ---------------------------------------------------------------- the model
     def predict(self, n: float) -> float:
@@ -168,5 +187,5 @@ class NodeClock:
 
     def to_host(self, now_ticks_unwrapped_host: float, now_ticks: int, ticks: int) -> float:
         """Host time of node ``ticks``, given that ``now_ticks`` maps to host ``now_host``."""
-        dt = self.ticks_before(now_ticks, ticks) * 1e-6
+        dt = ticks_diff(now_ticks, ticks) * 1e-6
         return now_ticks_unwrapped_host - dt * (1.0 + self.skew)

@@ -12,11 +12,11 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from host.daemon.buscore import Bearing
 from host.daemon.config import Config
 from host.daemon.sinks import STATUS_DEGRADED, STATUS_OK, STATUS_STALE, Pose, Sink
 from host.errors import ConfigError
@@ -24,19 +24,6 @@ from host.errors import ConfigError
 log = logging.getLogger(__name__)
 
 MIN_BEACONS = 2  # live beacons needed for a position fix
-
-
-@dataclass(frozen=True)
-class Bearing:
-    """One measured bearing, already in the world frame and in host time."""
-
-    address: int
-    index: int  # position of the beacon in the config (estimator's beacon index)
-    t: float  # host Unix time of the measurement (lobe centre)
-    theta: float  # global azimuth, rad, CCW from +x
-    rx_mono: float = 0.0  # host monotonic time its frame arrived
-    quality: int = 0
-    amplitude: int = 0
 
 
 def estimator_options(cfg: Config) -> dict[str, Any]:

@@ -13,7 +13,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from host.daemon.fusion import Bearing, Fusion
+from host.daemon.buscore import Bearing
+from host.daemon.fusion import Fusion
 from host.daemon.sinks import Pose, Sink
 from host.record import schemas as S
 from host.record.reader import Recording, RecordingError

@@ -1,15 +1,16 @@
-"""The daemon's ``--replay`` source: recorded bus bytes through the daemon's own input path.
+"""The daemon's ``--replay`` source: recorded bus bytes through the daemon's own bus core.
 
-No serial port: a ``ReplaySource`` walks a recording's ``/bus/frames`` in file order. Each
-recorded request (tx) is registered with a passive ``host.daemon.busmaster.BusMaster`` as the
-one in flight; each recorded rx chunk goes into the master's own ``_on_bytes`` (decoder, echo and
-address filtering, reply matching), and a matched BEARING reply into its own ``_bearing`` (clock
-mapping, repeat and quality filtering, heading offset), which hands the bearing to the daemon's
-glue (fusion -> sinks -> pose server) exactly as live. A PONG with a new boot id resets that
-node's clock model as the live master does. Time comes from the recording: ``ReplayClock`` maps
-the recorded host times to themselves, so the same file gives the same doubles every time.
-``speed=1`` paces messages at their recorded spacing; ``speed=None`` ("max") runs flat out,
-yielding to the event loop so clients are still served.
+No serial port: a ``ReplaySource`` walks a recording's ``/bus/frames`` in file order through a
+``host.daemon.buscore.BusCore`` it builds itself, the same object the live bus master drives,
+through the same public methods: each recorded request (tx) is ``matcher.expect``-ed as the one
+in flight; each recorded rx chunk goes to ``matcher.feed`` (decoder, echo and address
+filtering, reply matching); a BEARING reply to GET_BEARING goes to ``core.bearing`` (clock map,
+timestamp checks, repeat and quality filtering, heading offset) and the Bearing to the daemon's
+glue (fusion -> sinks -> pose server) exactly as live; a PONG to ``core.pong`` (the reboot rule).
+Time comes from the recording: ``ReplayClock`` maps the recorded host times to themselves, so
+the same file gives the same doubles every time. ``speed=1`` paces messages at their recorded
+spacing; ``speed=None`` ("max") runs flat out, yielding to the event loop so clients are still
+served.
 """
 
 from __future__ import annotations
@@ -17,10 +18,11 @@ from __future__ import annotations
 import asyncio
 import base64
 import logging
-import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
+from host.daemon.buscore import Bearing, BusCore, Reply
 from host.record import schemas as S
 from host.record.reader import Recording, RecordingError
 from protocol import messages as m
@@ -40,25 +42,11 @@ class ReplayClock:
     def now(self) -> float:
         return self.t
 
+    def mono(self) -> float:
+        return self.t  # the replay's "monotonic" times are the recorded host times
+
     def from_mono(self, mono: float) -> float:
-        return mono  # the replay's "monotonic" times are the recorded host times
-
-
-class NullBackend:
-    """Stands where the link would be: nothing to open, the recorded byte time."""
-
-    def __init__(self, byte_time_s: float, url: str) -> None:
-        self.byte_time_s = byte_time_s
-        self.url = url
-
-    async def start(self) -> None:
-        """Nothing to start."""
-
-    async def stop(self) -> None:
-        """Nothing to stop."""
-
-    def describe(self) -> dict[str, Any]:
-        return {"url": self.url, "replay": True}
+        return mono
 
 
 @dataclass
@@ -95,81 +83,76 @@ class ReplaySource:
         self.clock = ReplayClock(recording.time_range()[0])
         self.byte_time_s = float(recording.session.get("byte_time_s", 0.0) or 0.0)
         self.stats = ReplayStats()
-        self._master: Any = None
+        self.core: BusCore | None = None
+        self._on_bearing: Callable[[Bearing], Any] = lambda b: None
+        self._sink: Any = None
         self._tx_decoder = FrameDecoder()
-        self._in_flight: tuple[Any, int, float] | None = None  # (pending, kind, t_tx)
         if not recording.topic(S.T_FRAMES):
             raise RecordingError(f"{recording.path}: no bus frames recorded: nothing to replay")
 
-    def backend(self) -> NullBackend:
-        return NullBackend(self.byte_time_s, f"replay:{self.rec.path}")
+    def bind(self, beacons: Iterable[Any], on_bearing: Callable[[Bearing], Any],
+             sink: Any) -> BusCore:
+        """Build the bus core for ``beacons`` (the recorded config's); bearings go to
+        ``on_bearing``, the raw frames to ``sink.wire`` as live. Returns the core."""
+        self.core = BusCore(beacons, self.clock, self.byte_time_s)
+        self._on_bearing = on_bearing
+        self._sink = sink
+        return self.core
 
-    def bind(self, master: Any) -> None:
-        """Use ``master`` (a BusMaster built with ``clock=self.clock``) as the input path."""
-        for name in ("_on_bytes", "_bearing", "by_addr", "_pending", "_last_tx_len"):
-            if not hasattr(master, name):
-                raise RuntimeError(f"the bus master has no {name!r}: replay needs updating")
-        self._master = master
+    def nodes_info(self) -> list[dict[str, Any]]:
+        """Node health as the core knows it (for ``?NODES;`` while replaying)."""
+        if self.core is None:
+            return []
+        return self.core.nodes_info(self.clock.t)
+
+    def bus_info(self) -> dict[str, Any]:
+        d = {} if self.core is None else self.core.matcher.stats()
+        d.update({"url": f"replay:{self.rec.path}", "replay": True})
+        return d
 
     # ------------------------------------------------------------------ feeding
     def _tx(self, t: float, data: bytes) -> None:
-        from host.daemon.busmaster import _Pending
-
-        self._settle()
-        mst = self._master
+        assert self.core is not None
         for f in self._tx_decoder.feed(data):
-            if f.dst == m.ADDR_BROADCAST or f.dst not in mst.by_addr:
+            if f.dst == m.ADDR_BROADCAST or f.dst not in self.core.tracks:
                 continue
-            fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
-            mst._pending = _Pending(f.dst, f.seq, fut, mst._bad_count())
-            mst._last_tx_len = len(data)
-            self._in_flight = (mst._pending, f.kind, t)
-        mst.sink.wire(t, "tx", data)
+            self.core.matcher.settle()  # a new request: the one before is over
+            self.core.matcher.expect(f.dst, f.seq, f.kind, t, len(data))
+        self._sink.wire(t, "tx", data)
 
     def _rx(self, t: float, data: bytes) -> None:
-        self._master._on_bytes(data, t)
-        self._settle()
+        assert self.core is not None
+        reply = self.core.matcher.feed(data, t)
+        if reply is not None:
+            self._reply(reply)
 
-    def _settle(self) -> None:
-        """If the request in flight got its reply, process it as the live master would."""
-        if self._in_flight is None:
-            return
-        pend, kind, t_tx = self._in_flight
-        if not pend.fut.done():
-            return
-        self._in_flight = None
-        self._master._pending = None
-        frame, t_rx = pend.fut.result()
+    def _reply(self, reply: Reply) -> None:
+        """A matched reply, processed as the live master would."""
+        assert self.core is not None
         self.stats.replies += 1
-        n = self._master.by_addr.get(pend.addr)
-        if n is None:
-            return
-        if frame.kind == m.BEARING and kind == m.GET_BEARING:
-            before = n.stats.bearings
-            self._master._bearing(n, frame, t_tx, t_rx)
-            self.stats.bearings += n.stats.bearings - before
-        elif frame.kind == m.PONG and isinstance(frame.payload, dict):
-            boot = frame.payload.get(m.F_BOOT)
-            if n.boot is not None and boot != n.boot:
-                n.stats.reboots += 1
-                n.clock.reset()
-                n.last_mseq = None
-                self.stats.reboots += 1
-            n.boot = boot
+        frame = reply.frame
+        if frame.kind == m.BEARING and reply.kind == m.GET_BEARING:
+            b = self.core.bearing(reply)
+            if isinstance(b, Bearing):
+                self.stats.bearings += 1
+                self._on_bearing(b)
+        elif frame.kind == m.PONG and self.core.pong(frame.src, frame.payload):
+            self.stats.reboots += 1
 
     async def run(self) -> ReplayStats:
         """Feed every recorded frame; returns when the recording is exhausted."""
-        if self._master is None:
-            raise RuntimeError("bind() a bus master first")
+        if self.core is None:
+            raise RuntimeError("bind() first")
         frames = self.rec.topic(S.T_FRAMES)
-        wall0 = time.monotonic()
+        loop = asyncio.get_running_loop()
+        wall0 = loop.time()
         t_first = frames[0].data["t"]
         for k, msg in enumerate(frames):
             d = msg.data
             t = float(d["t"])
             if self.speed is not None:
                 due = wall0 + (t - t_first) / self.speed
-                delay = due - time.monotonic()
+                delay = due - loop.time()
                 if delay > 0:
                     await asyncio.sleep(delay)
             elif k % YIELD_EVERY == 0:
@@ -187,16 +170,14 @@ class ReplaySource:
                 self.stats.rx += 1
                 self._rx(t, data)
             self.stats.messages += 1
-        self._settle()
-        self.stats.wall_s = time.monotonic() - wall0
-        self.stats.bad_frames = int(self._master._bad_count())
+        self.stats.wall_s = loop.time() - wall0
+        self.stats.bad_frames = self.core.matcher.bad_frames()
         return self.stats
 
 
 async def replay_poses(recording: Recording, *, speed: float | None = None,
                        sinks: list[Any] | None = None) -> tuple[list[Any], ReplayStats]:
     """Replay through a fresh glue (no server): the poses it publishes, and the stats."""
-    from host.daemon.busmaster import BusMaster
     from host.daemon.fusion import Fusion
     from host.daemon.sinks import Sink, SinkSet
     from host.record.session import config_from_session
@@ -218,8 +199,6 @@ async def replay_poses(recording: Recording, *, speed: float | None = None,
     src = ReplaySource(recording, speed=speed)
     fusion = Fusion(cfg, out, now=src.clock.now)
 
-    master = BusMaster(cfg.bus, cfg.beacons, src.backend(), on_bearing=fusion.bearing, sink=out,
-                       clock=src.clock)  # type: ignore[arg-type]
-    src.bind(master)
+    src.bind(cfg.beacons, on_bearing=fusion.bearing, sink=out)
     stats = await src.run()
     return got.poses, stats

@@ -53,8 +53,8 @@ def test_a_jump_resets_the_model():
     assert got == pytest.approx(7.00005, abs=1e-4)
 
 
-def test_host_clock_round_trips_monotonic():
-    hc = HostClock()
+async def test_host_clock_round_trips_the_loop_time():
+    hc = HostClock()  # on the running loop's time()
     t = hc.now()
     assert hc.from_mono(hc.to_mono(t)) == pytest.approx(t)
     assert hc.now() >= t

@@ -7,7 +7,8 @@ import math
 import pytest
 
 from host.daemon.config import load_config
-from host.daemon.fusion import Bearing, Fusion, estimator_options
+from host.daemon.buscore import Bearing
+from host.daemon.fusion import Fusion, estimator_options
 from host.errors import ConfigError
 
 BEACONS = [(-3.0, -3.0), (0.0, 0.0), (3.0, -3.0)]

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from mcap.writer import Writer
 
-from host.daemon.fusion import Bearing
+from host.daemon.buscore import Bearing
 from host.daemon.sinks import Pose
 from host.record import schemas as S
 from host.record import writer as W

@@ -1,0 +1,322 @@
+"""The bus core: replies matched to requests, BEARING replies turned into Bearings. No I/O.
+
+Two parts, in the spirit of pymodbus' transaction / framer split; neither holds a port, a timer
+or a task, and the live bus master (``host.daemon.busmaster``) and the replay
+(``host.record.replay``) drive them through the same public methods::
+
+    request sent ──▶ ReplyMatcher.expect(addr, seq, kind, t_tx, tx_len)
+    bytes read   ──▶ ReplyMatcher.feed(data, t_rx) ──▶ Reply | None     (echo, late,
+                     ReplyMatcher.settle() ──▶ bad frames while waiting   unsolicited counted)
+    Reply        ──▶ BusCore.bearing(reply) ──▶ Bearing | the reason it is not one
+    PONG         ──▶ BusCore.pong(addr, payload) ──▶ rebooted?           (the reboot rule)
+
+Times are the caller's "monotonic" seconds (the event loop's ``time()`` live, the recorded host
+time in a replay); ``clock.from_mono`` maps them to host Unix time. A reply's node ``now`` was
+read between the end of the request on the wire (``lo``) and the arrival of the reply's last
+byte less the reply's own wire time (``hi``); that window feeds the node's clock map
+(``host.daemon.clock.NodeClock``), which maps the bearing's lobe-centre ``t`` to host time.
+
+Every timestamp from the bus is checked against that clock map: ``now`` by the map itself (a
+contradiction resets it and is counted as a clock reset), ``t`` against ``now``: a lobe centre
+after the reply was built, or more than one sweep (``max_age_s``) before it, is not a
+measurement this node can have made; it is dropped and counted per node (``bad_time``), so one
+forged or glitched frame cannot move a beacon's newest time into the future.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from host.daemon.clock import DEFAULT_WRAP_BITS, NodeClock
+from protocol import messages as m
+from protocol.frames import Frame, FrameDecoder
+from protocol.ticks import ticks_diff
+
+log = logging.getLogger(__name__)
+
+TWO_PI = 2.0 * math.pi
+BAU_TO_RAD = TWO_PI / m.BAU_PER_TURN
+REJECT_Q = m.Q_NONE | m.Q_MULTIPLE  # bearings with these flags never reach the estimator
+#: States in which a polled node has lost its scan (reboot, reset): it must be re-initialised.
+LOST_SCAN_STATES = (m.ST_BOOT, m.ST_IDLE, m.ST_HOMING, m.ST_FAULT)
+#: The longest a new bearing's lobe centre may lie before the reply carrying it: one sweep. The
+#: reference firmware's longest is a full turn plus its margins (1600 + 2 * 24 steps) at its
+#: 1000 steps/s start speed, 1.65 s; tracking sweeps take ~30 ms.
+MAX_SWEEP_S = 2.0
+WIRE_TEXT_MAX = 80  # characters of a bus string kept for a log line
+
+
+def wire_text(value: Any, limit: int = WIRE_TEXT_MAX) -> str:
+    """``value`` (something that came off the wire) made safe for one log line: control
+    characters, escapes and non-ASCII shown as Python escapes, at most ``limit`` characters."""
+    text = value if isinstance(value, str) else repr(value)
+    safe = text.encode("ascii", "backslashreplace").decode("ascii")
+    safe = "".join(c if " " <= c <= "~" else f"\\x{ord(c):02x}" for c in safe)
+    return safe if len(safe) <= limit else safe[:limit] + "..."
+
+
+class MonoClock(Protocol):
+    """What the core needs of a host clock: monotonic seconds -> host Unix seconds."""
+
+    def from_mono(self, mono: float) -> float: ...
+
+
+@dataclass(frozen=True)
+class Bearing:
+    """One measured bearing, already in the world frame and in host time."""
+
+    address: int
+    index: int  # position of the beacon in the config (estimator's beacon index)
+    t: float  # host Unix time of the measurement (lobe centre)
+    theta: float  # global azimuth, rad, CCW from +x
+    rx_mono: float = 0.0  # host monotonic time its frame arrived
+    quality: int = 0
+    amplitude: int = 0
+
+
+@dataclass(frozen=True)
+class Reply:
+    """A reply matched to the request in flight, with the times the clock map needs."""
+
+    frame: Frame
+    kind: int  # the request's kind
+    t_tx: float  # when the request was handed to the port (monotonic s)
+    tx_len: int  # the request's wire length, bytes
+    t_rx: float  # when the chunk ending the reply arrived (monotonic s)
+    rx_len: int  # wire length of the newest complete frame in that chunk, bytes
+
+
+@dataclass
+class _Expected:
+    addr: int
+    seq: int
+    kind: int
+    t_tx: float
+    tx_len: int
+    bad_before: int
+    answered: bool = False
+
+
+class ReplyMatcher:
+    """Frames from received bytes, matched to the one request in flight.
+
+    ``expect()`` names the request just sent; ``feed()`` takes every received chunk and returns
+    the reply to it (at most once); ``settle()`` ends the wait (answered or timed out). Frames
+    the host sent itself (heard back on a half-duplex line) are ``echoes``; frames for another
+    destination or from an unknown node are ``unsolicited``; a known node's frame that matches
+    nothing in flight is ``late[address]`` (its request had timed out, or it answered twice).
+    """
+
+    def __init__(self, addresses: Iterable[int]) -> None:
+        self.known = frozenset(addresses)
+        self.decoder = FrameDecoder()
+        self.echoes = 0
+        self.unsolicited = 0
+        self.late: Counter[int] = Counter()
+        self._expected: _Expected | None = None
+        self._since_delim = 0  # bytes since the last 0x00 (the frame being received)
+        self._old_frames = 0
+        self._old_discarded = 0
+        self._old_rejected: Counter[str] = Counter()
+
+    def bad_frames(self) -> int:
+        """Frames the decoders have rejected so far (CRC, truncation, garbage...)."""
+        return sum(self.decoder.rejected.values()) + sum(self._old_rejected.values())
+
+    def expect(self, addr: int, seq: int, kind: int, t_tx: float, tx_len: int) -> None:
+        """A request (``kind``, ``tx_len`` bytes) went to ``addr`` with ``seq`` at ``t_tx``."""
+        self._expected = _Expected(addr, seq, kind, t_tx, tx_len, self.bad_frames())
+
+    def settle(self) -> int:
+        """Stop waiting for the request in flight; returns the frames rejected meanwhile."""
+        e, self._expected = self._expected, None
+        return 0 if e is None else self.bad_frames() - e.bad_before
+
+    def feed(self, data: bytes, t_rx: float) -> Reply | None:
+        """Take one received chunk; the reply to the request in flight if it completed it."""
+        # wire length of the newest complete frame (the clock's bound subtracts its duration)
+        rx_len = 0
+        start = 0
+        while True:
+            z = data.find(0, start)
+            if z < 0:
+                break
+            rx_len = self._since_delim + z - start + 1
+            self._since_delim = 0
+            start = z + 1
+        self._since_delim += len(data) - start
+        matched: Frame | None = None
+        for f in self.decoder.feed(data):
+            if self._match(f):
+                matched = f
+        if matched is None:
+            return None
+        e = self._expected
+        assert e is not None
+        return Reply(frame=matched, kind=e.kind, t_tx=e.t_tx, tx_len=e.tx_len, t_rx=t_rx,
+                     rx_len=rx_len)
+
+    def _match(self, f: Frame) -> bool:
+        if f.src == m.ADDR_HOST:
+            self.echoes += 1  # our own frame heard back on a half-duplex line
+            return False
+        if f.dst != m.ADDR_HOST:
+            self.unsolicited += 1
+            return False
+        e = self._expected
+        if e is not None and not e.answered and f.src == e.addr and f.seq == e.seq:
+            e.answered = True
+            return True
+        if f.src in self.known:
+            self.late[f.src] += 1
+        else:
+            self.unsolicited += 1
+        return False
+
+    def new_link(self) -> None:
+        """A fresh decoder for a fresh link; its counters carry over into the totals."""
+        st = self.decoder.stats()
+        self._old_frames += st["frames"]
+        self._old_discarded += st["discarded"]
+        self._old_rejected.update(st["rejected"])
+        self.decoder = FrameDecoder()
+        self._since_delim = 0
+        self._expected = None
+
+    def stats(self) -> dict[str, Any]:
+        """Totals over every link: frames, discarded bytes, rejected frames by reason, echoes,
+        unsolicited and late frames."""
+        st = self.decoder.stats()
+        rej = Counter(self._old_rejected)
+        rej.update(st["rejected"])
+        return {"frames": st["frames"] + self._old_frames,
+                "discarded_bytes": st["discarded"] + self._old_discarded,
+                "rejected": {k: v for k, v in rej.items() if v},
+                "echoes": self.echoes, "unsolicited": self.unsolicited,
+                "late": sum(self.late.values())}
+
+
+@dataclass
+class TrackStats:
+    bearings: int = 0  # new bearings passed on
+    repeats: int = 0  # polls that returned an already-seen measurement
+    rejected: int = 0  # bearings dropped for their quality flags
+    bad_time: int = 0  # bearings dropped: lobe centre after the reply or > one sweep before it
+    reboots: int = 0
+
+
+class NodeTrack:
+    """What the core knows of one node: its clock map, boot id and newest measurement."""
+
+    def __init__(self, address: int, index: int, heading_rad: float,
+                 wrap_bits: int = DEFAULT_WRAP_BITS, max_age_s: float = MAX_SWEEP_S) -> None:
+        self.address = address
+        self.index = index
+        self.heading_rad = heading_rad
+        self.max_age_s = max_age_s
+        self.clock = NodeClock(wrap_bits)
+        self.boot: int | None = None
+        self.last_mseq: int | None = None
+        self.last_bearing_mono: float | None = None
+        self.stats = TrackStats()
+
+    def info(self, now_mono: float) -> dict[str, Any]:
+        age = None if self.last_bearing_mono is None else round(now_mono - self.last_bearing_mono,
+                                                               4)
+        s = self.stats
+        return {"address": self.address, "boot": self.boot, "bearing_age": age,
+                "bearings": s.bearings, "repeats": s.repeats, "rejected": s.rejected,
+                "bad_time": s.bad_time, "reboots": s.reboots,
+                "clock_drift_ppm": round(-self.clock.skew * 1e6, 2),
+                "clock_resets": self.clock.resets}
+
+
+# Why a BEARING reply gave no Bearing (BusCore.bearing returns one of these instead).
+LOST_SCAN = "lost_scan"  # the node reports a state without a scan: re-initialise it
+MALFORMED = "malformed"  # no usable ``now``
+REPEAT = "repeat"  # the measurement seen before (or no angle / time in it)
+REJECTED = "rejected"  # quality flags say no bearing
+BAD_TIME = "bad_time"  # lobe centre outside [now - max_age_s, now]
+
+
+class BusCore:
+    """Reply matching plus the per-node mapping of replies to bearings, for one bus."""
+
+    def __init__(self, beacons: Iterable[Any], clock: MonoClock, byte_time_s: float = 0.0,
+                 wrap_bits: int = DEFAULT_WRAP_BITS) -> None:
+        """``beacons``: objects with ``address`` and ``heading_rad`` (the config's beacons)."""
+        self.tracks = {b.address: NodeTrack(b.address, i, b.heading_rad, wrap_bits)
+                       for i, b in enumerate(beacons)}
+        self.matcher = ReplyMatcher(self.tracks)
+        self.clock = clock
+        self.byte_time_s = byte_time_s
+
+    def pong(self, address: int, payload: Any) -> bool:
+        """The reboot rule: a PONG whose boot id differs from the one known means the node
+        restarted: its clock map and newest measurement are forgotten. Returns True then."""
+        tr = self.tracks[address]
+        boot = payload.get(m.F_BOOT) if isinstance(payload, dict) else None
+        rebooted = tr.boot is not None and boot != tr.boot
+        if rebooted:
+            tr.stats.reboots += 1
+            tr.clock.reset()
+            tr.last_mseq = None
+        tr.boot = boot
+        return rebooted
+
+    def bearing(self, reply: Reply) -> Bearing | str:
+        """The Bearing in a BEARING reply, or why there is none (LOST_SCAN, MALFORMED, ...)."""
+        tr = self.tracks[reply.frame.src]
+        p = reply.frame.payload
+        if not isinstance(p, dict):
+            return MALFORMED
+        if p.get(m.F_STATE) in LOST_SCAN_STATES:
+            return LOST_SCAN
+        now_ticks = p.get(m.F_NOW)
+        t_ticks = p.get(m.F_TIME)
+        if not isinstance(now_ticks, int):
+            return MALFORMED
+        bt = self.byte_time_s
+        lo = self.clock.from_mono(reply.t_tx) + reply.tx_len * bt
+        hi = self.clock.from_mono(reply.t_rx) - reply.rx_len * bt
+        resets = tr.clock.resets
+        h_now = tr.clock.observe(now_ticks, lo, hi)
+        if tr.clock.resets != resets:
+            log.info("node %d: clock model reset (counter jumped)", tr.address)
+        mseq = p.get(m.F_MSEQ)
+        a = p.get(m.F_ANGLE)
+        if mseq == tr.last_mseq or not isinstance(a, int) or not isinstance(t_ticks, int):
+            tr.stats.repeats += 1
+            return REPEAT
+        age_us = ticks_diff(now_ticks, t_ticks)
+        if not 0 <= age_us <= tr.max_age_s * 1e6:
+            tr.stats.bad_time += 1
+            if tr.stats.bad_time == 1:
+                log.warning("node %d: a bearing %.6f s %s its reply dropped (forged or glitched "
+                            "timestamp; counted as bad_time)", tr.address, abs(age_us) * 1e-6,
+                            "after" if age_us < 0 else "before")
+            return BAD_TIME
+        tr.last_mseq = mseq
+        q = p.get(m.F_QUAL, 0)
+        if q & REJECT_Q:
+            tr.stats.rejected += 1
+            return REJECTED
+        t_meas = tr.clock.to_host(h_now, now_ticks, t_ticks)
+        theta = wrap_pi(a * BAU_TO_RAD + tr.heading_rad)
+        tr.stats.bearings += 1
+        tr.last_bearing_mono = reply.t_rx
+        return Bearing(address=tr.address, index=tr.index, t=t_meas, theta=theta,
+                       rx_mono=reply.t_rx, quality=q, amplitude=p.get(m.F_AMP, 0))
+
+    def nodes_info(self, now_mono: float) -> list[dict[str, Any]]:
+        return [tr.info(now_mono) for tr in self.tracks.values()]
+
+
+def wrap_pi(a: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (a + math.pi) % TWO_PI - math.pi
