@@ -48,7 +48,6 @@ from host.daemon.buscore import (
     NodeTrack,
     Reply,
     wire_text,
-    wrap_pi,
 )
 from host.daemon.clock import DEFAULT_WRAP_BITS, HostClock
 from host.daemon.config import BeaconConfig, BusConfig

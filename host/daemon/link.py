@@ -1,19 +1,25 @@
-"""Bus links by URL: any pyserial URL through pyserial-asyncio-fast, or ``sim://`` (loopback).
+"""Bus links by URL: any pyserial URL through pyserial-asyncio-fast, other schemes by registry.
 
-``open_backend(url)`` picks a backend from the URL's scheme. A backend is started once for the
-daemon's life (the loopback needs that: its pty must outlive a port reopen) and then opens an
-asyncio serial transport as often as the bus master asks, e.g. after the port vanished. Every
-failure surfaces as ``LinkError`` with one line saying what and where.
+``open_backend(url)`` picks a backend from the URL's scheme, the way pyserial's
+``serial_for_url`` resolves URL handlers: a scheme registered with ``register_scheme`` (tests),
+else one a package declares under the ``optiloc.transports`` entry-point group (the loopback
+declares ``sim`` in pyproject.toml, so this module never imports the emulator), else the
+schemes pyserial opens itself. An unknown scheme is a LinkError naming the known ones.
+
+A backend is started once for the daemon's life (the loopback needs that: its pty must outlive
+a port reopen) and then opens an asyncio serial transport as often as the bus master asks, e.g.
+after the port vanished. Every failure surfaces as ``LinkError`` with one line saying what and
+where.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import os
 import urllib.parse
 from collections.abc import Callable
+from importlib import metadata
 from typing import Any
 
 import serial
@@ -102,63 +108,50 @@ class SerialBackend(Backend):
             raise LinkError(f"cannot open bus {self.url}: no such device")
 
 
-class SimBackend(Backend):
-    """``sim://...``: the in-process loopback (wall-clock engine in its own thread) on a pty."""
-
-    def __init__(self, url: str, baud: int, rs485: bool = False) -> None:
-        super().__init__(url, baud, False)
-        try:
-            from host.loopback import config_from_url
-        except ImportError as err:
-            raise LinkError(f"bus {url}: the loopback is not available ({err})") from err
-        try:
-            self.lb_config = config_from_url(url)
-        except ValueError as err:
-            raise LinkError(f"bus {url}: {err}") from err
-        b = int(getattr(self.lb_config, "baud", 0) or 0)
-        self.byte_time_s = 10.0 / b if b > 0 else 0.0
-        self.loopback: Any = None
-
-    async def start(self) -> None:
-        from host.loopback import Loopback
-
-        lb = Loopback(self.lb_config)
-        try:
-            lb.__enter__()
-        except Exception as err:
-            raise LinkError(f"bus {self.url}: the loopback did not start: {err}") from err
-        self.loopback = lb
-        log.info("loopback running: %d nodes on %s", self.lb_config.nodes, lb.port)
-
-    def port_url(self) -> str:
-        assert self.loopback is not None, "start() first"
-        return str(self.loopback.port)
-
-    async def stop(self) -> None:
-        lb, self.loopback = self.loopback, None
-        if lb is not None:
-            with contextlib.suppress(Exception):
-                await asyncio.get_running_loop().run_in_executor(None, lb.__exit__,
-                                                                 None, None, None)
-
-    def describe(self) -> dict[str, Any]:
-        d = super().describe()
-        if self.loopback is not None:
-            d["port"] = str(self.loopback.port)
-        return d
+#: The entry-point group a package declares its bus schemes in (``scheme = "module:Class"``).
+ENTRY_POINT_GROUP = "optiloc.transports"
+_REGISTRY: dict[str, Callable[..., Backend]] = {}
 
 
-BACKENDS: dict[str, type[Backend]] = {"sim": SimBackend}
+def register_scheme(scheme: str, factory: Callable[..., Backend]) -> None:
+    """Serve ``scheme://`` URLs with ``factory(url, baud, rs485)`` (before entry points)."""
+    _REGISTRY[scheme.lower()] = factory
+
+
+def unregister_scheme(scheme: str) -> None:
+    _REGISTRY.pop(scheme.lower(), None)
+
+
+def _entry_points() -> dict[str, metadata.EntryPoint]:
+    return {ep.name.lower(): ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def known_schemes() -> list[str]:
+    """Every scheme open_backend knows, besides plain device paths."""
+    return sorted({*_REGISTRY, *_entry_points(), "socket", "rfc2217", "loop"})
+
+
+def _factory(scheme: str, url: str) -> Callable[..., Backend] | None:
+    f = _REGISTRY.get(scheme)
+    if f is not None:
+        return f
+    ep = _entry_points().get(scheme)
+    if ep is None:
+        return None
+    try:
+        return ep.load()
+    except (ImportError, AttributeError) as err:
+        raise LinkError(f"bus {url}: the {scheme}:// transport ({ep.value}) is not available "
+                        f"({err})") from err
 
 
 def open_backend(url: str, baud: int, rs485: bool = False) -> Backend:
     """The backend for ``url``; LinkError for a scheme nobody knows."""
     scheme = urllib.parse.urlsplit(url).scheme.lower() if "://" in url else ""
-    cls = BACKENDS.get(scheme)
-    if cls is not None:
-        return cls(url, baud, rs485)
+    factory = _factory(scheme, url) if scheme else None
+    if factory is not None:
+        return factory(url, baud, rs485)
     if scheme not in PYSERIAL_SCHEMES:
-        known = ", ".join(sorted({*BACKENDS, "socket", "rfc2217", "loop"}))
         raise LinkError(f"bus {url}: unknown URL scheme {scheme!r} (known: device paths, "
-                        f"{known})")
+                        f"{', '.join(known_schemes())})")
     return SerialBackend(url, baud, rs485)

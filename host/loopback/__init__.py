@@ -1,7 +1,7 @@
 """The software loopback: emulated beacon nodes on an emulated RS-485 bus, as a real serial port.
 
 Each node is the real ``firmware.node.Node`` on a ``firmware.simboard.SimBoard`` whose photodiode
-sees a robot moving along a path (host.sim.paths grammar) past beacons with heading offsets
+sees a robot moving along a path (host.scene grammar) past beacons with heading offsets
 (global bearing = stepper angle + heading). All nodes share one half-duplex bus; two talking at
 once garble each other and are counted. The host side is a pty (wall-clock mode) or a Python
 API (virtual-time mode, for tests and benchmarks). Faults: host.loopback.faults.

@@ -15,16 +15,12 @@ from dataclasses import dataclass, field
 from urllib.parse import unquote, urlsplit
 
 from host.loopback.faults import parse_faults
+from host.scene import DEFAULT_PATH, DEFAULT_SPEED, PAPER_BEACONS, parse_path
 
-__all__ = ["LoopbackConfig", "config_from_url", "DEFAULT_BEACONS", "DEFAULT_PATH", "parse_beacons"]
+__all__ = ["LoopbackConfig", "config_from_url", "DEFAULT_BEACONS", "DEFAULT_PATH",
+           "DEFAULT_SPEED", "parse_beacons"]
 
-DEFAULT_BEACONS: tuple[tuple[float, float], ...] = ((-3.0, -3.0), (0.0, 0.0), (3.0, -3.0))
-try:  # one default scenario for the study, the daemon and the loopback
-    from host.sim.paths import DEFAULT_PATH as _STUDY_PATH
-except ImportError:  # the estimator's paths module has not landed
-    _STUDY_PATH = "circle:0,-2,1.5"
-DEFAULT_PATH: str = _STUDY_PATH
-DEFAULT_SPEED = 0.5  # grid units per second
+DEFAULT_BEACONS = PAPER_BEACONS  # one default scene for the study and the loopback: host.scene
 
 
 def _default_beacons(n: int) -> list[tuple[float, float]]:
@@ -45,7 +41,7 @@ class LoopbackConfig:
     beacons            beacon positions, grid units (default: the paper's three)
     headings_deg       heading offset of each beacon's stepper frame, degrees CCW (default 0):
                        global bearing = stepper angle + heading
-    path, speed        the robot's path (host.sim.paths grammar) and speed (grid units/s)
+    path, speed        the robot's path (host.scene grammar) and speed (grid units/s)
     noise              photodiode noise sigma in ADC counts (None: the simboard's default)
     faults             fault spec (host.loopback.faults grammar)
     seed               every random draw (optics noise, clock offsets, faults) follows it
@@ -117,9 +113,7 @@ class LoopbackConfig:
             raise ValueError(f"ppm={self.clock_ppm}: expected 0..1000")
         if not 0.1 <= self.tick_ms <= 100:
             raise ValueError(f"tick_ms={self.tick_ms}: expected 0.1..100")
-        from host.loopback.world import parse_path  # late: world imports this module
-
-        parse_path(self.path)
+        parse_path(self.path)  # PathError (a ValueError) naming what is wrong
         plan = parse_faults(self.faults)
         unknown = plan.addresses - set(self.addresses)
         if unknown:

@@ -5,7 +5,7 @@ loopback, which runs every node of the bus in one MicroPython interpreter (mp_dr
 ``advance`` is one JSON round trip: per node, the bytes that arrived, the slice of node time to
 run, and the target's (angle, range) at both ends of the slice (linear in between; the slices
 are a few ms, the robot's bearing rate at most ~1 rad/s, so the error is ~1e-7 rad). Ground
-truth stays on the Python side (host.sim.paths via World): the bridge never re-implements it.
+truth stays on the Python side (host.scene via World): the bridge never re-implements it.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ each beacon's photodiode can see of it (angle in the beacon's stepper frame and 
 
 Geometry per DESIGN.md: global bearing theta_i = atan2(y - B_iy, x - B_ix); the stepper frame of
 beacon i is the global frame rotated by heading h_i, so its stepper angle is theta_i - h_i.
-Paths come from host.sim.paths (the study's grammar); the world never re-implements them.
+Paths come from host.scene (the study's grammar too); the world never re-implements them.
 """
 
 from __future__ import annotations
@@ -14,28 +14,13 @@ from collections.abc import Callable
 import numpy as np
 
 from host.loopback.config import LoopbackConfig
+from host.scene import parse_path, wrap_pi
 
-__all__ = ["World", "parse_path", "wrap_pi"]
+__all__ = ["World"]
 
-TWO_PI = 2.0 * math.pi
 _RATE = 1000.0  # fast-position table: points per second
 _BLOCK_BITS = 10
 _BLOCK = 1 << _BLOCK_BITS
-
-
-def wrap_pi(a: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (a + math.pi) % TWO_PI - math.pi
-
-
-def parse_path(spec: str):  # -> host.sim.paths path object
-    """Parse a path spec with host.sim.paths; ValueError with one clear line when malformed."""
-    from host.sim import paths
-
-    try:
-        return paths.parse_path(spec)
-    except ValueError as err:
-        raise ValueError(str(err)) from None
 
 
 class World:
@@ -53,7 +38,7 @@ class World:
         self._ys: list[float] = []
 
     def pose(self, t: float) -> tuple[float, float, float, float]:
-        """Ground-truth (x, y, vx, vy) at world time t (s), exact (host.sim.paths)."""
+        """Ground-truth (x, y, vx, vy) at world time t (s), exact (host.scene)."""
         pos, vel = self.path.state(float(t), self.speed)
         return float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1])
 

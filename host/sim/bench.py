@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from host.estimator import kalman
-from host.sim.paths import DEFAULT_PATH, parse_path
+from host.scene import DEFAULT_PATH, parse_path
 
 __all__ = ["BenchResult", "run_bench", "make_inputs"]
 

@@ -22,7 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from host.estimator import METHODS, validate_beacons
-from host.sim.paths import DEFAULT_PATH, PathError, parse_path
+from host.scene import DEFAULT_PATH, PathError, parse_path
 from host.sim.study import DEFAULT_SIGMAS_DEG, PAPER_BEACONS, StudyConfig
 
 __all__ = ["main", "parse_beacons", "parse_methods", "parse_sigmas"]

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from host.estimator import pair_indices, sensitivity_map, validate_beacons
-from host.sim.paths import Path
+from host.scene import Path
 
 if TYPE_CHECKING:
     from host.sim.study import StudyResult
@@ -242,7 +242,7 @@ def plot_pair_choice(
 
 def write_study_plots(res: StudyResult, out_dir: str) -> list[str]:
     """All study figures into out_dir; returns the files written."""
-    from host.sim.paths import parse_path
+    from host.scene import parse_path
 
     os.makedirs(out_dir, exist_ok=True)
     path = parse_path(res.config.path)

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from host.estimator import METHODS, calibrate_rc, crlb_rmse, make_estimator, wrap_angle
-from host.sim.paths import DEFAULT_PATH, Path, parse_path
+from host.scene import DEFAULT_PATH, DEFAULT_SPEED, PAPER_BEACONS, Path, parse_path
 
 __all__ = [
     "PAPER_BEACONS",
@@ -33,7 +33,6 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-PAPER_BEACONS = ((-3.0, -3.0), (0.0, 0.0), (3.0, -3.0))
 DEFAULT_SIGMAS_DEG = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 #: Seconds a "lap" of a static path lasts.
 STATIC_LAP_S = 10.0
@@ -57,7 +56,7 @@ class StudyConfig:
 
     beacons: tuple[tuple[float, float], ...] = PAPER_BEACONS
     path: str = DEFAULT_PATH
-    speed: float = 0.5
+    speed: float = DEFAULT_SPEED
     rate: float = 10.0
     laps: float = 1.0
     sigmas_deg: tuple[float, ...] = DEFAULT_SIGMAS_DEG

@@ -134,7 +134,7 @@ async def _run_daemon(bus: str, method: str, rate: float, seconds: float, client
         from dataclasses import replace
 
         from host.loopback.config import DEFAULT_SPEED
-        from host.sim.paths import DEFAULT_PATH, parse_path
+        from host.scene import DEFAULT_PATH, parse_path
         from host.sim.study import calibration_locations
 
         locs = calibration_locations(parse_path(DEFAULT_PATH), DEFAULT_SPEED,
@@ -248,7 +248,7 @@ async def _run_daemon(bus: str, method: str, rate: float, seconds: float, client
 
 def _study_mean(method: str, sigma_deg: float, rate: float, seconds: float) -> tuple[float, float]:
     from host.loopback.config import DEFAULT_SPEED
-    from host.sim.paths import DEFAULT_PATH, parse_path
+    from host.scene import DEFAULT_PATH, parse_path
     from host.sim.study import StudyConfig, run_study
 
     lap = parse_path(DEFAULT_PATH).lap_time(DEFAULT_SPEED)

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from host.calib.solver import CalibrationData, SolveOptions, solve
-from host.daemon.config import BeaconConfig, Config, EstimatorConfig
 from host.daemon.buscore import Bearing
+from host.daemon.config import BeaconConfig, Config, EstimatorConfig
 from host.daemon.fusion import Fusion
 from host.daemon.sinks import Sink
 from tests.host.calib.fake import TruthSampler

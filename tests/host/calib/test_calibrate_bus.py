@@ -25,8 +25,8 @@ import pytest
 from host.calib.solver import wrap
 from host.calibrate import parse_args, run
 from host.daemon.app import Daemon, DaemonSettings
-from host.daemon.config import Config, load_config
 from host.daemon.buscore import Bearing
+from host.daemon.config import Config, load_config
 from host.daemon.fusion import Fusion
 from host.daemon.sinks import Sink
 from tests.host.daemon.fakenode import FakeBus, FakeNode, circle

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from host.daemon.config import load_config
 from host.daemon.buscore import Bearing
+from host.daemon.config import load_config
 from host.daemon.fusion import Fusion, estimator_options
 from host.errors import ConfigError
 

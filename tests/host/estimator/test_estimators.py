@@ -19,7 +19,7 @@ from host.estimator import (
     wrap_angle,
 )
 from host.estimator.kalman import ct_predict, cv_process_noise, predict
-from host.sim.paths import DEFAULT_PATH, parse_path
+from host.scene import DEFAULT_PATH, parse_path
 
 PAPER = np.array([[-3.0, -3.0], [0.0, 0.0], [3.0, -3.0]])
 SIG = math.radians(1.0)

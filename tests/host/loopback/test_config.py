@@ -15,7 +15,7 @@ def test_defaults_are_the_papers_scenario():
 
 
 def test_the_default_path_is_the_studys():
-    from host.sim.paths import DEFAULT_PATH as study
+    from host.scene import DEFAULT_PATH as study
 
     assert DEFAULT_PATH == study
 

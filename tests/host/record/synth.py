@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from host.daemon.config import Config, EstimatorConfig
 from host.daemon.buscore import Bearing
+from host.daemon.config import Config, EstimatorConfig
 from host.daemon.fusion import Fusion
 from host.daemon.sinks import SinkSet
 from host.record.session import session_from_config

@@ -1,4 +1,8 @@
-"""Robot paths for the simulation, the loopback and the daemon's sim bus: one small grammar.
+"""The scene the study (host/sim) and the loopback (host/loopback) share: the paper's beacons,
+the default speed, and robot paths in one small grammar. Both import it; neither imports the
+other for it.
+
+Geometry per DESIGN.md: global bearing theta_i = atan2(y - B_iy, x - B_ix), CCW from +x.
 
     circle:CX,CY,R                 centre (CX, CY), radius R; starts at angle 0, counter-clockwise
     lissajous:CX,CY,AX,AY,FX,FY    x = CX + AX cos(2π FX s), y = CY + AY sin(2π FY s), s ∈ [0, 1)
@@ -18,11 +22,24 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["Path", "PathError", "parse_path", "DEFAULT_PATH"]
+__all__ = ["Path", "PathError", "parse_path", "DEFAULT_PATH", "DEFAULT_SPEED", "PAPER_BEACONS",
+           "wrap_pi"]
+
+#: The paper's three beacons (grid units), the default installation everywhere.
+PAPER_BEACONS: tuple[tuple[float, float], ...] = ((-3.0, -3.0), (0.0, 0.0), (3.0, -3.0))
+#: The robot's default speed along its path, grid units per second.
+DEFAULT_SPEED = 0.5
 
 #: The study's default path: centred on the paper's beacon triangle, radius 1.5. It crosses the
 #: line of every beacon pair (where that pair is singular) and comes within 0.5 of beacon (0, 0).
 DEFAULT_PATH = "circle:0,-2,1.5"
+
+
+
+def wrap_pi(a: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
 
 _ARITY = {"circle": 3, "lissajous": 6, "static": 2}
 _LISSAJOUS_SAMPLES = 1 << 14

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from host.sim.paths import DEFAULT_PATH, PathError, parse_path
+from host.scene import DEFAULT_PATH, PathError, parse_path
 
 PAPER = np.array([[-3.0, -3.0], [0.0, 0.0], [3.0, -3.0]])
 
