@@ -23,12 +23,7 @@ import binascii
 import gc
 import json
 
-_MASK = (1 << 30) - 1
-_HALF = 1 << 29
-
-
-def _diff(a, b):
-    return ((a - b + _HALF) & _MASK) - _HALF
+from protocol.ticks import ticks_add, ticks_diff
 
 
 class _Slot:
@@ -48,7 +43,7 @@ class _Slot:
     def target(self, t_us):
         if not self.vis:
             return None
-        f = _diff(t_us, self.n0) / self.span
+        f = ticks_diff(t_us, self.n0) / self.span
         return self.a0 + self.da * f, self.r0 + self.dr * f
 
 
@@ -105,7 +100,7 @@ def _run(req):
         if slot is None:
             continue
         slot.n0 = n0
-        slot.span = _diff(n1, n0) or 1
+        slot.span = ticks_diff(n1, n0) or 1
         slot.a0, slot.r0, slot.da, slot.dr, slot.vis = a0, r0, a1 - a0, r1 - r0, vis
         node, board = slot.node, slot.board
         slot.now = n0
@@ -120,12 +115,12 @@ def _run(req):
             due = node.next_due_us()
             if due is None:
                 break
-            d = _diff(due, now)
+            d = ticks_diff(due, now)
             if d <= 0:
                 d = 1
-            if _diff(now + d, n1) > 0:
+            if ticks_diff(now + d, n1) > 0:
                 break
-            now = (now + d) & _MASK
+            now = ticks_add(now, d)
             slot.now = now
             board.now_us = now
             node.poll(now)
@@ -133,7 +128,7 @@ def _run(req):
             _drain(slot, out)
         slot.now = n1
         due = node.next_due_us()
-        due_after[str(addr)] = None if due is None else max(_diff(due, n1), 0)
+        due_after[str(addr)] = None if due is None else max(ticks_diff(due, n1), 0)
     return {"tx": out, "due": due_after}
 
 

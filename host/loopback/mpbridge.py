@@ -20,8 +20,9 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from host.loopback.nodes import NodeClock, NodeGroup, Tx, node_seed, ticks_diff
+from host.loopback.nodes import NodeClock, NodeGroup, Tx, node_seed
 from host.loopback.world import World
+from protocol.ticks import ticks_diff
 
 __all__ = ["MicroPythonGroup", "BridgeError"]
 

@@ -17,19 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from host.loopback.world import World
+from protocol.ticks import TICKS_MASK, TICKS_PERIOD, ticks_add, ticks_diff
 
 __all__ = ["NodeClock", "NodeGroup", "CPythonGroup", "Tx", "node_seed", "TICKS_PERIOD"]
 
-TICKS_PERIOD = 1 << 30  # node µs wrap like MicroPython's ticks_us
-_HALF = TICKS_PERIOD >> 1
-_MASK = TICKS_PERIOD - 1
 TARGET_GRID_US = 2000  # the SimBoard samples the robot's view this often (node µs)
 _VIEW_BLOCK = 500  # grid points of views computed at once (a second of node time)
-
-
-def ticks_diff(a: int, b: int) -> int:
-    """a - b on the wrapping µs clock (valid for |a - b| < 2**29)."""
-    return ((a - b + _HALF) & _MASK) - _HALF
 
 
 def node_seed(seed: int, addr: int, boot: int) -> int:
@@ -57,7 +50,7 @@ class NodeClock:
         self.rate = 1.0 + ppm * 1e-6
 
     def node_us(self, world_us: float) -> int:
-        return int(self.offset + world_us * self.rate) & _MASK
+        return int(self.offset + world_us * self.rate) & TICKS_MASK
 
     def world_us(self, node_us: int, near_world_us: float) -> float:
         """World µs of a node reading, taken within 2**29 µs of ``near_world_us``."""
@@ -229,50 +222,47 @@ class CPythonGroup(NodeGroup):
             tw = s.due
             if tw is not None and tw <= t_end:
                 self._run(s, tw, t_end, out)
-            c = s.clock
             s.t = float(t_end)
-            s.now = int(c.offset + t_end * c.rate) & _MASK  # c.node_us(t_end), inlined
+            s.now = s.clock.node_us(t_end)
         return out
 
     def _run(self, s: _Slot, tw: float, t_end: int, out: list[Tx]) -> None:
         """Poll node s at each of its due times from tw to t_end. The node's clock runs at
         ``rate``: a due time d node µs ahead is d / rate world µs ahead. (s.t, s.now) stay
-        the pair the loop started from, which the target function converts times with."""
-        node, board, uart = s.node, s.board, s.uart
-        rate = s.clock.rate
-        poll, tx_pending, due_in, next_due = node.poll, uart.tx_pending, s.due_in, node.next_due_us
-        now = (s.now + int(round((tw - s.t) * rate))) & _MASK
+        the pair the loop started from, which the target function converts times with.
+
+        This loop runs once per node poll (~10^5 times per virtual second for three nodes), the
+        loopback's hottest: the bound methods are looked up once, outside it."""
+        board, rate = s.board, s.clock.rate
+        poll, tx_pending = s.node.poll, s.uart.tx_pending
+        now = ticks_add(s.now, int(round((tw - s.t) * rate)))
         while True:
             board.now_us = now
             poll(now)
             if tx_pending():
                 self._drain(s, out, tw)
-            if due_in is not None:
-                d = due_in()
-            else:
-                due = next_due()
-                if due is None:
-                    s.due = None
-                    return
-                d = ((due - now + _HALF) & _MASK) - _HALF
-            if d < 1:
-                d = 1  # a due poll makes progress
+            d = self._due_in(s, now)
+            if d is None:
+                s.due = None
+                return
+            d = max(d, 1)  # a due poll makes progress
             tw += d / rate
             if tw > t_end:
                 s.due = tw
                 return
-            now = (now + d) & _MASK
+            now = ticks_add(now, d)
+
+    @staticmethod
+    def _due_in(s: _Slot, now: int) -> int | None:
+        """Node µs from ``now`` to node s's next due poll (None: nothing due)."""
+        if s.due_in is not None:
+            return s.due_in()
+        due = s.node.next_due_us()
+        return None if due is None else ticks_diff(due, now)
 
     def _update_due(self, s: _Slot) -> None:
-        if s.due_in is not None:
-            d = s.due_in()
-        else:
-            due = s.node.next_due_us()
-            if due is None:
-                s.due = None
-                return
-            d = ((due - s.now + _HALF) & _MASK) - _HALF
-        s.due = s.t + (d if d > 0 else 1) / s.clock.rate
+        d = self._due_in(s, s.now)
+        s.due = None if d is None else s.t + max(d, 1) / s.clock.rate
 
     def next_due(self) -> float | None:
         best = None
@@ -294,20 +284,19 @@ def _target_fn(world: World, s: _Slot, rate: float) -> Callable:
     position = world.position
     inv = 1e-6 / rate
     grid = TARGET_GRID_US
-    atan2, hypot = math.atan2, math.hypot
     first = 0  # node µs of the block's first point
     count = 0
     angles: list[float] = []
     ranges: list[float] = []
 
     def world_s(t_node: int) -> float:
-        return s.t * 1e-6 + (((t_node - s.now + _HALF) & _MASK) - _HALF) * inv
+        return s.t * 1e-6 + ticks_diff(t_node, s.now) * inv
 
     def target(t_node: int) -> tuple[float, float] | None:
         nonlocal first, count, angles, ranges
         if hidden and i in hidden:
             return None
-        j, off = divmod(((t_node - first + _HALF) & _MASK) - _HALF, grid)
+        j, off = divmod(ticks_diff(t_node, first), grid)
         if off == 0 and 0 <= j < count:
             return angles[j], ranges[j]
         if t_node % grid == 0:  # a grid point past the block: the next block starts here
@@ -317,7 +306,7 @@ def _target_fn(world: World, s: _Slot, rate: float) -> Callable:
             return angles[0], ranges[0]
         x, y = position(world_s(t_node))
         dx, dy = x - bx, y - by
-        return atan2(dy, dx) - heading, hypot(dx, dy)  # the board wraps the angle
+        return math.atan2(dy, dx) - heading, math.hypot(dx, dy)  # the board wraps the angle
 
     return target
 

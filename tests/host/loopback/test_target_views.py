@@ -9,8 +9,9 @@ import math
 import pytest
 
 from host.loopback import LoopbackConfig
-from host.loopback.nodes import _MASK, TARGET_GRID_US, CPythonGroup
+from host.loopback.nodes import TARGET_GRID_US, CPythonGroup
 from host.loopback.world import World
+from protocol.ticks import TICKS_MASK
 
 
 @pytest.fixture
@@ -37,20 +38,20 @@ def test_grid_and_off_grid_views_match_the_world(group: CPythonGroup) -> None:
         now = group.slots[addr].now
         start = now - now % TARGET_GRID_US
         for k in list(range(0, 1200, 7)) + [499, 500, 501]:  # across two blocks
-            t = (start + k * TARGET_GRID_US) & _MASK
+            t = (start + k * TARGET_GRID_US) & TICKS_MASK
             _same(target(t), _truth(group, addr, t))
         for t in (now + 1, now + 12345, now + 999_999):  # off the grid
-            _same(target(t & _MASK), _truth(group, addr, t & _MASK))
+            _same(target(t & TICKS_MASK), _truth(group, addr, t & TICKS_MASK))
 
 
 def test_views_across_the_node_clock_wrap(group: CPythonGroup) -> None:
     addr = group.addresses[0]
     s = group.slots[addr]
     target = group.board(addr)._target
-    wrap = (_MASK + 1) - s.now  # node µs until the clock wraps
+    wrap = (TICKS_MASK + 1) - s.now  # node µs until the clock wraps
     t0 = s.now + wrap - wrap % TARGET_GRID_US - 3 * TARGET_GRID_US  # grid points around it
     for k in range(8):
-        t = (t0 + k * TARGET_GRID_US) & _MASK
+        t = (t0 + k * TARGET_GRID_US) & TICKS_MASK
         _same(target(t), _truth(group, addr, t))
 
 
