@@ -55,8 +55,7 @@ def wire_text(value: Any, limit: int = WIRE_TEXT_MAX) -> str:
     """``value`` (something that came off the wire) made safe for one log line: control
     characters, escapes and non-ASCII shown as Python escapes, at most ``limit`` characters."""
     text = value if isinstance(value, str) else repr(value)
-    safe = text.encode("ascii", "backslashreplace").decode("ascii")
-    safe = "".join(c if " " <= c <= "~" else f"\\x{ord(c):02x}" for c in safe)
+    safe = text.encode("unicode_escape").decode("ascii")  # \n, \x1b, \u202e, \\ ...
     return safe if len(safe) <= limit else safe[:limit] + "..."
 
 
@@ -293,6 +292,11 @@ class BusCore:
         if mseq == tr.last_mseq or not isinstance(a, int) or not isinstance(t_ticks, int):
             tr.stats.repeats += 1
             return REPEAT
+        tr.last_mseq = mseq
+        q = p.get(m.F_QUAL, 0)
+        if q & REJECT_Q:  # no lobe: its time is not a measurement's, do not judge it
+            tr.stats.rejected += 1
+            return REJECTED
         age_us = ticks_diff(now_ticks, t_ticks)
         if not 0 <= age_us <= tr.max_age_s * 1e6:
             tr.stats.bad_time += 1
@@ -301,11 +305,6 @@ class BusCore:
                             "timestamp; counted as bad_time)", tr.address, abs(age_us) * 1e-6,
                             "after" if age_us < 0 else "before")
             return BAD_TIME
-        tr.last_mseq = mseq
-        q = p.get(m.F_QUAL, 0)
-        if q & REJECT_Q:
-            tr.stats.rejected += 1
-            return REJECTED
         t_meas = tr.clock.to_host(h_now, now_ticks, t_ticks)
         theta = wrap_pi(a * BAU_TO_RAD + tr.heading_rad)
         tr.stats.bearings += 1

@@ -173,7 +173,7 @@ class _BusProtocol(asyncio.Protocol):
     def connection_lost(self, exc: Exception | None) -> None:
         if not self.lost.done():
             self.lost.set_result(None)
-        self.master._on_lost(exc)
+        self.master._on_lost(self, exc)
 
 
 class BusMaster:
@@ -208,7 +208,10 @@ class BusMaster:
         self._stopping = False
         self._wake: asyncio.Future[None] | None = None
         self._next_sync = 0.0
-        self._said: str | None = None  # the link failure last logged (said once, not per retry)
+        self._said: set[str] = set()  # link failures logged already (said once, not per retry)
+        self._said_errors: set[str] = set()  # transport error reports said already
+        self._previous_handler: Any = None
+        self.transport_errors = 0  # error reports from the port's transport
 
     @staticmethod
     def _mono() -> float:
@@ -252,6 +255,35 @@ class BusMaster:
         before any node answered counts as a failure like a failed open: the delay doubles up to
         ``reopen_max_s``, and a failure that repeats the last one is not logged again.
         """
+        loop = asyncio.get_running_loop()
+        previous = loop.get_exception_handler()
+        loop.set_exception_handler(self._transport_error)
+        try:
+            await self._serve(opened, previous)
+        finally:
+            if loop.get_exception_handler() == self._transport_error:
+                loop.set_exception_handler(previous)
+
+    def _transport_error(self, loop: asyncio.AbstractEventLoop, ctx: dict[str, Any]) -> None:
+        """The event loop's exception handler while run() runs: the port transport's own
+        error reports ("Fatal write error ...", with a traceback each time) are said once per
+        kind, without the traceback; everything else goes to the handler before."""
+        if not isinstance(ctx.get("protocol"), _BusProtocol):
+            if self._previous_handler is not None:
+                self._previous_handler(loop, ctx)
+            else:
+                loop.default_exception_handler(ctx)
+            return
+        self.transport_errors += 1
+        exc = ctx.get("exception")
+        what = f"{ctx.get('message', 'transport error')}: {type(exc).__name__}: {exc}"
+        if what not in self._said_errors and len(self._said_errors) < 16:
+            self._said_errors.add(what)
+            log.warning("bus %s: %s (said once; counted as bus transport_errors)",
+                        self.backend.url, wire_text(what, 200))
+
+    async def _serve(self, opened: bool, previous: Any) -> None:
+        self._previous_handler = previous
         delay = self.cfg.reopen_min_s
         while not self._stopping:
             if not opened:
@@ -275,16 +307,16 @@ class BusMaster:
                 break
             if sum(n.stats.frames for n in self.nodes) > frames:  # it worked for a while
                 delay = self.cfg.reopen_min_s
-                self._said = None
+                self._said.clear()
             self._say(why, delay)
             await self._sleep(delay)
             delay = min(delay * 2, self.cfg.reopen_max_s)
 
     def _say(self, why: str, delay: float) -> None:
-        """Log a link failure once: again only when it changes (or after the link worked)."""
-        if why == self._said:
+        """Log each kind of link failure once (again only after the link has worked)."""
+        if why in self._said or len(self._said) >= 16:
             return
-        self._said = why
+        self._said.add(why)
         log.warning("%s; retrying in %.1f s (backing off up to %.1f s; the same failure is not "
                     "logged again)", why, delay, self.cfg.reopen_max_s)
 
@@ -612,7 +644,9 @@ class BusMaster:
                         "counted (bus rx_flood_discarded)", self.backend.url, RX_BYTES_PER_S)
         self.rx_flood_discarded += nbytes
 
-    def _on_lost(self, exc: Exception | None) -> None:
+    def _on_lost(self, proto: _BusProtocol, exc: Exception | None) -> None:
+        if proto is not self.protocol or not self.link_up:
+            return  # an earlier link's late callback: it must not cut the backoff short
         fut = self._reply
         if fut is not None and not fut.done():
             fut.set_exception(LinkError(f"port lost: {exc}" if exc else "port closed"))
@@ -634,7 +668,8 @@ class BusMaster:
                              "unsolicited": st["unsolicited"], "frames": st["frames"],
                              "discarded_bytes": st["discarded_bytes"],
                              "rejected": st["rejected"],
-                             "rx_flood_discarded": self.rx_flood_discarded}
+                             "rx_flood_discarded": self.rx_flood_discarded,
+                             "transport_errors": self.transport_errors}
         d.update(self.backend.describe())
         return d
 

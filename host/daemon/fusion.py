@@ -77,6 +77,8 @@ class Fusion:
         self.seq = 0
         self.latest: Pose | None = None
         self.last_emit = -math.inf  # host time the last pose went out
+        self.last_fused = -math.inf  # host time a bearing last went into the estimator
+        self.last_estimate = -math.inf  # host time the last fresh (not re-issued) pose went out
         self.bearings = 0
         self.rejected_old = 0
         self.resets = 0
@@ -99,6 +101,7 @@ class Fusion:
         self.bearings += 1
         self._theta[0] = b.theta
         self.est.observe(b.t, i, self._theta)
+        self.last_fused = self.now()
         if b.t > self.t_est:
             self.t_est = b.t
         # Settle every bearing's epoch now, published or not: a pair estimator flushing an old
@@ -123,7 +126,7 @@ class Fusion:
                     status=status, age=max(0.0, now - self.t_est), pair=pair,
                     S=s if s >= 0 else None, beacons=live, rx_mono=b.rx_mono)
         self.latest = pose
-        self.last_emit = now
+        self.last_emit = self.last_estimate = now
         self.sink.pose(pose)
         return pose
 
@@ -138,9 +141,14 @@ class Fusion:
     # ---------------------------------------------------------------- output helpers
     def status(self, now: float) -> str:
         """ok: every beacon live; degraded: fewer, but at least two; stale: no fix possible
-        (no bearing for stale_after_s, or only one beacon live)."""
+        (no bearing fused for stale_after_s, no fresh pose for stale_after_s, or only one
+        beacon live). The ages are taken from when bearings were fused and poses made, not
+        only from the bearings' own times, so a pose that stops updating is never ``ok``
+        (even if a bearing's time lay in the future)."""
         newest = max(self.last_t)
-        if now - newest > self.cfg.estimator.stale_after_s:
+        limit = self.cfg.estimator.stale_after_s
+        if (now - newest > limit or now - self.last_fused > limit
+                or now - self.last_estimate > limit):
             return STATUS_STALE
         live = self._live(now)
         if len(live) < MIN_BEACONS:
@@ -200,3 +208,4 @@ class Fusion:
         n = len(self.addresses)
         self.last_t = [-math.inf] * n
         self.t_est = -math.inf
+        self.last_fused = -math.inf

@@ -15,6 +15,7 @@ where.
 from __future__ import annotations
 
 import asyncio
+import io
 import logging
 import os
 import urllib.parse
@@ -106,6 +107,20 @@ class SerialBackend(Backend):
     async def start(self) -> None:
         if "://" not in self.url and not os.path.exists(self.url):
             raise LinkError(f"cannot open bus {self.url}: no such device")
+
+    async def open(self, protocol_factory: Callable[[], asyncio.Protocol]
+                   ) -> tuple[asyncio.Transport, asyncio.Protocol]:
+        transport, protocol = await super().open(protocol_factory)
+        # The event loop watches the port's file descriptor; pyserial's loop:// (and other
+        # in-memory ports) have none, and would fail every read and write, forever.
+        try:
+            transport.get_extra_info("serial").fileno()
+        except (io.UnsupportedOperation, AttributeError, OSError) as err:
+            transport.abort()  # before its first read is scheduled: nothing else is logged
+            raise LinkError(f"cannot use bus {self.url}: this port has no file descriptor for "
+                            "the event loop to watch (use a device, a pty or socket://)"
+                            ) from err
+        return transport, protocol
 
 
 #: The entry-point group a package declares its bus schemes in (``scheme = "module:Class"``).

@@ -2,8 +2,8 @@
 
 A ``Sink`` receives every ``Pose`` the estimator glue produces, the raw bytes the bus master
 sends and receives (with host timestamps) and bus events. The pose server is one sink; a
-recorder (issue 7) is another; a fleet publisher later. Nothing upstream knows who listens, and a
-replay source can feed the same glue with recorded bytes.
+recorder (host.record.writer) is another; a fleet publisher later. Nothing upstream knows who
+listens, and a replay source can feed the same glue with recorded bytes.
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ class Sink:
         """A new pose (or a stale heartbeat re-issuing the last one)."""
 
     def bearing(self, b: Any) -> None:
-        """A bearing exactly as the fusion glue got it (``host.daemon.fusion.Bearing``), so a
+        """A bearing exactly as the fusion glue got it (``host.daemon.buscore.Bearing``), so a
         replay can feed the same sequence through a fresh glue."""
 
     def wire(self, t: float, direction: str, data: bytes) -> None:

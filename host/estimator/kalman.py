@@ -1,8 +1,12 @@
-"""Batched constant-velocity Kalman filter steps (state [x, y, vx, vy]), fixed-point friendly.
+"""Batched Kalman filter steps in float64 numpy: constant-velocity and coordinated-turn motion.
 
-Model: continuous white acceleration with spectral density q (grid units² / s³) per axis,
+Constant velocity (``predict``, state [x, y, vx, vy]): continuous white acceleration with
+spectral density q (grid units² / s³) per axis,
 
     F = [[I, dt I], [0, I]],   Q = q [[dt³/3 I, dt²/2 I], [dt²/2 I, dt I]].
+
+Coordinated turn (``ct_predict``, state [x, y, vx, vy, ω]): the velocity turns at rate ω; the
+covariance goes through the exact Jacobian (see its docstring).
 
 Updates use closed-form 2×2 (position) or scalar (bearing) innovation inverses and the Joseph
 form, so no general matrix inverse runs per step. Every function takes a leading batch axis B

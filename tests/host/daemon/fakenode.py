@@ -44,6 +44,8 @@ class FakeNode:
         self.sweep_s = 1.0 / sweep_hz
         self.homing_s = homing_s
         self.silent = False
+        self.fw = "fake-1"
+        self.forge_next: int | None = None  # µs added to the next bearing's lobe time (forged)
         self.requests: list[int] = []
         self.hints: list[tuple[int, int]] = []
         self.t0 = 0.0
@@ -64,7 +66,7 @@ class FakeNode:
         if self.state == m.ST_HOMING and now >= self.home_done:
             self.state = m.ST_IDLE
         if kind == m.PING:
-            return m.PONG, {m.F_FW: "fake-1", m.F_PROTO: m.PROTOCOL_VERSION, m.F_SPT: 3200,
+            return m.PONG, {m.F_FW: self.fw, m.F_PROTO: m.PROTOCOL_VERSION, m.F_SPT: 3200,
                             m.F_ADDR: self.addr, m.F_BOOT: self.boot_id}
         if kind == m.STATUS:
             return m.STATUS_REPLY, {m.F_STATE: self.state, m.F_UPTIME: 0, m.F_ERRORS: {},
@@ -93,8 +95,12 @@ class FakeNode:
             x, y, _, _ = target(t_meas)
             theta = math.atan2(y - self.pos[1], x - self.pos[0]) - self.heading
             theta += self.rng.gauss(0.0, self.sigma) if self.sigma else 0.0
+            t_ticks = self.ticks(t_meas)
+            if self.forge_next is not None:
+                t_ticks = (self.ticks(now) + self.forge_next) % TICKS
+                self.forge_next = None
             return m.BEARING, {m.F_ANGLE: int(round(theta / (2 * math.pi) * BAU)) % BAU,
-                               m.F_TIME: self.ticks(t_meas), m.F_NOW: self.ticks(now),
+                               m.F_TIME: t_ticks, m.F_NOW: self.ticks(now),
                                m.F_AMP: 900, m.F_WIDTH: 4000, m.F_QUAL: 0, m.F_MSEQ: k,
                                m.F_STATE: self.state}
         if kind == m.SYNC:
