@@ -15,7 +15,6 @@ import contextlib
 import dataclasses
 import logging
 import math
-import time
 import urllib.parse
 from typing import Any, Protocol
 
@@ -118,9 +117,10 @@ class BusSampler:
             await self._start(self.url)
         for b in self._buf:
             b.clear()
-        self._since = time.monotonic() + self.settle_s  # the robot has stopped moving
+        loop = asyncio.get_running_loop()  # the bus master's clock: Bearing.rx_mono is on it
+        self._since = loop.time() + self.settle_s  # the robot has stopped moving
         deadline = self._since + timeout_s
-        while time.monotonic() < deadline:
+        while loop.time() < deadline:
             if self._task is not None and self._task.done():
                 exc = self._task.exception()
                 raise CalibrationError(f"bus {self._url_now}: bus master stopped: {exc}")

@@ -443,27 +443,24 @@ class BusMaster:
             log.warning("node %d rebooted (boot id %s -> %s)", n.address, wire_text(old_boot),
                         wire_text(n.track.boot))
             self._event("node_rebooted", {"address": n.address, "boot": n.track.boot})
-        try:
-            reply = await self.request(n, m.STATUS, {}, m.STATUS_REPLY)
-        except (NodeTimeout, NodeError) as err:
-            self._offline(n, f"STATUS: {err}")
-            return
-        pl = reply.frame.payload
-        st = pl.get(m.F_STATE) if isinstance(pl, dict) else None
-        n.state = st
-        n.homing_since = self._mono()
-        await self._advance_init(n, st, sent_home=False)
+        if await self._status(n, "STATUS"):
+            n.homing_since = self._mono()
+            await self._advance_init(n, n.state, sent_home=False)
 
     async def _check_homing(self, n: NodeLink) -> None:
+        if await self._status(n, "STATUS while starting"):
+            await self._advance_init(n, n.state, sent_home=True)
+
+    async def _status(self, n: NodeLink, what: str) -> bool:
+        """STATUS into ``n.state``; False (and the node offline) when it failed."""
         try:
             reply = await self.request(n, m.STATUS, {}, m.STATUS_REPLY)
         except (NodeTimeout, NodeError) as err:
-            self._offline(n, f"STATUS while starting: {err}")
-            return
+            self._offline(n, f"{what}: {err}")
+            return False
         pl = reply.frame.payload
-        st = pl.get(m.F_STATE) if isinstance(pl, dict) else None
-        n.state = st
-        await self._advance_init(n, st, sent_home=True)
+        n.state = pl.get(m.F_STATE) if isinstance(pl, dict) else None
+        return True
 
     async def _advance_init(self, n: NodeLink, st: Any, sent_home: bool) -> None:
         """One step of bringing a node up, from the state it reported."""
