@@ -5,7 +5,8 @@ the top or inside a function: a late import is still a dependency) is resolved t
 it names, and each module has a stage from the table below (the longest prefix wins). A module
 may import its own stage and the stages below it; siblings in one stage that are marked apart
 may not import each other; and no two modules may import each other, directly or round a cycle.
-The README's layout table is this one.
+The README's layout table is this one. Last, no host module takes a name with a leading
+underscore from another module (the replay drives the bus core through its public methods).
 """
 
 from __future__ import annotations
@@ -131,3 +132,34 @@ def test_the_checker_sees_a_violation() -> None:
     assert _stage("host.daemon.fusion") > _stage("host.daemon.busmaster")  # Bearing: the bus's
     assert "protocol.ticks" in GRAPH["host.daemon.clock"]
     assert _apart("host.loopback.config") != _apart("host.sim.study")
+
+
+def _private_uses(path: Path, name: str) -> list[str]:
+    """Names with a leading underscore this module takes from another module of ours: imported
+    (``from x import _y``) or reached through an imported module (``import x as S; S._y``)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    aliases: set[str] = set()
+    out: list[str] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and \
+                node.module.split(".")[0] in PACKAGES and node.module != name:
+            for a in node.names:
+                if a.name.startswith("_") and not a.name.startswith("__"):
+                    out.append(f"line {node.lineno}: from {node.module} import {a.name}")
+                elif f"{node.module}.{a.name}" in MODULES:
+                    aliases.add(a.asname or a.name)
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.split(".")[0] in PACKAGES:
+                    aliases.add(a.asname or a.name.split(".")[0])
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and \
+                node.value.id in aliases and node.attr.startswith("_") and \
+                not node.attr.startswith("__"):
+            out.append(f"line {node.lineno}: {node.value.id}.{node.attr}")
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(n for n in MODULES if n.startswith("host.")))
+def test_no_private_name_from_another_module(name: str) -> None:
+    assert _private_uses(MODULES[name], name) == []

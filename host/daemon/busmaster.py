@@ -20,11 +20,12 @@ timestamp checks and the reboot rule) is ``host.daemon.buscore``, which holds no
 module keeps the transport, the timers, retries, bring-up and the schedule.
 
 Bus timing (protocol/SPEC.md): after a reply's last byte, or a reply timeout, the host keeps the
-line quiet for ``guard_time_s`` (``GUARD_BYTES`` byte times, at least ``GUARD_MIN_S``) before its
-next request, so a node's transceiver has released the line. A port that fails the same way
-again and again (``loop://``, a dead socket) is reopened with exponential backoff and the
-failure logged once, not per attempt. Bytes arriving faster than any bus can deliver them (an
-unpaced network bridge) are discarded beyond ``RX_BYTES_PER_S`` and counted.
+line quiet for ``guard_s`` (T_guard: ``GUARD_BYTES`` byte times, at least ``GUARD_MIN_S``)
+before its next request, so a node's transceiver has released the line. A port that fails the
+same way again and again (a dead socket, a bridge that hangs up) is reopened with exponential
+backoff and each failure logged once, not per attempt; ``loop://``, which the event loop cannot
+watch, is refused when opened (``host.daemon.link``). Bytes arriving faster than any bus can
+deliver them (an unpaced network bridge) are discarded beyond ``RX_BYTES_PER_S`` and counted.
 """
 
 from __future__ import annotations
@@ -67,8 +68,8 @@ REPLY_ALLOWANCE = 64  # bytes of reply assumed when sizing a request's timeout
 HOMING_CHECK_S = 0.05
 SEARCH_HINT_S = 0.05  # HINT period for a node that is SCANNING or LOST
 HINT_BYTES = 24  # about the wire length of a HINT request
-#: The host's guard time before its next request, after a reply's last byte or a reply timeout
-#: (protocol/SPEC.md): at least GUARD_BYTES byte times and at least GUARD_MIN_S.
+#: T_guard (protocol/SPEC.md): the host's quiet time before its next request, after a reply's
+#: last byte or a reply timeout: at least GUARD_BYTES byte times and at least GUARD_MIN_S.
 GUARD_BYTES = 2
 GUARD_MIN_S = 100e-6
 #: Received bytes processed per second at most (a 1 Mbaud bus delivers 100 kB/s); the excess

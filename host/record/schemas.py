@@ -102,18 +102,19 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
 
 def dumps(obj: dict[str, Any]) -> bytes:
     """Compact JSON; non-finite floats become null (JSON has no inf/nan)."""
-    return json.dumps(_finite(obj), separators=(",", ":"), allow_nan=False).encode()
+    return json.dumps(finite(obj), separators=(",", ":"), allow_nan=False).encode()
 
 
-def _finite(v: Any) -> Any:
+def finite(v: Any) -> Any:
+    """``v`` with every non-finite float as None (JSON has no NaN), numpy arrays as lists."""
     if isinstance(v, float):
         return v if math.isfinite(v) else None
     if isinstance(v, dict):
-        return {str(k): _finite(x) for k, x in v.items()}
+        return {str(k): finite(x) for k, x in v.items()}
     if isinstance(v, list | tuple):
-        return [_finite(x) for x in v]
+        return [finite(x) for x in v]
     if hasattr(v, "tolist"):  # numpy scalars and arrays
-        return _finite(v.tolist())
+        return finite(v.tolist())
     return v
 
 

@@ -111,7 +111,7 @@ class Recorder(Sink):
             "protocol_version": str(protocol_version()),
             "optiloc_version": optiloc_version(),
             "created_unix": repr(time.time()),
-            "session": json.dumps(S._finite(self.session), separators=(",", ":")),
+            "session": json.dumps(S.finite(self.session), separators=(",", ":")),
         }
         w.add_metadata(S.METADATA_NAME, meta)
         for topic, (name, schema) in S.SCHEMAS.items():
