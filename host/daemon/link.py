@@ -142,8 +142,9 @@ def _entry_points() -> dict[str, metadata.EntryPoint]:
 
 
 def known_schemes() -> list[str]:
-    """Every scheme open_backend knows, besides plain device paths."""
-    return sorted({*_REGISTRY, *_entry_points(), "socket", "rfc2217", "loop"})
+    """The schemes open_backend serves besides plain device paths (pyserial's loop:// and
+    rfc2217:// open, but have no file descriptor the event loop can watch: refused at open)."""
+    return sorted({*_REGISTRY, *_entry_points(), "socket", "spy", "hwgrep", "alt"})
 
 
 def _factory(scheme: str, url: str) -> Callable[..., Backend] | None:
