@@ -57,7 +57,6 @@ from host.daemon.sinks import RX, TX, Sink
 from host.errors import LinkError, NodeError, NodeTimeout
 from protocol import messages as m
 from protocol.frames import encode_frame
-from protocol.ticks import TICKS_PERIOD
 
 log = logging.getLogger(__name__)
 
@@ -191,8 +190,8 @@ class BusMaster:
         self.hint_source = hint
         self.sink = sink or Sink()
         self.clock = clock or HostClock()
-        bits = wrap_bits or (TICKS_PERIOD.bit_length() - 1) or DEFAULT_WRAP_BITS
-        self.core = BusCore(beacons, self.clock, backend.byte_time_s, bits)
+        self.core = BusCore(beacons, self.clock, backend.byte_time_s,
+                            wrap_bits or DEFAULT_WRAP_BITS)
         self.nodes = [NodeLink(b, self.core.tracks[b.address]) for b in beacons]
         self.by_addr = {n.address: n for n in self.nodes}
         self.transport: asyncio.Transport | None = None
