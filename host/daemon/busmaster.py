@@ -212,6 +212,7 @@ class BusMaster:
         self._said_errors: set[str] = set()  # transport error reports said already
         self._previous_handler: Any = None
         self.transport_errors = 0  # error reports from the port's transport
+        self.guard_waits = 0  # requests that waited for the guard time
 
     @staticmethod
     def _mono() -> float:
@@ -578,6 +579,7 @@ class BusMaster:
         """Keep the line quiet for the guard time after the last reply or timeout."""
         wait = self._quiet_until - self._mono()
         if wait > 0:
+            self.guard_waits += 1
             await asyncio.sleep(wait)
 
     async def request(self, n: NodeLink, kind: int, payload: Any, expect: int,
@@ -666,7 +668,8 @@ class BusMaster:
                              "discarded_bytes": st["discarded_bytes"],
                              "rejected": st["rejected"],
                              "rx_flood_discarded": self.rx_flood_discarded,
-                             "transport_errors": self.transport_errors}
+                             "transport_errors": self.transport_errors,
+                             "guard_waits": self.guard_waits}
         d.update(self.backend.describe())
         return d
 

@@ -198,6 +198,7 @@ async def _run_daemon(bus: str, method: str, rate: float, seconds: float, client
     res: dict = {"cpu": (cpu1 - cpu0) / (wall1 - wall0), "wall": wall1 - wall0,
                  "bearing_hz": {a: (stats1[a] - stats0[a]) / (wall1 - wall0) for a in stats1},
                  "nodes": d.nodes_info(), "bus": d.bus.bus_info() if d.bus else {},
+                 "guard_waits": d.bus.guard_waits if d.bus else 0,
                  "server": d.server.stats() if d.server else {}}
     # accuracy against the loopback's truth, over the measured window
     win = poses[n_pose0:] if lb is not None else []
@@ -323,7 +324,8 @@ def main(argv: list[str] | None = None) -> int:
           f"live/study = {e.mean() / study:.2f} (target <= 1.2)")
     print(json.dumps({"server": r["server"], "bus": {k: v for k, v in r["bus"].items()
                                                       if k in ("frames", "rejected",
-                                                               "discarded_bytes")}}))
+                                                               "discarded_bytes")},
+                      "guard_waits": r["guard_waits"]}))
     return 0
 
 
