@@ -30,6 +30,8 @@ time (``virtual_time=True``) there is no pty and the caller is the host::
         lb.write(b"..."); lb.advance(0.5); lb.read(); lb.now
 
 ``host-loopback`` (host.loopback.cli) serves the same on the command line;
+``host.loopback.transport.SimBackend`` is the daemon's ``sim://`` bus (declared as an
+``optiloc.transports`` entry point: the daemon never imports this package);
 ``host.loopback.leakcheck.assert_nothing_left_behind()`` checks a test left nothing running.
 """
 

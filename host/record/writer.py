@@ -122,6 +122,8 @@ class Recorder(Sink):
             self._seq[topic] = 0
         self._writer = w
         self._fh.flush()
+        # wall time on purpose (not the event loop's, which an emulated board slows down): a
+        # crash loses at most flush_interval_s of real time
         self._last_flush = time.monotonic()
 
     async def start(self) -> None:
