@@ -24,6 +24,9 @@ from host.errors import ConfigError
 log = logging.getLogger(__name__)
 
 MIN_BEACONS = 2  # live beacons needed for a position fix
+#: A bearing measured later than this after "now" is no measurement (the bus core already drops
+#: a lobe time after its reply; this keeps any other source from freezing the track).
+FUTURE_S = 0.1
 
 
 def estimator_options(cfg: Config) -> dict[str, Any]:
@@ -81,6 +84,7 @@ class Fusion:
         self.last_estimate = -math.inf  # host time the last fresh (not re-issued) pose went out
         self.bearings = 0
         self.rejected_old = 0
+        self.rejected_future = 0
         self.resets = 0
         self._theta = np.zeros(1)
 
@@ -89,6 +93,12 @@ class Fusion:
         """Take one bearing; returns the pose published for it (None if no valid estimate)."""
         self.sink.bearing(b)
         i = b.index
+        if b.t > self.now() + FUTURE_S:
+            self.rejected_future += 1
+            if self.rejected_future == 1:
+                log.warning("a bearing from node %d lies %.3f s in the future: dropped (counted "
+                            "as rejected_future)", b.address, b.t - self.now())
+            return None
         newest = max(self.last_t)
         if newest > -math.inf and b.t - newest > self.cfg.estimator.reset_after_s:
             log.info("no bearing for %.1f s: the track restarts", b.t - newest)

@@ -157,3 +157,21 @@ def test_one_live_beacon_gives_no_fresh_pose():
     assert sink.poses[-1].status == "degraded"  # the last one still had two live beacons
     assert f.status(clock.t) == "stale"
     assert f.tick().status == "stale"
+
+
+def test_a_bearing_from_the_future_cannot_freeze_the_poses():
+    """Issue 12 #1 at the glue: one bearing ~536 s ahead (a forged or glitched time from any
+    source) is dropped and counted; poses keep coming, and an ``ok`` pose is always a fresh one."""
+    f, clock, sink = make()
+    feed(f, clock, 100.0, 102.0)
+    f.bearing(Bearing(address=2, index=1, t=clock.t + 536.0, theta=0.0))
+    n = len(sink.poses)
+    feed(f, clock, 102.0, 104.0)
+    assert f.rejected_future == 1
+    assert len(sink.poses) > n + 200
+    for p in sink.poses[n:]:
+        assert p.status == "ok" and abs(p.time - clock.t) < 2.1
+    p = f.current()
+    assert p is not None and p.status == "ok" and p.time <= clock.t
+    clock.t += 1.0  # then nothing more arrives: the pose is no longer ok
+    assert f.current().status == "stale"
