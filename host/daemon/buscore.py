@@ -260,6 +260,8 @@ class BusCore:
         restarted: its clock map and newest measurement are forgotten. Returns True then."""
         tr = self.tracks[address]
         boot = payload.get(m.F_BOOT) if isinstance(payload, dict) else None
+        if boot is None:
+            return False  # no boot id (the decoder's shape check should not let this by)
         rebooted = tr.boot is not None and boot != tr.boot
         if rebooted:
             tr.stats.reboots += 1

@@ -75,7 +75,7 @@ def parse_speed(text: str) -> float | None:
 
 
 class ReplaySource:
-    """Feeds one recording into a passive bus master; see the module docstring."""
+    """Feeds one recording through a bus core of its own; see the module docstring."""
 
     def __init__(self, recording: Recording, *, speed: float | None = 1.0) -> None:
         self.rec = recording
