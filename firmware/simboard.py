@@ -34,14 +34,10 @@ except ImportError:  # pragma: no cover
 
 import random as _random
 
+from protocol.ticks import TICKS_MASK, ticks_diff
+
 TWO_PI = 2.0 * math.pi
 _PI = math.pi
-_MASK30 = (1 << 30) - 1
-_HALF30 = 1 << 29
-
-
-def _tdiff(a, b):
-    return ((a - b + _HALF30) & _MASK30) - _HALF30
 
 
 class SimPin:
@@ -155,7 +151,12 @@ class _HomePin(SimPin):
 
 
 class DEPin(SimPin):
-    """The transceiver's DE pin; remembers when it went high and for how long it was."""
+    """The transceiver's DE pin; remembers when it went high and for how long it was.
+
+    ``release_at(t)`` stands for the real board's one-shot timer interrupt: DE goes low at
+    node time t whatever the main loop is doing (applied when the clock is next looked at,
+    with t as the time of the edge). ``last_high_us`` is the length of the last high period.
+    """
 
     def __init__(self, board):
         SimPin.__init__(self)
@@ -163,17 +164,34 @@ class DEPin(SimPin):
         self.rises = 0
         self.high_since = 0
         self.high_us = 0  # total time high
+        self.last_high_us = 0
+        self.fall_at = -1  # a pending timed release (node µs), or -1
 
-    def value(self, v=None):
-        if v is None:
-            return self.v
-        v = 1 if v else 0
+    def release_at(self, t):
+        self.fall_at = t
+
+    def _due(self):
+        t = self.fall_at
+        if t >= 0 and ticks_diff(self._b.now_us, t) >= 0:
+            self.fall_at = -1
+            self._set(0, t)
+
+    def _set(self, v, now):
         if v and not self.v:
             self.rises += 1
-            self.high_since = self._b.now_us
+            self.high_since = now
         elif self.v and not v:
-            self.high_us += _tdiff(self._b.now_us, self.high_since)
+            d = ticks_diff(now, self.high_since)
+            self.high_us += d
+            self.last_high_us = d
         self.v = v
+
+    def value(self, v=None):
+        self._due()
+        if v is None:
+            return self.v
+        self.fall_at = -1
+        self._set(1 if v else 0, self._b.now_us)
         return None
 
     def on(self):
@@ -183,89 +201,95 @@ class DEPin(SimPin):
         self.value(0)
 
 
-def _bytearray_trims():
-    """True where a bytearray can drop its head in place (CPython; not MicroPython)."""
-    b = bytearray(2)
-    try:
-        del b[:1]
-    except TypeError:
-        return False
-    return True
-
-
 class SimUart:
-    """Node side: any(), read(n), readinto(buf), write(buf), txdone(); world side:
-    feed(data), drain(), tx_pending() (truthy while bytes wait). Transmit time is modelled at
-    ``baud`` (10 bits per byte): ``tx_busy_until_us`` is when the last byte written is on the
-    line."""
+    """machine.UART as the rp2 port implements it (ports/rp2/machine_uart.c, py/stream.c),
+    on the board's virtual clock. Node side: any(), read(n), readinto(buf[, nbytes]),
+    write(buf), txdone(); world side: feed(data), drain(), tx_pending().
 
-    def __init__(self, board, baud=115200):
+    Reads follow the rp2 port: ``timeout`` (ms) bounds only the wait for the first
+    character and ``timeout_char`` (ms, at least 13 bit times + 1 ms, as the port forces it)
+    the wait between characters; a read of more bytes than have arrived takes what is
+    there, then waits out ``timeout_char`` of silence (the world feeds bytes between polls,
+    so nothing more arrives during the wait) and advances the board's clock by that wait,
+    counted in ``blocked_us`` / ``blocks``. A read of at most ``any()`` bytes never waits.
+    Like machine.UART there is no byte-time attribute: the board knows its baud rate.
+    Transmit time is modelled at ``baud`` (10 bits per byte): ``tx_busy_until_us`` is when
+    the last byte written is off the line, and txdone() is True from then (v1.24 and later:
+    the shift register, not only the FIFO)."""
+
+    def __init__(self, board, baud=115200, timeout=0, timeout_char=0):
         self._b = board
         self._rx = bytearray()
         self._rpos = 0
         self._tx = bytearray()
         self.baud = baud
-        self.byte_us = 10000000 // baud
+        self.timeout = timeout
+        self.timeout_char = max(timeout_char, 13000 // baud + 1)
         self.tx_busy_until_us = 0
         self.tx_bytes = 0
         self.writes = 0
-        self._trim = _bytearray_trims()
-        if self._trim:
-            # CPython: read bytes are deleted, so _rpos stays 0 and the buffers keep their
-            # identity: any() and tx_pending() are the buffers' own (C) __len__ (the node
-            # polls any() twice per step)
-            self.any = self._rx.__len__
-            self.tx_pending = self._tx.__len__
+        self.blocked_us = 0
+        self.blocks = 0
+        self.last_write_us = -1
 
     # node side
     def any(self):
         return len(self._rx) - self._rpos
 
-    def read(self, n=-1):
-        avail = len(self._rx) - self._rpos
-        if avail <= 0:
-            return None
-        if n < 0 or n > avail:
-            n = avail
-        out = bytes(self._rx[self._rpos:self._rpos + n])
-        self._consume(n)
-        return out
+    def _wait(self, timeout_ms):
+        """Block until the ms tick has moved more than timeout_ms past now (rp2's
+        ``mp_hal_ticks_ms() - start > timeout``): the clock advances."""
+        b = self._b
+        d = 1000 * (timeout_ms + 1) - b.now_us % 1000
+        b.now_us = (b.now_us + d) & TICKS_MASK
+        self.blocked_us += d
+        self.blocks += 1
 
-    def readinto(self, buf, nbytes=-1):
+    def _take(self, buf, n):
+        """Copy up to n bytes into buf (or a new bytes if buf is None), rp2-style waits."""
         avail = len(self._rx) - self._rpos
         if avail <= 0:
+            self._wait(self.timeout)  # nothing arrives while the node waits
             return None
-        n = len(buf)
-        if 0 <= nbytes < n:
-            n = nbytes
-        if n > avail:
-            n = avail
+        k = n if n <= avail else avail
         p = self._rpos
-        buf[0:n] = self._rx[p:p + n]
-        self._consume(n)
-        return n
-
-    def _consume(self, n):
-        if self._trim:
-            del self._rx[:n]
-            return
-        self._rpos += n
+        if buf is None:
+            out = bytes(self._rx[p:p + k])
+        else:
+            buf[0:k] = self._rx[p:p + k]
+            out = k
+        self._rpos = p + k
         if self._rpos >= len(self._rx):
             self._rx = bytearray()
             self._rpos = 0
+        if k < n:
+            self._wait(self.timeout_char)  # waits for the rest, then gives up
+        return out
+
+    def read(self, n=-1):
+        if n < 0:
+            n = 1 << 20  # read() reads until the inter-character timeout
+        return self._take(None, n)
+
+    def readinto(self, buf, nbytes=-1):
+        n = len(buf)
+        if 0 <= nbytes < n:
+            n = nbytes
+        return self._take(buf, n)
 
     def write(self, buf):
         n = len(buf)
         now = self._b.now_us
-        start = now if _tdiff(self.tx_busy_until_us, now) < 0 else self.tx_busy_until_us
-        self.tx_busy_until_us = (start + n * self.byte_us) & _MASK30
+        start = now if ticks_diff(self.tx_busy_until_us, now) < 0 else self.tx_busy_until_us
+        self.tx_busy_until_us = (start + n * 10000000 // self.baud) & TICKS_MASK
         self._tx.extend(buf)
         self.tx_bytes += n
         self.writes += 1
+        self.last_write_us = now
         return n
 
     def txdone(self):
-        return _tdiff(self._b.now_us, self.tx_busy_until_us) >= 0
+        return ticks_diff(self._b.now_us, self.tx_busy_until_us) >= 0
 
     def flush(self):
         pass
@@ -276,10 +300,7 @@ class SimUart:
 
     def drain(self):
         out = bytes(self._tx)
-        if self._trim:
-            del self._tx[:]
-        else:
-            self._tx = bytearray()
+        self._tx = bytearray()
         return out
 
     def tx_pending(self):
@@ -339,7 +360,7 @@ class _BoardBase:
     """Pins, UART and the virtual rotor shared by SimBoard and ReplayBoard."""
 
     def __init__(self, full_steps, microsteps, baud, home, home_width, home_stuck, start_steps,
-                 boot_id):
+                 boot_id, settle_us=0):
         self.spt = full_steps * microsteps
         self.full_steps = full_steps
         self.microsteps = microsteps
@@ -355,6 +376,9 @@ class _BoardBase:
         self.status_led = SimPin(0)
         self.de = DEPin(self)
         self.uart = SimUart(self, baud)
+        self.baud = baud
+        self.byte_us = (10000000 + baud - 1) // baud  # the board knows its baud rate
+        self.settle_us = settle_us
         self.home = _HomePin(self, home_width, home_stuck) if home else None
         self.home_active = 0
         self.adc = _ADC(self)
@@ -362,7 +386,25 @@ class _BoardBase:
         self._boot_id = boot_id
 
     def settle(self):
-        """Wait for the photodiode amplifier to settle after an LED change (virtual: none)."""
+        """Wait for the photodiode amplifier to settle after an LED change: ``settle_us`` of
+        the virtual clock (0 by default: the loopback's boards take no time)."""
+        if self.settle_us:
+            self.now_us = (self.now_us + self.settle_us) & TICKS_MASK
+
+    def ticks_us(self):
+        """The board's clock (time.ticks_us on a real board): the virtual now."""
+        return self.now_us
+
+    def send(self, buf):
+        """Put a reply on the bus: DE high, write, and DE low the moment the last stop bit
+        is out (firmware.board.Board does it with a one-shot timer interrupt)."""
+        self.de.value(1)
+        self.uart.write(buf)
+        self.de.release_at(self.uart.tx_busy_until_us)
+
+    def bus_release(self):
+        """DE low now (a crash, a stop, maintenance)."""
+        self.de.value(0)
 
     def boot_id(self):
         return self._boot_id
@@ -396,7 +438,8 @@ class SimBoard(_BoardBase):
                  beam_rad=0.0105, amplitude=3000.0, ambient=400.0, ambient_drift=0.0,
                  ambient_period_s=1.0, noise=2.0, adc_bits=12, saturation=None,
                  min_range=0.2, baud=115200, home=True, home_width=None, home_stuck=None,
-                 start_steps=None, target_dt_us=250, target_lerp=False, boot_id=None):
+                 start_steps=None, target_dt_us=250, target_lerp=False, boot_id=None,
+                 settle_us=0):
         rng = _NoiseSource(seed)
         spt = full_steps * microsteps
         if start_steps is None:
@@ -406,7 +449,7 @@ class SimBoard(_BoardBase):
         if home_width is None:
             home_width = max(2, spt // 72)  # a 5 degree cam
         _BoardBase.__init__(self, full_steps, microsteps, baud, home, home_width, home_stuck,
-                            start_steps, boot_id)
+                            start_steps, boot_id, settle_us)
         self._rng = rng
         self._normals = rng.normals
         # CPython: the draws of a noise block as readings without the LED return, floats
@@ -542,8 +585,7 @@ class SimBoard(_BoardBase):
     def _held_signal(self):
         now = self.now_us
         t_at = self._t_at
-        if t_at is None or not 0 <= ((now - t_at + _HALF30) & _MASK30) - _HALF30 \
-                < self.target_dt_us:
+        if t_at is None or not 0 <= ticks_diff(now, t_at) < self.target_dt_us:
             self._t_at = now
             self._t_val = self._target(now)
         v = self._t_val
@@ -587,7 +629,7 @@ class SimBoard(_BoardBase):
             k0 = now - now % step  # on the grid of multiples of step (a target may cache it)
             v0 = fn(k0)
             amp0 = None
-        v1 = fn((k0 + step) & _MASK30)
+        v1 = fn((k0 + step) & TICKS_MASK)
         self._k0 = k0
         self._k1_val = v1
         self._k1_amp = None  # the lobe peak at v1, once computed below
@@ -708,7 +750,8 @@ class ReplayBoard(_BoardBase):
 
 class FixedUart:
     """An allocation-free UART for ReplayBoard: a preallocated receive buffer that the test
-    releases frame by frame (``rx_end``), and a transmit ring buffer."""
+    releases frame by frame (``rx_end``), and a transmit ring buffer. It does not model the
+    rp2 port's read waits (SimUart does): the heap_lock test measures allocation only."""
 
     def __init__(self, board, rx, tx_size=4096, baud=115200):
         self._b = board
@@ -718,7 +761,10 @@ class FixedUart:
         self.tx = bytearray(tx_size)
         self.tx_n = 0             # bytes written in total
         self.last_n = 0
-        self.byte_us = 10000000 // baud
+        # µs per byte as quotient and remainder: n * 10**7 would not be a small int
+        self._bq = 10000000 // baud
+        self._br = 10000000 % baud
+        self.baud = baud
         self.tx_busy_until_us = 0
 
     def release(self, n):
@@ -753,11 +799,13 @@ class FixedUart:
             tx[(o + i) % size] = buf[i]
         self.tx_n = o + n
         self.last_n = n
-        self.tx_busy_until_us = (self._b.now_us + n * self.byte_us) & _MASK30
+        now = self._b.now_us
+        start = now if ticks_diff(self.tx_busy_until_us, now) < 0 else self.tx_busy_until_us
+        self.tx_busy_until_us = (start + n * self._bq + (n * self._br) // self.baud) & TICKS_MASK
         return n
 
     def txdone(self):
-        return _tdiff(self._b.now_us, self.tx_busy_until_us) >= 0
+        return ticks_diff(self._b.now_us, self.tx_busy_until_us) >= 0
 
     def tx_pending(self):
         return False
