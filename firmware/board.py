@@ -13,11 +13,7 @@ Reference pin map (GPn = the RP2040's GPIO n; see firmware/README.md for the wir
     "LED" status   onboard LED (GP25 on a Pico, the WLAN chip's pin on a Pico W)
 """
 
-try:
-    from micropython import const
-except ImportError:  # CPython
-    def const(x):
-        return x
+from protocol.ticks import const, ticks_add, ticks_diff
 
 PINS = {
     "uart": 0, "tx": 0, "rx": 1, "de": 2,
@@ -35,6 +31,7 @@ MICROSTEP_PINS = {
 }
 
 _DEFAULT_BAUD = const(115200)
+_IN_FLIGHT_US = const(1 << 21)  # a transmission ends at most this far ahead (512 B, 9600 Bd)
 
 
 def microstep_levels(driver, microsteps):
@@ -48,12 +45,28 @@ def microstep_levels(driver, microsteps):
     return levels
 
 
+def _txdone_waits_for_the_shift_register():
+    """uart.txdone() is True only once the last stop bit is out on MicroPython v1.24 and
+    later (ports/rp2/machine_uart.c checks TXFE and BUSY); on 1.22/1.23 it was True as soon
+    as the FIFO was empty, with the last byte still in the shift register."""
+    import sys
+
+    v = getattr(sys.implementation, "version", (0, 0, 0))
+    return sys.implementation.name != "micropython" or tuple(v[:2]) >= (1, 24)
+
+
 class Board:
     """The hardware behind firmware.node.Node, with the same attributes as SimBoard.
 
     pins: overrides of PINS (None for "not fitted": en, ms, home, status_led).
     driver: "a4988", "drv8825", "tmc2209" to set the microstep pins, or None (jumpers).
     settle_us: photodiode amplifier settling time after the LED switches.
+
+    The bus: ``send(frame)`` raises DE, writes the frame into the UART's buffer (it returns
+    at once) and arms a one-shot hard timer interrupt for the moment the last stop bit is
+    out (the frame's bytes at the board's own baud rate, after any reply still sending),
+    whose handler drops DE: the release does not wait for the main loop, a GC or a sweep's
+    end. ``bus_release()`` drops DE now (main.py calls it on any exit).
     """
 
     def __init__(self, pins=None, baud=_DEFAULT_BAUD, full_steps=200, microsteps=8,
@@ -73,10 +86,17 @@ class Board:
         Pin = machine.Pin
         self.pins = p
         self.spt = full_steps * microsteps
+        # timeout=0 bounds only the wait for a first character; the node never reads more
+        # than any() reports, so no read waits for timeout_char (>= 1 ms on rp2)
         self.uart = machine.UART(p["uart"], baudrate=baud, tx=Pin(p["tx"]), rx=Pin(p["rx"]),
                                  txbuf=512, rxbuf=512, timeout=0)
-        self.byte_us = 10000000 // baud
-        self.de_tail_us = self.byte_us  # txdone() may be True while the stop bit goes out
+        self.baud = baud
+        self.byte_us = (10000000 + baud - 1) // baud  # 10 bits a byte, rounded up
+        # µs of n bytes = n * _bq + n * _br // baud: n * 10**7 is no small int on a board
+        self._bq = 10000000 // baud
+        self._br = 10000000 % baud
+        # on 1.22/1.23 txdone() may be True while the last byte is still being shifted out
+        self.de_tail_us = 0 if _txdone_waits_for_the_shift_register() else self.byte_us
         self.de = Pin(p["de"], Pin.OUT, value=0)
         self.step = Pin(p["step"], Pin.OUT, value=0)
         self.dir = Pin(p["dir"], Pin.OUT, value=0)
@@ -99,14 +119,65 @@ class Board:
         self._settle_us = settle_us
         if hasattr(time, "sleep_us"):
             self._sleep_us = time.sleep_us
-            self._ticks_us = time.ticks_us
+            self.ticks_us = time.ticks_us
         else:  # CPython with a stand-in machine module (tests)
             self._sleep_us = lambda us: time.sleep(us * 1e-6)
-            self._ticks_us = lambda: int(time.monotonic() * 1e6) & 0x3FFFFFFF
+            self.ticks_us = lambda: int(time.monotonic() * 1e6) & 0x3FFFFFFF
+        self._write = self.uart.write
+        self._txdone = getattr(self.uart, "txdone", None)
+        self._de_low = self.de.off
+        self._tx_end = 0         # ticks: when the last byte written is off the line
+        self.de_late = 0         # releases whose txdone() never came within 2 byte times
+        Timer = getattr(machine, "Timer", None)
+        self._timer = Timer(-1) if Timer is not None else None
+        self._one_shot = Timer.ONE_SHOT if Timer is not None else 0
+        self._release_cb = self._release  # bound once: the interrupt allocates nothing
 
     def settle(self):
         """Wait for the photodiode amplifier after an LED change (a short, bounded wait)."""
         self._sleep_us(self._settle_us)
+
+    def send(self, buf):
+        """Put a frame on the bus; DE drops from a timer interrupt once it is all out."""
+        n = len(buf)
+        now = self.ticks_us()
+        ahead = ticks_diff(self._tx_end, now)
+        # still sending a reply (an end far "ahead" on the wrapped clock is long past)
+        start = self._tx_end if 0 < ahead < _IN_FLIGHT_US else now
+        end = ticks_add(start, n * self._bq + (n * self._br) // self.baud + 1)
+        self._tx_end = end  # before the write: a timer firing now sees the new end
+        self.de.on()
+        self._write(buf)
+        if self._timer is None:  # a port without machine.Timer: wait here (blocking)
+            while ticks_diff(self.ticks_us(), end) < 0:
+                pass
+            self._release(None)
+            return
+        self._timer.init(mode=self._one_shot, period=ticks_diff(end, now), tick_hz=1000000,
+                         callback=self._release_cb, hard=True)
+
+    def _release(self, _timer):
+        """The timer's handler (hard interrupt: allocates nothing): DE low once the UART
+        has shifted out its last stop bit."""
+        now = self.ticks_us()
+        if self.byte_us < ticks_diff(self._tx_end, now) < _IN_FLIGHT_US:
+            return  # a later send moved the end and re-armed the timer
+        txdone = self._txdone
+        if txdone is not None and not txdone():
+            limit = ticks_add(now, 2 * self.byte_us)
+            while not txdone():
+                if ticks_diff(self.ticks_us(), limit) >= 0:
+                    self.de_late += 1
+                    break
+            if self.de_tail_us:
+                self._sleep_us(self.de_tail_us)
+        self._de_low()
+
+    def bus_release(self):
+        """DE low now, and no timer left to touch it (a crash, a stop, maintenance)."""
+        if self._timer is not None:
+            self._timer.deinit()
+        self.de.off()
 
     def boot_id(self):
         """A random 16-bit id per reset, so the host notices reboots."""
@@ -116,4 +187,4 @@ class Board:
             b = os.urandom(2)
             return (b[0] << 8) | b[1]
         except (ImportError, AttributeError, OSError):
-            return self._ticks_us() & 0xFFFF
+            return self.ticks_us() & 0xFFFF

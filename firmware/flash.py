@@ -6,8 +6,11 @@
 Copies build/firmware/{protocol,firmware}/*.mpy to the board's /lib (simboard.mpy and the
 compiled main.mpy stay behind: the simulator is not flashed, /main.py is copied as source),
 firmware/main.py to /main.py and a generated /node_config.py (ADDRESS, SETTINGS, BOARD,
-WDT_MS), then resets the board. ``--check`` instead compares the SHA-256 of every file on the
-board with build/firmware/manifest.json and prints the node's configured address.
+WDT_MS), then resets the board. A running node can be flashed again: mpremote's Ctrl-C stops
+its watchdog (firmware/main.py), and /MAINTENANCE, written first and removed last, keeps
+main.py from starting the node (and its watchdog) until every file is copied. ``--check``
+instead compares the SHA-256 of every file on the board with build/firmware/manifest.json
+and prints the node's configured address.
 ``--dry-run`` prints the mpremote command without running it. A host-side tool (CPython);
 user errors are one line on stderr and exit status 2.
 """
@@ -88,26 +91,36 @@ def flashed_files(build: Path) -> list[str]:
     return out
 
 
-_MKDIRS = (
+MAINTENANCE = "MAINTENANCE"  # firmware/main.py starts nothing while this file exists
+
+# First: mark the board as in maintenance (a reset during the copy then boots into the REPL,
+# not into a node whose watchdog fires mid-copy), then make the folders. mpremote's Ctrl-C
+# before this has already stopped a running node's watchdog (main.py does, on the RP2040).
+_BEGIN = (
     "import os\n"
+    f"open({MAINTENANCE!r}, 'w').close()\n"
     "for d in ('lib', 'lib/protocol', 'lib/firmware'):\n"
     "    try:\n"
     "        os.mkdir(d)\n"
     "    except OSError:\n"
     "        pass\n"
 )
+# Last, after every file is on the board: the node may start again.
+_END = f"import os\nos.remove({MAINTENANCE!r})\n"
 
 
 def flash_command(mpremote: str, port: str, build: Path, files: list[str],
                   config_path: Path) -> list[str]:
-    """One mpremote invocation (commands chained with '+') that flashes and resets."""
-    cmd = [mpremote, "connect", port, "exec", _MKDIRS]
+    """One mpremote invocation (commands chained with '+') that flashes and resets: the
+    maintenance marker first, the files, the marker removed, the reset."""
+    cmd = [mpremote, "connect", port, "exec", _BEGIN]
     for pkg in ("protocol", "firmware"):
         mine = [str(build / f) for f in files if f.startswith(pkg + "/")]
         if mine:
             cmd += ["+", "fs", "cp", *mine, f":lib/{pkg}/"]
     cmd += ["+", "fs", "cp", str(REPO / "firmware" / "main.py"), ":main.py"]
     cmd += ["+", "fs", "cp", str(config_path), ":node_config.py"]
+    cmd += ["+", "exec", _END]
     cmd += ["+", "reset"]
     return cmd
 

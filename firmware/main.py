@@ -3,8 +3,17 @@ board and the node from /node_config.py, then poll the node forever and feed the
 
 node_config.py (written by firmware/flash.py) holds ADDRESS and, optionally, BOARD (keyword
 arguments of firmware.board.Board), SETTINGS (overrides of firmware.settings.DEFAULTS) and
-WDT_MS (watchdog timeout, 0 = none). For GRACE_MS after reset nothing runs, so Ctrl-C from
-`mpremote` can always get the REPL back before the watchdog starts (it cannot be stopped).
+WDT_MS (watchdog timeout, 0 = none).
+
+Maintenance (re-flashing a running node): the watchdog keeps counting through mpremote's
+Ctrl-C and soft reset, and copying the files takes longer than its timeout. So:
+- a Ctrl-C (KeyboardInterrupt) in the poll loop stops the watchdog (on the RP2040 by
+  clearing the ENABLE bit of the watchdog's CTRL register, which machine.WDT cannot do) and
+  returns to the REPL;
+- while /MAINTENANCE exists main.py starts neither the node nor the watchdog: flash.py
+  creates it first and removes it last, so a flash cut short leaves a node that can be
+  flashed again. GRACE_MS after reset nothing runs, so Ctrl-C always gets the REPL back.
+On any exit, an error or a Ctrl-C, DE is forced low so a stopped node never jams the bus.
 """
 
 import gc
@@ -16,6 +25,13 @@ except ImportError:  # CPython (tests)
     micropython = None
 
 GRACE_MS = 2000
+MAINTENANCE = "MAINTENANCE"  # a file in / : stay in the REPL, start nothing
+
+# RP2040 datasheet 4.7.6 / pico-sdk hardware/regs/watchdog.h: WATCHDOG_BASE 0x40058000,
+# CTRL at offset 0, ENABLE is bit 30; +0x3000 is the register's atomic bit-clear alias.
+# RP2350: WATCHDOG_BASE 0x400d8000, same layout.
+_WDT_CTRL_CLR = {"RP2040": 0x40058000 + 0x3000, "RP2350": 0x400D8000 + 0x3000}
+_WDT_ENABLE = 1 << 30
 
 
 def _sleep_ms(ms):
@@ -45,6 +61,35 @@ def _blink_forever(led_pin, period_ms):
         _sleep_ms(period_ms)
 
 
+def in_maintenance():
+    """True if /MAINTENANCE exists (flash.py is, or was, writing files)."""
+    import os
+
+    try:
+        os.stat(MAINTENANCE)
+    except OSError:
+        return False
+    return True
+
+
+def _chip():
+    import sys
+
+    return getattr(sys.implementation, "_machine", "")
+
+
+def stop_watchdog():
+    """Stop a running watchdog (RP2040/RP2350 only; elsewhere nothing). True if stopped."""
+    chip = _chip()
+    for name in _WDT_CTRL_CLR:
+        if name in chip:
+            import machine
+
+            machine.mem32[_WDT_CTRL_CLR[name]] = _WDT_ENABLE
+            return True
+    return False
+
+
 def main():
     if hasattr(micropython, "alloc_emergency_exception_buf"):
         micropython.alloc_emergency_exception_buf(128)  # tracebacks from interrupts
@@ -63,10 +108,22 @@ def main():
     from firmware.node import Node
 
     board = Board(**getattr(cfg, "BOARD", {}))
-    node = Node(board, addr, getattr(cfg, "SETTINGS", None))
-    print("optiloc node %d: %d steps/turn; starting in %d ms" % (addr, board.spt, GRACE_MS))
-    _sleep_ms(GRACE_MS)
-    wdt_ms = getattr(cfg, "WDT_MS", 2000)
+    try:
+        node = Node(board, addr, getattr(cfg, "SETTINGS", None))
+        print("optiloc node %d: %d steps/turn; starting in %d ms" % (addr, board.spt, GRACE_MS))
+        _sleep_ms(GRACE_MS)
+        if in_maintenance():
+            print("optiloc: /%s exists: maintenance, node not started" % MAINTENANCE)
+            return
+        _run(node, getattr(cfg, "WDT_MS", 2000))
+    except KeyboardInterrupt:
+        stopped = stop_watchdog()
+        print("optiloc: stopped%s" % (" (watchdog off)" if stopped else ""))
+    finally:
+        board.bus_release()
+
+
+def _run(node, wdt_ms):
     wdt = None
     if wdt_ms:
         from machine import WDT

@@ -35,13 +35,8 @@ try:
 except ImportError:  # pragma: no cover
     array = None
 
-try:
-    from micropython import const
-except ImportError:  # CPython
-    def const(x):
-        return x
-
-from protocol.messages import Q_MULTIPLE, Q_NONE, Q_SATURATED, Q_WEAK, TICKS_MASK
+from protocol.messages import Q_MULTIPLE, Q_NONE, Q_SATURATED, Q_WEAK
+from protocol.ticks import TICKS_MASK, const, ticks_diff
 
 GAP = const(2)            # samples a lobe may dip below the threshold without ending
 MIN_RUN = const(2)        # shorter runs are spikes
@@ -52,11 +47,6 @@ FLOOR = const(6)          # lowest threshold height above the baseline, counts
 NOISE_SAMPLES = const(64)  # samples used for the noise estimate per sweep
 PRIME = const(32)         # first sweep: samples that set the noise before detection starts
 ITERATIONS = const(4)
-_HALF_TICKS = const(1 << 29)
-
-
-def _tdiff(a, b):
-    return ((a - b + _HALF_TICKS) & TICKS_MASK) - _HALF_TICKS
 
 
 def _zeros(code, n):
@@ -417,7 +407,7 @@ class PeakDetector:
         tim = self.tim
         t0 = tim[i0]
         if frac and i0 + 1 < n:
-            t0 = (t0 + ((_tdiff(tim[i0 + 1], t0) * frac) >> 8)) & TICKS_MASK
+            t0 = (t0 + ((ticks_diff(tim[i0 + 1], t0) * frac) >> 8)) & TICKS_MASK
         self.centre_q8 = c
         self.t = t0
         self.amp = amp

@@ -34,10 +34,19 @@ except ImportError:  # pragma: no cover
 
 import random as _random
 
-from protocol.ticks import TICKS_MASK, ticks_diff
+from protocol.ticks import TICKS_MASK, const, ticks_diff
 
 TWO_PI = 2.0 * math.pi
 _PI = math.pi
+# a transmission ends at most this far ahead (512 buffered bytes at 9600 baud take 0.53 s):
+# an end further "ahead" on the wrapped clock is one that passed long ago
+IN_FLIGHT_US = const(1 << 21)
+
+
+def _ahead(t, now):
+    """True if tick t is still ahead of now (and not a time long past)."""
+    d = ticks_diff(t, now)
+    return 0 < d < IN_FLIGHT_US
 
 
 class SimPin:
@@ -172,7 +181,7 @@ class DEPin(SimPin):
 
     def _due(self):
         t = self.fall_at
-        if t >= 0 and ticks_diff(self._b.now_us, t) >= 0:
+        if t >= 0 and not _ahead(t, self._b.now_us):
             self.fall_at = -1
             self._set(0, t)
 
@@ -247,6 +256,8 @@ class SimUart:
 
     def _take(self, buf, n):
         """Copy up to n bytes into buf (or a new bytes if buf is None), rp2-style waits."""
+        if n <= 0:
+            return b"" if buf is None else 0
         avail = len(self._rx) - self._rpos
         if avail <= 0:
             self._wait(self.timeout)  # nothing arrives while the node waits
@@ -280,7 +291,7 @@ class SimUart:
     def write(self, buf):
         n = len(buf)
         now = self._b.now_us
-        start = now if ticks_diff(self.tx_busy_until_us, now) < 0 else self.tx_busy_until_us
+        start = self.tx_busy_until_us if _ahead(self.tx_busy_until_us, now) else now
         self.tx_busy_until_us = (start + n * 10000000 // self.baud) & TICKS_MASK
         self._tx.extend(buf)
         self.tx_bytes += n
@@ -289,7 +300,7 @@ class SimUart:
         return n
 
     def txdone(self):
-        return ticks_diff(self._b.now_us, self.tx_busy_until_us) >= 0
+        return not _ahead(self.tx_busy_until_us, self._b.now_us)
 
     def flush(self):
         pass
@@ -800,12 +811,12 @@ class FixedUart:
         self.tx_n = o + n
         self.last_n = n
         now = self._b.now_us
-        start = now if ticks_diff(self.tx_busy_until_us, now) < 0 else self.tx_busy_until_us
+        start = self.tx_busy_until_us if _ahead(self.tx_busy_until_us, now) else now
         self.tx_busy_until_us = (start + n * self._bq + (n * self._br) // self.baud) & TICKS_MASK
         return n
 
     def txdone(self):
-        return ticks_diff(self._b.now_us, self.tx_busy_until_us) >= 0
+        return not _ahead(self.tx_busy_until_us, self._b.now_us)
 
     def tx_pending(self):
         return False

@@ -16,15 +16,10 @@ range is reported as out of range, not decoded). Any other shape is an error the
 answers with E_BAD_FIELD. The payload shapes are those of protocol.messages.SHAPES.
 """
 
-try:
-    from micropython import const
-except ImportError:  # CPython
-    def const(x):
-        return x
-
 from protocol import cobs
 from protocol.crc16 import crc16_fast
 from protocol.messages import ADDR_BROADCAST, PROTOCOL_VERSION
+from protocol.ticks import const
 
 MAX_BODY = const(250)
 MAX_ENCODED = const(251)

@@ -5,12 +5,7 @@ field. Names may be added, never renamed. MicroPython-compatible (no typing, no 
 """
 
 from protocol.errors import ShapeError, UnknownKind
-
-try:
-    from micropython import const
-except ImportError:  # CPython
-    def const(x):
-        return x
+from protocol.ticks import TICKS_MASK, TICKS_PERIOD, const  # noqa: F401 (re-exported)
 
 PROTOCOL_VERSION = const(1)
 
@@ -116,9 +111,8 @@ F_TEXT = "m"         # str, short human-readable text
 F_REQ_KIND = "k"     # int, optional: kind of the request that caused the error
 
 # Node timestamps ("t", "now") are µs modulo 2**30: the period of MicroPython's ticks_us(),
-# so they stay small ints (no heap allocation on the node). Use ticks_diff-style arithmetic.
-TICKS_PERIOD = const(1 << 30)
-TICKS_MASK = const((1 << 30) - 1)
+# so they stay small ints (no heap allocation on the node). TICKS_MASK and TICKS_PERIOD are
+# protocol.ticks' (imported above); its ticks_diff/ticks_add do the wrapped arithmetic.
 
 REQUESTS = (PING, STATUS, CONFIG, HOME, SCAN, HINT, GET_BEARING, SYNC)
 REPLIES = (PONG, STATUS_REPLY, CONFIG_ACK, HOME_ACK, SCAN_ACK, HINT_ACK, BEARING, ERROR)

@@ -62,10 +62,10 @@ def _sweep_end_us(node, board, t, reps=200):
     repeating finish() on a completed sweep, restoring the detector's state each time)."""
     pk = node.peak
     out = []
-    orig = node._sweep_done
+    orig = node.sweeper.done
 
     def timed(now):
-        if not out and not node._sweep_full:
+        if not out and not node.sweeper.full:
             keep = (pk.n, pk._nruns, pk._open, pk._below, pk._cs, pk._ce, pk._cp, pk._csat,
                     pk._cdip, pk._cmul, pk.base16, pk.mad16)
             t0 = time.ticks_us()
@@ -78,13 +78,13 @@ def _sweep_end_us(node, board, t, reps=200):
              pk._cdip, pk._cmul, pk.base16, pk.mad16) = keep
         orig(now)
 
-    node._sweep_done = timed
+    node.sweeper.done = timed
     while not out:
         d = node.due_in_us()
         t = (t + (d if d > 0 else 1)) & MASK
         board.now_us = t
         node.poll(t)
-    node._sweep_done = orig
+    node.sweeper.done = orig
     return out[0], t
 
 

@@ -109,3 +109,19 @@ def test_check_compares_the_board_with_the_manifest(built: Path, tmp_path: Path,
     assert flash.main(["--port", "p", "--build", str(built), "--check"]) == 1
     out = capsys.readouterr().out
     assert "DIFFERS  lib/firmware/node.mpy" in out and "missing  lib/protocol/crc16.mpy" in out
+
+
+def test_flashing_a_running_node_marks_maintenance_first_and_clears_it_last(tmp_path) -> None:
+    """Re-flashing (issue 10, defect 5): /MAINTENANCE is written before any file is copied
+    and removed after the last one, then the board resets; main.py starts nothing while the
+    marker is there (tests/mp/test_fw_board.py)."""
+    cfg = tmp_path / "node_config.py"
+    cmd = flash.flash_command("mpremote", "/dev/ttyACM0", tmp_path,
+                              ["firmware/node.mpy", "protocol/ticks.mpy"], cfg)
+    steps = " ".join(cmd).split(" + ")
+    assert "open('MAINTENANCE', 'w')" in steps[0]
+    copies = [i for i, s in enumerate(steps) if s.startswith("fs cp")]
+    assert copies and copies[0] == 1
+    assert "os.remove('MAINTENANCE')" in steps[copies[-1] + 1]
+    assert steps[-1] == "reset" and len(steps) == copies[-1] + 3
+    assert any("protocol/ticks.mpy" in steps[i] for i in copies)

@@ -87,9 +87,10 @@ def test_two_replies_back_to_back_keep_de_high_for_both() -> None:
     wire = encode_frame(5, 0, seq + 1, M.PING, {}) + encode_frame(5, 0, seq + 2, M.STATUS, {})
     out = b.raw(wire)
     assert [f.kind for f in out] == [M.PONG, M.STATUS_REPLY]
-    total = sum(len(encode_frame(0, 5, f.seq, f.kind, f.payload)) for f in out)
+    wire_us = sum(_wire_time(b, len(encode_frame(0, 5, f.seq, f.kind, f.payload)))
+                  for f in out)
     b.run(30000)
-    assert de.value() == 0 and de.last_high_us >= _wire_time(b, total)
+    assert de.value() == 0 and wire_us <= de.last_high_us <= wire_us + b.board.byte_us
 
 
 def test_the_reply_now_is_read_when_the_reply_is_written() -> None:

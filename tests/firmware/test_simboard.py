@@ -130,23 +130,49 @@ def test_interpolated_target_hides_within_two_cells_and_holds_lists() -> None:
     assert b.signal() == pytest.approx(2 * _exact_lobe(b, 0.0, 2.0))
 
 
-@pytest.mark.parametrize("trims", [True, False], ids=["cpython", "micropython-path"])
-def test_uart_reads_what_was_fed_in_order(trims: bool, monkeypatch) -> None:
-    monkeypatch.setattr(simboard, "_bytearray_trims", lambda: trims)
+def test_uart_reads_what_was_fed_in_order() -> None:
     b = SimBoard(seed=12, home=False)
     u = b.uart
-    assert not u.any() and u.read() is None and u.readinto(bytearray(4)) is None
+    assert not u.any() and u.readinto(bytearray(4), 0) == 0
     u.feed(b"abcdef")
     u.feed(b"gh")
     buf = bytearray(3)
     assert u.readinto(buf) == 3 and buf == b"abc" and u.any() == 5
     assert u.read(2) == b"de" and u.any() == 3
     assert u.readinto(buf, 1) == 1 and buf[:1] == b"f"
-    assert u.read() == b"gh" and not u.any()
+    assert u.read(2) == b"gh" and not u.any()
+    assert u.blocked_us == 0  # never more than had arrived: no wait
     u.feed(b"x")
-    assert u.read() == b"x"
+    assert u.read(1) == b"x"
     assert not u.tx_pending()
     u.write(b"12")
     u.write(memoryview(b"345"))
     assert u.tx_pending() and u.drain() == b"12345" and not u.tx_pending()
     assert u.drain() == b"" and u.tx_bytes == 5 and u.writes == 2
+
+
+def test_uart_reads_of_more_than_has_arrived_wait_like_the_rp2_port() -> None:
+    """ports/rp2/machine_uart.c: timeout=0 bounds only the first character's wait (until
+    the ms tick moves); then timeout_char (>= 1 ms at 115200) of silence ends the read."""
+    b = SimBoard(seed=13, home=False)
+    u = b.uart
+    assert u.timeout_char == 1 and not hasattr(u, "byte_us")
+    b.now_us = 10_250
+    assert u.readinto(bytearray(4)) is None  # nothing there: waits for the next ms tick
+    assert b.now_us == 11_000 and u.blocks == 1
+    u.feed(bytes(57))
+    assert u.readinto(bytearray(64)) == 57  # 57 of 64: waits out timeout_char
+    assert b.now_us == 13_000 and u.blocked_us == 2750 and u.blocks == 2
+    u.feed(b"abc")
+    assert u.read() == b"abc" and u.blocks == 3  # read() reads until the silence
+    assert SimBoard(seed=1, baud=9600).uart.timeout_char == 2  # 13 bits: 1.35 ms -> 2
+
+
+def test_de_release_at_is_applied_with_its_own_time() -> None:
+    b = SimBoard(seed=14, home=False)
+    b.now_us = 1000
+    b.send(bytes(10))  # 10 bytes at 115200: 868 µs
+    de = b.de
+    assert de.fall_at == 1868
+    b.now_us = 50_000  # the main loop looks again much later
+    assert de.value() == 0 and de.last_high_us == 868 and de.high_us == 868

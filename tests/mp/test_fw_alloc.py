@@ -126,8 +126,9 @@ def test_tracking_loop_allocates_nothing():
     assert node.sweeps - sweeps0 >= 50 and node.bearings - b0 >= 50
     assert node.err["late"] == 0 and node.err["lost"] == 0
     # the other nodes' frames were checked (good frames, no errors); the reply not decoded
-    assert node._reader.skipped == nreq and node._reader.frames == 3 * nreq
-    assert node._reader.errors["crc"] == 0 and node._reader.discarded == 0
+    reader = node.commands.reader
+    assert reader.skipped == nreq and reader.frames == 3 * nreq
+    assert reader.errors["crc"] == 0 and reader.discarded == 0
     # every request was answered once, in order, with a good bearing
     frames = FrameDecoder().feed(bytes(uart.tx[:uart.tx_n]))
     assert len(frames) == nreq >= 40, (len(frames), nreq)

@@ -621,6 +621,7 @@ def test_one_reply_per_request_and_de_high_only_while_sending():
     de = b.board.de
     uart = b.board.uart
     for _ in range(20):
+        assert de.value() == 0  # (looking at the pin applies a timed release)
         rises = de.rises
         high0 = de.high_us
         out = b.send(M.GET_BEARING)
@@ -629,7 +630,8 @@ def test_one_reply_per_request_and_de_high_only_while_sending():
         n = len(encode_frame(0, 5, 0, M.BEARING, out[0].payload))
         b.run(5000)
         assert de.value() == 0
-        assert de.high_us - high0 == n * uart.byte_us  # exactly the frame's time on the line
+        # exactly the frame's time on the line: 10 bits a byte at the board's baud rate
+        assert de.high_us - high0 == n * 10000000 // uart.baud
     assert len(b.heard) == 20 + 1  # the SCAN_ACK and one BEARING per GET_BEARING
 
 

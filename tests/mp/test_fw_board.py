@@ -63,8 +63,10 @@ class FakeUART:
     def any(self):
         return len(self.rxq)
 
-    def readinto(self, buf):
-        n = min(len(buf), len(self.rxq))
+    def readinto(self, buf, nbytes=-1):
+        n = len(buf) if nbytes < 0 else min(nbytes, len(buf))
+        # rp2: a read of more than has arrived waits timeout_char (>= 1 ms) for the rest
+        assert n <= len(self.rxq), "readinto of %d bytes with %d there" % (n, len(self.rxq))
         if n == 0:
             return None
         for i in range(n):
@@ -101,11 +103,48 @@ class FakeWDT:
             raise _Stop()
 
 
+class FakeTimer:
+    """machine.Timer: init() arms it (recorded), fire() runs the callback as its
+    interrupt would."""
+
+    ONE_SHOT = 0
+    PERIODIC = 1
+    last = None
+
+    def __init__(self, ident=-1):
+        self.ident = ident
+        self.armed = None
+        self.inits = 0
+        FakeTimer.last = self
+
+    def init(self, mode=1, period=-1, tick_hz=1000, callback=None, hard=False):
+        self.armed = (mode, period, tick_hz, callback, hard)
+        self.inits += 1
+
+    def deinit(self):
+        self.armed = None
+
+    def fire(self):
+        cb = self.armed[3]
+        self.armed = None
+        cb(self)
+
+
+class FakeMem32:
+    def __init__(self):
+        self.writes = []
+
+    def __setitem__(self, addr, v):
+        self.writes.append((addr, v))
+
+
 class FakeMachine:
     Pin = FakePin
     UART = FakeUART
     ADC = FakeADC
     WDT = FakeWDT
+    Timer = FakeTimer
+    mem32 = FakeMem32()
 
 
 def _install():
@@ -126,7 +165,8 @@ def test_board_uses_the_reference_pin_map():
     assert (made[13].v, made[14].v, made[15].v) == (1, 1, 0)  # A4988 at 1/8 step
     assert b.led.ident == 16 and b.home.ident == 17 and b.home.pull == FakePin.PULL_UP
     assert b.adc.ident == 26 and b.status_led.ident == "LED"
-    assert b.spt == 1600 and b.byte_us == 86 and b.de_tail_us == 86
+    # 86.8 µs a byte at 115200, rounded up; txdone() waits for the stop bit (v1.24+)
+    assert b.spt == 1600 and b.byte_us == 87 and b.de_tail_us == 0
     assert 0 <= b.boot_id() <= 0xFFFF
 
 
@@ -191,3 +231,111 @@ def test_main_builds_the_node_answers_and_feeds_the_watchdog():
     assert frames[0].kind == M.PONG and frames[0].payload[M.F_ADDR] == 9
     assert frames[1].kind == M.CONFIG_ACK and frames[1].payload[M.F_LOST_K] == 6
     assert FakeWDT.feeds == 40
+
+
+def test_board_send_drops_de_from_the_timer_once_the_frame_is_out():
+    _install()
+    from firmware.board import Board
+
+    b = Board(baud=230400)
+    clock = [5000]
+    b.ticks_us = lambda: clock[0]  # the board's clock, held still
+    de = FakePin.made[2]
+    frame = bytes(57)
+    b.send(frame)
+    assert de.v == 1 and bytes(b.uart.out) == frame
+    mode, period, tick_hz, cb, hard = FakeTimer.last.armed
+    # 57 bytes of 10 bits at 230400 baud: 2473.96 µs, armed for the next whole µs
+    assert mode == FakeTimer.ONE_SHOT and tick_hz == 1000000 and hard
+    assert 2474 <= period <= 2476, period
+    clock[0] += 1000
+    b.send(frame)  # a second reply while the first is sending: the timer moves on
+    assert FakeTimer.last.inits == 2 and 3948 <= FakeTimer.last.armed[1] <= 3951
+    clock[0] += 3960
+    FakeTimer.last.fire()
+    assert de.v == 0
+    b.send(frame)
+    b.bus_release()
+    assert de.v == 0 and FakeTimer.last.armed is None
+
+
+def test_main_forces_de_low_when_the_loop_dies():
+    _install()
+
+    class Cfg:
+        ADDRESS = 9
+        BOARD = {"pins": {"home": None}}
+        WDT_MS = 1500
+
+    sys.modules["node_config"] = Cfg
+    import firmware.main as fm
+
+    fm.GRACE_MS = 0
+    FakeWDT.feeds = 0
+    FakeWDT.limit = 2  # the loop dies (here: an exception from the stand-in) after a reply
+    ping = encode_frame(9, M.ADDR_HOST, 35, M.PING, {})
+    orig = FakeUART.__init__
+    try:
+
+        def init(self, *a, **kw):
+            orig(self, *a, **kw)
+            self.rxq.extend(ping)
+
+        FakeUART.__init__ = init
+        try:
+            fm.main()
+            raise AssertionError("main() returned")
+        except _Stop:
+            pass
+    finally:
+        FakeUART.__init__ = orig
+        del sys.modules["node_config"]
+    assert len(FrameDecoder().feed(bytes(FakeUART.last.out))) == 1
+    assert FakePin.made[2].v == 0  # the reply's DE timer never fired: DE dropped on exit
+    assert FakeTimer.last.armed is None
+
+
+def test_ctrl_c_stops_the_watchdog_and_the_marker_keeps_the_node_off():
+    _install()
+
+    class Cfg:
+        ADDRESS = 9
+        BOARD = {"pins": {"home": None}}
+        WDT_MS = 1500
+
+    sys.modules["node_config"] = Cfg
+    import firmware.main as fm
+
+    fm.GRACE_MS = 0
+    FakeMachine.mem32.writes = []
+    chip = fm._chip
+    fm._chip = lambda: "Raspberry Pi Pico with RP2040"
+
+    class CtrlC(FakeWDT):
+        def feed(self):
+            raise KeyboardInterrupt
+
+    FakeMachine.WDT = CtrlC
+    try:
+        fm.main()  # returns to the REPL
+        # the RP2040's watchdog CTRL register, atomic clear alias: ENABLE (bit 30) cleared
+        assert FakeMachine.mem32.writes == [(0x4005B000, 1 << 30)]
+        assert FakePin.made[2].v == 0
+        # maintenance: with the marker, main() starts no node and no watchdog
+        fm.MAINTENANCE = "optiloc_test_maintenance"
+        with open(fm.MAINTENANCE, "w"):
+            pass
+        FakeMachine.WDT = None  # a WDT() would fail the test
+        made = FakeUART.last
+        try:
+            fm.main()
+        finally:
+            import os
+
+            os.remove(fm.MAINTENANCE)
+        assert FakeUART.last is not made and FakeUART.last.out == bytearray()
+    finally:
+        FakeMachine.WDT = FakeWDT
+        fm._chip = chip
+        fm.MAINTENANCE = "MAINTENANCE"
+        del sys.modules["node_config"]

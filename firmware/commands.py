@@ -1,0 +1,366 @@
+"""The bus side of firmware.node.Node: read the UART without blocking, take the frames
+addressed to this node, run the command (SPEC section 4) and write its one reply.
+
+    Commands(node, board)
+    receive()     read what the UART holds (never more than any() says: rp2's readinto of
+                  more waits timeout_char), answer each complete request
+
+A request is dispatched by a table indexed by its kind (request kinds are 1..8): a list of
+bound methods made once, so a lookup and a call allocate nothing under heap_lock (proved
+by tests/mp/test_fw_alloc.py). Broadcasts are acted on and never answered; a frame from
+another node or to another node is checked (COBS, length, CRC) but not decoded. Times are
+read from the board's clock when they are true: a request's time when it is taken, a
+BEARING's ``now`` when the reply is written (SPEC 4.7, 7).
+"""
+
+from firmware.wire import INT_HUGE, INT_OK, MapReader, RequestReader, encode_keys
+from protocol import messages as M
+from protocol.frames import FrameWriter
+from protocol.ticks import TICKS_MASK, const
+
+FW_VERSION = "optiloc-fw 0.1.0"
+
+RATE_LIMIT = const(8388608)  # HINT rate limit, BAU/s (half a turn per second)
+_CHUNK = const(64)           # bytes read per readinto
+_CHUNKS = const(8)           # chunks per poll at most (512 bytes); the rest waits a poll
+
+_K_HINT = encode_keys((M.F_ANGLE, M.F_RATE))
+_K_SYNC = encode_keys((M.F_HOST_TIME,))
+_K_CONFIG = encode_keys((M.F_SECTOR, M.F_SPEED, M.F_ACCEL, M.F_THRESH, M.F_LOST_K))
+_K_NONE = ()
+_CONFIG_NAMES = ("sector", "speed", "accel", "thr", "lostk")
+
+# STATUS "err" counters: the decoder's reasons (protocol/SPEC.md section 6; "shape" counts
+# every request with a bad field), then the node's own. Only nonzero ones are sent.
+ERROR_NAMES = ("cobs", "short", "long", "crc", "version", "kind", "shape", "discarded",
+               "bad_state", "range", "missed", "lost", "saturated", "amb_sat", "homing",
+               "late", "spikes", "overflow")
+
+
+class Commands:
+    def __init__(self, node, board):
+        self.node = node
+        self.reader = RequestReader(node.address)  # frames for other nodes: not decoded
+        self._map = MapReader()
+        self._writer = FrameWriter()
+        self._chunk = bytearray(_CHUNK)
+        uart = board.uart
+        self._any = uart.any
+        self._readinto = uart.readinto
+        self._send = board.send
+        self._ticks = board.ticks_us
+        self._address = node.address
+        # kind -> handler(bcast, seq, p0, p1, t); None: unknown kind
+        self._table = [None, self._ping, self._status, self._config, self._home, self._scan,
+                       self._hint, self._get_bearing, self._sync]
+
+    # ------------------------------------------------------------------ receive
+    def receive(self):
+        rd = self.reader
+        chunk = self._chunk
+        for _ in range(_CHUNKS):
+            n = self._any()
+            if n <= 0:
+                return
+            if n > _CHUNK:
+                n = _CHUNK
+            k = self._readinto(chunk, n)  # at most what has arrived: never waits
+            if not k:
+                return
+            i = 0
+            while i < k:
+                i = rd.feed(chunk, i, k)
+                if rd.ready:
+                    rd.ready = False
+                    self._frame()
+
+    def _frame(self):
+        rd = self.reader
+        body = rd.body
+        dst = body[1]
+        bcast = dst == M.ADDR_BROADCAST
+        if (dst != self._address and not bcast) or body[2] != M.ADDR_HOST:
+            return  # not for this node, or not from the master: never answered
+        seq = body[3]
+        kind = body[4]
+        if body[0] != M.PROTOCOL_VERSION:
+            self._error(bcast, seq, kind, M.E_VERSION, "protocol version", "version")
+            return
+        t = self._ticks() & TICKS_MASK  # the request's time: now, not the poll's start
+        h = self._table[kind] if kind < len(self._table) else None
+        if h is None:
+            self._error(bcast, seq, kind, M.E_UNKNOWN_KIND, "unknown kind", "kind")
+        else:
+            h(bcast, seq, 5, rd.size - 2, t)
+
+    def _plain_map(self, p0, p1):
+        """True if the payload is a map of scalars (fields the kind does not use ignored)."""
+        mp = self._map
+        n = mp.begin(self.reader.body, p0, p1)
+        if n < 0:
+            return False
+        for _ in range(n):
+            if mp.key(_K_NONE) == -2 or not mp.skip():
+                return False
+        return mp.done()
+
+    # ------------------------------------------------------------------ commands
+    def _get_bearing(self, bcast, seq, p0, p1, t):
+        if not self._plain_map(p0, p1):
+            self._bad_field(bcast, seq, M.GET_BEARING)
+        elif not bcast:
+            self._reply_bearing(seq)
+
+    def _ping(self, bcast, seq, p0, p1, t):
+        if not self._plain_map(p0, p1):
+            self._bad_field(bcast, seq, M.PING)
+        elif not bcast:
+            self._reply_pong(seq)
+
+    def _status(self, bcast, seq, p0, p1, t):
+        if not self._plain_map(p0, p1):
+            self._bad_field(bcast, seq, M.STATUS)
+        elif not bcast:
+            self._reply_status(seq)
+
+    def _home(self, bcast, seq, p0, p1, t):
+        if not self._plain_map(p0, p1):
+            self._bad_field(bcast, seq, M.HOME)
+            return
+        self.node.homing.begin(t)
+        if not bcast:
+            self._reply_state(seq, M.HOME_ACK)
+
+    def _scan(self, bcast, seq, p0, p1, t):
+        node = self.node
+        st = node.state
+        if not self._plain_map(p0, p1):
+            self._bad_field(bcast, seq, M.SCAN)
+        elif st == M.ST_BOOT or st == M.ST_HOMING or st == M.ST_FAULT:
+            self._error(bcast, seq, M.SCAN, M.E_BAD_STATE, "not homed", "bad_state")
+        else:
+            node.sweeper.aided = False
+            node.sweeper.start(t, M.ST_SCANNING)
+            if not bcast:
+                self._reply_state(seq, M.SCAN_ACK)
+
+    def _sync(self, bcast, seq, p0, p1, t):
+        mp = self._map
+        n = mp.begin(self.reader.body, p0, p1)
+        ht = -1
+        ok = n >= 0
+        for _ in range(n if n > 0 else 0):
+            j = mp.key(_K_SYNC)
+            if j == 0:
+                ht = mp.low30()
+                if ht < 0:
+                    ok = False
+                    break
+            elif j == -1:
+                if not mp.skip():
+                    ok = False
+                    break
+            else:
+                ok = False
+                break
+        # SYNC is broadcast only and never answered (SPEC 4.8), even if addressed
+        if ok and ht >= 0 and mp.done():
+            node = self.node
+            node.sync_host_low30 = ht
+            node.sync_node_t = t
+            node.syncs += 1
+        else:
+            self._error(True, seq, M.SYNC, M.E_BAD_FIELD, "bad field", "shape")
+
+    def _hint(self, bcast, seq, p0, p1, t):
+        mp = self._map
+        n = mp.begin(self.reader.body, p0, p1)
+        a = 0
+        r = 0
+        have = 0
+        huge = False
+        ok = n >= 0
+        for _ in range(n if n > 0 else 0):
+            j = mp.key(_K_HINT)
+            if j >= 0:
+                res = mp.read_int()
+                if res == INT_OK:
+                    if j == 0:
+                        a = mp.value
+                    else:
+                        r = mp.value
+                    have |= 1 << j
+                elif res == INT_HUGE:
+                    huge = True
+                    have |= 1 << j
+                else:
+                    ok = False
+                    break
+            elif j == -1:
+                if not mp.skip():
+                    ok = False
+                    break
+            else:
+                ok = False
+                break
+        if not ok or have != 3 or not mp.done():
+            self._bad_field(bcast, seq, M.HINT)
+            return
+        if huge or not 0 <= a <= M.BAU_MASK or not -RATE_LIMIT <= r <= RATE_LIMIT:
+            self._error(bcast, seq, M.HINT, M.E_OUT_OF_RANGE, "hint out of range", "range")
+            return
+        node = self.node
+        if not node.sweeper.hint(a, r, t):
+            self._error(bcast, seq, M.HINT, M.E_BAD_STATE, "not scanning", "bad_state")
+            return
+        node.hints += 1
+        if not bcast:
+            self._reply_state(seq, M.HINT_ACK)
+
+    def _config(self, bcast, seq, p0, p1, t):
+        mp = self._map
+        n = mp.begin(self.reader.body, p0, p1)
+        if n < 0:
+            self._bad_field(bcast, seq, M.CONFIG)
+            return
+        vals = [None, None, None, None, None]
+        for _ in range(n):
+            j = mp.key(_K_CONFIG)
+            if j < 0:  # CONFIG is closed: an unknown setting is an error, not ignored
+                self._bad_field(bcast, seq, M.CONFIG)
+                return
+            res = mp.read_int()
+            if res == INT_OK:
+                vals[j] = mp.value
+            elif res == INT_HUGE:
+                vals[j] = -1 << 30
+            else:
+                self._bad_field(bcast, seq, M.CONFIG)
+                return
+        if not mp.done():
+            self._bad_field(bcast, seq, M.CONFIG)
+            return
+        changes = {}
+        for j in range(5):
+            if vals[j] is not None:
+                changes[_CONFIG_NAMES[j]] = vals[j]
+        why = self.node.configure(changes)
+        if why is not None:
+            self._error(bcast, seq, M.CONFIG, M.E_OUT_OF_RANGE, why, "range")
+        elif not bcast:
+            self._reply_config(seq)
+
+    # ------------------------------------------------------------------ replies
+    def _put(self):
+        self._send(self._writer.finish())
+        self.node.replies += 1
+
+    def _bad_field(self, bcast, seq, kind):
+        self._error(bcast, seq, kind, M.E_BAD_FIELD, "bad field", "shape")
+
+    def _error(self, bcast, seq, kind, code, text, counter):
+        node = self.node
+        node.err[counter] += 1
+        node.last_error = code
+        if bcast:
+            return
+        w = self._writer
+        w.begin(M.ADDR_HOST, self._address, seq, M.ERROR)
+        w.map_header(3)
+        w.put_key(M.F_CODE)
+        w.put_int(code)
+        w.put_key(M.F_TEXT)
+        w.put_str(text)
+        w.put_key(M.F_REQ_KIND)
+        w.put_int(kind)
+        self._put()
+
+    def _reply_bearing(self, seq):
+        node = self.node
+        w = self._writer
+        w.begin(M.ADDR_HOST, self._address, seq, M.BEARING)
+        w.map_header(8)
+        w.put_key(M.F_ANGLE)
+        w.put_int(node.b_angle)
+        w.put_key(M.F_TIME)
+        w.put_int(node.b_t)
+        w.put_key(M.F_NOW)
+        w.put_int(self._ticks() & TICKS_MASK)  # read as the reply is made
+        w.put_key(M.F_AMP)
+        w.put_int(node.b_amp)
+        w.put_key(M.F_WIDTH)
+        w.put_int(node.b_width)
+        w.put_key(M.F_QUAL)
+        w.put_int(node.b_q)
+        w.put_key(M.F_MSEQ)
+        w.put_int(node.b_n)
+        w.put_key(M.F_STATE)
+        w.put_int(node.state)
+        self._put()
+
+    def _reply_state(self, seq, kind):
+        w = self._writer
+        w.begin(M.ADDR_HOST, self._address, seq, kind)
+        w.map_header(1)
+        w.put_key(M.F_STATE)
+        w.put_int(self.node.state)
+        self._put()
+
+    def _reply_pong(self, seq):
+        node = self.node
+        w = self._writer
+        w.begin(M.ADDR_HOST, self._address, seq, M.PONG)
+        w.map_header(5)
+        w.put_key(M.F_FW)
+        w.put_str(FW_VERSION)
+        w.put_key(M.F_PROTO)
+        w.put_int(M.PROTOCOL_VERSION)
+        w.put_key(M.F_SPT)
+        w.put_int(node.spt)
+        w.put_key(M.F_ADDR)
+        w.put_int(self._address)
+        w.put_key(M.F_BOOT)
+        w.put_int(node.boot_id)
+        self._put()
+
+    def _reply_status(self, seq):
+        node = self.node
+        e = node.errors()
+        w = self._writer
+        w.begin(M.ADDR_HOST, self._address, seq, M.STATUS_REPLY)
+        w.map_header(4)
+        w.put_key(M.F_STATE)
+        w.put_int(node.state)
+        w.put_key(M.F_UPTIME)
+        w.put_int(node.uptime_ms)
+        w.put_key(M.F_ERRORS)
+        nz = 0
+        for k in ERROR_NAMES:
+            if e[k]:
+                nz += 1
+        w.map_header(nz)
+        for k in ERROR_NAMES:
+            if e[k]:
+                w.put_key(k)
+                w.put_int(e[k])
+        w.put_key(M.F_LAST_ERROR)
+        w.put_int(node.last_error)
+        self._put()
+
+    def _reply_config(self, seq):
+        node = self.node
+        sp, ac = node.profile()
+        w = self._writer
+        w.begin(M.ADDR_HOST, self._address, seq, M.CONFIG_ACK)
+        w.map_header(5)
+        w.put_key(M.F_SECTOR)
+        w.put_int(node.sector)
+        w.put_key(M.F_SPEED)
+        w.put_int(sp)
+        w.put_key(M.F_ACCEL)
+        w.put_int(ac)
+        w.put_key(M.F_THRESH)
+        w.put_int(node.peak.fixed_thr)
+        w.put_key(M.F_LOST_K)
+        w.put_int(node.lostk)
+        self._put()
