@@ -13,7 +13,7 @@ Reference pin map (GPn = the RP2040's GPIO n; see firmware/README.md for the wir
     "LED" status   onboard LED (GP25 on a Pico, the WLAN chip's pin on a Pico W)
 """
 
-from protocol.ticks import const, ticks_add, ticks_diff
+from protocol.ticks import TICKS_MASK, const, ticks_add, ticks_diff
 
 PINS = {
     "uart": 0, "tx": 0, "rx": 1, "de": 2,
@@ -122,7 +122,7 @@ class Board:
             self.ticks_us = time.ticks_us
         else:  # CPython with a stand-in machine module (tests)
             self._sleep_us = lambda us: time.sleep(us * 1e-6)
-            self.ticks_us = lambda: int(time.monotonic() * 1e6) & 0x3FFFFFFF
+            self.ticks_us = lambda: int(time.monotonic() * 1e6) & TICKS_MASK
         self._write = self.uart.write
         self._txdone = getattr(self.uart, "txdone", None)
         self._de_low = self.de.off

@@ -41,10 +41,6 @@ def _sleep_ms(ms):
         time.sleep(ms / 1000)
 
 
-def _ticks_us():
-    if hasattr(time, "ticks_us"):
-        return time.ticks_us
-    return lambda: int(time.monotonic() * 1e6) & 0x3FFFFFFF  # CPython (tests)
 
 
 def _blink_forever(led_pin, period_ms):
@@ -131,7 +127,7 @@ def _run(node, wdt_ms):
         wdt = WDT(timeout=wdt_ms)
     gc.collect()
     poll = node.poll
-    ticks = _ticks_us()
+    ticks = node.board.ticks_us  # time.ticks_us on a board
     if wdt is None:
         while True:
             poll(ticks())
