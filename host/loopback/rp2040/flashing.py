@@ -1,0 +1,169 @@
+"""The node's files reach the emulated flash the way a user's do: ``python -m firmware.flash``
+(real mpremote) over a pty bridged to the emulated board's USB serial port.
+
+    flash_image(addr)        -> build/rp2040/node-<addr>-<key>.flash (2 MiB), made once
+    with pty_bridge(engine, addr) as port: subprocess.run([... "--port", port ...])
+
+The image is cached under build/rp2040, keyed by the build manifest's hash, main.py, the UF2,
+the address, the baud rate and the watchdog timeout, so tests and loopbacks boot from it in
+a fraction of a second. The firmware is compiled first (``firmware.build``, what `make
+firmware` runs) into build/firmware. A baud rate other than the Board's default (115200) is
+set by copying a node_config.py with BOARD={"baud": N} with mpremote after the flash (the
+flash tool has no option for it).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import select
+import subprocess
+import sys
+import tempfile
+import threading
+import tty
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from host.loopback.rp2040.images import REPO, UF2, image_dir
+from host.loopback.rp2040.pico import PicoError
+
+__all__ = ["flash_image", "pty_bridge", "run_flash_tool", "build_firmware", "CACHE"]
+
+CACHE = REPO / "build" / "rp2040"
+_BUILD = REPO / "build" / "firmware"
+_built: set[Path] = set()
+_lock = threading.Lock()
+
+
+def build_firmware(out: Path = _BUILD) -> Path:
+    """Compile protocol/ and firmware/ to out (once per process)."""
+    with _lock:
+        if out not in _built:
+            from firmware.build import build
+
+            build(out, jobs=2)
+            _built.add(out)
+    return out
+
+
+def _key(addr: int, baud: int, wdt_ms: int | None, build: Path) -> str:
+    h = hashlib.sha256()
+    h.update((build / "manifest.json").read_bytes())
+    h.update((REPO / "firmware" / "main.py").read_bytes())
+    h.update((REPO / "firmware" / "flash.py").read_bytes())
+    uf2 = image_dir() / UF2
+    h.update(str(uf2.stat().st_size).encode() + uf2.name.encode())
+    h.update(f"{addr}:{baud}:{wdt_ms}".encode())
+    return h.hexdigest()[:16]
+
+
+@contextlib.contextmanager
+def pty_bridge(eng: Any, addr: int, step_us: int = 2000) -> Iterator[tuple[str, Any]]:
+    """A pty whose other end is board ``addr``'s USB serial port. Yields (path, pump):
+    ``pump()`` moves bytes both ways and runs the emulation ``step_us`` on."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    pending = bytearray()
+
+    def pump() -> None:
+        r, _, _ = select.select([master], [], [], 0)
+        if r:
+            try:
+                data = os.read(master, 4096)
+            except OSError:
+                data = b""
+            if data:
+                eng.cdc_write(addr, data)
+        eng.advance_to(eng.t + step_us)
+        pending.extend(eng.cdc_take(addr))
+        if pending:
+            try:
+                n = os.write(master, pending)
+                del pending[:n]
+            except (BlockingIOError, OSError):
+                pass
+
+    try:
+        yield os.ttyname(slave), pump
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def run_flash_tool(eng: Any, addr: int, args: list[str], timeout_s: float = 180.0,
+                   module: str = "firmware.flash") -> tuple[int, str]:
+    """Run ``python -m firmware.flash --port PTY <args>`` against board ``addr`` while the
+    emulation runs; (exit status, output)."""
+    import time
+
+    with pty_bridge(eng, addr) as (port, pump):
+        cmd = [sys.executable, "-m", module, "--port", port, *args]
+        if module == "mpremote":
+            cmd = [sys.executable, "-m", "mpremote", "connect", port, *args]
+        with tempfile.TemporaryFile() as log:
+            proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+            end = time.monotonic() + timeout_s
+            try:
+                while proc.poll() is None:
+                    if time.monotonic() > end:
+                        proc.kill()
+                        proc.wait()
+                        raise PicoError(f"{module} on board {addr} did not finish in "
+                                        f"{timeout_s:.0f} s")
+                    pump()
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+            for _ in range(5):
+                pump()
+            log.seek(0)
+            return proc.returncode, log.read().decode(errors="replace")
+
+
+def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
+                build: str | Path | None = None) -> Path:
+    """The flash image of a node flashed with address ``addr`` (made and cached once)."""
+    from host.loopback.config import LoopbackConfig
+    from host.loopback.rp2040.engine import Rp2040Engine
+
+    b = Path(build) if build is not None else build_firmware()
+    key = _key(addr, baud, wdt_ms, b)
+    path = CACHE / f"node-{addr}-{key}.flash"
+    if path.exists():
+        return path
+    CACHE.mkdir(parents=True, exist_ok=True)
+    cfg = LoopbackConfig(nodes=1, addresses=[addr], virtual_time=True, baud=115200)
+    eng = Rp2040Engine(cfg, images={addr: None})
+    try:
+        eng.advance_to(300_000)  # to the REPL (a blank filesystem is made on first boot)
+        args = ["--addr", str(addr), "--build", str(b)]
+        if wdt_ms is not None:
+            args += ["--wdt-ms", str(wdt_ms)]
+        rc, out = run_flash_tool(eng, addr, args)
+        if rc != 0:
+            raise PicoError(f"firmware.flash failed on the emulated board (exit {rc}): "
+                            f"{out.strip().splitlines()[-3:]}")
+        if baud != 115200:
+            from firmware.flash import node_config_text
+
+            text = node_config_text(addr, {}, {"baud": baud}, 2000 if wdt_ms is None
+                                    else wdt_ms)
+            with tempfile.TemporaryDirectory() as tmp:
+                cfgp = Path(tmp) / "node_config.py"
+                cfgp.write_text(text)
+                eng.advance_to(eng.t + 300_000)  # rebooted, within main.py's grace period
+                rc, out = run_flash_tool(eng, addr, ["fs", "cp", str(cfgp), ":node_config.py",
+                                                     "+", "reset"], module="mpremote")
+            if rc != 0:
+                raise PicoError(f"mpremote could not set the baud rate: {out[-300:]}")
+        tmp_path = path.with_suffix(".tmp")
+        eng.dump_flash(addr, str(tmp_path))
+        tmp_path.replace(path)
+    finally:
+        eng.close()
+    return path
