@@ -83,7 +83,8 @@ class Rp2040Engine:
 
     def __init__(self, cfg: LoopbackConfig, *, images: dict[int, str] | None = None,
                  record: bool = False, quantum_us: float | None = None,
-                 wdt_ms: int | None = None, build: str | None = None) -> None:
+                 wdt_ms: int | None = None, build: str | None = None,
+                 rotor0: list[int] | None = None) -> None:
         self.cfg = cfg
         self.world = World(cfg)
         self.byte_us = 1e7 / cfg.baud if cfg.baud else 0.0
@@ -108,7 +109,8 @@ class Rp2040Engine:
         import random
 
         rng = random.Random(cfg.seed ^ 0x2040)
-        self.rotor0 = [rng.randrange(_SPT) for _ in self.addresses]
+        self.rotor0 = list(rotor0) if rotor0 is not None else \
+            [rng.randrange(_SPT) for _ in self.addresses]
         self.pico = PicoProcess()
         try:
             self.pico.call(

@@ -15,6 +15,7 @@
 //   {"op":"dump", "board":i, "path":P}   write board i's flash (2 MiB) to P
 //   {"op":"reset", "board":i}   press reset (a fresh emulator that keeps the flash)
 //   {"op":"state", "board":i}   rotor steps, pins, DE, boot time, UART baud
+//   {"op":"signal", "board":i, "t":T, "rotor":R}   the noise-free LED return there (tests)
 //
 // What the harness adds to rp2040js 1.4.3 (see shared/rp2040/README.md for the defects):
 // - a PL011 model (PacedUart): 32-byte FIFOs, bytes shifted out at the programmed baud rate in
@@ -581,6 +582,14 @@ function handle(cmd) {
         byte_us: b.uart.byteNs / 1000, cdc_ready: b.cdcReady, rx_overrun: b.uart.rxOverrun,
         now: b.now,
       };
+    }
+    case "signal": {  // the noise-free LED return of board i at rotor steps r, world µs t
+      const b = S.boards[cmd.board];
+      const keep = b.rotor;
+      b.rotor = cmd.rotor;
+      const v = b.signal(cmd.t);
+      b.rotor = keep;
+      return { v };
     }
     case "quit": process.exit(0);
   }

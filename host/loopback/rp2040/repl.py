@@ -11,7 +11,7 @@ from typing import Protocol
 
 from host.loopback.rp2040.pico import PicoError
 
-__all__ = ["raw_exec", "wait_for"]
+__all__ = ["raw_exec", "raw_start", "raw_finish", "wait_for"]
 
 
 class _Engine(Protocol):
@@ -40,6 +40,14 @@ def raw_exec(eng: _Engine, addr: int, code: str, timeout_us: int = 2_000_000,
              step_us: int = 2000) -> str:
     """Run ``code`` on board ``addr``; return its stdout (PicoError: its traceback)."""
     deadline = eng.t + timeout_us
+    buf = raw_start(eng, addr, code, deadline, step_us)
+    return raw_finish(eng, addr, buf, deadline, step_us)
+
+
+def raw_start(eng: _Engine, addr: int, code: str, deadline: int,
+              step_us: int = 2000) -> bytearray:
+    """Start ``code`` on board ``addr`` (returns once the board said OK: it runs now);
+    the caller runs the engine, then calls raw_finish with the returned buffer."""
     buf = bytearray(eng.cdc_take(addr))
     eng.cdc_write(addr, b"\r\x03\x03")
     eng.advance_to(eng.t + 20_000)
@@ -50,6 +58,13 @@ def raw_exec(eng: _Engine, addr: int, code: str, timeout_us: int = 2_000_000,
     eng.cdc_write(addr, code.encode() + b"\x04")
     wait_for(eng, addr, buf, b"OK", deadline, step_us)
     del buf[:buf.find(b"OK") + 2]
+    return buf
+
+
+def raw_finish(eng: _Engine, addr: int, buf: bytearray, deadline: int,
+               step_us: int = 2000) -> str:
+    """Wait for the code started by raw_start to end; its stdout (PicoError: traceback)."""
+    buf += eng.cdc_take(addr)
     k1 = wait_for(eng, addr, buf, b"\x04", deadline, step_us)
     out = bytes(buf[:k1]).decode(errors="replace")
     del buf[:k1 + 1]

@@ -1,0 +1,82 @@
+"""Figures from an Rp2040Engine's recorded events (``record=True``): step periods, request to
+reply gaps, DE release after the last stop bit. Events are [t_us, board, kind, value] (kinds
+in pico.mjs: "S" step, "D" DE level, "T"/"E" a node byte's start bit / stop bit end, "H"/"h"
+a host byte's start / end)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+__all__ = ["step_times", "cruise_period_errors", "request_reply_gaps", "de_release",
+           "pct"]
+
+
+def pct(values: Iterable[float], q: float) -> float:
+    v = list(values)
+    return float(np.percentile(v, q)) if v else float("nan")
+
+
+def step_times(events: list[list], board: int) -> list[tuple[float, int]]:
+    """(t_us, rotor position) of every STEP rising edge of one board."""
+    return [(e[0], e[3]) for e in events if e[1] == board and e[2] == "S"]
+
+
+def cruise_period_errors(events: list[list], board: int, nominal_us: float,
+                         t0: float = -1e18, t1: float = 1e18) -> list[float]:
+    """Period minus nominal for the steps at cruise speed: within each run of steps in one
+    direction, from the first to the last period within 2% of ``nominal_us`` (the ramps at
+    both ends left out; a late step inside the run counts)."""
+    st = [(t, p) for t, p in step_times(events, board) if t0 <= t <= t1]
+    out: list[float] = []
+    run: list[float] = []
+
+    def flush() -> None:
+        ok = [i for i, d in enumerate(run) if abs(d - nominal_us) <= 0.02 * nominal_us]
+        if len(ok) >= 2:
+            out.extend(d - nominal_us for d in run[ok[0]:ok[-1] + 1])
+
+    for k in range(1, len(st)):
+        d = st[k][1] - st[k - 1][1]
+        if k >= 2 and d != st[k - 1][1] - st[k - 2][1]:
+            flush()
+            run = []
+        run.append(st[k][0] - st[k - 1][0])
+    flush()
+    return out
+
+
+def _host_frame_ends(events: list[list]) -> list[float]:
+    return [e[0] for e in events if e[1] == -1 and e[2] == "h" and e[3] == 0]
+
+
+def request_reply_gaps(events: list[list]) -> list[float]:
+    """For each host frame, last stop bit's end to the first start bit of the next node byte
+    (before the host's next frame): µs."""
+    ends = _host_frame_ends(events)
+    starts = sorted(e[0] for e in events if e[2] == "T")
+    out = []
+    j = 0
+    for k, te in enumerate(ends):
+        nxt = ends[k + 1] if k + 1 < len(ends) else float("inf")
+        while j < len(starts) and starts[j] < te:
+            j += 1
+        if j < len(starts) and starts[j] < nxt:
+            out.append(starts[j] - te)
+    return out
+
+
+def de_release(events: list[list], board: int) -> list[float]:
+    """For each DE fall of one board: µs after the stop bit of the last byte it sent."""
+    last_e = None
+    out = []
+    for e in events:
+        if e[1] != board:
+            continue
+        if e[2] == "E":
+            last_e = e[0]
+        elif e[2] == "D" and e[3] == 0 and last_e is not None:
+            out.append(e[0] - last_e)
+            last_e = None
+    return out
