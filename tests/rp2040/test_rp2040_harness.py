@@ -56,7 +56,7 @@ def test_uart_bytes_take_their_frame_time_both_ways(eng):
     starts = [x[0] for x in _since(eng, n0, "T", 0)]
     ends = [x[0] for x in _since(eng, n0, "E", 0)]
     assert len(starts) == 20 and len(ends) == 20
-    gaps = [b - a for a, b in zip(starts, starts[1:])]
+    gaps = [b - a for a, b in zip(starts, starts[1:], strict=False)]
     assert max(abs(g - byte_us) for g in gaps) < 0.01  # back to back, one frame each
     assert all(abs(e - s - byte_us) < 0.01 for s, e in zip(starts, ends, strict=True))
     de = _since(eng, n0, "D", 0)
@@ -68,7 +68,7 @@ def test_uart_bytes_take_their_frame_time_both_ways(eng):
     eng.advance_to(eng.t + 2000)
     rx = [x[0] for x in _since(eng, n0, "R", 0)]
     assert len(rx) == 8
-    assert max(abs(b - a - eng.byte_us) for a, b in zip(rx, rx[1:])) < 0.01
+    assert max(abs(b - a - eng.byte_us) for a, b in zip(rx, rx[1:], strict=False)) < 0.01
     assert rx[0] - _since(eng, n0, "H")[0][0] == pytest.approx(eng.byte_us, abs=0.01)
     assert eng.exec(1, "print(u.read())").strip() == "b'ABCDEFGH'"
 

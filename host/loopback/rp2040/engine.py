@@ -127,7 +127,7 @@ class Rp2040Engine:
     def _feed_targets(self, t_us: int) -> None:
         amp0 = self.optics["amplitude"]
         rmin = self.optics["min_range"]
-        for i, a in enumerate(self.addresses):
+        for i in range(len(self.addresses)):
             if self._grid_until[i] > t_us + GRID_US:
                 continue
             start = self._grid_until[i]

@@ -26,16 +26,19 @@ def step_times(events: list[list], board: int) -> list[tuple[float, int]]:
 def cruise_period_errors(events: list[list], board: int, nominal_us: float,
                          t0: float = -1e18, t1: float = 1e18) -> list[float]:
     """Period minus nominal for the steps at cruise speed: within each run of steps in one
-    direction, from the first to the last period within 2% of ``nominal_us`` (the ramps at
-    both ends left out; a late step inside the run counts)."""
+    direction, from the first to the last window of 8 periods whose mean is within 3% of
+    ``nominal_us`` (the ramps at both ends left out; a late step inside the run counts; a
+    polled stepper's periods jitter by its poll time around the nominal)."""
     st = [(t, p) for t, p in step_times(events, board) if t0 <= t <= t1]
     out: list[float] = []
     run: list[float] = []
 
     def flush() -> None:
-        ok = [i for i, d in enumerate(run) if abs(d - nominal_us) <= 0.02 * nominal_us]
-        if len(ok) >= 2:
-            out.extend(d - nominal_us for d in run[ok[0]:ok[-1] + 1])
+        w = 8
+        ok = [i for i in range(len(run) - w + 1)
+              if abs(sum(run[i:i + w]) / w - nominal_us) <= 0.03 * nominal_us]
+        if ok:
+            out.extend(d - nominal_us for d in run[ok[0]:ok[-1] + w])
 
     for k in range(1, len(st)):
         d = st[k][1] - st[k - 1][1]

@@ -1,0 +1,304 @@
+"""Benchmark: the firmware on the emulated Pico (real MicroPython rp2 UF2 in rp2040js, 125 MHz
+cycle model), against issue 10's targets. Prints figures; asserts nothing about timings.
+
+    python -m tests.bench.rp2040_bench          (also run by `make bench`)
+    OPTILOC_RP2040_BENCH_S=2.0                  emulated seconds of tracking per run
+
+Figures: per poll() cost (median/p99 µs, SCANNING and TRACKING, with and without other nodes'
+traffic: an instrumented main loop run over the raw REPL, timing each poll with ticks_us);
+STEP period error while answering requests (p50/p99/max µs, cruise steps of full sweeps);
+request -> reply (last stop bit of the request to the first start bit of the reply, p50/p99);
+DE release after the reply's last stop bit (p50/p99/max); bearings/s per node (one node alone,
+3 nodes at 115200 and 230400, a host polling GET_BEARING round robin with a HINT every 5th
+poll); free heap over the instrumented run (its slope) and the worst gc.collect() pause.
+Targets: no step delayed > 50 µs by UART traffic; DE released <= 1 byte time after the last
+stop bit; request -> reply p99 <= 2 ms; >= 40 bearings/s per node for 3 nodes at 230400.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+
+from host.loopback.rp2040.images import missing
+
+NOMINAL_US = 1e6 / 2400
+_RUN_S = float(os.environ.get("OPTILOC_RP2040_BENCH_S", "1.5"))
+
+
+def _engine(nodes: int, baud: int, record: bool = True):
+    from host.loopback.config import LoopbackConfig
+    from host.loopback.rp2040.engine import Rp2040Engine
+    from host.loopback.rp2040.flashing import flash_image
+
+    cfg = LoopbackConfig(nodes=nodes, virtual_time=True, baud=baud)
+    addrs = list(cfg.addresses or [])
+    images = {a: str(flash_image(a, baud=baud)) for a in addrs}
+    return Rp2040Engine(cfg, images=images, record=record, rotor0=[1560] * nodes)
+
+
+def _hint(probe, world, i: int, a: int, t: float) -> None:
+    def ang(tt: float) -> float:
+        x, y = world.position(tt)
+        bx, by = world.beacons[i]
+        return math.atan2(y - by, x - bx) - world.headings[i]
+
+    rate = math.remainder(ang(t + 0.01) - ang(t - 0.01), 2 * math.pi) / 0.02
+    probe.hint(a, math.remainder(ang(t), 2 * math.pi), rate)
+
+
+def track(eng, seconds: float, foreign: bool = False) -> dict:
+    """Bring the nodes up (home, SCAN, HINT), then poll round robin for ``seconds``;
+    figures from the recorded events."""
+    from host.loopback.probe import BusProbe
+    from host.loopback.rp2040 import measure as M
+    from host.loopback.rp2040.link import EmuLink, boot_nodes, bring_up
+    from protocol import messages as m
+
+    link = EmuLink(eng, step_us=200)
+    probe = BusProbe(link.transact)
+    boot_nodes(eng)
+    bring_up(eng, probe, link)
+    for i, a in enumerate(eng.addresses):
+        _hint(probe, eng.world, i, a, link.now)
+        link.wait(0.001)
+    n0 = len(eng.events)
+    t_start = eng.t
+    seen: dict[int, set[int]] = {a: set() for a in eng.addresses}
+    states: dict[int, int] = {}
+    k = 0
+    end = eng.t + int(seconds * 1e6)
+    while eng.t < end:
+        for i, a in enumerate(eng.addresses):
+            if k % 5 == 0:
+                _hint(probe, eng.world, i, a, link.now)
+                link.wait(0.0005)
+            f = probe.get_bearing(a)
+            link.wait(0.0005)  # the host's guard time between transactions
+            if f is not None and f.kind == m.BEARING:
+                p = f.payload
+                states[a] = p[m.F_STATE]
+                if not p[m.F_QUAL] & m.Q_NONE:
+                    seen[a].add(p[m.F_MSEQ])
+        k += 1
+    dur = (eng.t - t_start) / 1e6
+    ev = eng.events[n0:]
+    steps = []
+    de = []
+    for i in range(len(eng.addresses)):
+        steps += [abs(x) for x in M.cruise_period_errors(ev, i, NOMINAL_US)]
+        de += M.de_release(ev, i)
+    rr = M.request_reply_gaps(ev)
+    return {
+        "seconds": dur,
+        "bearings_per_s": {a: len(s) / dur for a, s in seen.items()},
+        "states": {a: m.STATE_NAMES[s] for a, s in states.items()},
+        "step_err": (M.pct(steps, 50), M.pct(steps, 99), max(steps) if steps else math.nan,
+                     len(steps)),
+        "req_reply": (M.pct(rr, 50), M.pct(rr, 99), len(rr)),
+        "de": (M.pct(de, 50), M.pct(de, 99), max(de) if de else math.nan, len(de)),
+        "answered": probe.answered, "sent": probe.sent,
+        "counters": {k2: eng.counters.get(k2, 0) for k2 in
+                     ("collisions", "host_collisions", "deaf_bytes", "tx_without_de")},
+    }
+
+
+_POLL_SCRIPT = """
+import time, gc
+from array import array
+import node_config as cfg
+from firmware.board import Board
+from firmware.node import Node
+b = Board(**getattr(cfg, 'BOARD', {}))
+n = Node(b, cfg.ADDRESS, getattr(cfg, 'SETTINGS', None))
+H = 1500
+hist = [array('H', bytes(2 * H)) for _ in range(14)]
+mx = array('l', bytes(4 * 14))
+cnt = array('l', bytes(4 * 14))
+heap = array('l', bytes(4 * 64))
+hk = 0
+gc.collect()
+tk = time.ticks_us
+td = time.ticks_diff
+poll = n.poll
+t0 = tk()
+nxt = 0
+while True:
+    t = tk()
+    el = td(t, t0)
+    if el > DUR:
+        break
+    poll(t)
+    d = td(tk(), t)
+    k = n.state * 2 + ((el // PHASE) & 1)
+    cnt[k] += 1
+    if d > mx[k]:
+        mx[k] = d
+    if d >= H:
+        d = H - 1
+    hist[k][d] += 1
+    if el >= nxt and hk < 64:
+        heap[hk] = gc.mem_free()
+        hk += 1
+        nxt += DUR // 32
+b.de.value(0)
+def pc(h, q):
+    tot = 0
+    for v in h:
+        tot += v
+    lim = tot * q // 100
+    acc = 0
+    for i in range(len(h)):
+        acc += h[i]
+        if acc > lim:
+            return i
+    return -1
+gcp = 0
+for _ in range(3):
+    t = tk()
+    gc.collect()
+    d = td(tk(), t)
+    if d > gcp:
+        gcp = d
+print('@@poll', [(k, cnt[k], pc(hist[k], 50), pc(hist[k], 99), mx[k]) for k in range(14) if cnt[k]])
+print('@@heap', list(heap[:hk]), DUR // 32, gcp, gc.mem_free())
+"""
+
+
+def poll_costs(seconds: float) -> dict:
+    """The instrumented main loop on node 1 (115200) while the host drives it; the host puts
+    other nodes' traffic (a 57-byte BEARING from node 9) on the bus in odd 200 ms phases."""
+    import ast
+
+    from host.loopback.probe import BusProbe
+    from host.loopback.rp2040.link import EmuLink
+    from host.loopback.rp2040.repl import raw_finish, raw_start
+    from protocol import messages as m
+    from protocol.frames import encode_frame
+
+    eng = _engine(1, 115200, record=False)
+    try:
+        # stop main.py in its grace period (before its watchdog starts), run the loop instead
+        buf = bytearray()
+        while b"starting in" not in buf and eng.t < 6_000_000:
+            eng.advance_to(eng.t + 20_000)
+            buf += eng.cdc_take(1)
+        dur_us = int(seconds * 1e6)
+        phase_us = 200_000
+        code = _POLL_SCRIPT.replace("DUR", str(dur_us)).replace("PHASE", str(phase_us))
+        deadline = eng.t + dur_us + 10_000_000
+        out = raw_start(eng, 1, code, deadline)
+        t0 = eng.t  # the loop starts about now (node and host share the emulated clock)
+        link = EmuLink(eng, step_us=200)
+        probe = BusProbe(link.transact)
+        foreign = encode_frame(0, 9, 0x16, m.BEARING, {
+            "a": 4200000, "t": 1041234567, "now": 1041236890, "amp": 812, "w": 93206, "q": 0,
+            "n": 517, "st": 4})
+        k = 0
+        state = None
+        while eng.t < t0 + dur_us - 5000:
+            odd = ((eng.t - t0) // phase_us) & 1
+            f = probe.status(1)
+            link.wait(0.001)
+            if f is not None:
+                state = f.payload.get(m.F_STATE)
+            if state == m.ST_IDLE:
+                probe.scan(1)
+                link.wait(0.001)
+            elif state in (m.ST_SCANNING, m.ST_TRACKING, m.ST_LOST) and k % 3 == 0:
+                if eng.t - t0 > dur_us // 2:
+                    _hint(probe, eng.world, 0, 1, link.now)  # second half: TRACKING
+                    link.wait(0.001)
+            probe.get_bearing(1)
+            link.wait(0.001)
+            if odd:
+                eng.host_write(foreign)
+                link.wait(0.006)
+            else:
+                link.wait(0.006)
+            k += 1
+        text = raw_finish(eng, 1, out, deadline)
+    finally:
+        eng.close()
+    res: dict = {}
+    for line in text.splitlines():
+        if line.startswith("@@poll "):
+            res["poll"] = ast.literal_eval(line[7:])
+        elif line.startswith("@@heap "):
+            heap, every_us, gcp, free = _heap_line(line[7:])
+            res["heap"], res["heap_every_us"], res["gc_pause_us"], res["free"] = \
+                heap, every_us, gcp, free
+    return res
+
+
+def _heap_line(text: str) -> tuple:
+    import ast
+
+    k = text.index("]") + 1
+    heap = ast.literal_eval(text[:k])
+    rest = [int(x) for x in text[k:].split()]
+    return heap, rest[0], rest[1], rest[2]
+
+
+def _fmt3(t: tuple) -> str:
+    return "/".join(f"{v:.0f}" for v in t[:-1]) + f" (n={t[-1]})"
+
+
+def main() -> int:
+    why = missing()
+    if why:
+        print(f"rp2040 bench skipped: emulated Pico: {why}")
+        return 0
+    from protocol import messages as m
+
+    print(f"firmware on the emulated Pico (rp2040js 1.4.3 cycle model, MicroPython v1.27.0 "
+          f"rp2); {_RUN_S:.1f} emulated s of tracking per run; load average "
+          f"{os.getloadavg()[0]:.1f}")
+    t0 = time.perf_counter()
+    pc = poll_costs(max(2.0, 2 * _RUN_S))
+    print(f"(instrumented loop: {time.perf_counter() - t0:.0f} s wall)")
+    names = m.STATE_NAMES
+    print("per poll() cost, µs (median / p99 / max, polls), without | with other nodes' traffic:")
+    by = {k: (n, p50, p99, mx) for k, n, p50, p99, mx in pc.get("poll", [])}
+    for st in (m.ST_IDLE, m.ST_SCANNING, m.ST_TRACKING):
+        cells = []
+        for ph in (0, 1):
+            v = by.get(st * 2 + ph)
+            cells.append("-" if v is None else f"{v[1]} / {v[2]} / {v[3]} ({v[0]})")
+        print(f"  {names[st]:9s} {cells[0]:>26s} | {cells[1]}")
+    heap = pc.get("heap", [])
+    if len(heap) >= 4:
+        every = pc["heap_every_us"] / 1e6
+        xs = [i * every for i in range(len(heap))]
+        mean_x = sum(xs) / len(xs)
+        mean_y = sum(heap) / len(heap)
+        slope = sum((x - mean_x) * (y - mean_y) for x, y in zip(xs, heap, strict=True)) / \
+            sum((x - mean_x) ** 2 for x in xs)
+        print(f"free heap over {xs[-1]:.1f} emulated s (not an hour: emulation runs ~0.02-0.07x "
+              f"real time here): {heap[0]} -> {heap[-1]} bytes, slope {slope:+.0f} bytes/s "
+              f"(min {min(heap)}); worst gc.collect() pause {pc['gc_pause_us']} µs")
+    for nodes, baud in ((1, 115200), (3, 115200), (3, 230400)):
+        t1 = time.perf_counter()
+        eng = _engine(nodes, baud)
+        try:
+            r = track(eng, _RUN_S)
+        finally:
+            eng.close()
+        bps = ", ".join(f"{a}: {v:.1f}" for a, v in r["bearings_per_s"].items())
+        print(f"\n{nodes} node(s) at {baud}: {r['seconds']:.2f} emulated s "
+              f"({time.perf_counter() - t1:.0f} s wall), states {r['states']}")
+        print(f"  bearings/s per node: {bps}   (target >= 40 for 3 nodes at 230400)")
+        print(f"  request -> reply p50/p99 µs: {_fmt3(r['req_reply'])}   (target p99 <= 2000)")
+        byte_us = 1e7 / baud
+        print(f"  DE release after last stop bit p50/p99/max µs: {_fmt3(r['de'])}   "
+              f"(target <= 1 byte = {byte_us:.1f})")
+        print(f"  STEP period error |p50/p99/max| µs (cruise of full sweeps): "
+              f"{_fmt3(r['step_err'])}   (target: none delayed > 50 by traffic)")
+        print(f"  answered {r['answered']}/{r['sent']}; bus {r['counters']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,129 @@
+"""Issue 10's firmware defects, each shown on the emulated Pico (the real MicroPython rp2 port):
+the unmodified firmware from build/firmware, flashed by firmware.flash, answering requests on
+the emulated RS-485 bus. A test marked xfail(strict) fails on today's firmware with the figure
+in its reason; when a fix lands the xfail is removed (strict: a pass is noticed)."""
+
+from __future__ import annotations
+
+import pytest
+
+from host.loopback.config import LoopbackConfig
+from host.loopback.probe import BusProbe
+from host.loopback.rp2040 import measure as M
+from host.loopback.rp2040.engine import Rp2040Engine
+from host.loopback.rp2040.flashing import flash_image
+from host.loopback.rp2040.link import EmuLink, boot_nodes, bring_up
+from protocol import messages as m
+from protocol.frames import encode_frame
+
+NOMINAL_US = 1e6 / 2400  # settings.DEFAULTS["speed"]: a full sweep cruises at 2400 steps/s
+
+
+@pytest.fixture(scope="module")
+def node():
+    """One node (address 1) at 115200, booted from its flashed image, homed and SCANNING."""
+    img = flash_image(1)
+    cfg = LoopbackConfig(nodes=1, virtual_time=True, path="circle:0,-2,1.5", speed=0.5)
+    eng = Rp2040Engine(cfg, images={1: str(img)}, record=True, rotor0=[1560])
+    try:
+        link = EmuLink(eng)
+        probe = BusProbe(link.transact)
+        boot_nodes(eng)
+        bring_up(eng, probe, link)
+        link.wait(0.05)  # past the sweep's start ramp
+        yield eng, link, probe
+    finally:
+        eng.close()
+
+
+def _foreign_reply() -> bytes:
+    """A 57-byte BEARING from another node (address 9) to the host, as on a shared bus."""
+    return encode_frame(0, 9, 0x16, m.BEARING, {
+        "a": 4200000, "t": 1041234567, "now": 1041236890, "amp": 812, "w": 93206, "q": 0,
+        "n": 517, "st": 4})
+
+
+@pytest.mark.xfail(strict=True, reason="issue 10 defect 1: each foreign 57-byte frame stops the "
+                   "stepper ~9 ms (readinto of a 64-byte chunk waits for the chunk or 1 ms of "
+                   "silence), then it ramps up again")
+def test_uart_traffic_never_delays_a_step(node):
+    eng, link, _ = node
+    n0 = len(eng.events)
+    t_quiet = eng.t
+    link.wait(0.03)
+    quiet = M.cruise_period_errors(eng.events[n0:], 0, NOMINAL_US, t0=t_quiet)
+    t_busy = eng.t
+    frame = _foreign_reply()
+    assert len(frame) >= 55
+    for _ in range(3):
+        eng.host_write(frame)
+        link.wait(0.012)
+    st = [t for t, _ in M.step_times(eng.events[n0:], 0) if t >= t_busy]
+    gaps = [b - a for a, b in zip(st, st[1:], strict=False)]
+    busy = M.cruise_period_errors(eng.events[n0:], 0, NOMINAL_US, t0=t_busy)
+    assert len(quiet) > 30, "the node was not sweeping at cruise speed"
+    slowest = 1e6 / 1000 + 50  # settings.DEFAULTS["start_speed"]: the profile's longest period
+    print(f"step periods: quiet cruise error max {max(quiet):.1f} us; with foreign frames "
+          f"longest period {max(gaps):.0f} us, {len(st)} steps in "
+          f"{(eng.t - t_busy) / 1000:.0f} ms")
+    assert max(gaps) <= slowest, f"a step was delayed {max(gaps) - NOMINAL_US:.0f} us"
+    assert len(st) >= 0.9 * (eng.t - t_busy) / NOMINAL_US, "steps were missed"
+    if busy:
+        assert max(busy) <= max(quiet) + 50.0
+
+
+def _requests(node, n: int = 8) -> list[list]:
+    eng, link, probe = node
+    n0 = len(eng.events)
+    for _ in range(n):
+        probe.get_bearing(1)
+        link.wait(0.005)
+    return eng.events[n0:]
+
+
+@pytest.mark.xfail(strict=True, reason="issue 10 defect 3: DE is released only in poll(): "
+                   "~175-210 us after the reply's last stop bit at 115200 (> 1 byte, 87 us)")
+def test_de_released_within_a_byte_time_of_the_last_stop_bit(node):
+    eng = node[0]
+    ev = _requests(node)
+    rel = M.de_release(ev, 0)
+    assert len(rel) >= 6
+    print(f"DE release after the last stop bit: max {max(rel):.1f} us (byte {eng.byte_us:.1f})")
+    assert max(rel) <= eng.byte_us, f"DE released {max(rel):.0f} us after the last stop bit"
+
+
+@pytest.mark.xfail(strict=True, reason="issue 10 defect 4: BEARING's `now` is the poll's start, "
+                   "before the request had arrived")
+def test_reply_timestamp_is_not_before_the_request(node):
+    eng, link, probe = node
+    boot_t = eng.state(1)["t0"]
+    worst = None
+    for _ in range(8):
+        n0 = len(eng.events)
+        f = probe.get_bearing(1)
+        link.wait(0.004)
+        assert f is not None and f.kind == m.BEARING
+        req_end = max(e[0] for e in eng.events[n0:] if e[2] == "h")
+        now_world = boot_t + f.payload[m.F_NOW]  # ticks_us counts from the board's boot
+        d = now_world - req_end
+        worst = d if worst is None else min(worst, d)
+    print(f"reply `now` minus the request's last stop bit: min {worst:.0f} us")
+    assert worst >= 0, f"`now` was {-worst:.0f} us before the request's last stop bit"
+
+
+@pytest.mark.xfail(strict=True, reason="issue 10 defect 6: main.py has no try/finally: after a "
+                   "KeyboardInterrupt mid-reply DE stays high and jams the bus")
+def test_de_forced_low_when_the_firmware_exits(node):
+    eng, link, probe = node
+    frame = encode_frame(1, 0, 0x42, m.STATUS, {})
+    eng.host_write(frame)
+    for _ in range(2000):  # until the node drives the line for its reply
+        eng.advance_to(eng.t + 20)
+        if eng.state(1)["de"]:
+            break
+    assert eng.state(1)["de"] == 1, "the node never raised DE"
+    eng.cdc_write(1, b"\x03")  # Ctrl-C: KeyboardInterrupt in poll()
+    link.wait(0.05)
+    out = eng.cdc_take(1)
+    assert b"KeyboardInterrupt" in out or b">>>" in out, out[-200:]
+    assert eng.state(1)["de"] == 0, "DE is still high after the firmware exited"

@@ -1,0 +1,32 @@
+"""`make flash` (python -m firmware.flash, real mpremote over a pty bridged to the emulated USB
+serial port) on a node that is already running its firmware, twice in a row, then --check."""
+
+from __future__ import annotations
+
+import pytest
+
+from host.loopback.config import LoopbackConfig
+from host.loopback.rp2040.engine import Rp2040Engine
+from host.loopback.rp2040.flashing import build_firmware, flash_image, run_flash_tool
+from host.loopback.rp2040.link import boot_nodes
+
+
+@pytest.mark.xfail(strict=True, reason="issue 10 defect 5: the watchdog keeps running through "
+                   "mpremote's Ctrl-C and soft reset: the board resets during the copy")
+def test_flash_a_running_node_twice_in_a_row():
+    build = build_firmware()
+    img = flash_image(3)
+    eng = Rp2040Engine(LoopbackConfig(nodes=1, addresses=[3], virtual_time=True),
+                       images={3: str(img)}, rotor0=[1560])
+    try:
+        boot_nodes(eng)  # main.py runs the node, its watchdog started
+        eng.advance_to(eng.t + 300_000)
+        for attempt in (1, 2):
+            rc, out = run_flash_tool(eng, 3, ["--addr", "3", "--build", str(build)],
+                                     timeout_s=150)
+            assert rc == 0, f"flash attempt {attempt} failed: {out.strip().splitlines()[-2:]}"
+            eng.advance_to(eng.t + 500_000)
+        rc, out = run_flash_tool(eng, 3, ["--check", "--build", str(build)], timeout_s=90)
+        assert rc == 0 and "node address: 3" in out, out
+    finally:
+        eng.close()
