@@ -32,6 +32,7 @@ MICROSTEP_PINS = {
 
 _DEFAULT_BAUD = const(115200)
 _IN_FLIGHT_US = const(1 << 21)  # a transmission ends at most this far ahead (512 B, 9600 Bd)
+_EARLY_US = const(60)  # the DE timer fires this long before the computed end of a reply
 
 
 def microstep_levels(driver, microsteps):
@@ -61,6 +62,7 @@ class Board:
     pins: overrides of PINS (None for "not fitted": en, ms, home, status_led).
     driver: "a4988", "drv8825", "tmc2209" to set the microstep pins, or None (jumpers).
     settle_us: photodiode amplifier settling time after the LED switches.
+    rx_guard_us: a UART read is put after a step due within this long (0: never).
 
     The bus: ``send(frame)`` raises DE, writes the frame into the UART's buffer (it returns
     at once) and arms a one-shot hard timer interrupt for the moment the last stop bit is
@@ -70,7 +72,7 @@ class Board:
     """
 
     def __init__(self, pins=None, baud=_DEFAULT_BAUD, full_steps=200, microsteps=8,
-                 driver="a4988", settle_us=30, home_active=0):
+                 driver="a4988", settle_us=30, home_active=0, rx_guard_us=250):
         import time
 
         import machine
@@ -97,6 +99,9 @@ class Board:
         self._br = 10000000 % baud
         # on 1.22/1.23 txdone() may be True while the last byte is still being shifted out
         self.de_tail_us = 0 if _txdone_waits_for_the_shift_register() else self.byte_us
+        # a receive pass over a few bytes costs ~70-190 µs on an RP2040 (emulated Pico): a
+        # step due sooner than this is taken first (firmware.node.Node.poll)
+        self.rx_guard_us = rx_guard_us
         self.de = Pin(p["de"], Pin.OUT, value=0)
         self.step = Pin(p["step"], Pin.OUT, value=0)
         self.dir = Pin(p["dir"], Pin.OUT, value=0)
@@ -120,9 +125,11 @@ class Board:
         if hasattr(time, "sleep_us"):
             self._sleep_us = time.sleep_us
             self.ticks_us = time.ticks_us
+            self._tdiff = time.ticks_diff  # C: the timer's handler calls it in a loop
         else:  # CPython with a stand-in machine module (tests)
             self._sleep_us = lambda us: time.sleep(us * 1e-6)
             self.ticks_us = lambda: int(time.monotonic() * 1e6) & TICKS_MASK
+            self._tdiff = ticks_diff
         self._write = self.uart.write
         self._txdone = getattr(self.uart, "txdone", None)
         self._de_low = self.de.off
@@ -151,26 +158,33 @@ class Board:
         if self._timer is None:  # a port without machine.Timer: wait here (blocking)
             while ticks_diff(self.ticks_us(), end) < 0:
                 pass
-            self._release(None)
+            self._de_low()
             return
-        self._timer.init(mode=self._one_shot, period=ticks_diff(end, now), tick_hz=1000000,
+        # fire a little early (the interrupt's entry into Python takes tens of µs); the
+        # handler then waits for txdone() itself
+        d = ticks_diff(end, now) - _EARLY_US
+        self._timer.init(mode=self._one_shot, period=d if d > 1 else 1, tick_hz=1000000,
                          callback=self._release_cb, hard=True)
 
     def _release(self, _timer):
-        """The timer's handler (hard interrupt: allocates nothing): DE low once the UART
-        has shifted out its last stop bit."""
-        now = self.ticks_us()
-        if self.byte_us < ticks_diff(self._tx_end, now) < _IN_FLIGHT_US:
+        """The timer's handler (a hard interrupt: it allocates nothing): DE low as soon as
+        the UART has shifted out the last stop bit (txdone(); on 1.22/1.23, whose txdone()
+        is True with the last byte still in the shift register, at the computed end)."""
+        ticks = self.ticks_us
+        tdiff = self._tdiff
+        end = self._tx_end
+        if _EARLY_US + self.byte_us < tdiff(end, ticks()) < _IN_FLIGHT_US:
             return  # a later send moved the end and re-armed the timer
+        limit = ticks_add(end, 2 * self.byte_us)
         txdone = self._txdone
-        if txdone is not None and not txdone():
-            limit = ticks_add(now, 2 * self.byte_us)
+        if txdone is not None:
             while not txdone():
-                if ticks_diff(self.ticks_us(), limit) >= 0:
+                if tdiff(ticks(), limit) >= 0:
                     self.de_late += 1
                     break
-            if self.de_tail_us:
-                self._sleep_us(self.de_tail_us)
+        if self.de_tail_us or txdone is None:
+            while tdiff(ticks(), end) < 0:
+                pass
         self._de_low()
 
     def bus_release(self):

@@ -16,6 +16,7 @@ BEARING's ``now`` when the reply is written (SPEC 4.7, 7).
 from firmware.wire import INT_HUGE, INT_OK, MapReader, RequestReader, encode_keys
 from protocol import messages as M
 from protocol.frames import FrameWriter
+from protocol.minipack import packb
 from protocol.ticks import TICKS_MASK, const
 
 FW_VERSION = "optiloc-fw 0.1.0"
@@ -29,6 +30,18 @@ _K_SYNC = encode_keys((M.F_HOST_TIME,))
 _K_CONFIG = encode_keys((M.F_SECTOR, M.F_SPEED, M.F_ACCEL, M.F_THRESH, M.F_LOST_K))
 _K_NONE = ()
 _CONFIG_NAMES = ("sector", "speed", "accel", "thr", "lostk")
+
+# The BEARING reply's keys packed once (put_raw): on the rp2 port put_key("a") costs ~400 µs
+# (a str walked char by char), the whole reply 7.3 ms (emulated Pico); a raw copy of the
+# packed key is a two-byte loop.
+_B_HEAD = bytes((0x88,)) + packb(M.F_ANGLE)  # a map of 8 (fixmap 0x88) and its first key
+_B_TIME = packb(M.F_TIME)
+_B_NOW = packb(M.F_NOW)
+_B_AMP = packb(M.F_AMP)
+_B_WIDTH = packb(M.F_WIDTH)
+_B_QUAL = packb(M.F_QUAL)
+_B_MSEQ = packb(M.F_MSEQ)
+_B_STATE = packb(M.F_STATE)
 
 # STATUS "err" counters: the decoder's reasons (protocol/SPEC.md section 6; "shape" counts
 # every request with a bad field), then the node's own. Only nonzero ones are sent.
@@ -279,22 +292,21 @@ class Commands:
         node = self.node
         w = self._writer
         w.begin(M.ADDR_HOST, self._address, seq, M.BEARING)
-        w.map_header(8)
-        w.put_key(M.F_ANGLE)
+        w.put_raw(_B_HEAD)
         w.put_int(node.b_angle)
-        w.put_key(M.F_TIME)
+        w.put_raw(_B_TIME)
         w.put_int(node.b_t)
-        w.put_key(M.F_NOW)
+        w.put_raw(_B_NOW)
         w.put_int(self._ticks() & TICKS_MASK)  # read as the reply is made
-        w.put_key(M.F_AMP)
+        w.put_raw(_B_AMP)
         w.put_int(node.b_amp)
-        w.put_key(M.F_WIDTH)
+        w.put_raw(_B_WIDTH)
         w.put_int(node.b_width)
-        w.put_key(M.F_QUAL)
+        w.put_raw(_B_QUAL)
         w.put_int(node.b_q)
-        w.put_key(M.F_MSEQ)
+        w.put_raw(_B_MSEQ)
         w.put_int(node.b_n)
-        w.put_key(M.F_STATE)
+        w.put_raw(_B_STATE)
         w.put_int(node.state)
         self._put()
 

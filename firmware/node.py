@@ -107,6 +107,7 @@ class Node:
         self._any = board.uart.any
         self._receive = self.commands.receive
         self._ticks = board.ticks_us
+        self._rx_guard = getattr(board, "rx_guard_us", 0)
         self._de = board.de
         self._now = 0
         self._now_raw = getattr(board, "now_us", 0)
@@ -142,14 +143,25 @@ class Node:
         self._now_raw = now_us
         if not self._started:
             self._start(now)
+        d = self._due
+        later = False
         if self._any():
-            self._receive()
-            now = self._ticks() & TICKS_MASK  # what the step sees: the time after reading
+            # reading takes time on a board (rx_guard_us): with a step due sooner than
+            # that, the bytes wait in the UART's buffer and are read right after the step
+            g = self._rx_guard
+            if g == 0 or d < 0 or ticks_diff(d, now) >= g:
+                self._receive()
+                now = self._ticks() & TICKS_MASK  # what the step sees: the time after reading
+                d = self._due
+            else:
+                later = True
         # the two due checks are ticks_diff(now, due) >= 0 written out: this runs on every
         # poll, and on the hot path a call per check is the one cost the loop can save
-        d = self._due
         if d >= 0 and ((now - d + TICKS_HALF) & TICKS_MASK) >= TICKS_HALF:
             self._tick(now, d)
+            if later:
+                self._receive()
+                now = self._ticks() & TICKS_MASK
         if ((now - self._slow_due + TICKS_HALF) & TICKS_MASK) >= TICKS_HALF:
             self._slow(now)
 

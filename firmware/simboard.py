@@ -390,6 +390,7 @@ class _BoardBase:
         self.baud = baud
         self.byte_us = (10000000 + baud - 1) // baud  # the board knows its baud rate
         self.settle_us = settle_us
+        self.rx_guard_us = 0  # reads take no virtual time: never put after a step
         self.home = _HomePin(self, home_width, home_stuck) if home else None
         self.home_active = 0
         self.adc = _ADC(self)

@@ -5,7 +5,8 @@ RequestReader keeps the bytes since the last 0x00 in a preallocated window (one 
 frame, 251 bytes; a longer run keeps its newest bytes). At a delimiter it COBS-decodes the
 window into a preallocated body, checks length and CRC-16, and, if the whole window is not a
 good frame, looks inside it for a good frame ending at the delimiter (garbage before a frame
-costs nothing but the garbage). It uses protocol.cobs and protocol.crc16 on explicit bounds
+costs nothing but the garbage). A node's reader skips other nodes' frames after their first
+three bytes (see RequestReader). It uses protocol.cobs and protocol.crc16 on explicit bounds
 (crc16_fast: C on CPython, the allocation-free table loop on MicroPython) and raises
 nothing: bad input only increments a counter (``cobs``, ``short``, ``long``, ``crc``), the
 same reasons protocol.frames.FrameDecoder counts on the host.
@@ -26,8 +27,6 @@ MAX_ENCODED = const(251)
 HEADER_LEN = const(5)
 MIN_BODY = const(8)
 _DELIMITER = b"\x00"
-_ZERO = b"\x00"  # the zero a COBS block boundary stands for, for the CRC
-_SKIP_FROM = const(24)  # shorter frames for other nodes are cheaper to decode than to skip
 
 # MapReader.read_int() results
 INT_OK = const(0)
@@ -40,12 +39,15 @@ class RequestReader:
     returns the index after what it consumed; ``ready`` is then True and ``body[0:size]``
     holds header + payload + CRC. Counters in ``errors`` (a dict made once).
 
-    accept: the node's address, or None (every good frame is delivered). With an address,
-    a frame of more than _SKIP_FROM bytes whose header names another node (not the
-    broadcast) is checked as fully as any other, CRC included, so every counter stays the
-    same, but it is not decoded into ``body`` nor delivered: counted in ``frames`` and
-    ``skipped``, ``ready`` stays False. On a shared bus most of the bytes are the other
-    nodes' replies (a BEARING is 57). Shorter frames are decoded, and the node drops them."""
+    accept: the node's address, or None (every good frame is delivered). With an address, a
+    frame whose header (its first three encoded bytes: the COBS code, the version, the dst)
+    names another node or the host is skipped: its bytes up to the next delimiter are
+    neither copied nor checked, and it is counted in ``skipped`` (not in ``frames``; a
+    skipped run longer than a frame counts as ``long``). On a shared bus most of the bytes
+    are the other nodes' replies (a BEARING is 57), and on the rp2 port copying a byte costs
+    ~30 µs and checking a 57-byte frame's CRC ~1.7 ms (measured on the emulated Pico), which
+    would delay the stepper. The price: a frame for this node glued without a delimiter
+    behind garbage that itself looks like another node's header is lost with the garbage."""
 
     def __init__(self, accept=None):
         self.win = bytearray(MAX_ENCODED)
@@ -53,6 +55,7 @@ class RequestReader:
         self.accept = accept
         self.n = 0
         self.over = False
+        self.skipping = False
         self.ready = False
         self.size = 0
         self.frames = 0
@@ -60,12 +63,29 @@ class RequestReader:
         self.discarded = 0
         self.errors = {"cobs": 0, "short": 0, "long": 0, "crc": 0}
 
+    def _foreign(self):
+        """True if the window's first three bytes are a header for another node."""
+        win = self.win
+        if win[1] != PROTOCOL_VERSION:
+            return False
+        c = win[0]
+        if c == 2:
+            return True  # dst is the zero the first block ends in: the host
+        if c < 3:
+            return False
+        dst = win[2]
+        return dst != self.accept and dst != ADDR_BROADCAST
+
     def feed(self, buf, i, n):
         win = self.win
         w = self.n
+        check = self.accept is not None
         while i < n:
             j = buf.find(_DELIMITER, i, n)  # the scan is the interpreter's, not a loop here
             end = n if j < 0 else j
+            if self.skipping:  # another node's frame: count its bytes, copy nothing
+                w += end - i
+                i = end
             while i < end:
                 if w >= MAX_ENCODED:
                     # no delimiter for a whole frame's length: slide, keep the newest bytes
@@ -76,14 +96,31 @@ class RequestReader:
                     self.discarded += half
                     w = MAX_ENCODED - half
                 stop = end if end - i <= MAX_ENCODED - w else i + MAX_ENCODED - w
+                if check and w < 3 and not self.over:
+                    if stop > i + 3 - w:
+                        stop = i + 3 - w  # up to the header's dst, then decide
                 for k in range(i, stop):
                     win[w] = buf[k]
                     w += 1
                 i = stop
+                if check and w == 3 and not self.over and self._foreign():
+                    self.skipping = True
+                    w += end - i
+                    i = end
             if j < 0:
                 break
             i = j + 1
             self.n = w
+            if self.skipping:
+                self.skipping = False
+                self.n = 0
+                if w > MAX_ENCODED:
+                    self.errors["long"] += 1
+                    self.discarded += w
+                else:
+                    self.skipped += 1
+                w = 0
+                continue
             if self._end():
                 return i
             w = 0
@@ -136,10 +173,6 @@ class RequestReader:
         # decoded size: at most n - k - 1 (the first code byte is overhead)
         if n - k - 1 > MAX_BODY + 1:
             return 3
-        if self.accept is not None and n - k > _SKIP_FROM:
-            dst = _body_byte(win, k, n, 1)
-            if dst != self.accept and dst != ADDR_BROADCAST:
-                return self._skip(k, n)
         m = _decode(win, k, n, self.body)
         if m < 0:
             return 3
@@ -151,19 +184,6 @@ class RequestReader:
         self.size = m
         self.ready = True
         self.frames += 1
-        return 0
-
-    def _skip(self, k, n):
-        """_try for a frame that is not for this node: the same checks, without decoding."""
-        m = _decoded_len(self.win, k, n)
-        if m > MAX_BODY:
-            return 3
-        if m < MIN_BODY:
-            return 2
-        if not _crc_ok(self.win, k, n, m):
-            return 4
-        self.frames += 1
-        self.skipped += 1
         return 0
 
 
@@ -188,65 +208,6 @@ def _decode(src, start, end, dst):
             dst[o] = 0
             o += 1
     return o
-
-
-def _decoded_len(src, start, end):
-    """Bytes the checked COBS blocks src[start:end] decode to."""
-    m = 0
-    i = start
-    while i < end:
-        c = src[i]
-        i += c
-        m += c - 1
-        if c < 0xFF and i < end:
-            m += 1  # the zero between blocks
-    return m
-
-
-def _body_byte(src, start, end, j):
-    """Byte j of what the checked COBS blocks src[start:end] decode to (-1: past the end)."""
-    pos = 0
-    i = start
-    while i < end:
-        c = src[i]
-        if j < pos + c - 1:
-            return src[i + 1 + j - pos]
-        pos += c - 1
-        i += c
-        if c < 0xFF and i < end:
-            if j == pos:
-                return 0
-            pos += 1
-    return -1
-
-
-def _crc_ok(src, start, end, m):
-    """True if the m-byte body the checked COBS blocks src[start:end] decode to ends in the
-    CRC-16 of its first m - 2 bytes: the CRC runs over the blocks' bytes and the zeros
-    between them, in place."""
-    stop = m - 2  # decoded bytes under the CRC; the two after it are the CRC
-    crc = 0xFFFF
-    tail = 0
-    pos = 0
-    i = start
-    while i < end:
-        c = src[i]
-        a = i + 1
-        i += c
-        if pos < stop:  # the block's bytes under the CRC, then any that are the CRC's
-            e = i if pos + c - 1 <= stop else a + stop - pos
-            crc = crc16_fast(src, a, e, crc)
-            a = e
-        for q in range(a, i):
-            tail = ((tail << 8) | src[q]) & 0xFFFF
-        pos += c - 1
-        if c < 0xFF and i < end:
-            if pos < stop:
-                crc = crc16_fast(_ZERO, 0, 1, crc)
-            else:
-                tail = (tail << 8) & 0xFFFF
-            pos += 1
-    return crc == tail
 
 
 def encode_keys(names):

@@ -19,7 +19,6 @@ from firmware.wire import (
 )
 from protocol import cobs
 from protocol import messages as M
-from protocol.crc16 import crc16
 from protocol.frames import FrameDecoder, encode_frame, wrap_body
 
 
@@ -94,43 +93,44 @@ def _damage(frame: bytes, how: int, rnd: random.Random) -> bytes:
                           st.integers(0, 255), st.integers(1, 0x7F), _payload(),
                           st.integers(0, 3), st.binary(max_size=12)), min_size=1, max_size=8),
        st.sampled_from([1, 5, 64]), st.integers(0, 2**32))
-def test_frames_for_other_nodes_are_checked_alike_but_not_taken(items, chunk, seed) -> None:
-    """A reader for node 5 counts exactly what a reader taking everything counts, and
-    delivers the same frames minus the long ones for other nodes (broadcasts, and short
-    frames, cheaper to decode than to skip, are delivered: the node drops those)."""
+def test_frames_for_other_nodes_are_skipped_and_ours_all_taken(items, chunk, seed) -> None:
+    """A reader for node 5 delivers exactly the frames for node 5 and the broadcasts that a
+    reader taking everything delivers (each frame here follows a delimiter), and skips every
+    intact frame for another node or the host without decoding it."""
     rnd = random.Random(seed)
     stream = b""
+    foreign = 0
     for dst, src, seq, kind, payload, how, garbage in items:
-        stream += garbage
+        stream += garbage + b"\x00"
+        if dst not in (5, 0xFF) and how == 0:
+            foreign += 1
         stream += _damage(encode_frame(dst, src, seq, kind, payload, check=False), how, rnd)
     everything, mine = RequestReader(), RequestReader(accept=5)
     got_all = _read_all(everything, stream, chunk)
     got_mine = _read_all(mine, stream, chunk)
-    assert got_mine == [b for b in got_all if b[1] in (5, 0xFF) or len(cobs.encode(b)) <= 24]
-    assert mine.errors == everything.errors and mine.frames == everything.frames
-    assert mine.discarded == everything.discarded and mine.n == everything.n
-    assert mine.skipped == len(got_all) - len(got_mine)
+    assert got_mine == [b for b in got_all if b[1] in (5, 0xFF)]
+    assert mine.skipped >= foreign
+    assert mine.frames == len(got_mine)
 
 
-def test_crc_of_a_skipped_frame_is_checked_across_block_boundaries() -> None:
-    """Zeros in the CRC bytes or right before them (COBS block ends) are where the in-place
-    CRC check could go wrong: frames for node 6 whose CRC has a zero byte are good, the same
-    with a wrong CRC are counted as CRC errors, by a reader for node 5."""
-    layouts = 0
-    for tail in (b"", b"\x00", b"\x00\x00", b"\x01\x00", b"\x00\x01"):
-        for x in range(1, 256):
-            body = bytes((1, 6, 0, 3, 1, 0x91, 0xC4, 20)) + bytes(range(1, 21)) + bytes((x,)) + tail
-            c = crc16(body)
-            if c >> 8 and c & 0xFF:
-                continue  # keep the layouts with a zero in the CRC
-            layouts += 1
-            for crc, good in ((c, True), (c ^ 0x0100, False), (c ^ 0x0001, False)):
-                wire = cobs.encode(body + bytes((crc >> 8, crc & 0xFF))) + b"\x00"
-                rd = RequestReader(accept=5)
-                assert _read_all(rd, wire, 64) == []
-                assert (rd.frames, rd.skipped, rd.errors["crc"]) == \
-                    ((1, 1, 0) if good else (0, 0, 1)), (tail, x, hex(crc))
-    assert layouts >= 5
+def test_a_skipped_frame_costs_no_copy_and_no_check() -> None:
+    """Another node's reply is skipped after its header: the window holds three bytes of
+    it, nothing is counted as an error even if it is damaged, and the next frame for this
+    node is taken."""
+    reply = encode_frame(0, 9, 1, M.BEARING, {M.F_ANGLE: 123, M.F_NOW: 5}, check=False)
+    to_six = encode_frame(6, 0, 2, M.GET_BEARING, {})
+    mine = encode_frame(5, 0, 3, M.PING, {})
+    bad = reply[:9] + bytes((reply[9] ^ 0x40,)) + reply[10:]
+    rd = RequestReader(accept=5)
+    half = len(reply) // 2
+    assert _read_all(rd, reply[:half], 64) == [] and rd.n == 3 + half - 3 and rd.skipping
+    got = _read_all(rd, reply[half:] + bad + to_six + mine, 64)
+    assert len(got) == 1 and got[0][3] == 3
+    assert rd.skipped == 3 and rd.frames == 1 and rd.errors == {
+        "cobs": 0, "short": 0, "long": 0, "crc": 0}
+    rd2 = RequestReader(accept=5)
+    long_run = bytes((3, 1, 9)) + bytes([7] * 400) + b"\x00"
+    assert _read_all(rd2, long_run + mine, 64) != [] and rd2.errors["long"] == 1
 
 
 def test_garbage_without_delimiter_before_a_frame_costs_only_the_garbage() -> None:

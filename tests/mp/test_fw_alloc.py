@@ -125,9 +125,9 @@ def test_tracking_loop_allocates_nothing():
     assert polls >= 1000  # (mem_alloc moves by the result tuple, made after heap_unlock)
     assert node.sweeps - sweeps0 >= 50 and node.bearings - b0 >= 50
     assert node.err["late"] == 0 and node.err["lost"] == 0
-    # the other nodes' frames were checked (good frames, no errors); the reply not decoded
+    # the other nodes' frames (a request to node 6, node 7's reply) were skipped unread
     reader = node.commands.reader
-    assert reader.skipped == nreq and reader.frames == 3 * nreq
+    assert reader.skipped == 2 * nreq and reader.frames == nreq
     assert reader.errors["crc"] == 0 and reader.discarded == 0
     # every request was answered once, in order, with a good bearing
     frames = FrameDecoder().feed(bytes(uart.tx[:uart.tx_n]))
