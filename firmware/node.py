@@ -38,6 +38,8 @@ from protocol.ticks import TICKS_HALF, TICKS_MASK, const, ticks_add, ticks_diff
 __all__ = ("ERROR_NAMES", "FW_VERSION", "Node")
 
 LATE_US = const(150)  # a step this late means the loop was held up
+RX_BATCH = const(32)   # bytes that make a read worth a step's delay (rx_guard_us > 0)
+RX_WAIT_US = const(1000)  # the longest a byte waits for a read then (part of T_reply)
 
 
 def _ratio(spt):
@@ -108,6 +110,7 @@ class Node:
         self._receive = self.commands.receive
         self._ticks = board.ticks_us
         self._rx_guard = getattr(board, "rx_guard_us", 0)
+        self._rx_since = -1     # when bytes began to wait for a read (ticks) or -1
         self._de = board.de
         self._now = 0
         self._now_raw = getattr(board, "now_us", 0)
@@ -145,21 +148,28 @@ class Node:
             self._start(now)
         d = self._due
         later = False
-        if self._any():
+        n = self._any()
+        if n:
             # reading takes time on a board (rx_guard_us): with a step due sooner than
-            # that, the bytes wait in the UART's buffer and are read right after the step
+            # that, the bytes wait in the UART's 512-byte buffer and are read right after a
+            # step, once a batch has gathered or the first waited RX_WAIT_US (a pass costs
+            # ~0.7 ms on the emulated Pico whether it reads 1 byte or 30)
             g = self._rx_guard
             if g == 0 or d < 0 or ticks_diff(d, now) >= g:
+                self._rx_since = -1
                 self._receive()
                 now = self._ticks() & TICKS_MASK  # what the step sees: the time after reading
                 d = self._due
             else:
-                later = True
+                if self._rx_since < 0:
+                    self._rx_since = now
+                later = n >= RX_BATCH or ticks_diff(now, self._rx_since) >= RX_WAIT_US
         # the two due checks are ticks_diff(now, due) >= 0 written out: this runs on every
         # poll, and on the hot path a call per check is the one cost the loop can save
         if d >= 0 and ((now - d + TICKS_HALF) & TICKS_MASK) >= TICKS_HALF:
             self._tick(now, d)
             if later:
+                self._rx_since = -1
                 self._receive()
                 now = self._ticks() & TICKS_MASK
         if ((now - self._slow_due + TICKS_HALF) & TICKS_MASK) >= TICKS_HALF:

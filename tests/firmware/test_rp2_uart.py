@@ -141,3 +141,47 @@ def test_sample_times_are_the_led_on_readings_times() -> None:
             assert node.peak.tim[n_before] == reads[-1], (node.peak.tim[n_before], reads[-1])
             checked += 1
     assert checked > 1000 and node.state == M.ST_TRACKING
+
+
+def test_with_a_read_guard_no_read_runs_into_a_due_step() -> None:
+    """A board whose reads cost time (Board.rx_guard_us): the node reads the UART only when
+    the next step is at least rx_guard_us away, and still answers every request within
+    RX_WAIT_US and a step."""
+    from firmware.node import RX_WAIT_US
+    from protocol.ticks import ticks_diff
+
+    board = SimBoard(seed=48, target=_static(0.4))
+    board.rx_guard_us = 250
+    node = Node(board, 5, {"auto_scan": True})
+    reads = []
+    receive = node._receive
+
+    def watched():
+        reads.append(-1 if node._due < 0 else ticks_diff(node._due, board.now_us))
+        receive()
+
+    node._receive = watched
+    dec = FrameDecoder()
+    t = 0
+    sent_at = None
+    waits = []
+    seq = 0
+    for _ in range(200000):
+        d = node.due_in_us()
+        t += d if d > 0 else 1
+        board.now_us = t
+        if sent_at is None and node.state == M.ST_TRACKING and t % 7 == 0:
+            seq = (seq + 1) & 0xFF
+            board.uart.feed(encode_frame(5, 0, seq, M.GET_BEARING, {}))
+            sent_at = t
+        node.poll(t)
+        for f in dec.feed(board.uart.drain()):
+            if f.kind == M.BEARING and f.seq == seq and sent_at is not None:
+                waits.append(t - sent_at)
+                sent_at = None
+        if len(waits) >= 40:
+            break
+    assert len(waits) >= 40 and node.state == M.ST_TRACKING
+    assert all(r < 0 or r >= 250 for r in reads), min(r for r in reads if r >= 0)
+    assert max(waits) <= RX_WAIT_US + 1000, max(waits)
+    assert max(waits) > 0  # some requests came with a step due sooner: read after it
