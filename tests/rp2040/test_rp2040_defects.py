@@ -43,9 +43,10 @@ def _foreign_reply() -> bytes:
         "n": 517, "st": 4})
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 1: each foreign 57-byte frame stops the "
-                   "stepper ~9 ms (readinto of a 64-byte chunk waits for the chunk or 1 ms of "
-                   "silence), then it ramps up again")
+@pytest.mark.xfail(strict=True, reason="issue 10 defect 1: reads no longer wait on the UART "
+                   "and other nodes' frames are skipped unchecked, but on the emulated Pico one "
+                   "receive pass costs ~0.7-1.2 ms of Python, so a step next to one is late: "
+                   "longest period ~1.6 ms with foreign frames (2.5 ms before)")
 def test_uart_traffic_never_delays_a_step(node):
     eng, link, _ = node
     n0 = len(eng.events)
@@ -81,8 +82,6 @@ def _requests(node, n: int = 8) -> list[list]:
     return eng.events[n0:]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 3: DE is released only in poll(): "
-                   "~175-210 us after the reply's last stop bit at 115200 (> 1 byte, 87 us)")
 def test_de_released_within_a_byte_time_of_the_last_stop_bit(node):
     eng = node[0]
     ev = _requests(node)
@@ -92,8 +91,6 @@ def test_de_released_within_a_byte_time_of_the_last_stop_bit(node):
     assert max(rel) <= eng.byte_us, f"DE released {max(rel):.0f} us after the last stop bit"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 4: BEARING's `now` is the poll's start, "
-                   "before the request had arrived")
 def test_reply_timestamp_is_not_before_the_request(node):
     eng, link, probe = node
     boot_t = eng.state(1)["t0"]
@@ -111,8 +108,6 @@ def test_reply_timestamp_is_not_before_the_request(node):
     assert worst >= 0, f"`now` was {-worst:.0f} us before the request's last stop bit"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 6: main.py has no try/finally: after a "
-                   "KeyboardInterrupt mid-reply DE stays high and jams the bus")
 def test_de_forced_low_when_the_firmware_exits(node):
     eng, link, probe = node
     frame = encode_frame(1, 0, 0x42, m.STATUS, {})

@@ -3,16 +3,12 @@ serial port) on a node that is already running its firmware, twice in a row, the
 
 from __future__ import annotations
 
-import pytest
-
 from host.loopback.config import LoopbackConfig
 from host.loopback.rp2040.engine import Rp2040Engine
 from host.loopback.rp2040.flashing import build_firmware, flash_image, run_flash_tool
 from host.loopback.rp2040.link import boot_nodes
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 5: the watchdog keeps running through "
-                   "mpremote's Ctrl-C and soft reset: the board resets during the copy")
 def test_flash_a_running_node_twice_in_a_row():
     build = build_firmware()
     img = flash_image(3)
