@@ -63,9 +63,14 @@ class Commands:
         self._send = board.send
         self._ticks = board.ticks_us
         self._address = node.address
-        # kind -> handler(bcast, seq, p0, p1, t); None: unknown kind
-        self._table = [None, self._ping, self._status, self._config, self._home, self._scan,
-                       self._hint, self._get_bearing, self._sync]
+        # kind -> handler(bcast, seq, p0, p1, t); None: unknown kind. The three queries
+        # (no fields, a reply that reports) share one handler and a table of replies.
+        q = self._query
+        self._table = [None, q, q, self._config, self._home, self._scan, self._hint, q,
+                       self._sync]
+        self._replies = [None, self._reply_pong, self._reply_status, None, None, None, None,
+                         self._reply_bearing]
+        self._kind = 0  # the request being handled
 
     # ------------------------------------------------------------------ receive
     def receive(self):
@@ -101,6 +106,7 @@ class Commands:
             return
         t = self._ticks() & TICKS_MASK  # the request's time: now, not the poll's start
         h = self._table[kind] if kind < len(self._table) else None
+        self._kind = kind
         if h is None:
             self._error(bcast, seq, kind, M.E_UNKNOWN_KIND, "unknown kind", "kind")
         else:
@@ -118,23 +124,13 @@ class Commands:
         return mp.done()
 
     # ------------------------------------------------------------------ commands
-    def _get_bearing(self, bcast, seq, p0, p1, t):
+    def _query(self, bcast, seq, p0, p1, t):
+        """PING, STATUS, GET_BEARING: no fields (extra scalars ignored), one report back."""
+        kind = self._kind
         if not self._plain_map(p0, p1):
-            self._bad_field(bcast, seq, M.GET_BEARING)
+            self._bad_field(bcast, seq, kind)
         elif not bcast:
-            self._reply_bearing(seq)
-
-    def _ping(self, bcast, seq, p0, p1, t):
-        if not self._plain_map(p0, p1):
-            self._bad_field(bcast, seq, M.PING)
-        elif not bcast:
-            self._reply_pong(seq)
-
-    def _status(self, bcast, seq, p0, p1, t):
-        if not self._plain_map(p0, p1):
-            self._bad_field(bcast, seq, M.STATUS)
-        elif not bcast:
-            self._reply_status(seq)
+            self._replies[kind](seq)
 
     def _home(self, bcast, seq, p0, p1, t):
         if not self._plain_map(p0, p1):
