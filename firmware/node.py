@@ -132,9 +132,11 @@ class Node:
         now = self._now
         if not self._started or self._any():
             return 0
-        d = ticks_diff(self._slow_due, now)
+        # ticks_diff written out: the loopback calls this after every poll of every node,
+        # and the two calls cost ~10% of a poll there (tests/bench/firmware_bench.py)
+        d = ((self._slow_due - now + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
         if self._due >= 0:
-            e = ticks_diff(self._due, now)
+            e = ((self._due - now + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
             if e < d:
                 d = e
         return d if d > 0 else 0
