@@ -127,3 +127,32 @@ def test_de_forced_low_when_the_firmware_exits(node):
     out = eng.cdc_take(1)
     assert b"KeyboardInterrupt" in out or b">>>" in out, out[-200:]
     assert eng.state(1)["de"] == 0, "DE is still high after the firmware exited"
+
+
+@pytest.fixture(scope="module")
+def node230():
+    """One node flashed for 230400 baud (node_config BOARD={"baud": 230400}), homed, IDLE."""
+    img = flash_image(1, baud=230400)
+    cfg = LoopbackConfig(nodes=1, virtual_time=True, baud=230400)
+    eng = Rp2040Engine(cfg, images={1: str(img)}, record=True, rotor0=[1560])
+    try:
+        link = EmuLink(eng)
+        probe = BusProbe(link.transact)
+        boot_nodes(eng)
+        bring_up(eng, probe, link, scan=False)
+        yield eng, link, probe
+    finally:
+        eng.close()
+
+
+@pytest.mark.xfail(strict=True, reason="issue 10 defect 2: DE timed with 87 µs a byte (no "
+                   "machine.UART.byte_us) holds the bus ~2.5 ms past a 57-byte reply at 230400")
+def test_de_follows_the_real_byte_time_at_230400(node230):
+    eng = node230[0]
+    assert eng.state(1)["baud"] == pytest.approx(230400, rel=2e-3)
+    ev = _requests(node230)
+    rel = M.de_release(ev, 0)
+    assert len(rel) >= 6
+    print(f"DE release after the last stop bit at 230400: max {max(rel):.0f} us "
+          f"(byte {eng.byte_us:.1f})")
+    assert max(rel) <= eng.byte_us, f"DE released {max(rel):.0f} us after the last stop bit"

@@ -11,8 +11,9 @@ from host.loopback.rp2040.flashing import build_firmware, flash_image, run_flash
 from host.loopback.rp2040.link import boot_nodes
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 5: the watchdog keeps running through "
-                   "mpremote's Ctrl-C and soft reset: the board resets during the copy")
+@pytest.mark.xfail(strict=True, reason="issue 10 defect 5: the watchdog keeps running after "
+                   "mpremote's Ctrl-C: the board resets 2.0 s later (WDT_MS 2000), mid-copy, "
+                   "and mpremote fails")
 def test_flash_a_running_node_twice_in_a_row():
     build = build_firmware()
     img = flash_image(3)

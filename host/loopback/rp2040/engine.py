@@ -121,7 +121,7 @@ class Rp2040Engine:
         except Exception:
             self.pico.close()
             raise
-        self.boot_t = {a: 0 for a in self.addresses}
+        self.boots = {a: 1 for a in self.addresses}  # emulator starts of each board
 
     # ----- the world at the photodiodes
     def _feed_targets(self, t_us: int) -> None:
@@ -179,6 +179,8 @@ class Rp2040Engine:
         for k in ("collisions", "host_collisions", "tx_without_de", "deaf_bytes",
                   "collided_bytes", "de_cut_bytes", "resets"):
             self.counters[k] = r["c"].get(k, 0)
+        for i, n in enumerate(r["boots"]):
+            self.boots[self.addresses[i]] = n
         for i, hx in r["cdc"].items():
             self._cdc[self.addresses[int(i)]] += bytes.fromhex(hx)
         if self.record and "ev" in r:

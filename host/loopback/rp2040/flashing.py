@@ -63,13 +63,25 @@ def _key(addr: int, baud: int, wdt_ms: int | None, build: Path) -> str:
 @contextlib.contextmanager
 def pty_bridge(eng: Any, addr: int, step_us: int = 2000) -> Iterator[tuple[str, Any]]:
     """A pty whose other end is board ``addr``'s USB serial port. Yields (path, pump):
-    ``pump()`` moves bytes both ways and runs the emulation ``step_us`` on."""
+    ``pump()`` moves bytes both ways and runs the emulation ``step_us`` on. When the board
+    resets, the pty is hung up (a Pico's USB serial device disappears at a reset)."""
     master, slave = os.openpty()
     tty.setraw(slave)
     os.set_blocking(master, False)
     pending = bytearray()
+    boots = eng.boots[addr]
+    up = [True]
 
     def pump() -> None:
+        if not up[0]:
+            eng.advance_to(eng.t + step_us)
+            return
+        if eng.boots[addr] != boots:
+            # the board reset: its USB device is gone, as /dev/ttyACM0 vanishes on a Pico
+            up[0] = False
+            os.close(master)
+            os.close(slave)
+            return
         r, _, _ = select.select([master], [], [], 0)
         if r:
             try:
@@ -90,8 +102,9 @@ def pty_bridge(eng: Any, addr: int, step_us: int = 2000) -> Iterator[tuple[str, 
     try:
         yield os.ttyname(slave), pump
     finally:
-        os.close(master)
-        os.close(slave)
+        if up[0]:
+            os.close(master)
+            os.close(slave)
 
 
 def run_flash_tool(eng: Any, addr: int, args: list[str], timeout_s: float = 180.0,

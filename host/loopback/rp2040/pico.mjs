@@ -300,7 +300,15 @@ class Board {
     mcu.uart[0] = u;
     mcu.peripherals[0x40034] = u;
     this.uart = u;
-    mcu.peripherals[0x40058].onWatchdogTrigger = () => { this.resetPending = true; };
+    const wd = mcu.peripherals[0x40058];
+    wd.onWatchdogTrigger = () => {
+      // stop it: its periodic alarm would fire again at once, forever, inside clock.tick
+      wd.alarm.enable = false;
+      wd.timer.enable = false;
+      this.resetPending = true;
+      // an idle core (WFI) would not reach the check after an instruction: wake it
+      mcu.core.waiting = false;
+    };
     mcu.adc.onADCRead = (ch) => {
       mcu.adc.currentChannel = ch;
       if (ch === ADC_CH) mcu.adc.channelValues[ADC_CH] = this.sample();
@@ -443,8 +451,9 @@ class Board {
     let target = (t - this.t0) * 1000;
     while (clock.nanosCounter < target) {
       if (core.waiting) {
-        const dn = clock.nextAlarm ? clock.nextAlarm.nanos - clock.nanosCounter : Infinity;
+        let dn = clock.nextAlarm ? clock.nextAlarm.nanos - clock.nanosCounter : Infinity;
         if (clock.nanosCounter + dn > target) { clock.tick(target - clock.nanosCounter); break; }
+        if (dn < 8) dn = 8; // an alarm due now (or late) must not stall emulated time
         clock.tick(dn);
       } else {
         clock.tick(core.executeInstruction() * 8);
@@ -560,7 +569,7 @@ function handle(cmd) {
       run(cmd.t);
       const cdc = {};
       S.boards.forEach((b, i) => { if (b.cdcOut.length) { cdc[i] = hex(b.cdcOut); b.cdcOut.length = 0; } });
-      const out = { t: S.t, host: S.hostRx, cdc, c: S.counters };
+      const out = { t: S.t, host: S.hostRx, cdc, c: S.counters, boots: S.boards.map((b) => b.boots) };
       if (S.record) { out.ev = S.ev; S.ev = []; }
       S.hostRx = [];
       return out;
