@@ -113,10 +113,11 @@ from firmware.board import Board
 from firmware.node import Node
 b = Board(**getattr(cfg, 'BOARD', {}))
 n = Node(b, cfg.ADDRESS, getattr(cfg, 'SETTINGS', None))
-H = 1500
-hist = [array('H', bytes(2 * H)) for _ in range(14)]
-mx = array('l', bytes(4 * 14))
-cnt = array('l', bytes(4 * 14))
+H = 2000
+SLOT = {2: 0, 3: 1, 4: 2, 5: 3}
+hist = [array('H', bytes(2 * H)) for _ in range(8)]
+mx = array('l', bytes(4 * 8))
+cnt = array('l', bytes(4 * 8))
 heap = array('l', bytes(4 * 64))
 hk = 0
 gc.collect()
@@ -132,13 +133,16 @@ while True:
         break
     poll(t)
     d = td(tk(), t)
-    k = n.state * 2 + ((el // PHASE) & 1)
-    cnt[k] += 1
-    if d > mx[k]:
-        mx[k] = d
-    if d >= H:
-        d = H - 1
-    hist[k][d] += 1
+    s = SLOT.get(n.state, -1)
+    if s >= 0:
+        k = s * 2 + ((el // PHASE) & 1)
+        cnt[k] += 1
+        if d > mx[k]:
+            mx[k] = d
+        j = d >> 1
+        if j >= H:
+            j = H - 1
+        hist[k][j] += 1
     if el >= nxt and hk < 64:
         heap[hk] = gc.mem_free()
         hk += 1
@@ -153,7 +157,7 @@ def pc(h, q):
     for i in range(len(h)):
         acc += h[i]
         if acc > lim:
-            return i
+            return 2 * i + 1
     return -1
 gcp = 0
 for _ in range(3):
@@ -162,7 +166,9 @@ for _ in range(3):
     d = td(tk(), t)
     if d > gcp:
         gcp = d
-print('@@poll', [(k, cnt[k], pc(hist[k], 50), pc(hist[k], 99), mx[k]) for k in range(14) if cnt[k]])
+ST = (2, 3, 4, 5)
+print('@@poll', [(ST[k >> 1] * 2 + (k & 1), cnt[k], pc(hist[k], 50), pc(hist[k], 99), mx[k])
+                 for k in range(8) if cnt[k]])
 print('@@heap', list(heap[:hk]), DUR // 32, gcp, gc.mem_free())
 """
 
@@ -208,8 +214,8 @@ def poll_costs(seconds: float) -> dict:
                 probe.scan(1)
                 link.wait(0.001)
             elif state in (m.ST_SCANNING, m.ST_TRACKING, m.ST_LOST) and k % 3 == 0:
-                if eng.t - t0 > dur_us // 2:
-                    _hint(probe, eng.world, 0, 1, link.now)  # second half: TRACKING
+                if eng.t - t0 > dur_us // 3:
+                    _hint(probe, eng.world, 0, 1, link.now)  # the last two thirds: TRACKING
                     link.wait(0.001)
             probe.get_bearing(1)
             link.wait(0.001)
@@ -260,7 +266,8 @@ def main() -> int:
     pc = poll_costs(max(2.0, 2 * _RUN_S))
     print(f"(instrumented loop: {time.perf_counter() - t0:.0f} s wall)")
     names = m.STATE_NAMES
-    print("per poll() cost, µs (median / p99 / max, polls), without | with other nodes' traffic:")
+    print("per poll() cost, µs (median / p99 / max, polls; 2 µs bins), "
+          "without | with other nodes' traffic:")
     by = {k: (n, p50, p99, mx) for k, n, p50, p99, mx in pc.get("poll", [])}
     for st in (m.ST_IDLE, m.ST_SCANNING, m.ST_TRACKING):
         cells = []
