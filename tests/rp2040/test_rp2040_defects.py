@@ -1,7 +1,8 @@
 """Issue 10's firmware defects, each shown on the emulated Pico (the real MicroPython rp2 port):
 the unmodified firmware from build/firmware, flashed by firmware.flash, answering requests on
-the emulated RS-485 bus. A test marked xfail(strict) fails on today's firmware with the figure
-in its reason; when a fix lands the xfail is removed (strict: a pass is noticed)."""
+the emulated RS-485 bus. Each test failed on the firmware before issue 10's fixes (figures in
+the docstrings); a test still marked xfail(strict) fails on the fixed firmware too, with its
+figure in the reason (strict: a pass is noticed)."""
 
 from __future__ import annotations
 
@@ -43,9 +44,9 @@ def _foreign_reply() -> bytes:
         "n": 517, "st": 4})
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 1: each foreign 57-byte frame stops the "
-                   "stepper ~9 ms (readinto of a 64-byte chunk waits for the chunk or 1 ms of "
-                   "silence), then it ramps up again")
+@pytest.mark.xfail(strict=True, reason="issue 10 defect 1: on the fixed firmware a foreign "
+                   "57-byte frame still stretches 3 step periods to 1.45-1.59 ms (nominal 417 us; "
+                   "a step delayed 1172 us); before the fixes it stopped the stepper ~9 ms")
 def test_uart_traffic_never_delays_a_step(node):
     eng, link, _ = node
     n0 = len(eng.events)
@@ -81,9 +82,8 @@ def _requests(node, n: int = 8) -> list[list]:
     return eng.events[n0:]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 3: DE is released only in poll(): "
-                   "~175-210 us after the reply's last stop bit at 115200 (> 1 byte, 87 us)")
 def test_de_released_within_a_byte_time_of_the_last_stop_bit(node):
+    """Defect 3 (before the fixes: DE fell 175-820 us after the last stop bit at 115200)."""
     eng = node[0]
     ev = _requests(node)
     rel = M.de_release(ev, 0)
@@ -92,9 +92,8 @@ def test_de_released_within_a_byte_time_of_the_last_stop_bit(node):
     assert max(rel) <= eng.byte_us, f"DE released {max(rel):.0f} us after the last stop bit"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 4: BEARING's `now` is the poll's start, "
-                   "before the request had arrived")
 def test_reply_timestamp_is_not_before_the_request(node):
+    """Defect 4 (before the fixes: `now` up to 781 us before the request's last stop bit)."""
     eng, link, probe = node
     boot_t = eng.state(1)["t0"]
     worst = None
@@ -111,9 +110,8 @@ def test_reply_timestamp_is_not_before_the_request(node):
     assert worst >= 0, f"`now` was {-worst:.0f} us before the request's last stop bit"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 6: main.py has no try/finally: after a "
-                   "KeyboardInterrupt mid-reply DE stays high and jams the bus")
 def test_de_forced_low_when_the_firmware_exits(node):
+    """Defect 6 (before the fixes: DE stayed high after a KeyboardInterrupt mid-reply)."""
     eng, link, probe = node
     frame = encode_frame(1, 0, 0x42, m.STATUS, {})
     eng.host_write(frame)
@@ -145,8 +143,9 @@ def node230():
         eng.close()
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 2: DE timed with 87 µs a byte (no "
-                   "machine.UART.byte_us) holds the bus ~2.5 ms past a 57-byte reply at 230400")
+@pytest.mark.xfail(strict=True, reason="issue 10 defect 2: on the fixed firmware DE falls 74 us "
+                   "after the last stop bit at 230400 (> 1 byte, 43.4 us); before the fixes "
+                   "~2.5-3.6 ms (87 us a byte assumed)")
 def test_de_follows_the_real_byte_time_at_230400(node230):
     eng = node230[0]
     assert eng.state(1)["baud"] == pytest.approx(230400, rel=2e-3)

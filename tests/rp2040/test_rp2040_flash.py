@@ -3,18 +3,15 @@ serial port) on a node that is already running its firmware, twice in a row, the
 
 from __future__ import annotations
 
-import pytest
-
 from host.loopback.config import LoopbackConfig
 from host.loopback.rp2040.engine import Rp2040Engine
 from host.loopback.rp2040.flashing import build_firmware, flash_image, run_flash_tool
 from host.loopback.rp2040.link import boot_nodes
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 5: the watchdog keeps running after "
-                   "mpremote's Ctrl-C: the board resets 2.0 s later (WDT_MS 2000), mid-copy, "
-                   "and mpremote fails")
 def test_flash_a_running_node_twice_in_a_row():
+    """Defect 5 (before the fixes: the watchdog kept running after mpremote's Ctrl-C and reset
+    the board 2.0 s later, mid-copy: mpremote failed)."""
     build = build_firmware()
     img = flash_image(3)
     eng = Rp2040Engine(LoopbackConfig(nodes=1, addresses=[3], virtual_time=True),
