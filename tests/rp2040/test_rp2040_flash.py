@@ -10,6 +10,8 @@ from host.loopback.rp2040.link import boot_nodes
 
 
 def test_flash_a_running_node_twice_in_a_row():
+    """Defect 5 (before the fixes: the watchdog kept running after mpremote's Ctrl-C and reset
+    the board 2.0 s later, mid-copy: mpremote failed)."""
     build = build_firmware()
     img = flash_image(3)
     eng = Rp2040Engine(LoopbackConfig(nodes=1, addresses=[3], virtual_time=True),
