@@ -32,7 +32,11 @@ MICROSTEP_PINS = {
 
 _DEFAULT_BAUD = const(115200)
 _IN_FLIGHT_US = const(1 << 21)  # a transmission ends at most this far ahead (512 B, 9600 Bd)
-_EARLY_US = const(60)  # the DE timer fires this long before the computed end of a reply
+# the DE timer fires this long before the computed end of a reply, and its handler waits
+# for txdone(): a hard timer interrupt reaches Python ~130 µs after its alarm on the
+# emulated Pico; armed 60 µs early DE fell 74 µs after the last stop bit, 160 µs early
+# 17 µs (115200) and 20 µs (230400), tests/rp2040/test_rp2040_defects.py
+_EARLY_US = const(160)
 
 
 def microstep_levels(driver, microsteps):
@@ -160,8 +164,8 @@ class Board:
                 pass
             self._de_low()
             return
-        # fire a little early (the interrupt's entry into Python takes tens of µs); the
-        # handler then waits for txdone() itself
+        # fire early (the interrupt's entry into Python takes ~130 µs on the emulated
+        # Pico); the handler then waits for txdone() itself
         d = ticks_diff(end, now) - _EARLY_US
         self._timer.init(mode=self._one_shot, period=d if d > 1 else 1, tick_hz=1000000,
                          callback=self._release_cb, hard=True)

@@ -245,13 +245,13 @@ def test_board_send_drops_de_from_the_timer_once_the_frame_is_out():
     b.send(frame)
     assert de.v == 1 and bytes(b.uart.out) == frame
     mode, period, tick_hz, cb, hard = FakeTimer.last.armed
-    # 57 bytes of 10 bits at 230400 baud: 2473.96 µs, armed 60 µs early (the handler then
+    # 57 bytes of 10 bits at 230400 baud: 2473.96 µs, armed 160 µs early (the handler then
     # waits for txdone())
     assert mode == FakeTimer.ONE_SHOT and tick_hz == 1000000 and hard
-    assert 2414 <= period <= 2416, period
+    assert 2314 <= period <= 2316, period
     clock[0] += 1000
     b.send(frame)  # a second reply while the first is sending: the timer moves on
-    assert FakeTimer.last.inits == 2 and 3888 <= FakeTimer.last.armed[1] <= 3891
+    assert FakeTimer.last.inits == 2 and 3788 <= FakeTimer.last.armed[1] <= 3791
     clock[0] += 3960
     FakeTimer.last.fire()
     assert de.v == 0

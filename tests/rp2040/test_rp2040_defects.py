@@ -143,9 +143,6 @@ def node230():
         eng.close()
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 2: on the fixed firmware DE falls 74 us "
-                   "after the last stop bit at 230400 (> 1 byte, 43.4 us); before the fixes "
-                   "~2.5-3.6 ms (87 us a byte assumed)")
 def test_de_follows_the_real_byte_time_at_230400(node230):
     eng = node230[0]
     assert eng.state(1)["baud"] == pytest.approx(230400, rel=2e-3)
