@@ -87,9 +87,13 @@ def track(eng, seconds: float, foreign: bool = False) -> dict:
     ev = eng.events[n0:]
     steps = []
     de = []
+    held = []
+    local = []
     for i in range(len(eng.addresses)):
         steps += [abs(x) for x in M.cruise_period_errors(ev, i, NOMINAL_US)]
         de += M.de_release(ev, i)
+        held += M.stalls(ev, i, 1e6 / 1000)  # settings.DEFAULTS["start_speed"]
+        local += M.local_period_errors(ev, i)
     rr = M.request_reply_gaps(ev)
     return {
         "seconds": dur,
@@ -97,6 +101,10 @@ def track(eng, seconds: float, foreign: bool = False) -> dict:
         "states": {a: m.STATE_NAMES[s] for a, s in states.items()},
         "step_err": (M.pct(steps, 50), M.pct(steps, 99), max(steps) if steps else math.nan,
                      len(steps)),
+        "step_local": (M.pct(local, 50), M.pct(local, 99), max(local) if local else math.nan,
+                       len(local)),
+        "stalls": (len(held), max(held) if held else 0.0,
+                   sum(len(r) for i in range(len(eng.addresses)) for r in M.step_runs(ev, i))),
         "req_reply": (M.pct(rr, 50), M.pct(rr, 99), len(rr)),
         "de": (M.pct(de, 50), M.pct(de, 99), max(de) if de else math.nan, len(de)),
         "answered": probe.answered, "sent": probe.sent,
@@ -273,7 +281,8 @@ def main() -> int:
         cells = []
         for ph in (0, 1):
             v = by.get(st * 2 + ph)
-            cells.append("-" if v is None else f"{v[1]} / {v[2]} / {v[3]} ({v[0]})")
+            p99 = ">4000" if v is not None and v[2] >= 3999 else (v[2] if v else 0)
+            cells.append("-" if v is None else f"{v[1]} / {p99} / {v[3]} ({v[0]})")
         print(f"  {names[st]:9s} {cells[0]:>26s} | {cells[1]}")
     heap = pc.get("heap", [])
     if len(heap) >= 4:
@@ -303,6 +312,11 @@ def main() -> int:
               f"(target <= 1 byte = {byte_us:.1f})")
         print(f"  STEP period error |p50/p99/max| µs (cruise of full sweeps): "
               f"{_fmt3(r['step_err'])}   (target: none delayed > 50 by traffic)")
+        print(f"  STEP period vs its 8 neighbours' median |p50/p99/max| µs: "
+              f"{_fmt3(r['step_local'])}")
+        n_st, worst, total = r["stalls"]
+        print(f"  steps held past the profile's slowest period (1 ms) inside a sweep: {n_st} "
+              f"of {total}, worst held {worst:.0f} µs")
         print(f"  answered {r['answered']}/{r['sent']}; bus {r['counters']}")
     return 0
 

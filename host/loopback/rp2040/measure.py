@@ -83,3 +83,40 @@ def de_release(events: list[list], board: int) -> list[float]:
             out.append(e[0] - last_e)
             last_e = None
     return out
+
+
+def step_runs(events: list[list], board: int) -> list[list[float]]:
+    """Step periods (µs) grouped in runs of one direction (a reversal starts a new run; the
+    period across a reversal belongs to neither)."""
+    st = step_times(events, board)
+    runs: list[list[float]] = []
+    cur: list[float] = []
+    for k in range(1, len(st)):
+        d = st[k][1] - st[k - 1][1]
+        if k >= 2 and d != st[k - 1][1] - st[k - 2][1]:
+            if cur:
+                runs.append(cur)
+            cur = []
+            continue
+        cur.append(st[k][0] - st[k - 1][0])
+    if cur:
+        runs.append(cur)
+    return runs
+
+
+def stalls(events: list[list], board: int, slowest_us: float) -> list[float]:
+    """Periods inside a run of one direction longer than ``slowest_us`` (the profile's slowest
+    period, 1/start_speed): how long each such step was held (µs, period - slowest_us)."""
+    return [d - slowest_us for run in step_runs(events, board) for d in run[1:]
+            if d > slowest_us]
+
+
+def local_period_errors(events: list[list], board: int, half: int = 4) -> list[float]:
+    """|period - median of its 2*half neighbours in the same run| (µs): the jitter of a step
+    against the smooth speed profile around it (ramps change the period slowly)."""
+    out: list[float] = []
+    for run in step_runs(events, board):
+        for i in range(half, len(run) - half):
+            nb = run[i - half:i] + run[i + 1:i + 1 + half]
+            out.append(abs(run[i] - float(np.median(nb))))
+    return out
