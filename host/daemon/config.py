@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,19 @@ METHODS = (
 LOG_LEVELS = ("debug", "info", "warning", "error", "critical")
 DEFAULT_TCP = "127.0.0.1:4747"
 PAPER_BEACONS = ((1, (-3.0, -3.0)), (2, (0.0, 0.0)), (3, (3.0, -3.0)))
+#: A config file larger than this is refused unread (``--config /dev/zero`` must not eat RAM).
+MAX_CONFIG_BYTES = 1 << 20
+#: Bits one poll takes on a UART at least: a GET_BEARING request (10 bytes framed) and its
+#: BEARING reply (57 bytes), 10 bit times per byte. ``rate_hz x beacons x POLL_BITS`` above the
+#: baud rate asks for more polls than the line can carry.
+POLL_BITS = (10 + 57) * 10
+RATE_MIN_HZ = 0.1  # slower than this, every pose would be stale before the next bearing
+RATE_MAX_HZ = 2000.0  # the bus master's per-node ceiling on an unpaced link (socket://, sim://)
+#: Bounds on a measurement covariance R (grid units^2): outside, no fix could ever pass (R huge:
+#: "no pose forever") or the filter would trust a bearing beyond floating-point sense.
+R_MIN = 1e-12
+R_MAX = 1e4
+_OCTAL_MODE = re.compile(r"0?[0-7]{3}")
 
 
 def default_unix_path() -> str:
@@ -208,10 +222,11 @@ def _beacons(items: Any) -> tuple[BeaconConfig, ...]:
         pos = raw.pop("position", None)
         if (not isinstance(pos, list) or len(pos) != 2
                 or not all(isinstance(c, int | float) and not isinstance(c, bool)
-                           and math.isfinite(c) for c in pos)):
+                           and math.isfinite(c) and abs(c) <= 1e6 for c in pos)):
             raise ConfigError(f"{path}position", f"must be [x, y] in grid units, got {_show(pos)}")
         heading = _num(raw, "heading_deg", path, 0.0, lo=-360.0, hi=360.0)
-        sigma = _num(raw, "sigma_deg", path, 1.0, lo=0.0, hi=45.0, lo_open=True)
+        # (0.0001 deg: a smaller sigma squares to an information beyond float sense)
+        sigma = _num(raw, "sigma_deg", path, 1.0, lo=1e-4, hi=45.0)
         _no_extra(raw, path)
         out.append(BeaconConfig(addr, (float(pos[0]), float(pos[1])),
                                 math.radians(heading), math.radians(sigma)))
@@ -233,17 +248,18 @@ def _bus(raw: dict[str, Any]) -> BusConfig:
         url=url,
         baud=_int(raw, "baud", p, d.baud, lo=300, hi=20_000_000),
         rs485=_bool(raw, "rs485", p, d.rs485),
-        rate_hz=_num(raw, "rate_hz", p, d.rate_hz, lo=0.0, hi=10_000.0, lo_open=True),
+        rate_hz=_num(raw, "rate_hz", p, d.rate_hz, lo=RATE_MIN_HZ, hi=RATE_MAX_HZ),
         timeout_s=_num(raw, "timeout_ms", p, d.timeout_s * 1e3, lo=0.1, hi=60_000.0) / 1e3,
         retries=_int(raw, "retries", p, d.retries, lo=0, hi=100),
         offline_after=_int(raw, "offline_after", p, d.offline_after, lo=1, hi=10_000),
-        reprobe_min_s=_num(raw, "reprobe_min_s", p, d.reprobe_min_s, lo=0.0, lo_open=True),
-        reprobe_max_s=_num(raw, "reprobe_max_s", p, d.reprobe_max_s, lo=0.0, lo_open=True),
-        home_timeout_s=_num(raw, "home_timeout_s", p, d.home_timeout_s, lo=0.0, lo_open=True),
-        hint_interval_s=_num(raw, "hint_interval_s", p, d.hint_interval_s, lo=0.0),
-        sync_interval_s=_num(raw, "sync_interval_s", p, d.sync_interval_s, lo=0.0),
-        reopen_min_s=_num(raw, "reopen_min_s", p, d.reopen_min_s, lo=0.0, lo_open=True),
-        reopen_max_s=_num(raw, "reopen_max_s", p, d.reopen_max_s, lo=0.0, lo_open=True),
+        # timers: at least 10 ms (a shorter one is a busy loop), at most an hour
+        reprobe_min_s=_num(raw, "reprobe_min_s", p, d.reprobe_min_s, lo=0.01, hi=3600.0),
+        reprobe_max_s=_num(raw, "reprobe_max_s", p, d.reprobe_max_s, lo=0.01, hi=3600.0),
+        home_timeout_s=_num(raw, "home_timeout_s", p, d.home_timeout_s, lo=0.01, hi=3600.0),
+        hint_interval_s=_num(raw, "hint_interval_s", p, d.hint_interval_s, lo=0.0, hi=3600.0),
+        sync_interval_s=_sync(raw, p, d.sync_interval_s),
+        reopen_min_s=_num(raw, "reopen_min_s", p, d.reopen_min_s, lo=0.01, hi=3600.0),
+        reopen_max_s=_num(raw, "reopen_max_s", p, d.reopen_max_s, lo=0.01, hi=3600.0),
     )
     _no_extra(raw, p)
     if cfg.reprobe_max_s < cfg.reprobe_min_s:
@@ -251,6 +267,30 @@ def _bus(raw: dict[str, Any]) -> BusConfig:
     if cfg.reopen_max_s < cfg.reopen_min_s:
         raise ConfigError("bus.reopen_max_s", "must be >= bus.reopen_min_s")
     return cfg
+
+
+def _sync(raw: dict[str, Any], p: str, default: float) -> float:
+    v = _num(raw, "sync_interval_s", p, default, lo=0.0, hi=3600.0)
+    if 0.0 < v < 0.01:
+        raise ConfigError(f"{p}sync_interval_s", f"must be 0 (never) or >= 0.01 s, got {v:g}")
+    return v
+
+
+def check_bus_capacity(bus: BusConfig, n_beacons: int) -> None:
+    """ConfigError when a UART at ``bus.baud`` cannot carry ``bus.rate_hz`` polls per node.
+
+    Only a local serial device is paced by our baud rate; ``socket://``, ``rfc2217://`` and
+    ``sim://`` links are not (the loopback takes its own ``baud=`` in the URL), and for them
+    ``RATE_MAX_HZ`` is the bound.
+    """
+    if "://" in bus.url:
+        return
+    need = bus.rate_hz * n_beacons * POLL_BITS
+    if need > bus.baud:
+        most = bus.baud / (n_beacons * POLL_BITS)
+        raise ConfigError("bus.rate_hz", f"{bus.rate_hz:g} Hz x {n_beacons} beacons needs "
+                          f"{need:.0f} bit/s, more than bus.baud = {bus.baud}; at most "
+                          f"{most:.1f} Hz on this line")
 
 
 def default_max_age(rate_hz: float) -> float:
@@ -269,15 +309,22 @@ def _estimator(raw: dict[str, Any], rate_hz: float) -> EstimatorConfig:
     r = raw.pop("R", None)
     if r is not None:
         r = _matrix2(r, "estimator.R")
-    if "R" in options:
-        options["R"] = _matrix2(options["R"], "estimator.options.R")
+    for key in ("R", "r_fixed"):  # r_fixed is make_estimator's own name for R
+        if key in options:
+            options[key] = _matrix2(options[key], f"estimator.options.{key}")
+    if "q" in options:
+        options["q"] = _num(options, "q", "estimator.options.", 0.0, lo=0.0, hi=1e6,
+                            lo_open=True)
     cfg = EstimatorConfig(
         method=method,
-        q=None if raw.get("q") is None else _num(raw, "q", p, 0.0, lo=0.0, lo_open=True),
+        q=None if raw.get("q") is None else _num(raw, "q", p, 0.0, lo=0.0, hi=1e6,
+                                                 lo_open=True),
         R=r,
-        max_age_s=_num(raw, "max_age_s", p, d.max_age_s, lo=0.0, lo_open=True),
-        stale_after_s=_num(raw, "stale_after_s", p, d.stale_after_s, lo=0.0, lo_open=True),
-        reset_after_s=_num(raw, "reset_after_s", p, d.reset_after_s, lo=0.0, lo_open=True),
+        max_age_s=_num(raw, "max_age_s", p, d.max_age_s, lo=0.0, hi=3600.0, lo_open=True),
+        stale_after_s=_num(raw, "stale_after_s", p, d.stale_after_s, lo=0.0, hi=3600.0,
+                           lo_open=True),
+        reset_after_s=_num(raw, "reset_after_s", p, d.reset_after_s, lo=0.0, hi=86400.0,
+                           lo_open=True),
         options=options,
     )
     _no_extra(raw, p)
@@ -299,7 +346,11 @@ def _matrix2(v: Any, key: str) -> tuple[tuple[float, float], tuple[float, float]
         raise ConfigError(key, f"must be a 2x2 matrix [[a, b], [c, d]], got {_show(v)}")
     (a, b), (c, d) = v
     if abs(b - c) > 1e-9 * max(1.0, abs(b), abs(c)) or a <= 0 or d <= 0 or a * d - b * c <= 0:
-        raise ConfigError(key, "must be symmetric positive definite")
+        raise ConfigError(key, f"must be symmetric positive definite, got {_show(v)}")
+    if not (R_MIN <= a <= R_MAX and R_MIN <= d <= R_MAX):
+        raise ConfigError(key, f"variances must be within {R_MIN:g}..{R_MAX:g} grid units^2 "
+                          f"(a standard deviation up to {math.sqrt(R_MAX):g} grid units), "
+                          f"got {_show(v)}")
     return ((float(a), float(b)), (float(c), float(d)))
 
 
@@ -311,22 +362,19 @@ def _server(raw: dict[str, Any]) -> ServerConfig:
         parse_hostport(listen, "server.listen")
     unix = _str(raw, "unix", p, d.unix).strip()
     mode_text = _str(raw, "unix_mode", p, f"{d.unix_mode:04o}")
-    try:
-        mode = int(mode_text, 8)
-    except ValueError:
-        raise ConfigError("server.unix_mode", f"must be an octal string like \"0660\", "
-                          f"got {mode_text!r}") from None
-    if not 0 <= mode <= 0o777:
-        raise ConfigError("server.unix_mode", f"must be within 0000..0777, got {mode_text!r}")
+    if not _OCTAL_MODE.fullmatch(mode_text):  # int(" 0_6_6_0 ", 8) would take it
+        raise ConfigError("server.unix_mode", f"must be an octal string like \"0660\" "
+                          f"(within 0000..0777), got {_show(mode_text)}")
+    mode = int(mode_text, 8)
     cfg = ServerConfig(
         listen=listen,
         unix=unix,
         unix_mode=mode,
         queue_max=_int(raw, "queue_max", p, d.queue_max, lo=1, hi=1_000_000),
-        drop_after_s=_num(raw, "drop_after_s", p, d.drop_after_s, lo=0.0, lo_open=True),
+        drop_after_s=_num(raw, "drop_after_s", p, d.drop_after_s, lo=0.01, hi=3600.0),
         max_clients=_int(raw, "max_clients", p, d.max_clients, lo=1, hi=100_000),
         max_line=_int(raw, "max_line", p, d.max_line, lo=64, hi=1 << 20),
-        heartbeat_s=_num(raw, "heartbeat_s", p, d.heartbeat_s, lo=0.0, lo_open=True),
+        heartbeat_s=_num(raw, "heartbeat_s", p, d.heartbeat_s, lo=0.01, hi=3600.0),
     )
     _no_extra(raw, p)
     if not cfg.listen and not cfg.unix:
@@ -338,7 +386,7 @@ def _server(raw: dict[str, Any]) -> ServerConfig:
 def config_from_dict(data: dict[str, Any]) -> Config:
     """Validate a parsed TOML document (missing keys take their defaults)."""
     raw = dict(data)
-    grid = _num(raw, "grid_unit_m", "", 0.23, lo=0.0, lo_open=True)
+    grid = _num(raw, "grid_unit_m", "", 0.23, lo=1e-6, hi=1000.0)
     level = _str(raw, "log_level", "", "info").lower()
     if level not in LOG_LEVELS:
         raise ConfigError("log_level", f"must be one of {', '.join(LOG_LEVELS)}, got {level!r}")
@@ -348,6 +396,7 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     else:
         beacons = _beacons(beacons_raw)
     bus = _bus(_table(raw, "bus", ""))
+    check_bus_capacity(bus, len(beacons))
     est = _estimator(_table(raw, "estimator", ""), bus.rate_hz)
     server = _server(_table(raw, "server", ""))
     _no_extra(raw, "")
@@ -376,7 +425,13 @@ def load_config(path: str | Path | None = None,
         p = Path(path)
         try:
             with p.open("rb") as fh:
-                data = tomllib.load(fh)
+                blob = fh.read(MAX_CONFIG_BYTES + 1)  # bounded: /dev/zero, a FIFO, a huge file
+            if len(blob) > MAX_CONFIG_BYTES:
+                raise ConfigError("--config", f"{p} is larger than {MAX_CONFIG_BYTES} bytes: "
+                                  "not a configuration file")
+            data = tomllib.loads(blob.decode("utf-8"))
+        except UnicodeDecodeError as err:
+            raise ConfigError("--config", f"{p} is not UTF-8 text: {err.reason}") from None
         except FileNotFoundError:
             raise ConfigError("--config", f"no such file: {p}") from None
         except OSError as err:

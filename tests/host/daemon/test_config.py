@@ -141,3 +141,66 @@ def test_calibration_keys_are_accepted(tmp_path):
 def test_max_age_default_follows_a_slow_poll_rate():
     assert load_config().estimator.max_age_s == pytest.approx(0.15)
     assert load_config(None, {"bus.rate_hz": 5.0}).estimator.max_age_s == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("doc, key", [
+    # issue 12 #9: each was accepted before and broke the daemon at run time
+    ({"estimator": {"options": {"r_fixed": [[-0.01, 0], [0, 0.01]]}}},
+     "estimator.options.r_fixed"),
+    ({"estimator": {"R": [[1e308, 0], [0, 1e308]]}}, "estimator.R"),
+    ({"estimator": {"options": {"R": [[1e-300, 0], [0, 1e-300]]}}}, "estimator.options.R"),
+    ({"estimator": {"options": {"q": -1}}}, "estimator.options.q"),
+    ({"bus": {"rate_hz": 1e-300}}, "bus.rate_hz"),
+    ({"bus": {"rate_hz": 1e9}}, "bus.rate_hz"),
+    ({"bus": {"url": "/dev/ttyUSB0", "baud": 9600, "rate_hz": 50}}, "bus.rate_hz"),
+    ({"server": {"unix_mode": " 0_6_6_0 "}}, "server.unix_mode"),
+    ({"server": {"unix_mode": "0o660"}}, "server.unix_mode"),
+    ({"server": {"unix_mode": "1777"}}, "server.unix_mode"),
+    ({"server": {"heartbeat_s": 1e-300}}, "server.heartbeat_s"),
+    ({"server": {"drop_after_s": 1e-300}}, "server.drop_after_s"),
+    ({"bus": {"reprobe_min_s": 1e-300}}, "bus.reprobe_min_s"),
+    ({"bus": {"reopen_min_s": 1e-300}}, "bus.reopen_min_s"),
+    ({"bus": {"sync_interval_s": 1e-9}}, "bus.sync_interval_s"),
+    ({"grid_unit_m": 1e-300}, "grid_unit_m"),
+    ({"beacons": [{"address": 1, "position": [1e308, 0]}, {"address": 2, "position": [1, 0]}]},
+     "beacons[0].position"),
+    ({"beacons": [{"address": 1, "position": [0, 0], "sigma_deg": 1e-300},
+                  {"address": 2, "position": [1, 0]}]}, "beacons[0].sigma_deg"),
+])
+def test_out_of_range_values_are_refused(doc, key):
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(doc)
+    assert info.value.key == key
+    assert key in str(info.value)
+
+
+def test_bus_capacity_counts_only_a_paced_uart():
+    # 3 beacons x 50 Hz fits 115200 baud; 5 do not; the loopback and sockets are not paced by it
+    config_from_dict({"bus": {"url": "/dev/ttyAMA0", "rate_hz": 50}})
+    five = [{"address": a, "position": [a, 0]} for a in range(1, 6)]
+    with pytest.raises(ConfigError, match="at most"):
+        config_from_dict({"bus": {"url": "/dev/ttyAMA0", "rate_hz": 50}, "beacons": five})
+    config_from_dict({"bus": {"url": "socket://127.0.0.1:9", "rate_hz": 50}, "beacons": five})
+
+
+def test_valid_modes_and_covariances_still_pass():
+    cfg = config_from_dict({"server": {"unix_mode": "600"},
+                            "estimator": {"options": {"r_fixed": [[0.02, 0.0], [0.0, 0.03]]}}})
+    assert cfg.server.unix_mode == 0o600
+    assert cfg.estimator.options["r_fixed"] == ((0.02, 0.0), (0.0, 0.03))
+
+
+def test_config_file_size_is_capped(tmp_path):
+    with pytest.raises(ConfigError, match="larger than") as info:
+        load_config("/dev/zero")  # read without limit before: RSS +360 MB/s
+    assert info.value.key == "--config"
+    big = tmp_path / "big.toml"
+    big.write_text("# " + "x" * (2 << 20) + "\n")
+    with pytest.raises(ConfigError, match="larger than"):
+        load_config(big)
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(ConfigError, match="not UTF-8"):
+        load_config(binary)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path)  # a directory
