@@ -105,10 +105,17 @@ class ServerConfig:
     unix: str = field(default_factory=default_unix_path)  # "" = no unix socket
     unix_mode: int = 0o660
     queue_max: int = 256  # lines queued for a client that is not reading; oldest dropped
+    queue_bytes: int = 64 * 1024  # ... and at most this many bytes of them per client
+    total_queue_bytes: int = 16 * 1024 * 1024  # ... and over all clients together
     drop_after_s: float = 5.0  # a client that has not read for this long is disconnected
     max_clients: int = 1024
     max_line: int = 4096  # longest request line accepted, bytes
     heartbeat_s: float = 1.0  # while stale, POSE is repeated this often to watchers
+    # Request budget: a token bucket per client (rate per second, burst) and one shared by
+    # all clients. Over its own budget a client gets one ERROR and is read at that rate.
+    request_rate: float = 200.0
+    request_burst: int = 400
+    total_request_rate: float = 4000.0
 
 
 @dataclass(frozen=True)
@@ -371,6 +378,13 @@ def _server(raw: dict[str, Any]) -> ServerConfig:
         unix=unix,
         unix_mode=mode,
         queue_max=_int(raw, "queue_max", p, d.queue_max, lo=1, hi=1_000_000),
+        queue_bytes=_int(raw, "queue_bytes", p, d.queue_bytes, lo=1024, hi=1 << 30),
+        total_queue_bytes=_int(raw, "total_queue_bytes", p, d.total_queue_bytes, lo=1024,
+                               hi=1 << 34),
+        request_rate=_num(raw, "request_rate", p, d.request_rate, lo=0.1, hi=1e6),
+        request_burst=_int(raw, "request_burst", p, d.request_burst, lo=1, hi=1_000_000),
+        total_request_rate=_num(raw, "total_request_rate", p, d.total_request_rate, lo=0.1,
+                                hi=1e7),
         drop_after_s=_num(raw, "drop_after_s", p, d.drop_after_s, lo=0.01, hi=3600.0),
         max_clients=_int(raw, "max_clients", p, d.max_clients, lo=1, hi=100_000),
         max_line=_int(raw, "max_line", p, d.max_line, lo=64, hi=1 << 20),

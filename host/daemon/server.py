@@ -5,16 +5,27 @@ the newline): ``?WATCH={"enable":true}`` streams ``POSE`` objects, ``?WATCH={"en
 stops them, ``?POLL;`` returns the latest ``POSE``, ``?NODES;`` node health, ``?VERSION;``.
 Anything else gets ``{"class":"ERROR","message":...}`` and the connection stays up.
 
-Flow control: writes go straight to the socket while the client keeps up. When its transport
-buffer passes a small high-water mark the client is paused: new lines wait in a bounded queue
-(oldest dropped, counted), and if it stays paused for ``drop_after_s`` it is disconnected. No
-client is ever awaited, so one stuck reader cannot slow the others or the estimator.
+No client can make the daemon wait, starve the bus or hold unbounded memory:
+
+- output: writes go straight to the socket while the client keeps up. When its transport
+  buffer passes a small high-water mark the client is paused: new POSE lines wait in a queue
+  bounded in bytes (per client and over all clients; oldest dropped, counted), and if it stays
+  paused for ``drop_after_s`` it is disconnected;
+- input: a client whose replies back up is not read until it reads them (its requests wait in
+  its own socket, nothing is dropped). Reads are at most ``READ_CHUNK`` bytes and at most
+  ``REQUESTS_PER_TURN`` requests are handled per event-loop turn, so the bus master runs
+  between them. Requests spend a token bucket per client (``request_rate``/``request_burst``)
+  and one shared by all (``total_request_rate``); a client over its own budget gets one ERROR
+  and is then read at that rate;
+- logs: each kind of warning is said once, then at most once a minute with a count
+  (``RateLimitedLog``), so no client behaviour can grow the log.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
 import json
 import logging
 import os
@@ -37,6 +48,10 @@ WRITE_LOW_WATER = 4 * 1024
 # Kernel send buffer per client. Linux would autotune it up to 4 MB (minutes of poses) before
 # a stuck client is noticed; fixed, it bounds what one client can hold.
 SOCKET_SNDBUF = 64 * 1024
+READ_CHUNK = 8 * 1024  # bytes per read from a client (what one read can make us hold)
+REQUESTS_PER_TURN = 16  # requests handled per event-loop turn, per client
+LISTEN_BACKLOG = 4096  # pending connects the kernel holds (capped by net.core.somaxconn)
+_DECODER = json.JSONDecoder()
 
 
 def _line(obj: dict[str, Any]) -> bytes:
@@ -47,20 +62,90 @@ def error_line(message: str) -> bytes:
     return _line({"class": "ERROR", "message": message})
 
 
-class ClientConnection(asyncio.Protocol):
-    """One connected client: request parsing, watch flag, bounded queue, slow-client drop."""
+class RateLimitedLog:
+    """Warnings by kind: the first one of a kind is logged, repeats within ``window_s`` are
+    counted and said in one line when the window has passed (at the next report of that kind,
+    or at ``flush()``)."""
+
+    def __init__(self, logger: logging.Logger, clock: Callable[[], float],
+                 window_s: float = 60.0) -> None:
+        self.logger = logger
+        self.clock = clock
+        self.window_s = window_s
+        self._kinds: dict[str, list[Any]] = {}  # kind -> [window start, repeats, last message]
+
+    def warning(self, kind: str, msg: str, *args: Any) -> None:
+        now = self.clock()
+        st = self._kinds.get(kind)
+        if st is not None and now - st[0] < self.window_s:
+            st[1] += 1
+            st[2] = (msg, args)
+            return
+        if st is not None and st[1]:
+            self._summary(kind, st, now)
+        self._kinds[kind] = [now, 0, None]
+        self.logger.warning(msg, *args)
+
+    def flush(self) -> None:
+        """Say the counts of every window that has passed."""
+        now = self.clock()
+        for kind, st in list(self._kinds.items()):
+            if st[1] and now - st[0] >= self.window_s:
+                self._summary(kind, st, now)
+                self._kinds[kind] = [now, 0, None]
+
+    def _summary(self, kind: str, st: list[Any], now: float) -> None:
+        msg, args = st[2]
+        self.logger.warning("%d more like this in the last %.0f s (%s), the last: " + msg,
+                            st[1], now - st[0], kind, *args)
+
+
+class _Bucket:
+    """A token bucket on the server's clock: ``rate`` tokens per second, at most ``burst``."""
+
+    __slots__ = ("rate", "burst", "tokens", "t")
+
+    def __init__(self, rate: float, burst: float, now: float) -> None:
+        self.rate = rate
+        self.burst = burst
+        self.tokens = burst
+        self.t = now
+
+    def refill(self, now: float) -> float:
+        if now > self.t:
+            self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
+        self.t = now
+        return self.tokens
+
+    def wait_s(self) -> float:
+        """Seconds until one token is there (after a refill)."""
+        return max(0.0, (1.0 - self.tokens) / self.rate)
+
+
+class ClientConnection(asyncio.BufferedProtocol):
+    """One connected client: budgeted request parsing, watch flag, byte-bounded queue,
+    slow-client drop."""
 
     def __init__(self, server: PoseServer) -> None:
         self.server = server
         self.transport: asyncio.Transport | None = None
         self.watching = False
-        self.paused_since: float | None = None
+        self.paused_since: float | None = None  # output paused (the client is not reading)
         self.queue: deque[bytes] = deque()
+        self.queued_bytes = 0
         self.dropped = 0  # lines dropped from the queue for this client
         self.sent = 0
-        self._buf = bytearray()
+        self.requests = 0
+        self.reading_paused = False
+        self.over_budget = False  # the budget ERROR was sent for the current flood
+        self._rbuf = bytearray(READ_CHUNK)
+        self._pending = bytearray()  # received, not yet split into lines
+        self._line: str | None = None  # the line whose requests are being handled
+        self._pos = 0
         self._discarding = False  # inside an overlong line, skipping to its newline
         self._drop_timer: asyncio.TimerHandle | None = None
+        self._wake: asyncio.Handle | None = None  # the next turn of request handling
+        self.bucket = _Bucket(server.cfg.request_rate, server.cfg.request_burst, server.clock())
         self.peer = "?"
 
     # -- asyncio.Protocol
@@ -77,6 +162,7 @@ class ClientConnection(asyncio.Protocol):
         if not self.server._admit(self):
             transport.write(error_line("too many clients"))
             transport.close()
+            self.transport = None
             return
         self.send(self.server.version_line())
 
@@ -84,10 +170,18 @@ class ClientConnection(asyncio.Protocol):
         if self._drop_timer is not None:
             self._drop_timer.cancel()
             self._drop_timer = None
+        if self._wake is not None:
+            self._wake.cancel()
+            self._wake = None
+        self._clear_queue()
+        self._pending.clear()
+        self._line = None
         self.server._forget(self)
         self.transport = None
 
     def pause_writing(self) -> None:
+        if self.paused_since is not None:
+            return
         self.paused_since = time.monotonic()
         loop = asyncio.get_running_loop()
         self._drop_timer = loop.call_later(self.server.cfg.drop_after_s, self._drop_if_stuck)
@@ -97,106 +191,206 @@ class ClientConnection(asyncio.Protocol):
         if self._drop_timer is not None:
             self._drop_timer.cancel()
             self._drop_timer = None
-        t = self.transport
-        while self.queue and t is not None and self.paused_since is None:
-            t.write(self.queue.popleft())
+        while self.queue and self.paused_since is None and self._writable():
+            line = self.queue.popleft()
+            self._unqueued(len(line))
+            self.transport.write(line)  # type: ignore[union-attr]
             self.sent += 1
+        if self.paused_since is None:
+            self._schedule(0.0)
 
-    def data_received(self, data: bytes) -> None:
-        max_line = self.server.cfg.max_line
-        start = 0
-        while True:
-            nl = data.find(b"\n", start)
-            if nl < 0:
-                break
-            chunk = data[start:nl]
-            start = nl + 1
-            if self._discarding:
-                self._discarding = False
-                self._buf.clear()
-                continue
-            if len(self._buf) + len(chunk) > max_line:
-                self._buf.clear()
-                self.send(error_line(f"request line longer than {max_line} bytes"))
-                continue
-            self._buf += chunk
-            line = bytes(self._buf)
-            self._buf.clear()
-            self._handle_line(line)
-            if self.transport is None:
-                return
-        rest = data[start:]
-        if self._discarding:
+    # -- asyncio.BufferedProtocol: reads of at most READ_CHUNK bytes into one buffer
+    def get_buffer(self, sizehint: int) -> memoryview:
+        return memoryview(self._rbuf)
+
+    def buffer_updated(self, nbytes: int) -> None:
+        if self.transport is None:
             return
-        if len(self._buf) + len(rest) > max_line:
-            self._buf.clear()
-            self._discarding = True
-            self.send(error_line(f"request line longer than {max_line} bytes"))
-            return
-        self._buf += rest
+        self._pending += self._rbuf[:nbytes]
+        self._work()
+
+    def eof_received(self) -> bool | None:
+        return None  # close our side too
 
     # -- output
-    def send(self, line: bytes) -> None:
-        """Queue or write one line; never blocks, never raises."""
+    def _writable(self) -> bool:
         t = self.transport
-        if t is None or t.is_closing():
+        return t is not None and not t.is_closing()
+
+    def send(self, line: bytes) -> None:
+        """Write one line, or queue it while the client is not reading; never blocks, never
+        raises, never writes to a closing transport."""
+        if not self._writable():
             return
         if self.paused_since is None:
-            t.write(line)
+            self.transport.write(line)  # type: ignore[union-attr]
             self.sent += 1
             return
-        if len(self.queue) >= self.server.cfg.queue_max:
-            self.queue.popleft()
-            self.dropped += 1
-            self.server.dropped_lines += 1
+        cfg = self.server.cfg
+        n = len(line)
+        while self.queue and (len(self.queue) >= cfg.queue_max
+                              or self.queued_bytes + n > cfg.queue_bytes):
+            self._unqueued(len(self.queue.popleft()))
+            self._dropped()
+        if n > cfg.queue_bytes or self.server.queued_bytes + n > cfg.total_queue_bytes:
+            self._dropped()
+            return
         self.queue.append(line)
+        self.queued_bytes += n
+        self.server.queued_bytes += n
+
+    def _unqueued(self, n: int) -> None:
+        self.queued_bytes -= n
+        self.server.queued_bytes -= n
+
+    def _dropped(self) -> None:
+        self.dropped += 1
+        self.server.dropped_lines += 1
+
+    def _clear_queue(self) -> None:
+        self.server.queued_bytes -= self.queued_bytes
+        self.queued_bytes = 0
+        self.queue.clear()
 
     def _drop_if_stuck(self) -> None:
         self._drop_timer = None
         if self.paused_since is not None and self.transport is not None:
-            log.warning("client %s has not read for %.1f s: disconnected",
-                        self.peer, time.monotonic() - self.paused_since)
+            self.server.warn("not-reading", "client %s has not read for %.1f s: disconnected",
+                             self.peer, time.monotonic() - self.paused_since)
             self.server.dropped_clients += 1
+            self._clear_queue()
             self.transport.abort()
 
-    # -- requests
-    def _handle_line(self, raw: bytes) -> None:
-        try:
-            text = raw.decode("utf-8").strip()
-        except UnicodeDecodeError:
-            self.send(error_line("request is not UTF-8"))
+    # -- input: a bounded amount of work per loop turn
+    def _pause_reading(self) -> None:
+        if not self.reading_paused and self._writable():
+            self.reading_paused = True
+            self.transport.pause_reading()  # type: ignore[union-attr]
+
+    def _resume_reading(self) -> None:
+        if self.reading_paused and self._writable():
+            self.reading_paused = False
+            self.transport.resume_reading()  # type: ignore[union-attr]
+
+    def _schedule(self, delay: float) -> None:
+        if self._wake is not None or self.transport is None:
             return
-        if not text:
-            return
-        pos = 0
+        loop = asyncio.get_running_loop()
+        self._wake = (loop.call_soon(self._turn) if delay <= 0.0
+                      else loop.call_later(delay, self._turn))
+
+    def _turn(self) -> None:
+        self._wake = None
+        self._work()
+
+    def _work(self) -> None:
+        """Handle up to REQUESTS_PER_TURN requests; pause reading while more are waiting, the
+        budget is spent or the replies are backing up."""
+        srv = self.server
+        steps = 0
+        while self._writable():
+            if self.paused_since is not None:  # replies back up: resume_writing continues
+                self._pause_reading()
+                return
+            if self._line is None and not self._next_line():
+                self.over_budget = False  # caught up: a new flood gets a new ERROR
+                self._resume_reading()  # everything received is handled: read more
+                return
+            if steps >= REQUESTS_PER_TURN:
+                self._pause_reading()
+                self._schedule(0.0)
+                return
+            steps += 1
+            now = srv.clock()
+            mine = self.bucket.refill(now)
+            shared = srv.bucket.refill(now)
+            if mine < 1.0 or shared < 1.0:
+                if mine < 1.0 and not self.over_budget:
+                    self.over_budget = True
+                    srv.over_budget += 1
+                    self.send(error_line(
+                        f"request budget exceeded ({srv.cfg.request_rate:g} requests/s, burst "
+                        f"{srv.cfg.request_burst}): the rest is read at that rate"))
+                self._pause_reading()
+                self._schedule(max(self.bucket.wait_s() if mine < 1.0 else 0.0,
+                                   srv.bucket.wait_s() if shared < 1.0 else 0.0, 0.001))
+                return
+            self.bucket.tokens -= 1.0
+            srv.bucket.tokens -= 1.0
+            self.requests += 1
+            try:
+                self._next_request()
+            except Exception:  # a bug, not the client's fault: say so once, keep serving
+                srv.warn("internal", "request from %s failed", self.peer, exc_info=True)
+                self._line = None
+                self.send(error_line("internal error"))
+
+    def _next_line(self) -> bool:
+        """Take the next whole line from what was received into ``_line``; False if none."""
+        max_line = self.server.cfg.max_line
+        while True:
+            nl = self._pending.find(b"\n")
+            if nl < 0:
+                if self._discarding:
+                    self._pending.clear()
+                elif len(self._pending) > max_line:
+                    self._pending.clear()
+                    self._discarding = True
+                    self.send(error_line(f"request line longer than {max_line} bytes"))
+                return False
+            raw = bytes(self._pending[:nl])
+            del self._pending[:nl + 1]
+            if self._discarding:
+                self._discarding = False
+                continue
+            if len(raw) > max_line:
+                self.send(error_line(f"request line longer than {max_line} bytes"))
+                continue
+            try:
+                text = raw.decode("utf-8").strip()
+            except UnicodeDecodeError:
+                self.send(error_line("request is not UTF-8"))
+                continue
+            if text:
+                self._line = text
+                self._pos = 0
+                return True
+
+    def _next_request(self) -> None:
+        """Parse and answer the request at ``_pos`` in ``_line``."""
+        text = self._line
+        assert text is not None
         n = len(text)
-        decoder = json.JSONDecoder()
-        while pos < n:
-            while pos < n and text[pos] in " \t\r;":
-                pos += 1
-            if pos >= n:
-                break
-            if text[pos] != "?":
-                self.send(error_line(f"unrecognised request: {_clip(text[pos:])}"))
+        pos = self._pos
+        while pos < n and text[pos] in " \t\r;":
+            pos += 1
+        if pos >= n:
+            self._line = None
+            return
+        self._line = None  # an error ends the line; a good request puts the rest back
+        if text[pos] != "?":
+            self.send(error_line(f"unrecognised request: {_clip(text[pos:])}"))
+            return
+        end = pos + 1
+        while end < n and (text[end].isalnum() or text[end] == "_"):
+            end += 1
+        name = text[pos + 1:end].upper()
+        arg: Any = None
+        if end < n and text[end] == "=":
+            try:
+                arg, end = _DECODER.raw_decode(text, end + 1)
+            except json.JSONDecodeError as err:
+                self.send(error_line(f"?{name}: bad JSON argument: {err.msg}"))
                 return
-            end = pos + 1
-            while end < n and (text[end].isalnum() or text[end] == "_"):
-                end += 1
-            name = text[pos + 1:end].upper()
-            arg: Any = None
-            if end < n and text[end] == "=":
-                try:
-                    arg, end = decoder.raw_decode(text, end + 1)
-                except json.JSONDecodeError as err:
-                    self.send(error_line(f"?{name}: bad JSON argument: {err.msg}"))
-                    return
-            if end < n and text[end] not in ";\r \t":
-                self.send(error_line(f"unrecognised request: {_clip(text[pos:])}"))
+            except RecursionError:
+                self.send(error_line(f"?{name}: JSON argument nested too deeply"))
                 return
-            self._command(name, arg)
-            if self.transport is None:
-                return
-            pos = end
+        if end < n and text[end] not in ";\r \t":
+            self.send(error_line(f"unrecognised request: {_clip(text[pos:])}"))
+            return
+        if end < n:
+            self._line, self._pos = text, end
+        self._command(name, arg)
 
     def _command(self, name: str, arg: Any) -> None:
         srv = self.server
@@ -246,8 +440,10 @@ class PoseServer(Sink):
     def __init__(self, cfg: ServerConfig, *, release: str = "0",
                  nodes_provider: Callable[[], list[dict[str, Any]]] = list,
                  pose_provider: Callable[[], Pose | None] | None = None,
-                 bus_provider: Callable[[], dict[str, Any]] | None = None) -> None:
+                 bus_provider: Callable[[], dict[str, Any]] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.cfg = cfg
+        self.clock = clock  # budgets and log windows (tests move it by hand)
         self.release = release
         self.nodes_provider = nodes_provider
         self._pose_provider = pose_provider
@@ -257,6 +453,12 @@ class PoseServer(Sink):
         self.watchers: set[ClientConnection] = set()
         self.dropped_lines = 0
         self.dropped_clients = 0
+        self.refused_clients = 0
+        self.over_budget = 0  # floods answered by the budget ERROR
+        self.queued_bytes = 0  # over all clients' queues
+        self.bucket = _Bucket(cfg.total_request_rate, cfg.total_request_rate, clock())
+        self._log = RateLimitedLog(log, clock)
+        self._flush_timer: asyncio.TimerHandle | None = None
         self._servers: list[asyncio.base_events.Server] = []
         self._unix_path: str | None = None
         self._version = _line({"class": "VERSION", "release": release,
@@ -278,13 +480,19 @@ class PoseServer(Sink):
             if self.cfg.listen:
                 host, port = parse_hostport(self.cfg.listen, "server.listen")
                 srv = await loop.create_server(lambda: ClientConnection(self), host, port,
-                                               reuse_address=True)
+                                               reuse_address=True, backlog=LISTEN_BACKLOG)
                 self._servers.append(srv)
                 sock = srv.sockets[0].getsockname()
                 self.tcp_address = (sock[0], sock[1])
-                log.info("serving poses on tcp %s:%d", sock[0], sock[1])
+                if _reaches_the_network(host):
+                    log.warning("serving poses to the network on tcp %s:%d: anyone who can "
+                                "reach this host can read the robot's position (listen on "
+                                "127.0.0.1 for local clients only)", sock[0], sock[1])
+                else:
+                    log.info("serving poses on tcp %s:%d", sock[0], sock[1])
             if self.cfg.unix:
                 await self._start_unix(loop, self.cfg.unix)
+            self._flush_timer = loop.call_later(self._log.window_s, self._flush_tick)
         except BaseException:
             await self.close()
             raise
@@ -307,7 +515,8 @@ class PoseServer(Sink):
             os.makedirs(parent, exist_ok=True)
         old = os.umask(0o777 & ~self.cfg.unix_mode)
         try:
-            srv = await loop.create_unix_server(lambda: ClientConnection(self), path)
+            srv = await loop.create_unix_server(lambda: ClientConnection(self), path,
+                                                backlog=LISTEN_BACKLOG)
         finally:
             os.umask(old)
         os.chmod(path, self.cfg.unix_mode)
@@ -323,7 +532,29 @@ class PoseServer(Sink):
         for c in self.watchers:
             c.send(line)
 
+    def warn(self, kind: str, msg: str, *args: Any, exc_info: bool = False) -> None:
+        """A warning said once per kind and minute (then with a count): no client behaviour
+        can grow the log by more than a few lines a minute."""
+        if exc_info and kind not in self._log._kinds:
+            log.warning(msg, *args, exc_info=True)  # the first one with its traceback
+            self._log._kinds[kind] = [self.clock(), 0, None]
+            return
+        self._log.warning(kind, msg, *args)
+
+    def flush_log(self) -> None:
+        """Say the counts of repeated warnings whose minute has passed."""
+        self._log.flush()
+
+    def _flush_tick(self) -> None:
+        self.flush_log()
+        loop = asyncio.get_running_loop()
+        self._flush_timer = loop.call_later(self._log.window_s, self._flush_tick)
+
     async def close(self) -> None:
+        if self._flush_timer is not None:
+            self._flush_timer.cancel()
+            self._flush_timer = None
+        self.flush_log()
         for srv in self._servers:
             srv.close()
         for c in list(self.clients):
@@ -343,7 +574,9 @@ class PoseServer(Sink):
     # -- bookkeeping
     def _admit(self, c: ClientConnection) -> bool:
         if len(self.clients) >= self.cfg.max_clients:
-            log.warning("client %s refused: %d clients already", c.peer, len(self.clients))
+            self.refused_clients += 1
+            self.warn("refused", "client %s refused: %d clients already", c.peer,
+                      len(self.clients))
             return False
         self.clients.add(c)
         return True
@@ -354,4 +587,16 @@ class PoseServer(Sink):
 
     def stats(self) -> dict[str, int]:
         return {"clients": len(self.clients), "watchers": len(self.watchers),
-                "dropped_lines": self.dropped_lines, "dropped_clients": self.dropped_clients}
+                "dropped_lines": self.dropped_lines, "dropped_clients": self.dropped_clients,
+                "refused_clients": self.refused_clients, "over_budget": self.over_budget,
+                "queued_bytes": self.queued_bytes}
+
+
+def _reaches_the_network(host: str) -> bool:
+    """True unless ``host`` is a loopback address (or a name that resolves only there)."""
+    if host == "localhost":
+        return False
+    try:
+        return not ipaddress.ip_address(host.split("%")[0]).is_loopback
+    except ValueError:  # a host name: whatever it resolves to, assume the network
+        return True
