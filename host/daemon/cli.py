@@ -4,8 +4,13 @@
                 [--unix PATH] [--method NAME] [--rate HZ] [--log-level LEVEL]
                 [--record FILE.mcap] [--replay FILE.mcap [--speed 1|max]]
 
-Exit status: 0 after SIGINT/SIGTERM (clean shutdown), 2 for a user error (invalid config, a bus
-that does not exist, an address in use: one line on stderr), 1 for anything unexpected.
+Signals: SIGINT, SIGTERM and SIGHUP all stop the daemon cleanly (exit 0: the unix socket is
+removed, a recording is closed with its footer). SIGHUP does not reload the configuration:
+restart the daemon (``systemctl restart optiloc``) to take a new one.
+
+Exit status: 0 after SIGINT/SIGTERM/SIGHUP (clean shutdown), 2 for a user error (invalid
+config, a bus that does not exist, an address in use: one line on stderr), 1 for anything
+unexpected.
 """
 
 from __future__ import annotations
@@ -26,7 +31,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="host-daemon",
         description="Poll optiloc beacon nodes on a bus, fuse bearings into poses and serve "
-                    "them as gpsd-style JSON on TCP and a unix socket.")
+                    "them as gpsd-style JSON on TCP and a unix socket.",
+        epilog="SIGINT, SIGTERM and SIGHUP stop the daemon cleanly (exit 0; the unix socket is "
+               "removed, a recording closed with its footer). SIGHUP does not reload the "
+               "configuration: restart the daemon to take a new one. Listening beyond "
+               "loopback (--listen 0.0.0.0:4747) serves poses to the network and is warned "
+               "about.")
     ap.add_argument("--bus", metavar="URL",
                     help="pyserial URL (/dev/ttyAMA0, socket://h:p, rfc2217://...) or sim://...")
     ap.add_argument("--baud", type=int, metavar="N", help="bit rate (default 115200)")
@@ -72,18 +82,28 @@ def _record_replay(args: argparse.Namespace, cfg: Config) -> tuple[Config, Any, 
     return cfg, replay, lambda daemon: daemon_options.recorder_sinks(args, cfg, lambda: daemon)
 
 
+#: Signals that stop the daemon cleanly. SIGHUP (a closed terminal, ``kill -HUP``) would
+#: otherwise kill it by default action: socket file left behind, recording without a footer.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def _stop(daemon: Daemon, sig: signal.Signals) -> None:
+    logging.getLogger("host.daemon").info("%s: stopping", sig.name)
+    daemon.shutdown()
+
+
 async def _run(cfg: Config, replay: Any = None, sinks_for: Any = None) -> int:
     daemon = Daemon(DaemonSettings(config=cfg, replay=replay))
     if sinks_for is not None:
         for sink in sinks_for(daemon):
             daemon.sinks.add(sink)
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, daemon.shutdown)
+    for sig in STOP_SIGNALS:
+        loop.add_signal_handler(sig, _stop, daemon, sig)
     try:
         await daemon.serve_forever()
     finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in STOP_SIGNALS:
             loop.remove_signal_handler(sig)
     return 0
 

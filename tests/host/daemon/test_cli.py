@@ -84,7 +84,7 @@ async def start_daemon(bus: FakeBus, tmp_path, *extra: str):
     return p, port, sock
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 async def test_signal_is_a_clean_shutdown(fakebus, tmp_path, sig):
     p, port, sock = await start_daemon(fakebus, tmp_path)
     r, w = await asyncio.open_unix_connection(sock)
@@ -182,3 +182,30 @@ async def test_record_then_replay_serves_the_same_poses(fakebus, tmp_path):
     assert q.returncode == 0, e.decode()
     rc, _o, e = await run("-m", "host.daemon.cli", "--replay", str(tmp_path / "none.mcap"))
     assert rc == 2 and len(e.strip().splitlines()) == 1 and "Traceback" not in e
+
+
+async def test_sighup_stops_cleanly_and_the_recording_has_its_footer(fakebus, tmp_path):
+    pytest.importorskip("mcap")
+    from host.record.reader import read_recording
+
+    rec = tmp_path / "hup.mcap"
+    p, _port, sock = await start_daemon(fakebus, tmp_path, "--record", str(rec))
+    r, w = await asyncio.open_unix_connection(sock)
+    assert json.loads(await r.readline())["class"] == "VERSION"
+    w.write(b'?WATCH={"enable":true}\n')
+    await r.readline()
+    assert json.loads(await asyncio.wait_for(r.readline(), 10))["class"] == "POSE"
+    p.send_signal(signal.SIGHUP)  # killed by default action before: no footer, socket left
+    _out, err = await asyncio.wait_for(p.communicate(), 10)
+    assert p.returncode == 0, err.decode()
+    assert not os.path.exists(sock)
+    assert b"Traceback" not in err
+    recording = read_recording(rec)  # strict: a file without its footer is refused
+    assert not recording.truncated and recording.messages
+    assert rec.read_bytes()[-8:] == b"\x89MCAP0\r\n"  # the closing magic after the footer
+    w.close()
+
+
+async def test_help_says_what_sighup_does():
+    rc, out, _err = await run("-m", "host.daemon.cli", "--help")
+    assert rc == 0 and "SIGHUP" in out and "reload" in out
