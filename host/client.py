@@ -62,6 +62,17 @@ class PoseReport:
                    S=d.get("S") if isinstance(d.get("S"), int | float) else None, raw=d)
 
 
+def _parse(line: bytes, where: str) -> dict[str, Any]:
+    """One JSON object from a server line; LinkError for anything else (nesting too)."""
+    try:
+        obj = json.loads(line)
+    except (ValueError, RecursionError) as err:
+        raise LinkError(f"{where}: not a JSON line: {line[:60]!r}") from err
+    if not isinstance(obj, dict):
+        raise LinkError(f"{where}: not a JSON object: {line[:60]!r}")
+    return obj
+
+
 class ServerError(OptilocError):
     """The server answered a request with an ERROR object."""
 
@@ -140,13 +151,7 @@ class PoseClient:
             raise LinkError(f"{self.address}: {err}") from err
         if not line:
             raise LinkError(f"{self.address}: server closed the connection")
-        try:
-            obj = json.loads(line)
-        except ValueError as err:
-            raise LinkError(f"{self.address}: not a JSON line: {line[:60]!r}") from err
-        if not isinstance(obj, dict):
-            raise LinkError(f"{self.address}: not a JSON object: {line[:60]!r}")
-        return obj
+        return _parse(line, self.address)
 
     async def request(self, text: str, want: str) -> dict[str, Any]:
         """Send one request and return the first reply of class ``want`` (POSEs skipped)."""
@@ -224,7 +229,7 @@ class PoseClient:
                     raise LinkError(f"{self.address}: {err}") from err
                 if not line:
                     raise LinkError(f"{self.address}: server closed the connection")
-                obj = json.loads(line)
+                obj = _parse(line, self.address)
                 if obj.get("class") == "ERROR":
                     raise ServerError(str(obj.get("message")))
                 if obj.get("class") == "POSE":

@@ -209,3 +209,9 @@ async def test_sighup_stops_cleanly_and_the_recording_has_its_footer(fakebus, tm
 async def test_help_says_what_sighup_does():
     rc, out, _err = await run("-m", "host.daemon.cli", "--help")
     assert rc == 0 and "SIGHUP" in out and "reload" in out
+
+
+@pytest.mark.parametrize("path", ["/dev/zero", "/dev/urandom"])
+async def test_a_config_without_end_exits_2_at_once(path):
+    rc, _out, err = await run("-m", "host.daemon.cli", "--config", path, "--bus", "sim://")
+    assert rc == 2 and "--config" in err and len(err.strip().splitlines()) == 1
