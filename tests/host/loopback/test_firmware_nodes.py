@@ -89,22 +89,39 @@ def test_hidden_robot_is_lost_then_reacquired():
         assert any(r["addr"] == 2 and r["q"] == m.Q_OK for r in recs)
 
 
+#: How long the pty probe waits for a reply. A fault-free node always answers, so a long wait
+#: costs nothing; a short one (the probe's 50 ms) let a slow MicroPython node on a loaded
+#: machine answer after the probe had given up and sent the next request: two talkers, a
+#: collision (issue 12 #13). With this the probe never sends while a reply can still come.
+REPLY_WAIT_S = 5.0
+
+
 def _pty_end_to_end(lb: Loopback) -> None:
     cfg = lb.cfg
     with serial.Serial(lb.port, 115200, timeout=0.1) as port:
-        probe = BusProbe(serial_transact(port))
-        bring_up(probe, cfg.addresses, time.sleep, timeout=20)
-        deadline = time.monotonic() + 10
+        serial_tx = serial_transact(port)
+        sent_at = [0.0]
+
+        def transact(data: bytes, timeout: float) -> bytes:
+            sent_at[0] = time.time()
+            return serial_tx(data, max(timeout, REPLY_WAIT_S))
+
+        probe = BusProbe(transact)
+        bring_up(probe, cfg.addresses, time.sleep, timeout=60)
         seen: dict[int, set[int]] = {a: set() for a in cfg.addresses}
         worst = 0.0
-        while time.monotonic() < deadline and min(len(v) for v in seen.values()) < 20:
+        polls = 0
+        while min(len(v) for v in seen.values()) < 20:
+            assert polls < 3000, f"fewer than 20 bearings per node in {polls} polls: {seen}"
             for i, a in enumerate(cfg.addresses):
                 f = probe.get_bearing(a)
+                polls += 1
                 if f is None or f.kind != m.BEARING or f.payload[m.F_QUAL] != m.Q_OK:
                     continue
                 seen[a].add(f.payload[m.F_MSEQ])
-                # the truth now vs a bearing at most ~one sweep old: within a degree
-                x, y, _, _ = lb.truth()
+                # the truth when the request left vs the newest bearing then (at most ~one
+                # sweep old): within a degree, however long the reply took
+                x, y, _, _ = lb.truth(sent_at[0])
                 bx, by = cfg.beacons[i]
                 want = math.atan2(y - by, x - bx) - math.radians(cfg.headings_deg[i])
                 got = bau_to_rad(f.payload[m.F_ANGLE])
@@ -122,6 +139,21 @@ def test_end_to_end_on_the_pty():
 
 
 @pytest.mark.skipif(shutil.which("node") is None, reason="Node.js not installed")
-def test_end_to_end_on_the_pty_with_micropython_nodes():
-    with Loopback(LoopbackConfig(seed=8, micropython=True, headings_deg=[10, 0, 200])) as lb:
-        _pty_end_to_end(lb)
+def test_end_to_end_with_micropython_nodes():
+    """The same checks with the firmware on a real MicroPython, in virtual time. On the pty
+    (wall clock) this was flaky: a loaded machine runs the WebAssembly nodes slower than real
+    time, replies come late and the emulation falls ever further behind. The pty itself is
+    proven by test_end_to_end_on_the_pty; what MicroPython adds is the firmware, proven here
+    deterministically, with every bearing against the truth at its own lobe time."""
+    with virtual(seed=8, micropython=True, headings_deg=[10, 0, 200]) as lb:
+        probe = BusProbe(lb.transact)
+        bring_up(probe, lb.cfg.addresses, lb.advance)
+        lb.advance(1.0)
+        recs = track_virtual(lb, 2.0, probe=probe)
+        s = lb.stats
+    ok = [r for r in recs if r["q"] == m.Q_OK]
+    for a in lb.cfg.addresses:
+        assert len([r for r in ok if r["addr"] == a]) >= 20, a
+    assert max(abs(math.degrees(r["err"])) for r in ok) < 1.0
+    assert probe.timeouts == 0
+    assert s["collisions"] == 0 and s["out_of_turn"] == 0 and s["host_collisions"] == 0
