@@ -87,9 +87,15 @@ def test_node_control_and_faults_while_running(lb):
         assert lb.stats["nodes"][2] == "killed"
         lb.restore_node(2)
         assert ask(s, b"2:a\0") == b"R2:a\0"
+        time.sleep(0.3)
+        before = int(ask(s, b"3:ticks\0")[3:-1])
+        assert before > 0
         lb.reboot_node(3)
         time.sleep(0.4)
-        assert int(ask(s, b"3:ticks\0")[3:-1]) < 300
+        # node 3 counts from zero again while node 1 kept counting (no wall-clock bound: a
+        # loaded machine ticks the fake nodes late, but both alike)
+        after = int(ask(s, b"3:ticks\0")[3:-1])
+        assert after < int(ask(s, b"1:ticks\0")[3:-1]) - before
         lb.set_faults("drop=1")
         assert ask(s, b"1:a\0") == b""
         lb.set_faults("")
