@@ -113,9 +113,11 @@ class ServerConfig:
     heartbeat_s: float = 1.0  # while stale, POSE is repeated this often to watchers
     # Request budget: a token bucket per client (rate per second, burst) and one shared by
     # all clients. Over its own budget a client gets one ERROR and is read at that rate.
-    request_rate: float = 200.0
-    request_burst: int = 400
-    total_request_rate: float = 4000.0
+    # Defaults: a ?NODES reply costs ~0.1 ms, so the shared budget (?NODES counts 5) bounds
+    # what all clients together can take to ~3% of a core.
+    request_rate: float = 100.0
+    request_burst: int = 200
+    total_request_rate: float = 1000.0
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,7 @@ WRITE_LOW_WATER = 4 * 1024
 SOCKET_SNDBUF = 64 * 1024
 READ_CHUNK = 8 * 1024  # bytes per read from a client (what one read can make us hold)
 REQUESTS_PER_TURN = 16  # requests handled per event-loop turn, per client
+NODES_COST = 5.0  # a ?NODES request's share of the shared request budget
 LISTEN_BACKLOG = 4096  # pending connects the kernel holds (capped by net.core.somaxconn)
 _DECODER = json.JSONDecoder()
 
@@ -117,9 +118,9 @@ class _Bucket:
         self.t = now
         return self.tokens
 
-    def wait_s(self) -> float:
-        """Seconds until one token is there (after a refill)."""
-        return max(0.0, (1.0 - self.tokens) / self.rate)
+    def wait_s(self, cost: float = 1.0) -> float:
+        """Seconds until ``cost`` tokens are there (after a refill)."""
+        return max(0.0, (cost - self.tokens) / self.rate)
 
 
 class ClientConnection(asyncio.BufferedProtocol):
@@ -304,7 +305,8 @@ class ClientConnection(asyncio.BufferedProtocol):
             now = srv.clock()
             mine = self.bucket.refill(now)
             shared = srv.bucket.refill(now)
-            if mine < 1.0 or shared < 1.0:
+            cost = self._shared_cost()
+            if mine < 1.0 or shared < cost:
                 if mine < 1.0 and not self.over_budget:
                     self.over_budget = True
                     srv.over_budget += 1
@@ -313,10 +315,10 @@ class ClientConnection(asyncio.BufferedProtocol):
                         f"{srv.cfg.request_burst}): the rest is read at that rate"))
                 self._pause_reading()
                 self._schedule(max(self.bucket.wait_s() if mine < 1.0 else 0.0,
-                                   srv.bucket.wait_s() if shared < 1.0 else 0.0, 0.001))
+                                   srv.bucket.wait_s(cost) if shared < cost else 0.0, 0.001))
                 return
             self.bucket.tokens -= 1.0
-            srv.bucket.tokens -= 1.0
+            srv.bucket.tokens -= cost
             self.requests += 1
             try:
                 self._next_request()
@@ -324,6 +326,15 @@ class ClientConnection(asyncio.BufferedProtocol):
                 srv.warn("internal", "request from %s failed", self.peer, exc_info=True)
                 self._line = None
                 self.send(error_line("internal error"))
+
+    def _shared_cost(self) -> float:
+        """What the next request takes from the shared budget: ?NODES builds a ~1 KB reply
+        from every node's counters (~0.1 ms), NODES_COST times a ?POLL."""
+        text, pos = self._line, self._pos
+        assert text is not None
+        while pos < len(text) and text[pos] in " \t\r;":
+            pos += 1
+        return NODES_COST if text[pos:pos + 6].upper() == "?NODES" else 1.0
 
     def _next_line(self) -> bool:
         """Take the next whole line from what was received into ``_line``; False if none."""

@@ -12,7 +12,7 @@ import struct
 import pytest
 
 from host.daemon.config import ServerConfig
-from host.daemon.server import REQUESTS_PER_TURN, WRITE_HIGH_WATER, PoseServer
+from host.daemon.server import NODES_COST, REQUESTS_PER_TURN, WRITE_HIGH_WATER, PoseServer
 from tests.host.daemon.helpers import make_pose
 
 
@@ -145,6 +145,17 @@ async def test_the_global_budget_bounds_many_flooders(make_server):
     assert answered == 100  # the shared bucket's burst (one second of total_request_rate)
     for _r, w in conns:
         await _close(w)
+
+
+async def test_a_nodes_request_takes_more_of_the_shared_budget(make_server):
+    clock = FakeClock()
+    srv = await make_server(clock=clock, request_rate=1000.0, request_burst=1000,
+                            total_request_rate=100.0)
+    r, w = await _open(srv)
+    w.write(b"?NODES;" * 100 + b"\n")
+    got = await _objs(r)
+    assert [g["class"] for g in got] == ["NODES"] * int(100 / NODES_COST)
+    await _close(w)
 
 
 async def test_requests_per_loop_turn_are_bounded(make_server):
