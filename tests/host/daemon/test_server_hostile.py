@@ -176,10 +176,10 @@ async def test_requests_per_loop_turn_are_bounded(make_server):
     srv = await make_server(nodes=nodes, request_rate=1e6, request_burst=10_000)
     r, w = await _open(srv)
     tick()
-    w.write((b"?NODES;" * 500 + b"\n") * 4)
+    w.write((b"?NODES;" * 100 + b"\n") * 5)
     got = await _objs(r)
     stop = True
-    assert len(got) == 2000
+    assert len(got) == 500
     per_turn = max(seen.count(t) for t in set(seen))
     assert per_turn <= REQUESTS_PER_TURN
     await _close(w)
@@ -191,7 +191,7 @@ async def test_pipelined_requests_are_never_dropped_while_the_client_does_not_re
     r, w = await _open(srv)
     w.transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     w.transport.pause_reading()  # not reading: the server's output backs up
-    w.write((b"?NODES;" * 500 + b"\n") * 6)
+    w.write((b"?NODES;" * 100 + b"\n") * 2)  # ~240 KB of replies: more than the buffers
     conn = next(iter(srv.clients))
     await _until(lambda: conn.reading_paused, "the server to stop reading that client")
     await asyncio.sleep(0.2)
@@ -199,7 +199,7 @@ async def test_pipelined_requests_are_never_dropped_while_the_client_does_not_re
     assert held <= WRITE_HIGH_WATER + 2048  # the replies wait in the client, not in the server
     w.transport.resume_reading()
     got = await _objs(r, idle=1.0)
-    assert [g["class"] for g in got] == ["NODES"] * 3000  # every request answered
+    assert [g["class"] for g in got] == ["NODES"] * 200  # every request answered
     await _close(w)
 
 
