@@ -243,7 +243,10 @@ class Hostile:
             for s in socks:
                 s.close()
 
-    def tasks(self) -> list[asyncio.Task]:
+    def tasks(self, mix: str = "all") -> list[asyncio.Task]:
+        if mix == "flood":  # only the request flood of issue 12 #2
+            return [asyncio.create_task(j) for j in
+                    (self.flood(True), self.flood(True), self.flood(False))]
         nested = b"?WATCH=" + b"[" * 4000 + b"\n"
         rng = self.rng
         jobs = [self.flood(True), self.flood(True), self.flood(False),
@@ -340,7 +343,7 @@ async def _run(a: argparse.Namespace) -> dict:
         rss.clear()
         # chaos
         hostile = Hostile(port)
-        tasks = hostile.tasks()
+        tasks = hostile.tasks(a.mix)
         per_min: list[int] = []
         t_min = t1
         while time.monotonic() < t1 + chaos_s:
@@ -354,7 +357,7 @@ async def _run(a: argparse.Namespace) -> dict:
         res["chaos"] = {"hz": {k: (n2[k] - n1[k]) / (t2 - t1) for k in n2},
                         "cpu": (cpu2 - cpu1) / (t2 - t1), "rss_max": max(rss),
                         "rss_end": rss[-1], "seconds": t2 - t1, "counts": dict(hostile.counts)}
-        res["log_per_min"] = [b - a_ for a_, b in zip([log1, *per_min], per_min, strict=True)]
+        res["log_per_min"] = [b - a_ for a_, b in zip([log1, *per_min[:-1]], per_min, strict=True)]
         res["log_before_chaos"] = log1
         await loop.run_in_executor(None, wproc.wait)
         with open(out) as fh:
@@ -394,11 +397,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--watchers", type=int, default=5, help="good watchers (default 5)")
     ap.add_argument("--bus", default=DEFAULT_BUS)
     ap.add_argument("--rate", type=float, default=50.0, help="polls per node per second")
+    ap.add_argument("--mix", choices=("all", "flood"), default="all",
+                    help="every hostile client (default), or only the three flooders")
     a = ap.parse_args(argv)
     r = _run_sync(a)
     b, c = r["baseline"], r["chaos"]
-    print(f"bus {a.bus}, {a.rate:g} Hz/node; baseline {a.baseline_s:g} s, chaos "
-          f"{c['seconds']:.0f} s, {a.watchers} good watchers")
+    print(f"bus {a.bus}, {a.rate:g} Hz/node; baseline {a.baseline_s:g} s, chaos ({a.mix}) "
+          f"{c['seconds']:.0f} s, {a.watchers} good watchers; load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     hz_b, hz_c = b["hz"], c["hz"]
     print("bearings per node per second, baseline -> chaos: " + ", ".join(
         f"{k}: {hz_b[k]:.1f} -> {hz_c[k]:.1f} ({100 * hz_c[k] / hz_b[k]:.0f}%)" for k in hz_b)
