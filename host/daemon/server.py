@@ -144,6 +144,7 @@ class ClientConnection(asyncio.BufferedProtocol):
         self._line: str | None = None  # the line whose requests are being handled
         self._pos = 0
         self._discarding = False  # inside an overlong line, skipping to its newline
+        self._eof = False  # the client has shut down its side
         self._drop_timer: asyncio.TimerHandle | None = None
         self._wake: asyncio.Handle | None = None  # the next turn of request handling
         self.bucket = _Bucket(server.cfg.request_rate, server.cfg.request_burst, server.clock())
@@ -211,7 +212,11 @@ class ClientConnection(asyncio.BufferedProtocol):
         self._work()
 
     def eof_received(self) -> bool | None:
-        return None  # close our side too
+        # The client will send no more (``printf '?POLL;\n' | nc``): answer what it sent,
+        # then close. Keeping the transport half-open until then.
+        self._eof = True
+        self._work()
+        return True
 
     # -- output
     def _writable(self) -> bool:
@@ -295,7 +300,10 @@ class ClientConnection(asyncio.BufferedProtocol):
                 return
             if self._line is None and not self._next_line():
                 self.over_budget = False  # caught up: a new flood gets a new ERROR
-                self._resume_reading()  # everything received is handled: read more
+                if self._eof:
+                    self.transport.close()  # type: ignore[union-attr]  # after the replies
+                else:
+                    self._resume_reading()  # everything received is handled: read more
                 return
             if steps >= REQUESTS_PER_TURN:
                 self._pause_reading()

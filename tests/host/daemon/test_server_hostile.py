@@ -305,3 +305,13 @@ async def test_listening_on_all_interfaces_warns(make_server, caplog):
     caplog.clear()
     await make_server(listen="127.0.0.1:0")
     assert not [rec for rec in caplog.records if rec.levelno >= logging.WARNING]
+
+
+async def test_a_half_closed_client_gets_every_answer_then_the_end(make_server):
+    srv = await make_server(request_rate=1e6, request_burst=10_000)
+    r, w = await _open(srv)
+    w.write((b"?VERSION;" * 100 + b"\n") * 3)  # more than one loop turn's worth
+    w.write_eof()  # printf '...' | nc: nothing more will come
+    got = await asyncio.wait_for(r.read(), 10)  # until the server closes
+    assert got.count(b'"class":"VERSION"') == 300
+    await _close(w)
