@@ -305,6 +305,9 @@ class ClientConnection(asyncio.BufferedProtocol):
                 else:
                     self._resume_reading()  # everything received is handled: read more
                 return
+            if not self._skip_separators():  # the line's trailing ";": no request, no charge
+                self._line = None
+                continue
             if steps >= REQUESTS_PER_TURN:
                 self._pause_reading()
                 self._schedule(0.0)
@@ -335,14 +338,20 @@ class ClientConnection(asyncio.BufferedProtocol):
                 self._line = None
                 self.send(error_line("internal error"))
 
-    def _shared_cost(self) -> float:
-        """What the next request takes from the shared budget: ?NODES builds a ~1 KB reply
-        from every node's counters (~0.1 ms), NODES_COST times a ?POLL."""
+    def _skip_separators(self) -> bool:
+        """Move ``_pos`` past separators; False if nothing but separators is left."""
         text, pos = self._line, self._pos
         assert text is not None
         while pos < len(text) and text[pos] in " \t\r;":
             pos += 1
-        return NODES_COST if text[pos:pos + 6].upper() == "?NODES" else 1.0
+        self._pos = pos
+        return pos < len(text)
+
+    def _shared_cost(self) -> float:
+        """What the next request takes from the shared budget: ?NODES builds a ~1 KB reply
+        from every node's counters (~0.1 ms), NODES_COST times a ?POLL."""
+        assert self._line is not None
+        return NODES_COST if self._line[self._pos:self._pos + 6].upper() == "?NODES" else 1.0
 
     def _next_line(self) -> bool:
         """Take the next whole line from what was received into ``_line``; False if none."""
@@ -380,12 +389,7 @@ class ClientConnection(asyncio.BufferedProtocol):
         text = self._line
         assert text is not None
         n = len(text)
-        pos = self._pos
-        while pos < n and text[pos] in " \t\r;":
-            pos += 1
-        if pos >= n:
-            self._line = None
-            return
+        pos = self._pos  # at a non-separator (_skip_separators)
         self._line = None  # an error ends the line; a good request puts the rest back
         if text[pos] != "?":
             self.send(error_line(f"unrecognised request: {_clip(text[pos:])}"))

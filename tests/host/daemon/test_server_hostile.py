@@ -315,3 +315,14 @@ async def test_a_half_closed_client_gets_every_answer_then_the_end(make_server):
     got = await asyncio.wait_for(r.read(), 10)  # until the server closes
     assert got.count(b'"class":"VERSION"') == 300
     await _close(w)
+
+
+async def test_the_budget_counts_requests_not_separators(make_server):
+    clock = FakeClock()
+    srv = await make_server(clock=clock, request_rate=100.0, request_burst=200)
+    r, w = await _open(srv)
+    w.write(b"?VERSION;\n" * 150 + b";;; ;\n\n" * 100 + b"?VERSION;;?VERSION;\n" * 25)
+    got = await _objs(r)
+    assert [g["class"] for g in got] == ["VERSION"] * 200  # the whole burst, no ERROR
+    assert srv.stats()["over_budget"] == 0
+    await _close(w)
