@@ -16,9 +16,22 @@ from host.loopback.leakcheck import assert_nothing_left_behind
 FAKE = "tests.host.loopback.fakes:echo_node"
 
 
+#: A reply is waited for this long: it comes at once, but on a loaded machine a short wait
+#: gave up early and the late reply was read as the answer to the next request.
+REPLY_WAIT_S = 5.0
+SILENCE_S = 0.3  # a node that must not answer: silence for this long (only ever passes late)
+
+
 def ask(port: serial.Serial, req: bytes) -> bytes:
+    port.timeout = REPLY_WAIT_S
     port.write(req)
     return port.read_until(b"\0")
+
+
+def silent(port: serial.Serial, req: bytes) -> bool:
+    port.timeout = SILENCE_S
+    port.write(req)
+    return port.read_until(b"\0") == b""
 
 
 @pytest.fixture
@@ -83,7 +96,7 @@ def test_vanish_closes_the_port_and_returns_under_the_same_link(lb):
 def test_node_control_and_faults_while_running(lb):
     with serial.Serial(lb.port, 115200, timeout=0.3) as s:
         lb.kill_node(2)
-        assert ask(s, b"2:a\0") == b""
+        assert silent(s, b"2:a\0")
         assert lb.stats["nodes"][2] == "killed"
         lb.restore_node(2)
         assert ask(s, b"2:a\0") == b"R2:a\0"
@@ -97,7 +110,7 @@ def test_node_control_and_faults_while_running(lb):
         after = int(ask(s, b"3:ticks\0")[3:-1])
         assert after < int(ask(s, b"1:ticks\0")[3:-1]) - before
         lb.set_faults("drop=1")
-        assert ask(s, b"1:a\0") == b""
+        assert silent(s, b"1:a\0")
         lb.set_faults("")
         assert ask(s, b"1:a\0") == b"R1:a\0"
         with pytest.raises(ValueError, match="unknown fault"):
