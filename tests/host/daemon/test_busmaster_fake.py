@@ -4,6 +4,7 @@ timeouts, offline/online, reboots, the port vanishing, corruption."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import os
 
@@ -84,8 +85,10 @@ async def test_discovers_homes_polls_and_tracks(rig):
     d, sink = await make()
     assert await wait_for(lambda: len(sink.poses) > 150)
     for n in bus.nodes.values():
-        assert n.requests[:4] == [bus_kind("PING"), bus_kind("STATUS"), bus_kind("HOME"),
-                                  bus_kind("STATUS")]
+        # (a retry repeats a request: a loaded machine can be slower than the 20 ms timeout)
+        steps = [k for k, _run in itertools.groupby(n.requests)]
+        assert steps[:4] == [bus_kind("PING"), bus_kind("STATUS"), bus_kind("HOME"),
+                             bus_kind("STATUS")]
         assert bus_kind("SCAN") in n.requests
         assert n.hints, "the bus master sends HINTs to tracking nodes"
     late = sink.poses[-50:]

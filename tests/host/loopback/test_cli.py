@@ -17,7 +17,8 @@ REPO = Path(__file__).resolve().parents[3]
 FAKE = "tests.host.loopback.fakes:echo_node"
 
 
-def run_cli(*args: str, timeout: float = 20) -> subprocess.CompletedProcess:
+def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    # (a generous bound: a loaded machine can take 20 s just to start Python and numpy)
     return subprocess.run([sys.executable, "-m", "host.loopback.cli", *args], cwd=REPO,
                           capture_output=True, text=True, timeout=timeout)
 
