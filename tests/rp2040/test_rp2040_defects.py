@@ -144,6 +144,8 @@ def node230():
 
 
 def test_de_follows_the_real_byte_time_at_230400(node230):
+    """Defect 2 (before the fixes: DE fell 2.5-3.6 ms after the last stop bit at 230400, the
+    firmware assuming 87 us a byte; after the first fixes still 74 us, > 1 byte)."""
     eng = node230[0]
     assert eng.state(1)["baud"] == pytest.approx(230400, rel=2e-3)
     ev = _requests(node230)
