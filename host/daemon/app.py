@@ -49,6 +49,9 @@ class DaemonSettings:
     # A replay source (host.record.replay.ReplaySource) instead of a bus: recorded bytes go
     # through the bus master's input path, the glue and the sinks exactly as live.
     replay: Any | None = None
+    # A bus backend already started (host-daemon starts a sim:// loopback on the emulated clock
+    # before the event loop that runs on it); None: open_backend(config.bus.url).
+    backend: Backend | None = None
 
 
 class Daemon:
@@ -83,6 +86,8 @@ class Daemon:
             replay = self.settings.replay
             if replay is not None:
                 self.backend = replay.backend()
+            elif self.settings.backend is not None:
+                self.backend = self.settings.backend
             else:
                 self.backend = open_backend(cfg.bus.url, cfg.bus.baud, cfg.bus.rs485)
             self.bus = BusMaster(cfg.bus, cfg.beacons, self.backend, on_bearing=self._bearing,
@@ -94,7 +99,8 @@ class Daemon:
                 self.server = PoseServer(cfg.server, release=release(),
                                          nodes_provider=self.nodes_info,
                                          pose_provider=self.fusion.current,
-                                         bus_provider=self.bus.bus_info)
+                                         bus_provider=self.bus.bus_info,
+                                         clock=self.clock.now)
                 self.sinks.sinks.insert(0, self.server)
             await self.backend.start()
             if replay is None:

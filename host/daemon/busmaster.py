@@ -19,7 +19,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -48,6 +47,12 @@ HINT_BYTES = 24  # about the wire length of a HINT request
 OFFLINE = "offline"
 HOMING = "homing"
 ONLINE = "online"
+
+
+def _mono() -> float:
+    """The running event loop's clock: monotonic seconds, or emulated ones on an emulated
+    clock (host.daemon.emuloop). Every schedule, timeout and receive time here uses it."""
+    return asyncio.get_running_loop().time()
 
 
 def wrap_pi(a: float) -> float:
@@ -94,7 +99,7 @@ class NodeLink:
     boot: int | None = None
     spt: int | None = None
     missed: int = 0
-    next_due: float = 0.0  # monotonic: next poll / probe / homing check
+    next_due: float = 0.0  # loop time: next poll / probe / homing check
     backoff: float = 0.0
     homing_since: float = 0.0
     last_hint: float = -math.inf
@@ -146,7 +151,7 @@ class _BusProtocol(asyncio.Protocol):
         self.lost: asyncio.Future[None] = asyncio.get_running_loop().create_future()
 
     def data_received(self, data: bytes) -> None:
-        self.master._on_bytes(data, time.monotonic())
+        self.master._on_bytes(data, _mono())
 
     def connection_lost(self, exc: Exception | None) -> None:
         if not self.lost.done():
@@ -297,7 +302,7 @@ class BusMaster:
     # ------------------------------------------------------------------ the schedule
     async def _session(self) -> None:
         assert self.protocol is not None
-        now = time.monotonic()
+        now = _mono()
         for n in self.nodes:
             n.phase = OFFLINE
             n.next_due = now
@@ -307,7 +312,7 @@ class BusMaster:
         while not self._stopping:
             if self.protocol.lost.done():
                 raise LinkError("port closed")
-            now = time.monotonic()
+            now = _mono()
             if self.cfg.sync_interval_s > 0 and now >= self._next_sync:
                 self._sync()
                 self._next_sync = now + self.cfg.sync_interval_s
@@ -336,7 +341,7 @@ class BusMaster:
         n.phase = OFFLINE
         n.missed = 0
         n.backoff = min(max(n.backoff * 2, self.cfg.reprobe_min_s), self.cfg.reprobe_max_s)
-        n.next_due = time.monotonic() + n.backoff
+        n.next_due = _mono() + n.backoff
         n.last_error = why
         if was == ONLINE:
             n.stats.offline_count += 1
@@ -347,7 +352,7 @@ class BusMaster:
         n.phase = ONLINE
         n.missed = 0
         n.backoff = 0.0
-        n.next_due = time.monotonic()
+        n.next_due = _mono()
         n.last_error = None
         log.info("node %d online (fw %s, boot %s)", n.address, n.fw, n.boot)
         self._event("node_online", {"address": n.address, "boot": n.boot})
@@ -389,7 +394,7 @@ class BusMaster:
             return
         st = frame.payload.get(m.F_STATE) if isinstance(frame.payload, dict) else None
         n.state = st
-        n.homing_since = time.monotonic()
+        n.homing_since = _mono()
         await self._advance_init(n, st, sent_home=False)
 
     async def _check_homing(self, n: NodeLink) -> None:
@@ -404,7 +409,7 @@ class BusMaster:
 
     async def _advance_init(self, n: NodeLink, st: Any, sent_home: bool) -> None:
         """One step of bringing a node up, from the state it reported."""
-        now = time.monotonic()
+        now = _mono()
         if st in TRACKING_STATES:  # scanning already (resumed after a port loss, or auto_scan)
             self._online(n)
             return
@@ -442,10 +447,10 @@ class BusMaster:
 
     def _homing_check_later(self, n: NodeLink) -> None:
         n.phase = HOMING
-        n.next_due = time.monotonic() + HOMING_CHECK_S
+        n.next_due = _mono() + HOMING_CHECK_S
 
     async def _poll(self, n: NodeLink, period: float) -> None:
-        now = time.monotonic()
+        now = _mono()
         n.next_due = max(n.next_due + period, now - period)
         try:
             frame, t_tx, t_rx = await self.request(n, m.GET_BEARING, {}, m.BEARING)
@@ -457,7 +462,7 @@ class BusMaster:
         except NodeError as err:
             if err.code == m.E_BAD_STATE:  # not homed / not scanning: re-initialise it
                 n.phase = OFFLINE
-                n.next_due = time.monotonic()
+                n.next_due = _mono()
             return
         n.missed = 0
         self._bearing(n, frame, t_tx, t_rx)
@@ -480,7 +485,7 @@ class BusMaster:
             log.warning("node %d reports %s while polled: re-initialising", n.address,
                         state_name(st))
             n.phase = OFFLINE
-            n.next_due = time.monotonic()
+            n.next_due = _mono()
             return
         now_ticks = p.get(m.F_NOW)
         t_ticks = p.get(m.F_TIME)
@@ -512,7 +517,7 @@ class BusMaster:
 
     async def _hint(self, n: NodeLink) -> None:
         assert self.hint_source is not None
-        now_mono = time.monotonic()
+        now_mono = _mono()
         n.last_hint = now_mono
         # the node takes the hint as "now" when its last byte arrives
         t = self.clock.from_mono(now_mono) + HINT_BYTES * self.backend.byte_time_s
@@ -556,7 +561,7 @@ class BusMaster:
             self._pending = _Pending(n.address, seq, fut, self._bad_count())
             timeout = self.cfg.timeout_s + (len(data) + REPLY_ALLOWANCE) * self.backend.byte_time_s
             timer = loop.call_later(timeout, _expire, fut)
-            t_tx = time.monotonic()
+            t_tx = _mono()
             self._last_tx_len = len(data)
             try:
                 self._send(data)
@@ -629,7 +634,7 @@ class BusMaster:
 
     # ------------------------------------------------------------------ health
     def nodes_info(self) -> list[dict[str, Any]]:
-        now = time.monotonic()
+        now = _mono()
         return [n.info(now) for n in self.nodes]
 
     def bus_info(self) -> dict[str, Any]:

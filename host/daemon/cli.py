@@ -2,7 +2,15 @@
 
     host-daemon --bus URL [--baud 115200] [--config FILE.toml] [--listen HOST:PORT]
                 [--unix PATH] [--method NAME] [--rate HZ] [--log-level LEVEL]
-                [--record FILE.mcap] [--replay FILE.mcap [--speed 1|max]]
+                [--record FILE.mcap] [--replay FILE.mcap [--speed 1|max]] [--clock PATH]
+
+One clock rules a session. On a real bus it is the host's monotonic clock. Nodes emulated
+slower than real time (``sim://?rp2040=1``: MicroPython in emulated Picos; or any ``sim://``
+with ``time_scale=S``) publish an emulated clock, and the daemon's event loop runs on it
+(host.daemon.emuloop): poll schedule, timeouts, retries, clock maps, stale checks and pose
+times all count emulated time, and a pose's Unix time is the loopback's start time plus
+emulated seconds. ``sim://`` starts the clock itself; for a separately started
+``host-loopback --rp2040`` pass ``--clock`` (the path it prints).
 
 Exit status: 0 after SIGINT/SIGTERM (clean shutdown), 2 for a user error (invalid config, a bus
 that does not exist, an address in use: one line on stderr), 1 for anything unexpected.
@@ -19,6 +27,7 @@ from typing import Any
 
 from host.daemon.app import Daemon, DaemonSettings, release
 from host.daemon.config import METHODS, Config, load_config
+from host.daemon.link import Backend, SimBackend, open_backend
 from host.errors import ConfigError, LinkError
 
 
@@ -26,7 +35,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="host-daemon",
         description="Poll optiloc beacon nodes on a bus, fuse bearings into poses and serve "
-                    "them as gpsd-style JSON on TCP and a unix socket.")
+                    "them as gpsd-style JSON on TCP and a unix socket.",
+        epilog="Clock: on hardware the daemon runs on the host's monotonic clock. Emulated "
+               "nodes slower than real time (sim://?rp2040=1, or sim://?time_scale=S) publish "
+               "an emulated clock and the daemon's event loop runs on it: every timeout, poll "
+               "period, retry and pose time is then emulated time (pose Unix time = the "
+               "loopback's start + emulated seconds). sim:// starts that clock itself; for a "
+               "separate `host-loopback --rp2040` give --clock PATH (it prints the path).")
     ap.add_argument("--bus", metavar="URL",
                     help="pyserial URL (/dev/ttyAMA0, socket://h:p, rfc2217://...) or sim://...")
     ap.add_argument("--baud", type=int, metavar="N", help="bit rate (default 115200)")
@@ -38,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rate", type=float, metavar="HZ", help="polls per node per second")
     ap.add_argument("--log-level", metavar="LEVEL",
                     help="debug, info, warning, error (default info)")
+    ap.add_argument("--clock", metavar="PATH",
+                    help="run on the emulated clock published at PATH (host-loopback --rp2040 "
+                         "or --time-scale prints it); default: the host's own clock")
     ap.add_argument("--version", action="version", version=f"host-daemon {release()}")
     try:
         from host.record import daemon_options
@@ -72,8 +90,9 @@ def _record_replay(args: argparse.Namespace, cfg: Config) -> tuple[Config, Any, 
     return cfg, replay, lambda daemon: daemon_options.recorder_sinks(args, cfg, lambda: daemon)
 
 
-async def _run(cfg: Config, replay: Any = None, sinks_for: Any = None) -> int:
-    daemon = Daemon(DaemonSettings(config=cfg, replay=replay))
+async def _run(cfg: Config, replay: Any = None, sinks_for: Any = None,
+               backend: Backend | None = None) -> int:
+    daemon = Daemon(DaemonSettings(config=cfg, replay=replay, backend=backend))
     if sinks_for is not None:
         for sink in sinks_for(daemon):
             daemon.sinks.add(sink)
@@ -109,8 +128,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"host-daemon: {err}", file=sys.stderr)
         return 2
     _setup_logging(cfg.log_level)
+    backend: Backend | None = None
     try:
-        return asyncio.run(_run(cfg, replay, sinks_for))
+        clock_path, backend = _emulated_clock(args, cfg, replay)
+        if clock_path is None:
+            return asyncio.run(_run(cfg, replay, sinks_for))
+        from host.daemon import emuloop
+        from host.emuclock import ClockError
+
+        try:
+            loop = emuloop.EmulatedClockLoop(emuloop.EmulatedClock(clock_path))
+        except ClockError as err:
+            print(f"host-daemon: --clock: {err.strerror}", file=sys.stderr)
+            return 2
+        with asyncio.Runner(loop_factory=lambda: loop) as runner:
+            return runner.run(_run(cfg, replay, sinks_for, backend))
     except ConfigError as err:
         print(f"host-daemon: {err}", file=sys.stderr)
         return 2
@@ -126,6 +158,26 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:  # a second Ctrl-C during shutdown
         return 0
+    finally:
+        if isinstance(backend, SimBackend) and backend.loopback is not None:
+            backend.loopback.stop()  # the daemon did not get to start (and stop) it
+
+
+def _emulated_clock(args: argparse.Namespace, cfg: Config, replay: Any
+                    ) -> tuple[str | None, Backend | None]:
+    """(clock path, started backend): a sim:// loopback on the emulated clock starts here,
+    before the event loop that runs on its clock; --clock names a clock started elsewhere."""
+    if replay is not None:
+        if args.clock:
+            raise ConfigError("--clock", "a replay runs on the recording's clock")
+        return None, None
+    backend = open_backend(cfg.bus.url, cfg.bus.baud, cfg.bus.rs485)
+    if isinstance(backend, SimBackend) and backend.emulated_clock:
+        if args.clock:
+            raise ConfigError("--clock", "this sim:// loopback starts its own emulated clock")
+        backend.start_now()
+        return backend.clock_path, backend
+    return args.clock, None
 
 
 if __name__ == "__main__":

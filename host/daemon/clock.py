@@ -9,12 +9,15 @@ whose midpoint is the offset. A round trip that contradicts the model (a reboot,
 jumped) resets it. A bearing's lobe-centre time ``t`` is mapped through the same model, so every
 bearing enters the estimator at its measurement time in host seconds.
 
-Host time is ``HostClock.now()``: Unix seconds, but advancing with the monotonic clock so a
-wall-clock step does not make time run backwards inside the daemon.
+Host time is ``HostClock.now()``: Unix seconds, but advancing with the event loop's clock
+(``loop.time()``, the monotonic clock) so a wall-clock step does not make time run backwards
+inside the daemon. On an emulated clock (host.daemon.emuloop) the loop's time is emulated and
+host time is the clock's Unix epoch plus emulated seconds, so poses carry the nodes' time.
 """
 
 from __future__ import annotations
 
+import asyncio
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -23,14 +26,31 @@ DEFAULT_WRAP_BITS = 30  # node µs counters wrap at 2**30 (protocol/SPEC.md)
 
 
 class HostClock:
-    """Unix time that advances with ``time.monotonic()`` (immune to wall-clock steps)."""
+    """Unix time that advances with the event loop's clock (immune to wall-clock steps).
 
-    def __init__(self) -> None:
-        self._mono0 = time.monotonic()
-        self._unix0 = time.time()
+    Made inside a running loop it follows that loop's ``time()`` (``loop`` picks another);
+    outside any loop, ``time.monotonic()``. A loop with a ``unix_epoch`` (the Unix time of its
+    time 0: host.daemon.emuloop) gives Unix time = epoch + loop time; otherwise the wall
+    clock's Unix time at construction anchors it.
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
+        if loop is None:
+            try:
+                loop = asyncio.get_running_loop()
+            except RuntimeError:
+                loop = None
+        self._time = loop.time if loop is not None else time.monotonic
+        self._mono0 = self._time()
+        epoch = getattr(loop, "unix_epoch", None)
+        self._unix0 = epoch + self._mono0 if epoch is not None else time.time()
+
+    def mono(self) -> float:
+        """The clock's monotonic seconds (the loop's time)."""
+        return self._time()
 
     def now(self) -> float:
-        return self._unix0 + (time.monotonic() - self._mono0)
+        return self._unix0 + (self._time() - self._mono0)
 
     def from_mono(self, mono: float) -> float:
         return self._unix0 + (mono - self._mono0)

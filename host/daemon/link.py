@@ -103,7 +103,12 @@ class SerialBackend(Backend):
 
 
 class SimBackend(Backend):
-    """``sim://...``: the in-process loopback (wall-clock engine in its own thread) on a pty."""
+    """``sim://...``: the loopback (its engine in a child process) on a pty.
+
+    A loopback on the emulated clock (``rp2040=1`` or ``time_scale=``) must be started before
+    the event loop that runs on its clock: ``start_now()`` (host-daemon does it), then run the
+    daemon in ``host.daemon.emuloop`` on ``clock_path``. ``start()`` refuses any other loop.
+    """
 
     def __init__(self, url: str, baud: int, rs485: bool = False) -> None:
         super().__init__(url, baud, False)
@@ -119,7 +124,19 @@ class SimBackend(Backend):
         self.byte_time_s = 10.0 / b if b > 0 else 0.0
         self.loopback: Any = None
 
-    async def start(self) -> None:
+    @property
+    def emulated_clock(self) -> bool:
+        return bool(getattr(self.lb_config, "emulated_clock", False))
+
+    @property
+    def clock_path(self) -> str | None:
+        """Where the started loopback publishes its emulated clock (None: the wall clock)."""
+        return None if self.loopback is None else getattr(self.loopback, "clock", None)
+
+    def start_now(self) -> None:
+        """Start the loopback (blocking; idempotent)."""
+        if self.loopback is not None:
+            return
         from host.loopback import Loopback
 
         lb = Loopback(self.lb_config)
@@ -128,7 +145,21 @@ class SimBackend(Backend):
         except Exception as err:
             raise LinkError(f"bus {self.url}: the loopback did not start: {err}") from err
         self.loopback = lb
-        log.info("loopback running: %d nodes on %s", self.lb_config.nodes, lb.port)
+        log.info("loopback running: %d nodes on %s%s", self.lb_config.nodes, lb.port,
+                 f", emulated clock {lb.clock}" if lb.clock else "")
+
+    async def start(self) -> None:
+        if self.loopback is None:
+            if self.emulated_clock:
+                raise LinkError(f"bus {self.url}: this loopback runs on an emulated clock; the "
+                                "daemon's event loop must run on it (host-daemon does that)")
+            self.start_now()
+        if self.clock_path is not None:
+            loop_clock = getattr(asyncio.get_running_loop(), "clock", None)
+            if getattr(loop_clock, "path", None) != self.clock_path:
+                await self.stop()
+                raise LinkError(f"bus {self.url}: the event loop does not run on the "
+                                f"loopback's emulated clock {self.clock_path}")
 
     def port_url(self) -> str:
         assert self.loopback is not None, "start() first"

@@ -88,7 +88,7 @@ class ClientConnection(asyncio.Protocol):
         self.transport = None
 
     def pause_writing(self) -> None:
-        self.paused_since = time.monotonic()
+        self.paused_since = asyncio.get_running_loop().time()
         loop = asyncio.get_running_loop()
         self._drop_timer = loop.call_later(self.server.cfg.drop_after_s, self._drop_if_stuck)
 
@@ -155,7 +155,7 @@ class ClientConnection(asyncio.Protocol):
         self._drop_timer = None
         if self.paused_since is not None and self.transport is not None:
             log.warning("client %s has not read for %.1f s: disconnected",
-                        self.peer, time.monotonic() - self.paused_since)
+                        self.peer, asyncio.get_running_loop().time() - self.paused_since)
             self.server.dropped_clients += 1
             self.transport.abort()
 
@@ -225,7 +225,7 @@ class ClientConnection(asyncio.Protocol):
             else:
                 self.send(pose.line())
         elif name == "NODES":
-            obj: dict[str, Any] = {"class": "NODES", "time": round(time.time(), 6),
+            obj: dict[str, Any] = {"class": "NODES", "time": round(srv.clock(), 6),
                                    "nodes": srv.nodes_provider()}
             if srv.bus_provider is not None:
                 obj["bus"] = srv.bus_provider()
@@ -246,8 +246,10 @@ class PoseServer(Sink):
     def __init__(self, cfg: ServerConfig, *, release: str = "0",
                  nodes_provider: Callable[[], list[dict[str, Any]]] = list,
                  pose_provider: Callable[[], Pose | None] | None = None,
-                 bus_provider: Callable[[], dict[str, Any]] | None = None) -> None:
+                 bus_provider: Callable[[], dict[str, Any]] | None = None,
+                 clock: Callable[[], float] = time.time) -> None:
         self.cfg = cfg
+        self.clock = clock  # Unix time of NODES reports: the daemon's host clock
         self.release = release
         self.nodes_provider = nodes_provider
         self._pose_provider = pose_provider

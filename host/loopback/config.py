@@ -2,7 +2,8 @@
 
 ``config_from_url("sim://?nodes=3&path=circle:0,-2,1.5&seed=1&faults=corrupt=0.01")``;
 query keys: nodes, beacons (``X,Y;X,Y;...``), headings (degrees, ``H1,H2,...``), path, speed,
-noise, faults, seed, micropython, addresses (``1,2,3``), baud, ppm, echo. A bad key or value
+noise, faults, seed, micropython, addresses (``1,2,3``), baud, ppm, echo, rp2040 (the nodes
+on the real MicroPython rp2 port in emulated Picos), time_scale, tick_ms. A bad key or value
 raises ``ValueError`` with one line that names it. ``+`` in a query value is a plus sign
 (fault specs use it), not a space.
 """
@@ -55,7 +56,18 @@ class LoopbackConfig:
     clock_ppm          each node's crystal is off by a seeded drift within +-clock_ppm
     echo               the host hears its own frames, as on a half-duplex line
     link               path of the stable symlink to the pty (default: in a temp dir)
-    tick_ms            wall-clock engine granularity (bounds the added latency)
+    tick_ms            engine granularity, ms: wall-clock mode advances at least this much at
+                       once; emulated-clock mode advances in quanta of exactly this much
+                       emulated time, passing host bytes in and out between quanta
+    rp2040             the nodes are the firmware on MicroPython's rp2 port in emulated Picos
+                       (host.loopback.rp2040); implies the emulated clock
+    time_scale         None: the engine follows the wall clock (CPython/WebAssembly nodes).
+                       A number s in (0, 1]: the emulated clock (host.emuclock) — the server
+                       advances emulated time no faster than s x wall time (as fast as it can
+                       when the nodes are slower) and publishes it; the daemon's event loop
+                       runs on it. rp2040 without time_scale means 1.0 (never ahead of the wall)
+    clock              where the emulated clock is published (default: beside the link,
+                       LINK.clock); only with the emulated clock
     optics             extra SimBoard keyword arguments (beam width, amplitude, ...)
     node_factory       "module:function" building (board, node) for one address instead of the
                        firmware (tests use a stand-in node); see nodes.CPythonGroup
@@ -79,6 +91,9 @@ class LoopbackConfig:
     tick_ms: float = 1.0
     optics: dict[str, float] = field(default_factory=dict)
     node_factory: str | None = None
+    rp2040: bool = False
+    time_scale: float | None = None
+    clock: str | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -117,6 +132,13 @@ class LoopbackConfig:
             raise ValueError(f"ppm={self.clock_ppm}: expected 0..1000")
         if not 0.1 <= self.tick_ms <= 100:
             raise ValueError(f"tick_ms={self.tick_ms}: expected 0.1..100")
+        if self.time_scale is not None:
+            if not (math.isfinite(self.time_scale) and 0 < self.time_scale <= 1):
+                raise ValueError(f"time_scale={self.time_scale}: expected a number in (0, 1]")
+        if self.rp2040 and self.micropython:
+            raise ValueError("rp2040 and micropython: pick one kind of node")
+        if self.clock is not None and not self.emulated_clock:
+            raise ValueError("clock: only with the emulated clock (rp2040 or time_scale)")
         from host.loopback.world import parse_path  # late: world imports this module
 
         parse_path(self.path)
@@ -124,6 +146,16 @@ class LoopbackConfig:
         unknown = plan.addresses - set(self.addresses)
         if unknown:
             raise ValueError(f"faults: no node at address {min(unknown)}")
+
+    @property
+    def emulated_clock(self) -> bool:
+        """True when the session runs on the published emulated clock (host.emuclock)."""
+        return self.rp2040 or self.time_scale is not None
+
+    @property
+    def scale(self) -> float:
+        """The cap on emulated seconds per wall second (emulated-clock mode)."""
+        return 1.0 if self.time_scale is None else self.time_scale
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -232,10 +264,17 @@ def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
             kw["clock_ppm"] = _float(key, value)
         elif key == "echo":
             kw["echo"] = _bool(key, value)
+        elif key == "rp2040":
+            kw["rp2040"] = _bool(key, value)
+        elif key in ("time_scale", "scale"):
+            kw["time_scale"] = _float(key, value)
+        elif key == "tick_ms":
+            kw["tick_ms"] = _float(key, value)
         else:
             raise ValueError(
                 f"sim:// URL: unknown key {key!r} (known: nodes, beacons, headings, path, "
-                "speed, noise, faults, seed, micropython, addresses, baud, ppm, echo)"
+                "speed, noise, faults, seed, micropython, addresses, baud, ppm, echo, rp2040, "
+                "time_scale, tick_ms)"
             )
     if "nodes" not in kw:
         for k in ("beacons", "headings_deg", "addresses"):

@@ -62,7 +62,9 @@ class Loopback:
         self.port: str | None = None
         self.slave: str | None = None
         self.final_stats: dict | None = None
-        self.server_pid: int | None = None  # the wall-clock server process
+        self.server_pid: int | None = None  # the server process
+        self.clock: str | None = None  # its emulated clock file (host.emuclock), if it has one
+        self._clock_reader: Any = None
 
     # ----- lifecycle
     def start(self) -> Loopback:
@@ -85,6 +87,7 @@ class Loopback:
             raise
         self.port, self.slave, self._t0 = first["port"], first["slave"], first["t0"]
         self.server_pid = int(first["pid"])
+        self.clock = first.get("clock")
         return self
 
     def stop(self) -> None:
@@ -93,6 +96,9 @@ class Loopback:
             self.final_stats = self.engine.stats
             self.engine.close()
             self.engine = None
+        if self._clock_reader is not None:
+            self._clock_reader.close()
+            self._clock_reader = None
         proc, self._proc = self._proc, None
         if proc is None:
             return
@@ -198,9 +204,17 @@ class Loopback:
         return self.engine is not None or self._proc is not None
 
     def world_time(self, t: float | None = None) -> float:
-        """World seconds at host Unix time t (wall-clock mode) or now (virtual time)."""
+        """World seconds at host Unix time t (default now), or now (virtual time). On the
+        emulated clock, host Unix time is the clock's t0 + emulated seconds, and now is the
+        clock's."""
         if self.engine is not None:
             return self.engine.t / 1e6 if t is None else t
+        if t is None and self.clock is not None:
+            if self._clock_reader is None:
+                from host.emuclock import EmulatedClock
+
+                self._clock_reader = EmulatedClock(self.clock)
+            return self._clock_reader.seconds()
         return (time.time() if t is None else t) - self._t0
 
     def truth(self, t: float | None = None) -> tuple[float, float, float, float]:

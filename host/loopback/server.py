@@ -1,12 +1,25 @@
-"""The wall-clock loopback: the engine on the real clock, behind a pty, in its own process.
+"""The loopback server: the engine behind a pty, in its own process, on one of two clocks.
 
-``Server.serve()`` loops: wait (select) for host bytes, a control command or the next thing the
-engine has scheduled, at most ``tick_ms``; run the nodes up to now (they catch up in world time,
-so each step and sample still happens at its exact emulated time); pass host bytes to the bus
-and bus bytes to the host. Loopback (host.loopback.loopback) runs this in a child process,
+Wall clock (the default for CPython and WebAssembly nodes): ``Server.serve()`` loops: wait
+(select) for host bytes, a control command or the next thing the engine has scheduled, at most
+``tick_ms``; run the nodes up to now (they catch up in world time, so each step and sample
+still happens at its exact emulated time); pass host bytes to the bus and bus bytes to the host.
+
+Emulated clock (``rp2040``, or a ``time_scale``: nodes slower than real time): the engine does
+not follow the wall clock. The server advances it in quanta of ``tick_ms`` emulated time, as
+fast as it can but never faster than ``time_scale`` x wall time (1.0 for rp2040: never ahead of
+the wall), and after each quantum passes the bus bytes that reached the host to the pty and
+publishes the engine's time in a clock file (host.emuclock, default ``LINK.clock``). Host bytes
+read from the pty enter the bus at the published time (the engine's own time between quanta),
+so nothing the host sends is placed before the moment the host could have seen. The daemon's
+event loop runs on that clock (host.daemon.emuloop), and so does everything it times; fault
+times and a vanished port's return count emulated time too.
+
+Loopback (host.loopback.loopback) runs this in a child process,
 ``python -m host.loopback.server --control``, and talks to it over stdin/stdout JSON lines:
 the first stdout line is ``{"port": LINK, "slave": PATH, "t0": UNIX_TIME_OF_WORLD_ZERO}``, then
-one response per request ``{"id": N, "op": ..., ...}``. stdin closing stops the server.
+one response per request ``{"id": N, "op": ..., ...}``; on the emulated clock the first line
+also has ``"clock": PATH``. stdin closing stops the server.
 """
 
 from __future__ import annotations
@@ -19,22 +32,36 @@ import sys
 import time
 from typing import Any
 
+from host.emuclock import ClockWriter
 from host.loopback.config import LoopbackConfig
 from host.loopback.engine import Engine
 from host.loopback.pty import PtyPort
 
-__all__ = ["Server", "format_stats"]
+__all__ = ["Server", "format_stats", "make_engine"]
 
 _IDLE_WAIT = 0.05  # s between wake-ups when nothing is scheduled
 
 
+def make_engine(cfg: LoopbackConfig) -> Any:
+    """The engine ``cfg`` asks for: emulated Picos (rp2040) or the firmware on CPython/WASM."""
+    if cfg.rp2040:
+        try:
+            from host.loopback.rp2040.engine import Rp2040Engine
+        except ImportError as err:
+            raise RuntimeError(f"rp2040 nodes are not available here ({err})") from err
+        return Rp2040Engine(cfg)
+    return Engine(cfg)
+
+
 class Server:
-    """Runs an Engine on the wall clock behind a PtyPort."""
+    """Runs an engine behind a PtyPort, on the wall clock or on the published emulated clock."""
 
     def __init__(self, cfg: LoopbackConfig, control: bool = False) -> None:
         self.cfg = cfg
-        self.engine = Engine(cfg)
+        self.engine = make_engine(cfg)
         self.port = PtyPort(cfg.link)
+        self.clock: ClockWriter | None = None
+        self.clock_path = (cfg.clock or self.port.link + ".clock") if cfg.emulated_clock else None
         self.control = control
         self._stop = False
         self._wake_r, self._wake_w = os.pipe()
@@ -58,10 +85,18 @@ class Server:
 
     def _vanish(self, seconds: float) -> None:
         self.port.close()
-        self._reopen_at = time.monotonic() + seconds
+        self._reopen_at = self.engine.t + seconds * 1e6  # world µs, on either clock
 
     def now_us(self) -> int:
+        """World µs now: the wall clock's, or the engine's own on the emulated clock."""
+        if self.clock is not None:
+            return self.engine.t
         return int((time.monotonic() - self.t0_mono) * 1e6)
+
+    def _reopen_due(self) -> None:
+        if self._reopen_at is not None and self.engine.t >= self._reopen_at:
+            self._reopen_at = None
+            self.port.open()
 
     def serve(self, ready: Any = None) -> dict:
         """Serve until stop(); returns the final stats. ``ready(server)`` runs once the pty is
@@ -69,56 +104,99 @@ class Server:
         self.port.open()
         self.t0_mono = time.monotonic()
         self.t0_unix = time.time() - (time.monotonic() - self.t0_mono)
-        if ready is not None:
-            ready(self)
-        tick = self.cfg.tick_ms * 1e-3
-        eng = self.engine
         try:
-            while not self._stop:
-                now = self.now_us()
-                # deliveries to the host on time; node work in batches of at least a tick
-                # (the nodes catch up in world time, so batching changes no result)
-                timeout = _IDLE_WAIT
-                io = eng.next_io()
-                if io is not None:
-                    timeout = min(timeout, max((io - now) * 1e-6, 0.0))
-                due = eng.group.next_due()
-                if due is not None:
-                    timeout = min(timeout, max((due - now) * 1e-6, tick))
-                if self._reopen_at is not None:
-                    timeout = min(timeout, max(self._reopen_at - time.monotonic(), 0.0))
-                fds = [self._wake_r]
-                if self.port.master is not None:
-                    fds.append(self.port.master)
-                if self.control:
-                    fds.append(0)
-                r, _, _ = select.select(fds, [], [], timeout)
-                eng.advance_to(self.now_us())
-                self._check_lag()
-                if self.port.master is not None and self.port.master in r:
-                    data = self.port.read()
-                    if data:
-                        eng.host_write(data)
-                out = eng.take_host_bytes()
-                if out:
-                    self.port.write(out)
-                if self._wake_r in r:
-                    try:
-                        os.read(self._wake_r, 64)
-                    except BlockingIOError:
-                        pass
-                if self.control and 0 in r:
-                    self._control_input()
-                if self._reopen_at is not None and time.monotonic() >= self._reopen_at:
-                    self._reopen_at = None
-                    self.port.open()
+            if self.clock_path is not None:
+                self.clock = ClockWriter(self.clock_path, self.t0_unix)
+                self.clock.publish(self.engine.t)
+            if ready is not None:
+                ready(self)
+            if self.clock is not None:
+                self._serve_emulated()
+            else:
+                self._serve_wall()
         finally:
             stats = self.stats()
+            if self.clock is not None:
+                self.clock.close()
             self.engine.close()
             self.port.destroy()
             os.close(self._wake_r)
             os.close(self._wake_w)
         return stats
+
+    def _fds(self) -> list[int]:
+        fds = [self._wake_r]
+        if self.port.master is not None:
+            fds.append(self.port.master)
+        if self.control:
+            fds.append(0)
+        return fds
+
+    def _handle_ready(self, r: list[int]) -> None:
+        if self._wake_r in r:
+            try:
+                os.read(self._wake_r, 64)
+            except BlockingIOError:
+                pass
+        if self.control and 0 in r:
+            self._control_input()
+
+    def _serve_emulated(self) -> None:
+        """Advance in quanta of tick_ms emulated time, at most ``scale`` x wall time."""
+        eng = self.engine
+        clock = self.clock
+        assert clock is not None
+        q = max(1, int(round(self.cfg.tick_ms * 1000)))
+        scale = self.cfg.scale
+        wall0 = time.monotonic()
+        while not self._stop:
+            allowed = int(scale * (time.monotonic() - wall0) * 1e6)
+            target = eng.t + q
+            wait = 0.0 if allowed >= target else (target - allowed) * 1e-6 / scale
+            r, _, _ = select.select(self._fds(), [], [], wait)
+            if self.port.master is not None and self.port.master in r:
+                data = self.port.read()
+                if data:
+                    eng.host_write(data)  # at the published time: the host saw no later one
+            self._handle_ready(r)
+            if self._stop:
+                break
+            if int(scale * (time.monotonic() - wall0) * 1e6) >= target:
+                eng.advance_to(target)
+                out = eng.take_host_bytes()
+                if out:
+                    self.port.write(out)
+                clock.publish(eng.t)
+                self._reopen_due()
+
+    def _serve_wall(self) -> None:
+        tick = self.cfg.tick_ms * 1e-3
+        eng = self.engine
+        while not self._stop:
+            now = self.now_us()
+            # deliveries to the host on time; node work in batches of at least a tick
+            # (the nodes catch up in world time, so batching changes no result)
+            timeout = _IDLE_WAIT
+            io = eng.next_io()
+            if io is not None:
+                timeout = min(timeout, max((io - now) * 1e-6, 0.0))
+            due = eng.group.next_due()
+            if due is not None:
+                timeout = min(timeout, max((due - now) * 1e-6, tick))
+            if self._reopen_at is not None:
+                timeout = min(timeout, max((self._reopen_at - now) * 1e-6, 0.0))
+            r, _, _ = select.select(self._fds(), [], [], timeout)
+            eng.advance_to(self.now_us())
+            self._check_lag()
+            if self.port.master is not None and self.port.master in r:
+                data = self.port.read()
+                if data:
+                    eng.host_write(data)
+            out = eng.take_host_bytes()
+            if out:
+                self.port.write(out)
+            self._handle_ready(r)
+            self._reopen_due()
 
     def _check_lag(self) -> None:
         """Node emulation slower than real time shows as lag; say so once, keep the worst."""
@@ -133,6 +211,10 @@ class Server:
     def stats(self) -> dict:
         s = self.engine.stats
         s["max_lag_ms"] = round(self.max_lag_us / 1e3, 3)
+        if self.clock is not None:
+            s["clock"] = self.clock_path
+            s["time_scale"] = self.cfg.scale
+            s["rate"] = round(self.clock.rate, 4)  # emulated s per wall s, last second
         s["overflow"] = self.port.overflow
         s["port"] = self.port.link
         s["slave"] = self.port.slave_path
@@ -209,8 +291,11 @@ def _control_main() -> int:
     os.set_blocking(0, False)
 
     def ready(s: Server) -> None:
-        s._reply({"port": s.port.link, "slave": s.port.slave_path, "t0": s.t0_unix,
-                  "pid": os.getpid()})
+        first = {"port": s.port.link, "slave": s.port.slave_path, "t0": s.t0_unix,
+                 "pid": os.getpid()}
+        if s.clock_path is not None:
+            first["clock"] = s.clock_path
+        s._reply(first)
 
     stats = srv.serve(ready)
     srv._reply({"id": None, "final": stats})
