@@ -200,7 +200,7 @@ class EmulatedClock:
         return t
 
     def seconds(self) -> float:
-        return self.now_us() * 1e-6
+        return self.now_us() / 1e6
 
     @property
     def stopped(self) -> bool:

@@ -107,7 +107,7 @@ class EmulatedClockLoop(asyncio.SelectorEventLoop):
         self._clock_resolution = 1e-6  # the clock counts µs
 
     def time(self) -> float:
-        return self.clock.now_us() * 1e-6
+        return self.clock.now_us() / 1e6
 
     def close(self) -> None:
         super().close()

@@ -4,12 +4,23 @@
                   [--speed U_PER_S] [--noise ADC_COUNTS] [--faults SPEC] [--seed N]
                   [--micropython] [--addresses 1,2,3] [--baud 115200] [--ppm 20] [--echo]
                   [--link PATH] [--monitor] [--duration S]
+                  [--rp2040] [--time-scale S] [--clock PATH] [--tick-ms MS]
 
-Prints the port (a stable symlink to the pty slave) on the first stdout line, then serves until
-SIGINT/SIGTERM and prints traffic, collision and fault counts. Point the daemon at it, e.g.
+Prints the port (a stable symlink to the pty slave) on the first stdout line (and, on the
+emulated clock, the clock's path on the second), then serves until SIGINT/SIGTERM and prints
+traffic, collision and fault counts.
+
+Point the daemon at it, e.g.
 ``host-loopback --link /tmp/optiloc-bus & host-daemon --bus /tmp/optiloc-bus``. The link
 survives the port vanishing (``--faults vanish=...``): it is re-pointed at the new pty.
 Bad options: one line, exit code 2.
+
+Clock: CPython and WebAssembly nodes follow the wall clock. Nodes slower than real time
+(``--rp2040``: the firmware on MicroPython's rp2 port in emulated Picos) run on an emulated
+clock instead: the loopback advances as fast as the emulation allows (never ahead of the wall
+clock; ``--time-scale S`` caps it at S x real time, also for CPython nodes) and publishes its
+time in a clock file; ``host-daemon --bus PORT --clock PATH`` runs the daemon on that time, so
+every timeout and pose time in the session is emulated time. ``--duration`` counts wall time.
 """
 
 from __future__ import annotations
@@ -17,12 +28,22 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import textwrap
 from typing import NoReturn
 
 from host.loopback.config import DEFAULT_PATH, DEFAULT_SPEED, LoopbackConfig, parse_beacons
 from host.loopback.faults import __doc__ as _FAULTS_DOC
 
 __all__ = ["main", "build_parser"]
+
+
+_CLOCK_HELP = (
+    "clock: CPython and WebAssembly nodes follow the wall clock. Nodes slower than real time "
+    "(--rp2040) run on an emulated clock: the loopback advances as fast as the emulation "
+    "allows (never ahead of the wall clock; --time-scale S caps it at S x real time, for any "
+    "nodes) and publishes its time in a clock file (second stdout line); run the daemon on it "
+    "with `host-daemon --bus PORT --clock PATH`, so every timeout, poll period and pose time "
+    "is emulated time. --duration counts wall seconds.")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -56,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="host-loopback",
         description="Emulated optiloc beacon nodes on a pseudo-terminal (a bus without hardware).",
-        epilog="fault spec (--faults):" + faults_help,
+        epilog=textwrap.fill(_CLOCK_HELP, 78) + "\n\nfault spec (--faults):" + faults_help,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--nodes", type=int, default=None, help="number of nodes (default 3)")
@@ -83,6 +104,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print every frame on the bus (both directions) on stderr")
     p.add_argument("--duration", type=float, default=None,
                    help="stop after this many seconds (default: until SIGINT/SIGTERM)")
+    p.add_argument("--rp2040", action="store_true",
+                   help="run the nodes as MicroPython's rp2 port in emulated Picos (rp2040js); "
+                        "implies the emulated clock")
+    p.add_argument("--time-scale", type=float, default=None, metavar="S",
+                   help="emulated clock: at most S emulated seconds per wall second, 0 < S <= 1 "
+                        "(default: the wall clock; 1 with --rp2040)")
+    p.add_argument("--clock", default=None, metavar="PATH",
+                   help="where to publish the emulated clock (default LINK.clock)")
+    p.add_argument("--tick-ms", type=float, default=1.0, metavar="MS",
+                   help="engine quantum, ms: on the emulated clock host bytes pass in and out "
+                        "every MS of emulated time (default 1)")
     p.add_argument("--node-factory", default=None, help=argparse.SUPPRESS)  # tests' stand-in
     return p
 
@@ -96,7 +128,8 @@ def config_from_args(ns: argparse.Namespace) -> LoopbackConfig:
         nodes=nodes, beacons=ns.beacons, headings_deg=ns.headings, path=ns.path,
         speed=ns.speed, noise=ns.noise, faults=ns.faults, seed=ns.seed,
         micropython=ns.micropython, addresses=ns.addresses, baud=ns.baud, clock_ppm=ns.ppm,
-        echo=ns.echo, link=ns.link, node_factory=ns.node_factory,
+        echo=ns.echo, link=ns.link, node_factory=ns.node_factory, rp2040=ns.rp2040,
+        time_scale=ns.time_scale, clock=ns.clock, tick_ms=ns.tick_ms,
     )
 
 
@@ -126,7 +159,12 @@ def main(argv: list[str] | None = None) -> int:
 
     def ready(s: Server) -> None:
         print(s.port.link, flush=True)
-        mode = "MicroPython" if cfg.micropython else "CPython"
+        if s.clock_path is not None:
+            print(s.clock_path, flush=True)
+            print(f"host-loopback: emulated clock at {s.clock_path} (at most {cfg.scale:g}x "
+                  f"real time); run the daemon on it: host-daemon --bus {s.port.link} --clock "
+                  f"{s.clock_path}", file=sys.stderr, flush=True)
+        mode = "rp2040" if cfg.rp2040 else "MicroPython" if cfg.micropython else "CPython"
         nodes = f"{cfg.nodes} {mode} node" + ("s" if cfg.nodes != 1 else "")
         print(f"host-loopback: {nodes} at {cfg.addresses} on {s.port.link} -> "
               f"{s.port.slave_path}, path {cfg.path} at {cfg.speed} u/s; stop with Ctrl-C",

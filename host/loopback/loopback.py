@@ -6,6 +6,10 @@ engine is CPU work in Python: in-process it would hold the GIL in bursts and del
 event loop (the GIL switch interval is 5 ms), and the daemon's CPU figures would include node
 emulation. The child dies with its parent (stdin EOF).
 
+On the emulated clock (``rp2040=True`` or a ``time_scale``: host.loopback.server) the child
+publishes emulated time at ``self.clock`` (host.emuclock); ``truth(t)`` then takes Unix times
+of that clock (its t0 + emulated seconds), which is what a daemon on it stamps poses with.
+
 Virtual-time mode (``virtual_time=True``) runs the engine in-process, with no pty and no clock:
 the test is the host, writing bytes and advancing time (``write``, ``read``, ``advance``,
 ``transact``), so a minute of bus traffic runs in seconds.
@@ -85,6 +89,9 @@ class Loopback:
         except LoopbackError:
             self._kill()
             raise
+        if "error" in first:
+            self._kill()
+            raise LoopbackError(first["error"])
         self.port, self.slave, self._t0 = first["port"], first["slave"], first["t0"]
         self.server_pid = int(first["pid"])
         self.clock = first.get("clock")

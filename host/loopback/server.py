@@ -285,7 +285,12 @@ def format_stats(s: dict) -> str:
 def _control_main() -> int:
     """Child-process entry: config JSON on argv, control on stdin/stdout."""
     cfg = LoopbackConfig.from_dict(json.loads(sys.argv[2]))
-    srv = Server(cfg, control=True)
+    try:
+        srv = Server(cfg, control=True)
+    except (OSError, RuntimeError) as err:  # e.g. no rp2040 image: one line for the parent
+        sys.stdout.write(json.dumps({"error": str(err)}) + "\n")
+        sys.stdout.flush()
+        return 1
     signal.signal(signal.SIGTERM, srv.stop)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides (Ctrl-C hits the group)
     os.set_blocking(0, False)
