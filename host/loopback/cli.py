@@ -150,6 +150,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"host-loopback: cannot start: {err}", file=sys.stderr)
         return 1
     if ns.monitor:
+        if not hasattr(srv.engine, "monitor"):
+            srv.engine.close()
+            parser.error("--monitor: not available with --rp2040")
         srv.engine.monitor.log = lambda line: print(line, file=sys.stderr, flush=True)
     signal.signal(signal.SIGINT, srv.stop)
     signal.signal(signal.SIGTERM, srv.stop)

@@ -135,6 +135,9 @@ class LoopbackConfig:
         if self.time_scale is not None:
             if not (math.isfinite(self.time_scale) and 0 < self.time_scale <= 1):
                 raise ValueError(f"time_scale={self.time_scale}: expected a number in (0, 1]")
+        if self.rp2040 and self.faults:
+            raise ValueError("faults: not available with rp2040 nodes (the emulated Picos' "
+                             "bus injects none)")
         if self.rp2040 and self.micropython:
             raise ValueError("rp2040 and micropython: pick one kind of node")
         if self.clock is not None and not self.emulated_clock:

@@ -35,6 +35,7 @@ __all__ = ["Loopback", "LoopbackError"]
 
 _REPO = Path(__file__).resolve().parents[2]
 _START_TIMEOUT = 30.0
+_START_TIMEOUT_RP2040 = 900.0  # s: a first run flashes each node (~1 min each), then cached
 _JUMP = 5000  # µs: the most a waiting virtual host skips at once
 
 
@@ -85,7 +86,7 @@ class Loopback:
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       env=env, cwd=str(_REPO), start_new_session=True)
         try:
-            first = self._read_line(_START_TIMEOUT)
+            first = self._read_line(_START_TIMEOUT_RP2040 if self.cfg.rp2040 else _START_TIMEOUT)
         except LoopbackError:
             self._kill()
             raise

@@ -69,7 +69,9 @@ class Server:
         os.set_blocking(self._wake_w, False)
         self._reopen_at: float | None = None
         self._ctl_buf = b""
-        self.engine.on_vanish.append(self._vanish)
+        hooks = getattr(self.engine, "on_vanish", None)  # engines without faults have none
+        if hooks is not None:
+            hooks.append(self._vanish)
         self.t0_mono = 0.0
         self.t0_unix = 0.0
         self.max_lag_us = 0
@@ -261,6 +263,9 @@ class Server:
                 self._stop = True
             else:
                 raise ValueError(f"unknown op {op!r}")
+        except AttributeError:  # e.g. rp2040 nodes: no fault injection
+            return {"id": rid, "ok": False,
+                    "error": f"{op}: not supported by {type(eng).__name__}"}
         except (ValueError, KeyError, TypeError) as err:
             return {"id": rid, "ok": False, "error": str(err)}
         return {"id": rid, "ok": True, "result": result}
