@@ -13,73 +13,11 @@ import time
 
 import pytest
 
-from host.daemon.app import Daemon, DaemonSettings
-from host.daemon.config import load_config
-from host.daemon.emuloop import EmulatedClockLoop
-from host.daemon.link import SimBackend, open_backend
-from host.emuclock import EmulatedClock
+from tests.host.daemon.emurun import run_on_clock, wait_for
 
 pytestmark = pytest.mark.timeout(180)
 
 SCALE = 0.3
-
-
-class Collect:
-    def __init__(self) -> None:
-        self.poses: list = []  # (pose, loop time when it was published)
-
-    async def start(self) -> None: ...
-
-    async def close(self) -> None: ...
-
-    def pose(self, p) -> None:
-        self.poses.append((p, asyncio.get_running_loop().time()))
-
-    def bearing(self, b) -> None: ...
-
-    def wire(self, t, d, data) -> None: ...
-
-    def event(self, t, name, info) -> None: ...
-
-
-def run_on_clock(url: str, tmp_path, body):
-    """Start the sim:// loopback (its clock), then run ``body(daemon, sink, loop)`` in a
-    daemon on that clock; returns (body's result, loopback final stats)."""
-    ov = {"bus.url": url, "server.listen": "127.0.0.1:0",
-          "server.unix": str(tmp_path / "d.sock"), "log_level": "warning"}
-    cfg = load_config(None, ov)
-    backend = open_backend(url, cfg.bus.baud)
-    assert isinstance(backend, SimBackend) and backend.emulated_clock
-    backend.start_now()
-    lb = backend.loopback
-    try:
-        loop = EmulatedClockLoop(EmulatedClock(backend.clock_path))
-
-        async def main():
-            sink = Collect()
-            d = Daemon(DaemonSettings(config=cfg, sinks=[sink], backend=backend))
-            await d.start()
-            task = asyncio.create_task(d.serve_forever())
-            try:
-                return await body(d, sink, loop)
-            finally:
-                d.shutdown()
-                await asyncio.wait_for(task, 30)
-
-        with asyncio.Runner(loop_factory=lambda: loop) as runner:
-            out = runner.run(main())
-            sel = loop._selector
-    finally:
-        lb.stop()
-    return out, lb, sel
-
-
-async def wait_for(cond, timeout: float, step: float = 0.05) -> bool:
-    for _ in range(int(timeout / step)):  # emulated seconds: the loop's own clock
-        if cond():
-            return True
-        await asyncio.sleep(step)
-    return cond()
 
 
 def truth_error(lb, p) -> float:
@@ -108,7 +46,8 @@ def test_daemon_tracks_the_robot_on_a_throttled_emulated_clock(tmp_path):
         return sink, got, d.nodes_info(), time.monotonic() - w0, loop.time() - t0
 
     (sink, got, nodes, wall, emu), lb, sel = run_on_clock(
-        f"sim://?nodes=3&seed=3&time_scale={SCALE}", tmp_path, body)
+        f"sim://?nodes=3&seed=3&time_scale={SCALE}", body,
+        {"server.unix": str(tmp_path / "d.sock")})
     t0_unix = lb._t0
     poses = [p for p, _ in sink.poses if not p.reissue]
     # in order: sequence numbers rise, times never go back
