@@ -182,3 +182,29 @@ async def test_record_then_replay_serves_the_same_poses(fakebus, tmp_path):
     assert q.returncode == 0, e.decode()
     rc, _o, e = await run("-m", "host.daemon.cli", "--replay", str(tmp_path / "none.mcap"))
     assert rc == 2 and len(e.strip().splitlines()) == 1 and "Traceback" not in e
+
+
+@pytest.mark.parametrize("args, text", [
+    (["--bus", "/dev/null", "--clock", "/nonexistent/bus.clock"], "--clock: emulated clock"),
+    (["--bus", "sim://?time_scale=0.5", "--clock", "/tmp/x.clock"], "starts its own"),
+    (["--bus", "sim://?time_scale=2"], "time_scale=2.0: expected a number in (0, 1]"),
+    (["--bus", "sim://?rp2040=1&faults=corrupt=0.1"], "not available with rp2040"),
+    (["--bus", "sim://?rp2040=1&micropython=1"], "pick one kind of node"),
+])
+async def test_emulated_clock_user_errors_exit_2_with_one_line(tmp_path, args, text):
+    rc, _out, err = await run("-m", "host.daemon.cli", *args, "--listen", "",
+                              "--unix", str(tmp_path / "s.sock"))
+    assert rc == 2, err
+    assert text in err and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1, err
+
+
+async def test_help_states_the_clock_rule():
+    rc, out, _err = await run("-m", "host.daemon.cli", "--help")
+    assert rc == 0
+    text = " ".join(out.split())
+    assert "event loop runs on it" in text and "--clock PATH" in text
+    rc, out, _err = await run("-m", "host.loopback.cli", "--help")
+    assert rc == 0
+    text = " ".join(out.split())
+    assert "emulated clock" in text and "--time-scale" in text and "--rp2040" in text

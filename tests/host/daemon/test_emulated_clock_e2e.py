@@ -75,3 +75,75 @@ def test_daemon_tracks_the_robot_on_a_throttled_emulated_clock(tmp_path):
     # and a timer, so a few waits per bus frame at most
     frames = stats["frames_from_host"] + stats["frames_from_nodes"]
     assert sel.waits < 3 * frames, (sel.waits, frames)
+
+
+def test_separate_loopback_and_daemon_commands_share_the_clock(tmp_path):
+    """`host-loopback --time-scale 0.5` prints its port and clock; `host-daemon --bus PORT
+    --clock PATH` runs on that clock: poses carry the loopback's emulated time."""
+    import os
+    import signal
+    import socket
+    import subprocess
+    import sys
+
+    from host.emuclock import EmulatedClock
+    from host.loopback.config import LoopbackConfig
+    from host.loopback.world import World
+
+    lp = subprocess.Popen([sys.executable, "-m", "host.loopback.cli", "--time-scale", "0.5",
+                           "--seed", "3", "--link", str(tmp_path / "bus")],
+                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    dp = None
+    try:
+        assert lp.stdout is not None
+        port, clock_path = lp.stdout.readline().strip(), lp.stdout.readline().strip()
+        assert port == str(tmp_path / "bus") and clock_path == port + ".clock"
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            tcp = s.getsockname()[1]
+        dp = subprocess.Popen([sys.executable, "-m", "host.daemon.cli", "--bus", port,
+                               "--clock", clock_path, "--listen", f"127.0.0.1:{tcp}",
+                               "--unix", "", "--log-level", "warning"],
+                              stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                conn = socket.create_connection(("127.0.0.1", tcp), timeout=5)
+                break
+            except OSError:
+                assert time.monotonic() < deadline and dp.poll() is None, "daemon not serving"
+                time.sleep(0.1)
+        clock = EmulatedClock(clock_path)
+        world = World(LoopbackConfig(seed=3))
+        with conn:
+            f = conn.makefile("rwb")
+            f.write(b'?WATCH={"enable":true}\n')
+            f.flush()
+            got = []
+            while len(got) < 40 and time.monotonic() < deadline:
+                obj = json.loads(f.readline())
+                if obj.get("class") == "POSE" and obj.get("status") == "ok":
+                    got.append((obj, clock.t0_unix + clock.seconds()))
+        clock.close()
+        assert len(got) == 40
+        for obj, now in got[-20:]:
+            assert 0.0 <= now - obj["time"] < 0.5  # emulated time, not the wall's
+            x, y, _, _ = world.pose(obj["time"] - clock.t0_unix)
+            assert math.hypot(obj["x"] - x, obj["y"] - y) < 0.3
+        dp.send_signal(signal.SIGTERM)
+        assert dp.wait(20) == 0
+        assert dp.stderr is not None and "Traceback" not in dp.stderr.read()
+        dp = None
+    finally:
+        for p in (dp, lp):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        if lp.stdout is not None:
+            lp.stdout.close()
+    assert lp.returncode == 0
+    assert not os.path.exists(clock_path)  # the loopback removed its clock
