@@ -25,6 +25,7 @@ asserted. Without the emulated Pico's images it prints one line saying what is m
 from __future__ import annotations
 
 import argparse
+import asyncio
 import math
 import sys
 import time
@@ -45,8 +46,9 @@ def _config(url: str, method: str) -> Any:
     from host.sim.paths import DEFAULT_PATH, parse_path
     from host.sim.study import calibration_locations
 
-    cfg = load_config(None, {"bus.url": url, "server.listen": "", "server.unix": "",
-                             "estimator.method": method, "log_level": "error"})
+    cfg = load_config(None, {"bus.url": url, "server.listen": "127.0.0.1:0", "server.unix": "",
+                             "estimator.method": method, "log_level": "error",
+                             "bus.reprobe_min_s": 0.1, "bus.reprobe_max_s": 0.5})
     locs = calibration_locations(parse_path(DEFAULT_PATH), DEFAULT_SPEED,
                                  np.array([b.position for b in cfg.beacons]))
     return replace(cfg, estimator=replace(
@@ -70,7 +72,7 @@ def measure(url: str, method: str, seconds: float, max_bringup: float) -> dict:
         p0, s0 = len(sink.poses), len(sink.bearings)
         w0 = time.monotonic()
         t0 = loop.time()
-        await __import__("asyncio").sleep(seconds)
+        await asyncio.sleep(seconds)
         t1 = loop.time()
         b1 = {n["address"]: n["bearings"] for n in d.nodes_info()}
         return {"up": True, "t_up": t_up, "wall": time.monotonic() - w0, "emu": t1 - t0,
