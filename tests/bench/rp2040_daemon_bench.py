@@ -12,10 +12,11 @@ every node delivers bearings, a window of ``--seconds`` emulated seconds is meas
 - tracking error: mean |pose - truth| over the window's poses, against the loopback's truth
   at each pose's time; and each beacon's bearing noise (std of bearing - true bearing);
 - the same daemon, the same window length and the same emulated-clock mechanism on the CPython
-  loopback (the firmware on ``SimBoard``), and ``host-sim study`` (run_study, same method,
-  path, speed, the silicon run's bearing rate and measured noise): the target is silicon error
-  / study error <= 1.2 (issue 10: "the same error as on SimBoard, host-sim study's sigma
-  model"); silicon / SimBoard is printed beside it.
+  loopback (the firmware on ``SimBoard``): the target is silicon error / SimBoard error <= 1.2
+  (issue 10). The daemon is configured in both runs with the bearing noise a first SimBoard
+  run measured (the ``host-sim study`` sigma model: R from sigma); ``host-sim study``
+  (run_study: same method, path, speed, the silicon run's bearing rate and measured noise) is
+  printed beside it.
 
 Emulated time is deterministic; wall time is not (rp2040js runs 3 Picos at a few percent of
 real time on this machine): the wall seconds and the emulation rate are printed. Nothing is
@@ -40,7 +41,7 @@ TARGET_HZ = 40.0
 TARGET_RATIO = 1.2
 
 
-def _config(url: str, method: str) -> Any:
+def _config(url: str, method: str, rate: float, sigma_deg: float | None) -> Any:
     from host.daemon.config import load_config
     from host.loopback.config import DEFAULT_SPEED
     from host.sim.paths import DEFAULT_PATH, parse_path
@@ -48,16 +49,21 @@ def _config(url: str, method: str) -> Any:
 
     cfg = load_config(None, {"bus.url": url, "server.listen": "127.0.0.1:0", "server.unix": "",
                              "estimator.method": method, "log_level": "error",
-                             "bus.reprobe_min_s": 0.1, "bus.reprobe_max_s": 0.5})
+                             "bus.reprobe_min_s": 0.1, "bus.reprobe_max_s": 0.5,
+                             "bus.rate_hz": rate})
+    if sigma_deg is not None:
+        cfg = replace(cfg, beacons=tuple(replace(b, sigma_rad=math.radians(sigma_deg))
+                                         for b in cfg.beacons))
     locs = calibration_locations(parse_path(DEFAULT_PATH), DEFAULT_SPEED,
                                  np.array([b.position for b in cfg.beacons]))
     return replace(cfg, estimator=replace(
         cfg.estimator, options={**cfg.estimator.options, "calib_locations": locs.tolist()}))
 
 
-def measure(url: str, method: str, seconds: float, max_bringup: float) -> dict:
+def measure(url: str, method: str, seconds: float, max_bringup: float, rate: float,
+            sigma_deg: float | None = None) -> dict:
     """Bring the nodes up, then measure a window of ``seconds`` emulated seconds."""
-    cfg = _config(url, method)
+    cfg = _config(url, method, rate, sigma_deg)
     w_start = time.monotonic()
 
     async def body(d, sink, loop):
@@ -119,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=5.0, help="emulated s measured per run")
     ap.add_argument("--bauds", default="115200,230400")
     ap.add_argument("--method", default="mins-fixed")
+    ap.add_argument("--rate", type=float, default=60.0, help="polls per node per second")
     ap.add_argument("--max-bringup", type=float, default=20.0,
                     help="emulated s allowed for every node to deliver bearings")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
@@ -131,29 +138,37 @@ def main(argv: list[str] | None = None) -> int:
     from tests.bench.daemon_bench import _study_mean
 
     for baud in [int(b) for b in a.bauds.split(",") if b.strip()]:
+        sim_url = f"sim://?nodes=3&seed=1&baud={baud}&time_scale=1"
+        cal = measure(sim_url, a.method, a.seconds, a.max_bringup, a.rate)
+        sigma_cfg = None
+        if cal["up"] and cal["sigma_deg"]:
+            sigma_cfg = float(np.sqrt(np.mean(np.square(list(cal["sigma_deg"].values())))))
+            print(f"calibration on SimBoard, {baud} baud: bearing noise {sigma_cfg:.4f} deg; the "
+                  f"daemon is configured with it in both runs below", flush=True)
         sil = measure(f"sim://?nodes=3&seed=1&rp2040=1&baud={baud}", a.method, a.seconds,
-                      a.max_bringup)
+                      a.max_bringup, a.rate, sigma_cfg)
         print(_line(f"emulated Picos, {baud} baud", sil), flush=True)
         if not sil["up"]:
             continue
-        ref = measure(f"sim://?nodes=3&seed=1&baud={baud}&time_scale=1", a.method, a.seconds,
-                      a.max_bringup)
+        ref = measure(sim_url, a.method, a.seconds, a.max_bringup, a.rate, sigma_cfg)
         print(_line(f"SimBoard (CPython loopback, same clock mechanism), {baud} baud", ref),
               flush=True)
         hz = float(np.mean(list(sil["hz"].values())))
-        print(f"bearings/s per node through the daemon, 3 emulated Picos at {baud}: min "
-              f"{min(sil['hz'].values()):.1f}, mean {hz:.1f} (target >= {TARGET_HZ:g} at 230400)")
+        print(f"bearings/s per node through the daemon (poll rate {a.rate:g}/s), 3 emulated "
+              f"Picos at {baud}: min {min(sil['hz'].values()):.1f}, mean {hz:.1f} "
+              f"(target >= {TARGET_HZ:g} at 230400)", flush=True)
         e = sil["errors"]
         if not len(e) or not sil["sigma_deg"]:
             print("tracking: no poses in the window")
             continue
         sigma = float(np.sqrt(np.mean(np.square(list(sil["sigma_deg"].values())))))
         study, crlb = _study_mean(a.method, sigma, hz, max(sil["emu"], 5.0))
-        line = (f"tracking error, {baud}: silicon {e.mean():.4f}; host-sim study at sigma "
-                f"{sigma:.3f} deg, {hz:.1f} Hz: {study:.4f} (CRLB {crlb:.4f}); silicon/study "
-                f"= {e.mean() / study:.2f} (target <= {TARGET_RATIO:g})")
+        line = (f"tracking error, {baud}: silicon {e.mean():.4f}")
         if ref["up"] and len(ref["errors"]):
-            line += f"; silicon/SimBoard = {e.mean() / ref['errors'].mean():.2f}"
+            line += (f", SimBoard {ref['errors'].mean():.4f}: silicon/SimBoard = "
+                     f"{e.mean() / ref['errors'].mean():.2f} (target <= {TARGET_RATIO:g})")
+        line += (f"; host-sim study at the silicon's sigma {sigma:.4f} deg and {hz:.1f} Hz: "
+                 f"{study:.4f} (CRLB {crlb:.4f}), silicon/study = {e.mean() / study:.2f}")
         print(line, flush=True)
     return 0
 
