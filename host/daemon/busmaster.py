@@ -20,11 +20,12 @@ timestamp checks and the reboot rule) is ``host.daemon.buscore``, which holds no
 module keeps the transport, the timers, retries, bring-up and the schedule.
 
 Bus timing (protocol/SPEC.md): after a reply's last byte, or a reply timeout, the host keeps the
-line quiet for ``guard_time_s`` (``GUARD_BYTES`` byte times, at least ``GUARD_MIN_S``) before its
-next request, so a node's transceiver has released the line. A port that fails the same way
-again and again (``loop://``, a dead socket) is reopened with exponential backoff and the
-failure logged once, not per attempt. Bytes arriving faster than any bus can deliver them (an
-unpaced network bridge) are discarded beyond ``RX_BYTES_PER_S`` and counted.
+line quiet for ``guard_s`` (T_guard: ``GUARD_BYTES`` byte times, at least ``GUARD_MIN_S``)
+before its next request, so a node's transceiver has released the line. A port that fails the
+same way again and again (a dead socket, a bridge that hangs up) is reopened with exponential
+backoff and each failure logged once, not per attempt; ``loop://``, which the event loop cannot
+watch, is refused when opened (``host.daemon.link``). Bytes arriving faster than any bus can
+deliver them (an unpaced network bridge) are discarded beyond ``RX_BYTES_PER_S`` and counted.
 """
 
 from __future__ import annotations
@@ -48,7 +49,6 @@ from host.daemon.buscore import (
     NodeTrack,
     Reply,
     wire_text,
-    wrap_pi,
 )
 from host.daemon.clock import DEFAULT_WRAP_BITS, HostClock
 from host.daemon.config import BeaconConfig, BusConfig
@@ -57,7 +57,6 @@ from host.daemon.sinks import RX, TX, Sink
 from host.errors import LinkError, NodeError, NodeTimeout
 from protocol import messages as m
 from protocol.frames import encode_frame
-from protocol.ticks import TICKS_PERIOD
 
 log = logging.getLogger(__name__)
 
@@ -68,8 +67,8 @@ REPLY_ALLOWANCE = 64  # bytes of reply assumed when sizing a request's timeout
 HOMING_CHECK_S = 0.05
 SEARCH_HINT_S = 0.05  # HINT period for a node that is SCANNING or LOST
 HINT_BYTES = 24  # about the wire length of a HINT request
-#: The host's guard time before its next request, after a reply's last byte or a reply timeout
-#: (protocol/SPEC.md): at least GUARD_BYTES byte times and at least GUARD_MIN_S.
+#: T_guard (protocol/SPEC.md): the host's quiet time before its next request, after a reply's
+#: last byte or a reply timeout: at least GUARD_BYTES byte times and at least GUARD_MIN_S.
 GUARD_BYTES = 2
 GUARD_MIN_S = 100e-6
 #: Received bytes processed per second at most (a 1 Mbaud bus delivers 100 kB/s); the excess
@@ -174,7 +173,7 @@ class _BusProtocol(asyncio.Protocol):
     def connection_lost(self, exc: Exception | None) -> None:
         if not self.lost.done():
             self.lost.set_result(None)
-        self.master._on_lost(exc)
+        self.master._on_lost(self, exc)
 
 
 class BusMaster:
@@ -191,8 +190,8 @@ class BusMaster:
         self.hint_source = hint
         self.sink = sink or Sink()
         self.clock = clock or HostClock()
-        bits = wrap_bits or (TICKS_PERIOD.bit_length() - 1) or DEFAULT_WRAP_BITS
-        self.core = BusCore(beacons, self.clock, backend.byte_time_s, bits)
+        self.core = BusCore(beacons, self.clock, backend.byte_time_s,
+                            wrap_bits or DEFAULT_WRAP_BITS)
         self.nodes = [NodeLink(b, self.core.tracks[b.address]) for b in beacons]
         self.by_addr = {n.address: n for n in self.nodes}
         self.transport: asyncio.Transport | None = None
@@ -209,7 +208,11 @@ class BusMaster:
         self._stopping = False
         self._wake: asyncio.Future[None] | None = None
         self._next_sync = 0.0
-        self._said: str | None = None  # the link failure last logged (said once, not per retry)
+        self._said: set[str] = set()  # link failures logged already (said once, not per retry)
+        self._said_errors: set[str] = set()  # transport error reports said already
+        self._previous_handler: Any = None
+        self.transport_errors = 0  # error reports from the port's transport
+        self.guard_waits = 0  # requests that waited for the guard time
 
     @staticmethod
     def _mono() -> float:
@@ -253,6 +256,35 @@ class BusMaster:
         before any node answered counts as a failure like a failed open: the delay doubles up to
         ``reopen_max_s``, and a failure that repeats the last one is not logged again.
         """
+        loop = asyncio.get_running_loop()
+        previous = loop.get_exception_handler()
+        loop.set_exception_handler(self._transport_error)
+        try:
+            await self._serve(opened, previous)
+        finally:
+            if loop.get_exception_handler() == self._transport_error:
+                loop.set_exception_handler(previous)
+
+    def _transport_error(self, loop: asyncio.AbstractEventLoop, ctx: dict[str, Any]) -> None:
+        """The event loop's exception handler while run() runs: the port transport's own
+        error reports ("Fatal write error ...", with a traceback each time) are said once per
+        kind, without the traceback; everything else goes to the handler before."""
+        if not isinstance(ctx.get("protocol"), _BusProtocol):
+            if self._previous_handler is not None:
+                self._previous_handler(loop, ctx)
+            else:
+                loop.default_exception_handler(ctx)
+            return
+        self.transport_errors += 1
+        exc = ctx.get("exception")
+        what = f"{ctx.get('message', 'transport error')}: {type(exc).__name__}: {exc}"
+        if what not in self._said_errors and len(self._said_errors) < 16:
+            self._said_errors.add(what)
+            log.warning("bus %s: %s (said once; counted as bus transport_errors)",
+                        self.backend.url, wire_text(what, 200))
+
+    async def _serve(self, opened: bool, previous: Any) -> None:
+        self._previous_handler = previous
         delay = self.cfg.reopen_min_s
         while not self._stopping:
             if not opened:
@@ -276,16 +308,16 @@ class BusMaster:
                 break
             if sum(n.stats.frames for n in self.nodes) > frames:  # it worked for a while
                 delay = self.cfg.reopen_min_s
-                self._said = None
+                self._said.clear()
             self._say(why, delay)
             await self._sleep(delay)
             delay = min(delay * 2, self.cfg.reopen_max_s)
 
     def _say(self, why: str, delay: float) -> None:
-        """Log a link failure once: again only when it changes (or after the link worked)."""
-        if why == self._said:
+        """Log each kind of link failure once (again only after the link has worked)."""
+        if why in self._said or len(self._said) >= 16:
             return
-        self._said = why
+        self._said.add(why)
         log.warning("%s; retrying in %.1f s (backing off up to %.1f s; the same failure is not "
                     "logged again)", why, delay, self.cfg.reopen_max_s)
 
@@ -412,27 +444,24 @@ class BusMaster:
             log.warning("node %d rebooted (boot id %s -> %s)", n.address, wire_text(old_boot),
                         wire_text(n.track.boot))
             self._event("node_rebooted", {"address": n.address, "boot": n.track.boot})
-        try:
-            reply = await self.request(n, m.STATUS, {}, m.STATUS_REPLY)
-        except (NodeTimeout, NodeError) as err:
-            self._offline(n, f"STATUS: {err}")
-            return
-        pl = reply.frame.payload
-        st = pl.get(m.F_STATE) if isinstance(pl, dict) else None
-        n.state = st
-        n.homing_since = self._mono()
-        await self._advance_init(n, st, sent_home=False)
+        if await self._status(n, "STATUS"):
+            n.homing_since = self._mono()
+            await self._advance_init(n, n.state, sent_home=False)
 
     async def _check_homing(self, n: NodeLink) -> None:
+        if await self._status(n, "STATUS while starting"):
+            await self._advance_init(n, n.state, sent_home=True)
+
+    async def _status(self, n: NodeLink, what: str) -> bool:
+        """STATUS into ``n.state``; False (and the node offline) when it failed."""
         try:
             reply = await self.request(n, m.STATUS, {}, m.STATUS_REPLY)
         except (NodeTimeout, NodeError) as err:
-            self._offline(n, f"STATUS while starting: {err}")
-            return
+            self._offline(n, f"{what}: {err}")
+            return False
         pl = reply.frame.payload
-        st = pl.get(m.F_STATE) if isinstance(pl, dict) else None
-        n.state = st
-        await self._advance_init(n, st, sent_home=True)
+        n.state = pl.get(m.F_STATE) if isinstance(pl, dict) else None
+        return True
 
     async def _advance_init(self, n: NodeLink, st: Any, sent_home: bool) -> None:
         """One step of bringing a node up, from the state it reported."""
@@ -550,6 +579,7 @@ class BusMaster:
         """Keep the line quiet for the guard time after the last reply or timeout."""
         wait = self._quiet_until - self._mono()
         if wait > 0:
+            self.guard_waits += 1
             await asyncio.sleep(wait)
 
     async def request(self, n: NodeLink, kind: int, payload: Any, expect: int,
@@ -613,7 +643,9 @@ class BusMaster:
                         "counted (bus rx_flood_discarded)", self.backend.url, RX_BYTES_PER_S)
         self.rx_flood_discarded += nbytes
 
-    def _on_lost(self, exc: Exception | None) -> None:
+    def _on_lost(self, proto: _BusProtocol, exc: Exception | None) -> None:
+        if proto is not self.protocol or not self.link_up:
+            return  # an earlier link's late callback: it must not cut the backoff short
         fut = self._reply
         if fut is not None and not fut.done():
             fut.set_exception(LinkError(f"port lost: {exc}" if exc else "port closed"))
@@ -635,7 +667,9 @@ class BusMaster:
                              "unsolicited": st["unsolicited"], "frames": st["frames"],
                              "discarded_bytes": st["discarded_bytes"],
                              "rejected": st["rejected"],
-                             "rx_flood_discarded": self.rx_flood_discarded}
+                             "rx_flood_discarded": self.rx_flood_discarded,
+                             "transport_errors": self.transport_errors,
+                             "guard_waits": self.guard_waits}
         d.update(self.backend.describe())
         return d
 

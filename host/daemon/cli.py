@@ -27,7 +27,7 @@ from typing import Any
 
 from host.daemon.app import Daemon, DaemonSettings, release
 from host.daemon.config import METHODS, Config, load_config
-from host.daemon.link import Backend, SimBackend, open_backend
+from host.daemon.link import Backend, open_backend
 from host.errors import ConfigError, LinkError
 
 
@@ -159,8 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # a second Ctrl-C during shutdown
         return 0
     finally:
-        if isinstance(backend, SimBackend) and backend.loopback is not None:
-            backend.loopback.stop()  # the daemon did not get to start (and stop) it
+        lb = getattr(backend, "loopback", None)
+        if lb is not None:
+            lb.stop()  # the daemon did not get to start (and stop) it
 
 
 def _emulated_clock(args: argparse.Namespace, cfg: Config, replay: Any
@@ -172,11 +173,13 @@ def _emulated_clock(args: argparse.Namespace, cfg: Config, replay: Any
             raise ConfigError("--clock", "a replay runs on the recording's clock")
         return None, None
     backend = open_backend(cfg.bus.url, cfg.bus.baud, cfg.bus.rs485)
-    if isinstance(backend, SimBackend) and backend.emulated_clock:
+    # a transport on an emulated clock says so (host.loopback.transport's sim://): duck-typed,
+    # the daemon does not import the emulator
+    if getattr(backend, "emulated_clock", False):
         if args.clock:
             raise ConfigError("--clock", "this sim:// loopback starts its own emulated clock")
-        backend.start_now()
-        return backend.clock_path, backend
+        backend.start_now()  # type: ignore[attr-defined]
+        return backend.clock_path, backend  # type: ignore[attr-defined]
     return args.clock, None
 
 

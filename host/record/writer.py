@@ -111,7 +111,7 @@ class Recorder(Sink):
             "protocol_version": str(protocol_version()),
             "optiloc_version": optiloc_version(),
             "created_unix": repr(time.time()),
-            "session": json.dumps(S._finite(self.session), separators=(",", ":")),
+            "session": json.dumps(S.finite(self.session), separators=(",", ":")),
         }
         w.add_metadata(S.METADATA_NAME, meta)
         for topic, (name, schema) in S.SCHEMAS.items():
@@ -122,6 +122,8 @@ class Recorder(Sink):
             self._seq[topic] = 0
         self._writer = w
         self._fh.flush()
+        # wall time on purpose (not the event loop's, which an emulated board slows down): a
+        # crash loses at most flush_interval_s of real time
         self._last_flush = time.monotonic()
 
     async def start(self) -> None:

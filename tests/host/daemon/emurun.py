@@ -16,8 +16,9 @@ from typing import Any
 from host.daemon.app import Daemon, DaemonSettings
 from host.daemon.config import load_config
 from host.daemon.emuloop import EmulatedClockLoop, EmulatedTimeSelector
-from host.daemon.link import SimBackend, open_backend
+from host.daemon.link import open_backend
 from host.emuclock import EmulatedClock
+from host.loopback.transport import SimBackend
 
 
 class Collect:
