@@ -44,7 +44,7 @@ TARGET_RATIO = 1.2
 def _config(url: str, method: str, rate: float, sigma_deg: float | None) -> Any:
     from host.daemon.config import load_config
     from host.loopback.config import DEFAULT_SPEED
-    from host.sim.paths import DEFAULT_PATH, parse_path
+    from host.scene import DEFAULT_PATH, parse_path
     from host.sim.study import calibration_locations
 
     cfg = load_config(None, {"bus.url": url, "server.listen": "127.0.0.1:0", "server.unix": "",
