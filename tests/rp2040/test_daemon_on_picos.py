@@ -62,10 +62,11 @@ def test_daemon_tracks_a_robot_through_three_emulated_picos(session):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "bus collisions through the emulated Picos with the daemon polling (measured at the merge "
-    "of branches firmware + harness, 230400 baud: collisions 6, host collisions 13, bytes a "
-    "node missed while its DE was high 468): a node drives DE while another node or the host "
-    "talks; not seen on SimBoard (0)"))
+    "bus collisions through the emulated Picos with the daemon polling at 230400 baud "
+    "(this session at the first merge of branches firmware + harness: collisions 6, host "
+    "collisions 13, bytes a node missed while its DE was high 468; rp2040_daemon_bench at "
+    "their 15:25 heads: 8 collisions): a node drives DE while another node or the host talks; "
+    "0 on SimBoard"))
 def test_the_bus_stays_clean_while_the_daemon_polls_the_picos(session):
     st = session["lb"].final_stats
     assert session["up"]
