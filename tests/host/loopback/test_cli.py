@@ -36,6 +36,12 @@ def run_cli(*args: str, timeout: float = 20) -> subprocess.CompletedProcess:
         (["--headings", "a,b"], "expected numbers"),
         (["--nodes", "2", "--beacons", "0,0;1,1;2,2"], "3 positions for 2 nodes"),
         (["--speed", "-1"], "speed"),
+        (["--time-scale", "0"], "time_scale=0.0: expected a number in (0, 1]"),
+        (["--time-scale", "1.5"], "time_scale=1.5"),
+        (["--clock", "/tmp/x.clock"], "only with the emulated clock"),
+        (["--rp2040", "--faults", "corrupt=0.1"], "not available with rp2040"),
+        (["--rp2040", "--micropython"], "pick one kind of node"),
+        (["--tick-ms", "0"], "tick_ms=0.0"),
     ],
 )
 def test_bad_options_one_line_exit_2(args, words):
