@@ -50,6 +50,9 @@ class DaemonSettings:
     # A replay source (host.record.replay.ReplaySource) instead of a bus: recorded bytes go
     # through the bus core (host.daemon.buscore), the glue and the sinks exactly as live.
     replay: Any | None = None
+    # A bus backend already started (host-daemon starts a sim:// loopback on the emulated clock
+    # before the event loop that runs on it); None: open_backend(config.bus.url).
+    backend: Backend | None = None
 
 
 class Daemon:
@@ -85,7 +88,8 @@ class Daemon:
             if replay is not None:
                 replay.bind(cfg.beacons, on_bearing=self._bearing, sink=self.sinks)
             else:
-                self.backend = open_backend(cfg.bus.url, cfg.bus.baud, cfg.bus.rs485)
+                self.backend = self.settings.backend or open_backend(cfg.bus.url, cfg.bus.baud,
+                                                                     cfg.bus.rs485)
                 self.bus = BusMaster(cfg.bus, cfg.beacons, self.backend,
                                      on_bearing=self._bearing, hint=self.fusion.hint,
                                      sink=self.sinks, clock=self.clock)
@@ -93,7 +97,8 @@ class Daemon:
                 self.server = PoseServer(cfg.server, release=release(),
                                          nodes_provider=self.nodes_info,
                                          pose_provider=self.fusion.current,
-                                         bus_provider=self.bus_info)
+                                         bus_provider=self.bus_info,
+                                         unix_clock=self.clock.now)
                 self.sinks.sinks.insert(0, self.server)
             if self.backend is not None and self.bus is not None:
                 await self.backend.start()

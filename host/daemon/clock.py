@@ -10,9 +10,10 @@ jumped) resets it. A bearing's lobe-centre time ``t`` is mapped through the same
 bearing enters the estimator at its measurement time in host seconds.
 
 Host time is ``HostClock.now()``: Unix seconds, advancing with the running event loop's
-``loop.time()`` (the daemon's one clock; on an emulated board's loop it runs at the emulation's
-pace), so a wall-clock step does not make time run backwards inside the daemon. The wrapped
-tick arithmetic is protocol/ticks.py's.
+``loop.time()`` (the daemon's one clock; on an emulated clock, host.daemon.emuloop, it runs at
+the emulation's pace and host time is the clock's Unix epoch plus emulated seconds), so a
+wall-clock step does not make time run backwards inside the daemon. The wrapped tick arithmetic
+is protocol/ticks.py's.
 """
 
 from __future__ import annotations
@@ -32,24 +33,29 @@ class HostClock:
     """Unix time that advances with the event loop's ``time()`` (immune to wall-clock steps).
 
     ``mono`` gives the loop's time (default: the running loop's, looked up at first use); the
-    Unix time of that first use anchors the mapping.
+    Unix time of that first use anchors the mapping. A loop with a ``unix_epoch`` (the Unix time
+    of its time 0: an emulated clock, host.daemon.emuloop) anchors it instead, so host time is
+    that epoch plus emulated seconds.
     """
 
     def __init__(self, mono: Callable[[], float] | None = None) -> None:
         self._mono = mono
+        self._epoch: float | None = None
         self._mono0: float | None = None
         self._unix0 = 0.0
 
     def mono(self) -> float:
         """The loop's time now (seconds, arbitrary origin)."""
         if self._mono is None:
-            self._mono = asyncio.get_running_loop().time
+            loop = asyncio.get_running_loop()
+            self._mono = loop.time
+            self._epoch = getattr(loop, "unix_epoch", None)
         return self._mono()
 
     def _anchor(self) -> float:
         if self._mono0 is None:
             self._mono0 = self.mono()
-            self._unix0 = time.time()
+            self._unix0 = time.time() if self._epoch is None else self._epoch + self._mono0
         return self._mono0
 
     def now(self) -> float:

@@ -184,7 +184,7 @@ class ClientConnection(asyncio.BufferedProtocol):
     def pause_writing(self) -> None:
         if self.paused_since is not None:
             return
-        self.paused_since = time.monotonic()
+        self.paused_since = asyncio.get_running_loop().time()
         loop = asyncio.get_running_loop()
         self._drop_timer = loop.call_later(self.server.cfg.drop_after_s, self._drop_if_stuck)
 
@@ -262,7 +262,7 @@ class ClientConnection(asyncio.BufferedProtocol):
         self._drop_timer = None
         if self.paused_since is not None and self.transport is not None:
             self.server.warn("not-reading", "client %s has not read for %.1f s: disconnected",
-                             self.peer, time.monotonic() - self.paused_since)
+                             self.peer, asyncio.get_running_loop().time() - self.paused_since)
             self.server.dropped_clients += 1
             self._clear_queue()
             self.transport.abort()
@@ -442,7 +442,7 @@ class ClientConnection(asyncio.BufferedProtocol):
             else:
                 self.send(pose.line())
         elif name == "NODES":
-            obj: dict[str, Any] = {"class": "NODES", "time": round(time.time(), 6),
+            obj: dict[str, Any] = {"class": "NODES", "time": round(srv.unix_clock(), 6),
                                    "nodes": srv.nodes_provider()}
             if srv.bus_provider is not None:
                 obj["bus"] = srv.bus_provider()
@@ -464,9 +464,11 @@ class PoseServer(Sink):
                  nodes_provider: Callable[[], list[dict[str, Any]]] = list,
                  pose_provider: Callable[[], Pose | None] | None = None,
                  bus_provider: Callable[[], dict[str, Any]] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 unix_clock: Callable[[], float] = time.time) -> None:
         self.cfg = cfg
         self.clock = clock  # budgets and log windows (tests move it by hand)
+        self.unix_clock = unix_clock  # Unix time of NODES reports: the daemon's host clock
         self.release = release
         self.nodes_provider = nodes_provider
         self._pose_provider = pose_provider
