@@ -46,10 +46,10 @@ def make_engine(cfg: LoopbackConfig) -> Any:
     """The engine ``cfg`` asks for: emulated Picos (rp2040) or the firmware on CPython/WASM."""
     if cfg.rp2040:
         try:
-            from host.loopback.rp2040.engine import Rp2040Engine
+            from host.loopback.rp2040.flashing import flashed_engine
         except ImportError as err:
             raise RuntimeError(f"rp2040 nodes are not available here ({err})") from err
-        return Rp2040Engine(cfg)
+        return flashed_engine(cfg)
     return Engine(cfg)
 
 

@@ -7,7 +7,8 @@ All boards run in lockstep on one emulated clock: world µs = emulated µs.
 
 The interface (the same as Engine's; the daemon-clock and pty layers are built on it):
 
-    eng = Rp2040Engine(cfg)          # cfg: host.loopback.config.LoopbackConfig
+    eng = flashed_engine(cfg)        # host.loopback.rp2040.flashing: boards flashed, cached
+    eng = Rp2040Engine(cfg, images={addr: IMAGE_PATH})  # None for a blank board
     eng.t                            # world (= emulated) µs, int
     eng.world                        # host.loopback.world.World: robot, beacons, headings
     eng.counters                     # Counter: bytes/frames each way, collisions, ...
@@ -83,7 +84,6 @@ class Rp2040Engine:
 
     def __init__(self, cfg: LoopbackConfig, *, images: dict[int, str] | None = None,
                  record: bool = False, quantum_us: float | None = None,
-                 wdt_ms: int | None = None, build: str | None = None,
                  rotor0: list[int] | None = None) -> None:
         self.cfg = cfg
         self.world = World(cfg)
@@ -98,11 +98,9 @@ class Rp2040Engine:
         self._node_last = 0
         self._cdc: dict[int, bytearray] = {a: bytearray() for a in self.addresses}
         self.optics = _optics(cfg)
-        if images is None:
-            from host.loopback.rp2040.flashing import flash_image
-
-            images = {a: str(flash_image(a, baud=cfg.baud, wdt_ms=wdt_ms, build=build))
-                      for a in self.addresses}
+        if images is None:  # flashing is a layer above the engine: it boots one to flash
+            raise ValueError("Rp2040Engine needs the boards' flash images: "
+                             "host.loopback.rp2040.flashing.flashed_engine(cfg) makes them")
         q = quantum_us if quantum_us is not None else min(20.0, max(2.0, self.byte_us / 4))
         self.group = Rp2040Group(self.addresses, max(100, int(self.byte_us)))
         self._grid_until = [0] * len(self.addresses)

@@ -180,3 +180,13 @@ def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
     finally:
         eng.close()
     return path
+
+
+def flashed_engine(cfg: Any, *, wdt_ms: int | None = None, build: str | Path | None = None,
+                   **kw: Any) -> Any:
+    """An Rp2040Engine whose boards boot from their flashed (cached) images."""
+    from host.loopback.rp2040.engine import Rp2040Engine
+
+    images = {a: str(flash_image(a, baud=cfg.baud, wdt_ms=wdt_ms, build=build))
+              for a in (cfg.addresses or [])}
+    return Rp2040Engine(cfg, images=images, **kw)

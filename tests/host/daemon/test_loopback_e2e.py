@@ -158,10 +158,24 @@ async def test_one_percent_byte_corruption(live):
     assert sum(n["bad_frames"] + n["timeouts"] for n in nodes) > 0
 
 
-async def test_micropython_nodes(live):
-    """The same daemon against the firmware running in the MicroPython WebAssembly port."""
-    d, lb, sink = await live("sim://?nodes=3&seed=5&micropython=1")
-    await settle(sink, 60, timeout=60)
-    late = sink.poses[-40:]
+def test_micropython_nodes(tmp_path):
+    """The same daemon against the firmware running in the MicroPython WebAssembly port.
+
+    Those nodes can run slower than real time on a loaded machine, so the loopback publishes
+    its clock (time_scale: never ahead of 0.5 x wall time) and the daemon's event loop runs on
+    it: the run is judged in emulated time, however slow the machine is."""
+    from tests.host.daemon.emurun import run_on_clock
+    from tests.host.daemon.emurun import wait_for as wait_emulated
+
+    async def body(d, sink, loop):
+        assert await wait_emulated(lambda: sink.poses, 20.0), "no pose at all"
+        n0 = len(sink.poses)
+        assert await wait_emulated(lambda: len(sink.poses) >= n0 + 60, 20.0)
+        return [p for p, _ in sink.poses if not p.reissue], d.nodes_info()
+
+    (poses, nodes), lb, _sel = run_on_clock(
+        "sim://?nodes=3&seed=5&micropython=1&time_scale=0.5", body,
+        {"server.unix": str(tmp_path / "d.sock")})
+    late = poses[-40:]
     assert mean(errors(lb, late)) < 0.2
-    assert all(n["online"] for n in d.nodes_info())
+    assert all(n["online"] for n in nodes)
