@@ -4,6 +4,8 @@ addressed to this node, run the command (SPEC section 4) and write its one reply
     Commands(node, board)
     receive()     read what the UART holds (never more than any() says: rp2's readinto of
                   more waits timeout_char), answer each complete request
+    discard()     read what the UART holds and answer nothing (at start: requests that came
+                  while the node was not running yet, which the host has long given up on)
 
 A request is dispatched by a table indexed by its kind (request kinds are 1..8): a list of
 bound methods made once, so a lookup and a call allocate nothing under heap_lock (proved
@@ -71,6 +73,7 @@ class Commands:
         self._replies = [None, self._reply_pong, self._reply_status, None, None, None, None,
                          self._reply_bearing]
         self._kind = 0  # the request being handled
+        self.stale = 0  # frames dropped unanswered at start (discard())
 
     # ------------------------------------------------------------------ receive
     def receive(self):
@@ -91,6 +94,36 @@ class Commands:
                 if rd.ready:
                     rd.ready = False
                     self._frame()
+
+    def discard(self):
+        """Read what the UART holds without answering it; returns the frames dropped.
+
+        Called once when the node starts: between the UART's set-up and the first poll
+        (main.py's GRACE_MS, imports, building the node: seconds) the host's requests pile up
+        in the UART's buffer, and answering them all at once would have every node drive the
+        bus together, each reply long after the host gave up on it (SPEC 1.1: T_reply). The
+        bytes go through the reader, so a request cut at the end is completed by what comes
+        next and answered then."""
+        rd = self.reader
+        chunk = self._chunk
+        dropped = 0
+        for _ in range(_CHUNKS * 16):  # bounded: more than the rp2 port's UART buffer
+            n = self._any()
+            if n <= 0:
+                break
+            if n > _CHUNK:
+                n = _CHUNK
+            k = self._readinto(chunk, n)
+            if not k:
+                break
+            i = 0
+            while i < k:
+                i = rd.feed(chunk, i, k)
+                if rd.ready:
+                    rd.ready = False
+                    dropped += 1
+        self.stale += dropped
+        return dropped
 
     def _frame(self):
         rd = self.reader

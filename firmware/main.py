@@ -13,6 +13,7 @@ Ctrl-C and soft reset, and copying the files takes longer than its timeout. So:
 - while /MAINTENANCE exists main.py starts neither the node nor the watchdog: flash.py
   creates it first and removes it last, so a flash cut short leaves a node that can be
   flashed again. GRACE_MS after reset nothing runs, so Ctrl-C always gets the REPL back.
+What reached the UART before the poll loop starts is read and not answered (too late).
 On any exit, an error or a Ctrl-C, DE is forced low so a stopped node never jams the bus.
 """
 
@@ -126,6 +127,10 @@ def _run(node, wdt_ms):
 
         wdt = WDT(timeout=wdt_ms)
     gc.collect()
+    # the host's requests of the last GRACE_MS (and of the set-up before it) wait in the
+    # UART's buffer; answered now, every node would reply to each at once, seconds after the
+    # host gave up on them (SPEC 1.1: a node answers a request within T_reply or not at all)
+    node.commands.discard()
     poll = node.poll
     ticks = node.board.ticks_us  # time.ticks_us on a board
     if wdt is None:

@@ -481,6 +481,26 @@ def test_frame_for_another_node_is_ignored():
     assert b.state() == M.ST_IDLE and b.board.de.rises == 0
 
 
+def test_requests_from_before_the_loop_started_are_read_and_not_answered():
+    # main.py: the UART is set up, then GRACE_MS pass before the poll loop; the host's
+    # requests of that time are stale (it gave up on each), and answering them all at once
+    # made every node drive the bus together (3 emulated Picos: 11 node-node collisions)
+    b = Bench(seed=4)
+    stale = b""
+    for seq in (1, 2, 3):
+        stale += encode_frame(5, M.ADDR_HOST, seq, M.PING, {})
+    other = encode_frame(6, M.ADDR_HOST, 9, M.PING, {})  # another node's: not counted
+    last = encode_frame(5, M.ADDR_HOST, 4, M.PING, {})
+    b.board.uart.feed(stale + other + last[:4])  # the 4th is still arriving
+    assert b.node.commands.discard() == 3
+    assert b.board.uart.drain() == b"" and b.node.commands.stale == 3
+    b.seq = 4
+    out = b.raw(last[4:])  # its end arrives once the node runs: answered, exactly once
+    assert [(f.kind, f.seq) for f in out] == [(M.PONG, 4)]
+    assert b.node.commands.discard() == 0
+    assert b.ask(M.PING, expect=M.PONG).seq == 5
+
+
 def test_broadcast_is_acted_on_and_never_answered():
     b = Bench(seed=17, target=_static(0.1))
     b.homed()
