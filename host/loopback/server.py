@@ -166,9 +166,12 @@ class Server:
             if int(scale * (time.monotonic() - wall0) * 1e6) >= target:
                 eng.advance_to(target)
                 out = eng.take_host_bytes()
+                # the time first, then the bytes that arrived by then: a host that read
+                # them before the clock moved would stamp them (and count its guard time
+                # after the reply, SPEC 1.1) up to a quantum before they were on the line
+                clock.publish(eng.t)
                 if out:
                     self.port.write(out)
-                clock.publish(eng.t)
                 self._reopen_due()
 
     def _serve_wall(self) -> None:
