@@ -61,12 +61,10 @@ def test_daemon_tracks_a_robot_through_three_emulated_picos(session):
     assert all(n["online"] for n in s["nodes"])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bus collisions through the emulated Picos with the daemon polling at 230400 baud "
-    "(this session at the first merge of branches firmware + harness: collisions 6, host "
-    "collisions 13, bytes a node missed while its DE was high 468; rp2040_daemon_bench at "
-    "their 15:25 heads: 8 collisions): a node drives DE while another node or the host talks; "
-    "0 on SimBoard"))
+# Once a strict xfail (6-12 node-node collisions, host collisions, hundreds of deaf bytes):
+# every node answered at once the PINGs that had waited in its UART through main.py's grace
+# time (firmware: now discarded, SPEC 1.1), and the loopback wrote a quantum's bytes before
+# publishing its time, so the daemon's guard counted from before the reply's end.
 def test_the_bus_stays_clean_while_the_daemon_polls_the_picos(session):
     st = session["lb"].final_stats
     assert session["up"]
