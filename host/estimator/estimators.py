@@ -55,6 +55,7 @@ METHODS = (
     "ekf-angle",
     "ml-static",
     "bearing-filter",
+    "mins-fixed-int",
 )
 
 #: Position / velocity variance reported for an element that has no estimate (bounded, not inf).
@@ -581,6 +582,10 @@ def make_estimator(
     if method in ("mins-fixed", "mins-variable", "avg-fixed", "avg-variable"):
         r = _fixed_r(method, b, sig, opts) if method.endswith("fixed") else None
         return PairKF(method, b, sig, int(batch), opts, r)
+    if method == "mins-fixed-int":  # the integer pipeline (firmware/intpose.py)
+        from host.estimator.intkf import make_int_estimator
+
+        return make_int_estimator(b, sig, int(batch), opts, _fixed_r("mins", b, sig, opts))
     if method == "ml-static":
         return MLStatic(b, sig, int(batch), opts)
     return BearingEKF(method, b, sig, int(batch), opts)

@@ -193,7 +193,7 @@ def run_study(
     locs = calibration_locations(path, cfg.speed, beacons)
     r_fixed: dict[str, Array] = {}
     for strategy in ("mins", "avg"):
-        if any(m.startswith(strategy) and m.endswith("fixed") for m in cfg.methods):
+        if any(m.startswith(strategy) and "fixed" in m.split("-") for m in cfg.methods):
             r_fixed[strategy] = np.stack([
                 calibrate_rc(beacons, s, locs, cfg.calib_k, cfg.seed + 1, strategy)
                 for s in np.deg2rad(sig_deg)
@@ -207,7 +207,7 @@ def run_study(
         opts: dict[str, object] = {"q": cfg.q}
         if method == "bearing-filter":
             opts["motion"] = cfg.bearing_motion
-        if method.endswith("fixed"):
+        if "fixed" in method.split("-"):  # mins-fixed, avg-fixed, mins-fixed-int
             opts["r_fixed"] = np.repeat(r_fixed[method.split("-")[0]], trials, axis=0)
         est = make_estimator(method, beacons, sigma_bn, batch=batch, **opts)
         xs = np.zeros((len(t_est), batch, 2))

@@ -1,0 +1,510 @@
+"""The paper's estimator in integers: min-S pair triangulation and a constant-velocity Kalman
+filter with fixed R (Joseph form), for CPython, MicroPython and a Pico. No floats, no numpy.
+
+    ip = IntPose(beacons_q16, r_q22, q_q22, v0var_q22)   # setup (may allocate, big ints ok)
+    ip.epoch(dt_us, bearings_bau, fresh_mask)             # steady state: small ints only
+    ip.valid, ip.x[0], ip.x[1]                            # pose, Q16 grid units
+    ip.pair_i, ip.pair_j, ip.s                            # chosen pair and its S (Q12)
+
+One epoch = predict the state dt_us ahead, triangulate every pair of fresh bearings, take the
+pair with the least sensitivity S, and feed its fix to the filter (or start the filter from it).
+
+Formats (Qn = value * 2**n; "gu" = grid units; BAU = binary angle units, a turn = 2**24):
+
+    quantity                     format      range enforced               |int| bound
+    bearing θ                    BAU         [0, 2**24)  (masked)          2**24
+    sin, cos (table + interp.)   Q14         [-1, 1]                       2**14
+    beacon / fix / state x, y    Q16 gu      beacons |c| <= 128 gu         2**23 / 2**25
+    D = B2 - B1                  Q16 gu      |D| <= 362 gu                 2**25
+    sin(θ2 - θ1) = u1 x u2       Q14         products Q28, |.| <= 2**29    2**14
+    t1, t2 (ray lengths)         Q16 gu      0 < t <= T_MAX = 256 gu       2**24
+    ρ = t / sin(θ2 - θ1)         Q12 gu/rad  |ρ| <= RHO_MAX = 4096         2**24
+    Jacobian entries, S          Q12 gu/rad  <= sqrt(2) RHO_MAX            2**25
+    velocity vx, vy              Q16 gu/s    |v| <= V_LIM = 64 gu/s        2**22
+    dt                           Q15 s       0 < dt < 1 s (DT_MAX_US)      2**15
+    P (every entry), R, q        Q22         diag P <= P_LIM = 32 (gu, s)  2**27 (2**29 in
+                                                                           predict)
+    gain k                       Q10 1/s     |k| <= K_LIM = 16             2**14
+    innovation y                 Q16 gu      |y| <= Y_MAX = 16 gu          2**20
+
+Where could 32 bits (a MicroPython small int: -2**30 .. 2**30 - 1 on the RP2040) overflow,
+and what stops it:
+- Products of a Q16/Q22 value (up to 2**30) with a Q14/Q10 factor (< 2**15) would; they go
+  through `mul`, which splits the first factor into 15-bit halves: two products < 2**30 each,
+  and the result is exactly round(a * b / 2**s) (the same integer a big-int product gives).
+- Ratios (t = (D x u) / sin, ρ = t / sin) are long divisions in two steps (integer part, then
+  the remainder scaled), after a comparison that bounds the quotient (T_MAX, RHO_MAX): a pair
+  beyond either bound is singular (rays nearly parallel, fix too far), like S > S_MAX in the
+  float code. t <= R_MIN (fix on or behind a beacon) is singular too.
+- S = hypot of two Q12 values: both are shifted right until below 2**14 before squaring.
+- The Kalman filter: every P entry obeys |P_ij| <= sqrt(P_ii P_jj) <= P_LIM (P is PSD) after
+  the guard at the end of predict, which drops the track (valid = False, restart from the next
+  fix) when a diagonal entry passes P_LIM, a position passes X_LIM or a speed V_LIM, or when
+  dt >= 1 s. From a guarded P and dt < 1 s, predict stays below (sqrt(P00) + sqrt(P22))**2
+  <= 4 P_LIM = 2**29. The update is two scalar updates (R = L D L^T, pivoted so |l| <= 1:
+  the measurements z_a and z_b - l z_a are independent with variances d0, d1). For a scalar
+  update with g = P h and s = h^T P h + d, the optimal gain k* = g / s gives |k*_i g_j| <=
+  sqrt(P_ii P_jj), so every term of the Joseph form (I - k h^T) P (I - k h^T)^T + d k k^T is
+  bounded by 2 P_LIM. A gain is clamped to K_LIM (only ever smaller in magnitude than k*,
+  which keeps those bounds, and the Joseph form stays the exact covariance of the gain used,
+  and no diagonal entry can grow). An innovation beyond Y_MAX restarts the track from the fix.
+- Tables and constants are built from integers once (`setup`, may use big ints); the steady
+  state uses small ints only and allocates nothing (tested with micropython.heap_lock()).
+Same inputs give the same integers on CPython and MicroPython: only +, -, *, //, >>, &, and
+comparisons of ints, whose semantics (floor division, arithmetic shift) the two share.
+"""
+
+try:
+    from micropython import const
+except ImportError:  # CPython
+    def const(x):
+        return x
+
+from array import array
+
+BAU_BITS = const(24)
+BAU_MASK = const((1 << 24) - 1)
+QUARTER = const(1 << 22)            # BAU in a quarter turn
+_TBITS = const(10)                  # table: 2**10 intervals per quarter turn
+_FBITS = const(12)                  # BAU per table interval: 2**12
+_FMASK = const((1 << 12) - 1)
+ONE14 = const(1 << 14)              # 1.0 in Q14
+POS_Q = const(16)                   # positions, Q16 grid units
+P_Q = const(22)                     # covariances, Q22
+S_Q = const(12)                     # ρ, Jacobian, S: Q12 grid units per radian
+K_Q = const(10)                     # gains, Q10
+COORD_LIM = const(128 << 16)        # |beacon coordinate| <= 128 gu
+T_MAX_SHIFT = const(10)             # |t| <= |sin| << 10 (Q16 / Q14): t <= 256 gu
+RHO_MAX_SHIFT = const(14)           # |t| <= |sin| << 14: |ρ| <= 4096 gu/rad
+R_MIN = const(64)                   # a fix closer than 1/1024 gu to a beacon is singular
+P_LIM = const(32 << 22)             # 32 gu², (gu/s)² or gu²/s: a track beyond is dropped
+X_LIM = const(512 << 16)            # |x|, |y| <= 512 gu
+V_LIM = const(64 << 16)             # |vx|, |vy| <= 64 gu/s
+Y_MAX = const(16 << 16)             # |innovation| <= 16 gu, else restart from the fix
+K_LIM = const(16383)                # |gain| < 16 /s (Q10)
+DT_MAX_US = const(999000)           # a step of 1 s or more drops the track
+
+# π * 2**60, to build the table from integers alone (the same on every interpreter).
+_PI_Q60 = 3622009729038561421
+_SIN = None
+
+
+def _build_table():
+    """sin(π/2 · i / 1024) in Q14 for i = 0..1024, by a Taylor series in Q60 integers."""
+    t = array("h", [0] * ((1 << _TBITS) + 1))
+    for i in range((1 << _TBITS) + 1):
+        x = _PI_Q60 * i >> (_TBITS + 1)        # Q60 radians, <= π/2
+        x2 = x * x >> 60
+        term = x
+        acc = x
+        for n in range(1, 12):                 # x**23 / 23! < 2**-60 for x <= π/2
+            term = -term * x2 // ((2 * n) * (2 * n + 1)) >> 60
+            acc += term
+        t[i] = (acc + (1 << 45)) >> 46
+    return t
+
+
+def sin_table():
+    """The quarter-wave Q14 sine table (built on first use)."""
+    global _SIN
+    if _SIN is None:
+        _SIN = _build_table()
+    return _SIN
+
+
+def isin(a):
+    """sin of a BAU angle, Q14 (table of 1025 points, linear interpolation)."""
+    tab = _SIN
+    a &= BAU_MASK
+    q = a >> 22
+    r = a & (QUARTER - 1)
+    if q & 1:
+        r = QUARTER - r
+    i = r >> _FBITS
+    f = r & _FMASK
+    v = tab[i]
+    if f:
+        v += ((tab[i + 1] - v) * f + (1 << (_FBITS - 1))) >> _FBITS
+    return -v if q & 2 else v
+
+
+def icos(a):
+    """cos of a BAU angle, Q14."""
+    return isin(a + QUARTER)
+
+
+def mul(a, b, s):
+    """round(a * b / 2**s) for |a| < 2**30, |b| < 2**15, 1 <= s <= 15, without a product
+    of more than 30 bits (a is split into a >> 15 and its low 15 bits)."""
+    return (((a >> 15) * b) << (15 - s)) + (((a & 32767) * b + (1 << (s - 1))) >> s)
+
+
+def isqrt(n):
+    """floor(sqrt(n)) for 0 <= n < 2**30 (Newton from 2**15)."""
+    if n < 2:
+        return n
+    x = 32768
+    while True:
+        y = (x + n // x) >> 1
+        if y >= x:
+            return x
+        x = y
+
+
+def ihypot(a, b):
+    """sqrt(a² + b²) for 0 <= a, b < 2**30: both shifted below 2**14 first (13-bit precision
+    at worst)."""
+    e = 0
+    while a >= 16384 or b >= 16384:
+        a >>= 1
+        b >>= 1
+        e += 1
+    return isqrt(a * a + b * b) << e
+
+
+def _ldiv(n, d, sh):
+    """floor(n * 2**sh / d) exactly, in two steps (integer part, then the remainder scaled):
+    with 0 < |d| <= 2**14 and |n / d| <= 2**14 (the callers check it first) nothing passes
+    2**28."""
+    q0 = n // d
+    return (q0 << sh) + (((n - q0 * d) << sh) // d)
+
+
+class IntPose:
+    """Min-S pair fix → constant-velocity Kalman filter, fixed R, all in integers.
+
+    beacons: list of (x, y) Q16 grid units (N >= 2, distinct, |coordinate| <= 128 gu).
+    r: (r00, r01, r11) the fixed R_c, Q22 gu² (positive definite, diagonal <= P_LIM).
+    q: white-acceleration density, Q22 gu²/s³ (0 <= q <= 16 gu²/s³).
+    v0var: prior velocity variance per axis at a track's start, Q22 (gu/s)² (<= P_LIM).
+    norm: "inf" (the seed's S) or "fro" (Frobenius norm of the pair's Jacobian).
+
+    After epoch(): valid, x (list [x, y, vx, vy], Q16), P (flat 4×4 list, Q22), pair_i,
+    pair_j (-1 if no fix this epoch), s (Q12, -1 if none), and counters: restarts (innovation
+    beyond Y_MAX), dropped (guard), clamped (gains clamped to K_LIM).
+    """
+
+    def __init__(self, beacons, r, q, v0var, norm="inf"):
+        sin_table()
+        n = len(beacons)
+        if n < 2:
+            raise ValueError("need at least 2 beacons")
+        bx = []
+        by = []
+        for b in beacons:
+            x, y = int(b[0]), int(b[1])
+            if not (-COORD_LIM <= x <= COORD_LIM and -COORD_LIM <= y <= COORD_LIM):
+                raise ValueError("beacon coordinates must be within 128 grid units of 0")
+            for k in range(len(bx)):
+                if bx[k] == x and by[k] == y:
+                    raise ValueError("duplicate beacons %d and %d" % (k, len(bx)))
+            bx.append(x)
+            by.append(y)
+        if norm not in ("inf", "fro"):
+            raise ValueError("unknown sensitivity norm %r (inf or fro)" % (norm,))
+        self.fro = norm == "fro"
+        self.n = n
+        self.bx = bx
+        self.by = by
+        pi = []
+        pj = []
+        for i in range(n):
+            for j in range(i + 1, n):
+                pi.append(i)
+                pj.append(j)
+        self.pi = pi
+        self.pj = pj
+        self.m = len(pi)
+        r00, r01, r11 = int(r[0]), int(r[1]), int(r[2])
+        if not (r00 > 0 and r11 > 0 and r00 * r11 > r01 * r01):
+            raise ValueError("R must be positive definite")
+        if r00 > P_LIM or r11 > P_LIM:
+            raise ValueError("R's variances must be at most 32 gu² (Q22 %d)" % P_LIM)
+        # R = L D Lᵀ, pivoted so the larger variance goes first and |l| <= 1.
+        if r00 >= r11:
+            a, raa, rbb = 0, r00, r11
+        else:
+            a, raa, rbb = 1, r11, r00
+        self.ia = a
+        self.ib = 1 - a
+        num = r01 << 14
+        self.l = (num + raa // 2) // raa if num >= 0 else -((-num + raa // 2) // raa)
+        self.d0 = raa
+        self.d1 = rbb - mul(r01, self.l, 14)
+        if self.d1 <= 0:
+            raise ValueError("R is too close to singular for Q22")
+        self.r = (r00, r01, r11)
+        q, v0var = int(q), int(v0var)
+        if not (0 <= q <= (16 << 22)):
+            raise ValueError("q must be within 0..16 gu²/s³")
+        if not (0 < v0var <= P_LIM):
+            raise ValueError("v0var must be within (0, 32] (gu/s)²")
+        self.q = q
+        self.v0var = v0var
+        # per-epoch scratch, allocated once
+        self.c = [0] * n
+        self.sn = [0] * n
+        self.x = [0, 0, 0, 0]
+        self.P = [0] * 16
+        self._g = [0, 0, 0, 0]
+        self._k = [0, 0, 0, 0]
+        self._B = [0] * 16
+        self._e = [0, 0, 0, 0]
+        self.reset()
+
+    def reset(self):
+        """Forget the track."""
+        self.valid = False
+        self.pair_i = -1
+        self.pair_j = -1
+        self.s = -1
+        self.fx = 0
+        self.fy = 0
+        self.restarts = 0
+        self.dropped = 0
+        self.clamped = 0
+        self.updates = 0
+        for i in range(4):
+            self.x[i] = 0
+        for i in range(16):
+            self.P[i] = 0
+
+    # -- triangulation ------------------------------------------------------------------------
+    def fix(self, th, fresh):
+        """Min-S pair fix from bearings th (N BAU ints) where bit i of `fresh` is set.
+
+        Sets fx, fy (Q16), s (Q12) and pair_i, pair_j; returns True if some pair is
+        non-singular (pair -1 and s -1 otherwise)."""
+        c = self.c
+        sn = self.sn
+        bx = self.bx
+        by = self.by
+        for i in range(self.n):
+            if (fresh >> i) & 1:
+                a = th[i]
+                sn[i] = isin(a)
+                c[i] = isin(a + QUARTER)
+        best = -1
+        best_s = 0
+        best_t = 0
+        pi = self.pi
+        pj = self.pj
+        for m in range(self.m):
+            i = pi[m]
+            j = pj[m]
+            if not ((fresh >> i) & 1 and (fresh >> j) & 1):
+                continue
+            c1 = c[i]
+            s1 = sn[i]
+            c2 = c[j]
+            s2 = sn[j]
+            s21 = (c1 * s2 - s1 * c2 + 8192) >> 14      # sin(θ2 − θ1), Q14
+            if s21 == 0:
+                continue
+            dx = bx[j] - bx[i]
+            dy = by[j] - by[i]
+            n1 = mul(dx, s2, 14) - mul(dy, c2, 14)      # D × u2 = t1 sin(θ2 − θ1), Q16
+            n2 = mul(dx, s1, 14) - mul(dy, c1, 14)      # D × u1 = t2 sin(θ2 − θ1)
+            lim = (s21 if s21 > 0 else -s21) << T_MAX_SHIFT
+            if n1 > lim or n1 < -lim or n2 > lim or n2 < -lim:
+                continue
+            t1 = _ldiv(n1, s21, 14)                     # Q16
+            t2 = _ldiv(n2, s21, 14)
+            if t1 <= R_MIN or t2 <= R_MIN:
+                continue
+            lim = (s21 if s21 > 0 else -s21) << RHO_MAX_SHIFT
+            if t1 > lim or t2 > lim:
+                continue
+            r1 = _ldiv(t1, s21, 10)                     # ρ1 = t1 / sin, Q12 gu/rad (signed)
+            r2 = _ldiv(t2, s21, 10)
+            if r1 < 0:
+                r1 = -r1
+            if r2 < 0:
+                r2 = -r2
+            if self.fro:                                # |∂n/∂θ1| = ρ1, |∂n/∂θ2| = ρ2
+                s = ihypot(r1, r2)
+            else:
+                # ∂n/∂θ1 = ρ1 u2, ∂n/∂θ2 = −ρ2 u1: the seed's inf-norm rows
+                ax = mul(r1, c2 if c2 > 0 else -c2, 14)
+                v = mul(r2, c1 if c1 > 0 else -c1, 14)
+                if v > ax:
+                    ax = v
+                ay = mul(r1, s2 if s2 > 0 else -s2, 14)
+                v = mul(r2, s1 if s1 > 0 else -s1, 14)
+                if v > ay:
+                    ay = v
+                s = ihypot(ax, ay)
+            if best < 0 or s < best_s:
+                best = m
+                best_s = s
+                best_t = t1
+        if best < 0:
+            self.pair_i = -1
+            self.pair_j = -1
+            self.s = -1
+            return False
+        i = pi[best]
+        self.pair_i = i
+        self.pair_j = pj[best]
+        self.s = best_s
+        self.fx = bx[i] + mul(best_t, c[i], 14)
+        self.fy = by[i] + mul(best_t, sn[i], 14)
+        return True
+
+    # -- Kalman filter ------------------------------------------------------------------------
+    def predict(self, dt_us):
+        """Constant-velocity prediction dt_us ahead; the guard may drop the track."""
+        if not self.valid or dt_us == 0:
+            return
+        if dt_us < 0:
+            raise ValueError("dt_us must be >= 0")
+        if dt_us >= DT_MAX_US:
+            self._drop()
+            return
+        f = (dt_us * 512 + 7812) // 15625               # dt, Q15 s (2**15 / 10**6 = 512/15625)
+        x = self.x
+        P = self.P
+        x[0] += mul(x[2], f, 15)
+        x[1] += mul(x[3], f, 15)
+        qc = mul(self.q, f, 15)                          # q dt
+        t2 = mul(qc, f, 15)                              # q dt²
+        qb = (t2 + 1) >> 1                               # q dt² / 2
+        qa = (mul(t2, f, 15) + 1) // 3                   # q dt³ / 3
+        p22 = P[10]
+        p23 = P[11]
+        p33 = P[15]
+        n02 = P[2] + mul(p22, f, 15)
+        n03 = P[3] + mul(p23, f, 15)
+        n12 = P[6] + mul(p23, f, 15)
+        n13 = P[7] + mul(p33, f, 15)
+        n00 = P[0] + mul(P[2], f, 15) + mul(n02, f, 15) + qa
+        n01 = P[1] + mul(P[6], f, 15) + mul(n03, f, 15)
+        n11 = P[5] + mul(P[7], f, 15) + mul(n13, f, 15) + qa
+        n02 += qb
+        n13 += qb
+        P[0] = n00
+        P[1] = P[4] = n01
+        P[2] = P[8] = n02
+        P[3] = P[12] = n03
+        P[5] = n11
+        P[6] = P[9] = n12
+        P[7] = P[13] = n13
+        P[10] = p22 + qc
+        P[15] = p33 + qc
+        if (n00 > P_LIM or n11 > P_LIM or P[10] > P_LIM or P[15] > P_LIM
+                or x[0] > X_LIM or x[0] < -X_LIM or x[1] > X_LIM or x[1] < -X_LIM
+                or x[2] > V_LIM or x[2] < -V_LIM or x[3] > V_LIM or x[3] < -V_LIM):
+            self._drop()
+
+    def _drop(self):
+        self.valid = False
+        self.dropped += 1
+
+    def start(self, fx, fy):
+        """Start the track at the fix (Q16) with P = diag(R, v0var, v0var)."""
+        x = self.x
+        P = self.P
+        x[0] = fx
+        x[1] = fy
+        x[2] = 0
+        x[3] = 0
+        for i in range(16):
+            P[i] = 0
+        r = self.r
+        P[0] = r[0]
+        P[1] = P[4] = r[1]
+        P[5] = r[2]
+        P[10] = P[15] = self.v0var
+        self.valid = True
+
+    def update(self, fx, fy):
+        """Kalman update with the fix (Q16): two scalar Joseph-form updates. Returns False
+        (and restarts the track at the fix) if an innovation exceeds Y_MAX."""
+        a = self.ia
+        b = self.ib
+        za = fx if a == 0 else fy
+        zb = fy if a == 0 else fx
+        if not self._scalar(a, b, 0, za, self.d0):
+            self.restarts += 1
+            self.start(fx, fy)
+            return False
+        l = self.l
+        if not self._scalar(b, a, l, zb - mul(za, l, 14), self.d1):
+            self.restarts += 1
+            self.start(fx, fy)
+            return False
+        self.updates += 1
+        return True
+
+    def _scalar(self, a, o, l, z, d):
+        """Update with the scalar z = hᵀx + noise of variance d, h = e_a − l e_o (l Q14)."""
+        P = self.P
+        x = self.x
+        g = self._g
+        k = self._k
+        B = self._B
+        e = self._e
+        if l:
+            y = z - x[a] + mul(x[o], l, 14)
+            for i in range(4):
+                g[i] = P[4 * i + a] - mul(P[4 * i + o], l, 14)   # g = P h
+            s = g[a] - mul(g[o], l, 14) + d
+        else:
+            y = z - x[a]
+            for i in range(4):
+                g[i] = P[4 * i + a]
+            s = g[a] + d
+        if y > Y_MAX or y < -Y_MAX:
+            return False
+        # k = g / s in Q10: s normalised into [2**14, 2**15), g shifted alike
+        sh = 0
+        sn = s
+        while sn >= 32768:
+            sn >>= 1
+            sh += 1
+        while sn < 16384:
+            sn <<= 1
+            sh -= 1
+        for i in range(4):
+            gi = g[i]
+            if (gi if gi >= 0 else -gi) >> 4 >= s:
+                k[i] = K_LIM if gi > 0 else -K_LIM
+                self.clamped += 1
+            else:
+                gn = gi >> sh if sh >= 0 else gi << -sh
+                k[i] = (((gn << 11) // sn) + 1) >> 1
+        for i in range(4):
+            x[i] += mul(y, k[i], K_Q)
+        # Joseph form: B = (I − k hᵀ) P = P − k gᵀ; P⁺ = B (I − k hᵀ)ᵀ + d k kᵀ
+        #            = B + (d k − B h) kᵀ
+        for i in range(4):
+            ki = k[i]
+            r = 4 * i
+            for j in range(4):
+                B[r + j] = P[r + j] - mul(g[j], ki, K_Q)
+        for i in range(4):
+            bh = B[4 * i + a]
+            if l:
+                bh -= mul(B[4 * i + o], l, 14)
+            e[i] = mul(d, k[i], K_Q) - bh
+        for i in range(4):
+            ei = e[i]
+            r = 4 * i
+            for j in range(i, 4):
+                v = B[r + j] + mul(ei, k[j], K_Q)
+                P[r + j] = v
+                P[4 * j + i] = v
+        return True
+
+    # -- one epoch ----------------------------------------------------------------------------
+    def epoch(self, dt_us, th, fresh):
+        """Predict dt_us ahead, fix from the fresh bearings, update (or start). Returns True
+        when a fix was used (pair_i, pair_j, s describe it)."""
+        self.predict(dt_us)
+        if not self.fix(th, fresh):
+            return False
+        if self.valid:
+            self.update(self.fx, self.fy)
+        else:
+            self.start(self.fx, self.fy)
+        return True
