@@ -228,9 +228,9 @@ class IntPose:
         self.ia = a
         self.ib = 1 - a
         num = r01 << 14
-        self.l = (num + raa // 2) // raa if num >= 0 else -((-num + raa // 2) // raa)
+        self.lq = (num + raa // 2) // raa if num >= 0 else -((-num + raa // 2) // raa)
         self.d0 = raa
-        self.d1 = rbb - mul(r01, self.l, 14)
+        self.d1 = rbb - mul(r01, self.lq, 14)
         if self.d1 <= 0:
             raise ValueError("R is too close to singular for Q22")
         self.r = (r00, r01, r11)
@@ -428,27 +428,27 @@ class IntPose:
             self.restarts += 1
             self.start(fx, fy)
             return False
-        l = self.l
-        if not self._scalar(b, a, l, zb - mul(za, l, 14), self.d1):
+        lq = self.lq
+        if not self._scalar(b, a, lq, zb - mul(za, lq, 14), self.d1):
             self.restarts += 1
             self.start(fx, fy)
             return False
         self.updates += 1
         return True
 
-    def _scalar(self, a, o, l, z, d):
-        """Update with the scalar z = hᵀx + noise of variance d, h = e_a − l e_o (l Q14)."""
+    def _scalar(self, a, o, lq, z, d):
+        """Update with the scalar z = hᵀx + noise of variance d, h = e_a − lq e_o (lq Q14)."""
         P = self.P
         x = self.x
         g = self._g
         k = self._k
         B = self._B
         e = self._e
-        if l:
-            y = z - x[a] + mul(x[o], l, 14)
+        if lq:
+            y = z - x[a] + mul(x[o], lq, 14)
             for i in range(4):
-                g[i] = P[4 * i + a] - mul(P[4 * i + o], l, 14)   # g = P h
-            s = g[a] - mul(g[o], l, 14) + d
+                g[i] = P[4 * i + a] - mul(P[4 * i + o], lq, 14)   # g = P h
+            s = g[a] - mul(g[o], lq, 14) + d
         else:
             y = z - x[a]
             for i in range(4):
@@ -484,8 +484,8 @@ class IntPose:
                 B[r + j] = P[r + j] - mul(g[j], ki, K_Q)
         for i in range(4):
             bh = B[4 * i + a]
-            if l:
-                bh -= mul(B[4 * i + o], l, 14)
+            if lq:
+                bh -= mul(B[4 * i + o], lq, 14)
             e[i] = mul(d, k[i], K_Q) - bh
         for i in range(4):
             ei = e[i]

@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from firmware.intpose import BAU_MASK, IntPose, P_Q, POS_Q, S_Q
+from firmware.intpose import BAU_MASK, P_Q, POS_Q, S_Q, IntPose
 from host.estimator.estimators import Estimator, EstimatorOptions, _EpochEstimator
 
 __all__ = ["IntPairKF", "to_bau", "to_q"]
