@@ -281,7 +281,7 @@ class IntPose:
         by = self.by
         for i in range(self.n):
             if (fresh >> i) & 1:
-                a = th[i]
+                a = th[i] & BAU_MASK
                 sn[i] = isin(a)
                 c[i] = isin(a + QUARTER)
         best = -1

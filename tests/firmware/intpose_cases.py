@@ -32,13 +32,17 @@ def rc_of(sig_pos: float, rho: float, ratio: float = 1.0) -> tuple[int, int, int
 
 
 def make_case(kind: str, seed: int, epochs: int = 300) -> dict:
-    """One scenario: 'circle' (paper layout, 1°), 'wide' (4 beacons up to 50 apart, 3°,
+    """One scenario: 'circle' (paper layout, 1°), 'tight' (0.05°, tiny R, 200 Hz), 'wide' (4 beacons up to 50 apart, 3°,
     dropouts, jitter, a long gap and a jump), 'garbage' (uniform random bearings)."""
     rng = random.Random(seed)
     if kind == "circle":
         beacons = PAPER
         sig = math.radians(1.0)
         r = rc_of(0.05, 0.3)
+    elif kind == "tight":  # a tiny R: the first updates' velocity gains pass K_LIM (clamped)
+        beacons = PAPER
+        sig = math.radians(0.05)
+        r = rc_of(0.003, 0.2)
     else:
         cx, cy = rng.uniform(-60, 60), rng.uniform(-60, 60)
         beacons = tuple((cx + rng.uniform(-17, 17), cy + rng.uniform(-17, 17)) for _ in range(4))
@@ -51,6 +55,8 @@ def make_case(kind: str, seed: int, epochs: int = 300) -> dict:
     for k in range(epochs):
         if kind == "circle":
             dt = 0.1
+        elif kind == "tight":
+            dt = 0.005
         else:
             dt = rng.choice([0.02, 0.05, 0.1, 0.1, 0.2, rng.uniform(0.0, 0.3)])
             if k == epochs // 3:
@@ -68,7 +74,7 @@ def make_case(kind: str, seed: int, epochs: int = 300) -> dict:
             else:
                 th.append(bau(math.atan2(p[1] - by, p[0] - bx) + rng.gauss(0.0, sig)))
         mask = (1 << len(beacons)) - 1
-        if kind != "circle" and rng.random() < 0.2:
+        if kind not in ("circle", "tight") and rng.random() < 0.2:
             mask &= ~(1 << rng.randrange(len(beacons)))
         out.append((int(round(dt * 1e6)), th, mask))
     return {

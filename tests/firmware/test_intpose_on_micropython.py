@@ -12,7 +12,7 @@ from tests.firmware.intpose_cases import make_case, run
 from tests.mp.runner import mp_test_names, run_mp_tests
 
 TEMPLATE = Path(__file__).resolve().parents[1] / "mp" / "intpose_mp.py"
-CASES = (("circle", 1), ("wide", 2), ("wide", 3), ("garbage", 4))
+CASES = (("circle", 1), ("tight", 5), ("wide", 2), ("wide", 3), ("garbage", 4))
 
 
 @pytest.fixture(scope="module")
