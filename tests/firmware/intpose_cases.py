@@ -32,8 +32,9 @@ def rc_of(sig_pos: float, rho: float, ratio: float = 1.0) -> tuple[int, int, int
 
 
 def make_case(kind: str, seed: int, epochs: int = 300) -> dict:
-    """One scenario: 'circle' (paper layout, 1°), 'tight' (0.05°, tiny R, 200 Hz), 'wide' (4 beacons up to 50 apart, 3°,
-    dropouts, jitter, a long gap and a jump), 'garbage' (uniform random bearings)."""
+    """One scenario: 'circle' (paper layout, 1°), 'tight' (0.05°, tiny R, 200 Hz: clamped
+    gains), 'wide' (4 beacons up to 50 apart, 3°, dropouts, jitter, a long gap and a jump),
+    'garbage' (uniform random bearings)."""
     rng = random.Random(seed)
     if kind == "circle":
         beacons = PAPER

@@ -57,8 +57,9 @@ def epochs(draw, n):
     return out
 
 
-@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.large_base_example,
-                                          HealthCheck.data_too_large])
+@settings(max_examples=150, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.large_base_example,
+                                 HealthCheck.data_too_large])
 @given(data=st.data())
 def test_no_intermediate_leaves_the_small_int_range(data):
     beacons = data.draw(layouts())
