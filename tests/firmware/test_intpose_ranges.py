@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from firmware.intpose import IntPose
@@ -67,7 +67,11 @@ def test_no_intermediate_leaves_the_small_int_range(data):
     qq = data.draw(st.integers(0, 16 << 22))
     v0 = data.draw(st.integers(1, 32 << 22))
     norm = data.draw(st.sampled_from(["inf", "fro"]))
-    ip = checked(IntPose(beacons, r, qq, v0, norm))
+    try:
+        ip = checked(IntPose(beacons, r, qq, v0, norm))
+    except ValueError as err:  # R singular at Q22 precision: refused at setup, not our case
+        assume("singular" not in str(err))
+        raise
     n = len(beacons)
     noise = data.draw(st.floats(0.0, 0.2))  # rad
     for dt, (kind, px, py, raw), mask in data.draw(epochs(n)):
