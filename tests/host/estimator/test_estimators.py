@@ -56,12 +56,14 @@ def test_interface_shapes_and_types_batch_one(method: str) -> None:
     e = est.estimate(1.0)
     assert e.valid.dtype == bool and e.valid[0]
     assert e.pair.dtype.kind == "i"
-    np.testing.assert_allclose(e.x[0, :2], p, atol=1e-6)
+    # mins-fixed-int: Q14 trig and Q16 positions (firmware/intpose.py) are good to ~3e-5 gu
+    tol = 1e-4 if method.endswith("-int") else 1e-6
+    np.testing.assert_allclose(e.x[0, :2], p, atol=tol)
     if method.startswith("mins"):
         assert e.S[0] > 0 and set(e.pair[0]) <= {0, 1, 2} and e.pair[0, 0] != e.pair[0, 1]
     pb = est.predict_bearings(1.0)
     assert pb.shape == (1, 3)
-    np.testing.assert_allclose(wrap_angle(pb[0] - th), 0.0, atol=1e-6)
+    np.testing.assert_allclose(wrap_angle(pb[0] - th), 0.0, atol=tol)
     assert est.predict_bearing_rates(1.0).shape == (1, 3)
 
 

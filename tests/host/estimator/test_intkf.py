@@ -1,0 +1,81 @@
+"""mins-fixed-int through the estimator interface and the study: it tracks like mins-fixed
+(same epochs, same R_c), validates its input, and its figures sit within 1% of mins-fixed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from host.estimator import METHODS, bearings_to, make_estimator
+from host.estimator.intkf import to_bau
+from host.sim.cli import main as sim_main
+from host.sim.study import StudyConfig, run_study
+
+PAPER = np.array([[-3.0, -3.0], [0.0, 0.0], [3.0, -3.0]])
+
+
+def test_registered_with_the_other_methods():
+    assert "mins-fixed-int" in METHODS
+
+
+def test_to_bau_wraps_and_rounds():
+    th = np.array([0.0, math.pi, -math.pi / 2, 2 * math.pi, np.nan])
+    assert to_bau(th).tolist() == [0, 1 << 23, 3 << 22, 0, 0]
+
+
+def test_tracks_like_mins_fixed_on_the_same_epochs():
+    rng = np.random.default_rng(7)
+    sig = math.radians(1.0)
+    b = 16
+    t = np.arange(150) * 0.1
+    truth = np.stack([1.5 * np.cos(t / 3), -2 + 1.5 * np.sin(t / 3)], axis=-1)
+    th = bearings_to(truth, PAPER)[:, None, :] + rng.normal(0, sig, (len(t), b, 3))
+    ests = {m: make_estimator(m, PAPER, sig, batch=b) for m in ("mins-fixed", "mins-fixed-int")}
+    out = {}
+    for m, est in ests.items():
+        xs = []
+        for k, tk in enumerate(t):
+            for i in range(3):
+                est.observe(float(tk), i, th[k, :, i])
+            e = est.estimate(float(tk))
+            assert e.valid.all()
+            xs.append(e.x.copy())
+        out[m] = np.array(xs)
+        pb = est.predict_bearings(float(t[-1]) + 0.05)
+        assert pb.shape == (b, 3) and np.all(np.isfinite(pb))
+    diff = np.abs(out["mins-fixed"] - out["mins-fixed-int"])
+    # Nearly always the same pair and the same state to Q16 / Q10-gain precision; where two
+    # pairs' S are within the integer S's 2**-12 the other pair may be taken (a fix of the same
+    # quality, a few hundredths away).
+    assert np.percentile(diff[..., :2], 99) < 2e-3 and np.percentile(diff[..., 2:], 99) < 1e-2
+    assert diff[..., :2].max() < 0.05
+    err_f = np.linalg.norm(out["mins-fixed"][..., :2] - truth[:, None], axis=-1).mean()
+    err_i = np.linalg.norm(out["mins-fixed-int"][..., :2] - truth[:, None], axis=-1).mean()
+    assert abs(err_i - err_f) <= 0.01 * err_f
+    c = ests["mins-fixed-int"].counters()
+    assert c["updates"] == b * (len(t) - 1) and c["dropped"] == c["restarts"] == 0
+
+
+def test_study_mean_error_within_one_percent_of_mins_fixed():
+    cfg = StudyConfig(methods=("mins-fixed", "mins-fixed-int"), trials=8,
+                      sigmas_deg=(0.5, 3.0), laps=0.5)
+    res = run_study(cfg)
+    for s in cfg.sigmas_deg:
+        f, i = res.row("mins-fixed", s), res.row("mins-fixed-int", s)
+        assert i.diverged_trials == 0
+        assert abs(i.mean_error - f.mean_error) <= 0.01 * f.mean_error, (s, f, i)
+
+
+def test_rejects_beacons_beyond_its_range():
+    far = np.array([[0.0, 0.0], [200.0, 0.0], [0.0, 5.0]])
+    with pytest.raises(ValueError, match="within 128 grid units"):
+        make_estimator("mins-fixed-int", far, 0.01)
+
+
+def test_cli_study_accepts_the_method(capsys):
+    rc = sim_main(["study", "--methods", "mins-fixed-int", "--trials", "2", "--laps", "0.2",
+                   "--sigma-deg", "1"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "mins-fixed-int" in out
