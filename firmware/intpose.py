@@ -281,11 +281,28 @@ class IntPose:
         # emulated Pico (tests/bench/intpose_pico_bench.py).
         c = self.c
         sn = self.sn
+        tab = _SIN
         for i in range(self.n):
             if (fresh >> i) & 1:
+                # isin(a) and icos(a) = isin(a + QUARTER) from one quadrant decomposition
                 a = th[i] & BAU_MASK
-                sn[i] = isin(a)
-                c[i] = isin(a + QUARTER)
+                q = a >> 22
+                r = a & (QUARTER - 1)
+                if q & 1:
+                    r = QUARTER - r
+                j = r >> _FBITS
+                f = r & _FMASK
+                v = tab[j]
+                if f:
+                    v += ((tab[j + 1] - v) * f + (1 << (_FBITS - 1))) >> _FBITS
+                r = QUARTER - r
+                j = r >> _FBITS
+                f = r & _FMASK
+                w = tab[j]
+                if f:
+                    w += ((tab[j + 1] - w) * f + (1 << (_FBITS - 1))) >> _FBITS
+                sn[i] = -v if q & 2 else v
+                c[i] = -w if (q + 1) & 2 else w
         best = -1
         best_s = 0
         best_t = 0
@@ -358,6 +375,8 @@ class IntPose:
                 v = ((h2 * v) << 1) + ((l2 * v + 8192) >> 14)
                 if v > ay:
                     ay = v
+                if best >= 0 and (ax >= best_s or ay >= best_s):
+                    continue  # S >= max(ax, ay) (to ihypot's truncation): not taken
                 s = ihypot(ax, ay)
             if best < 0 or s < best_s:
                 best = m
@@ -515,10 +534,34 @@ class IntPose:
         while sn < 16384:
             sn <<= 1
             sh -= 1
-        k0 = self._gain(g0, s, sn, sh)
-        k1 = self._gain(g1, s, sn, sh)
-        k2 = self._gain(g2, s, sn, sh)
-        k3 = self._gain(g3, s, sn, sh)
+        if (g0 if g0 >= 0 else -g0) >> 4 >= s:       # |k| >= 16: clamped
+            k0 = K_LIM if g0 > 0 else -K_LIM
+            self.clamped += 1
+        elif sh >= 0:
+            k0 = ((((g0 >> sh) << 11) // sn) + 1) >> 1
+        else:
+            k0 = ((((g0 << -sh) << 11) // sn) + 1) >> 1
+        if (g1 if g1 >= 0 else -g1) >> 4 >= s:       # |k| >= 16: clamped
+            k1 = K_LIM if g1 > 0 else -K_LIM
+            self.clamped += 1
+        elif sh >= 0:
+            k1 = ((((g1 >> sh) << 11) // sn) + 1) >> 1
+        else:
+            k1 = ((((g1 << -sh) << 11) // sn) + 1) >> 1
+        if (g2 if g2 >= 0 else -g2) >> 4 >= s:       # |k| >= 16: clamped
+            k2 = K_LIM if g2 > 0 else -K_LIM
+            self.clamped += 1
+        elif sh >= 0:
+            k2 = ((((g2 >> sh) << 11) // sn) + 1) >> 1
+        else:
+            k2 = ((((g2 << -sh) << 11) // sn) + 1) >> 1
+        if (g3 if g3 >= 0 else -g3) >> 4 >= s:       # |k| >= 16: clamped
+            k3 = K_LIM if g3 > 0 else -K_LIM
+            self.clamped += 1
+        elif sh >= 0:
+            k3 = ((((g3 >> sh) << 11) // sn) + 1) >> 1
+        else:
+            k3 = ((((g3 << -sh) << 11) // sn) + 1) >> 1
         yh = y >> 15
         yl = y & 32767
         x[0] += (yh * k0 << 5) + ((yl * k0 + 512) >> 10)
@@ -606,14 +649,6 @@ class IntPose:
              + ((e3l * k3 + 512) >> 10))
         P[15] = v
         return True
-
-    def _gain(self, g, s, sn, sh):
-        """g / s in Q10 (s normalised to sn = s >> sh), clamped to ±K_LIM."""
-        if (g if g >= 0 else -g) >> 4 >= s:
-            self.clamped += 1
-            return K_LIM if g > 0 else -K_LIM
-        gn = g >> sh if sh >= 0 else g << -sh
-        return (((gn << 11) // sn) + 1) >> 1
 
     # -- one epoch ----------------------------------------------------------------------------
     def epoch(self, dt_us, th, fresh):

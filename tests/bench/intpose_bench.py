@@ -144,7 +144,8 @@ def fix_np(bx: np.ndarray, by: np.ndarray, th: np.ndarray, pk: Peak):
         ax = np.maximum(_mul(r1, np.abs(c2), 14, pk), _mul(r2, np.abs(c1), 14, pk))
         ay = np.maximum(_mul(r1, np.abs(s2), 14, pk), _mul(r2, np.abs(s1), 14, pk))
         s = _ihypot(ax, ay, pk)
-        take = ok & ((best_m < 0) | (s < best_s))
+        # as IntPose.fix: a pair whose larger row norm reaches the best S is not taken
+        take = ok & ((best_m < 0) | ((ax < best_s) & (ay < best_s) & (s < best_s)))
         best_s = np.where(take, s, best_s)
         best_m = np.where(take, m, best_m)
         best_t = np.where(take, t1, best_t)

@@ -4,14 +4,21 @@ pose), RAM of one IntPose, and whether the steady state allocates (heap_lock). P
 
     python -m tests.bench.intpose_pico_bench        (also run by `make bench`)
 
-The module's source goes over the raw REPL (no flashing); the epochs are the paper-layout
-scenario of tests/firmware/intpose_cases.py, and the digest of the run is compared with
-CPython's, so the figure is for the same integers.
+firmware/intpose.py, unchanged, is compiled by mpy-cross twice — bytecode (what
+firmware/build.py ships today) and `-march=armv6m -X emit=native` (machine code for the
+Cortex-M0+, the same MicroPython integer semantics) — both written to the board's file system
+over the raw REPL and imported. The epochs are the paper-layout scenario of
+tests/firmware/intpose_cases.py; each run's digest is compared with CPython's, so both figures
+are for the same integers.
 """
 
 from __future__ import annotations
 
+import base64
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,36 +37,48 @@ def digest_of(ip, h):
     for v in vals:
         h = (((h << 5) & MASK30) ^ (h >> 25) ^ (v & MASK30)) & MASK30
     return h
-gc.collect()
-m0 = gc.mem_alloc()
-ip = IntPose(CASE["beacons"], CASE["r"], CASE["q"], CASE["v0var"], CASE["norm"])
-gc.collect()
-m1 = gc.mem_alloc()
-eps = CASE["epochs"]
-h = 0
-for ep in eps:
-    ip.epoch(ep[0], ep[1], ep[2])
-    h = digest_of(ip, h)
-ip.reset()
-ts = [0] * len(eps)
-gc.collect()
-free0 = gc.mem_free()
-micropython.heap_lock()
-locked_ok = 1
-try:
-    for k in range(len(eps)):
-        ep = eps[k]
-        t0 = time.ticks_us()
+def go(mod):
+    gc.collect()
+    m0 = gc.mem_alloc()
+    mod.sin_table()
+    gc.collect()
+    m1 = gc.mem_alloc()
+    c = CASE
+    ip = mod.IntPose(c["beacons"], c["r"], c["q"], c["v0var"], c["norm"])
+    gc.collect()
+    m2 = gc.mem_alloc()
+    eps = c["epochs"]
+    h = 0
+    for ep in eps:
         ip.epoch(ep[0], ep[1], ep[2])
-        ts[k] = time.ticks_diff(time.ticks_us(), t0)
-except MemoryError:
-    locked_ok = 0
-micropython.heap_unlock()
-free1 = gc.mem_free()
-ts.sort()
-print("RESULT", h, ts[len(ts) // 2], ts[len(ts) * 9 // 10], ts[-1], m1 - m0, locked_ok,
-      free0 - free1, gc.mem_free())
+        h = digest_of(ip, h)
+    ip.reset()
+    ts = [0] * len(eps)
+    gc.collect()
+    before = gc.mem_alloc()
+    micropython.heap_lock()
+    ok = 1
+    try:
+        for k in range(len(eps)):
+            ep = eps[k]
+            t0 = time.ticks_us()
+            ip.epoch(ep[0], ep[1], ep[2])
+            ts[k] = time.ticks_diff(time.ticks_us(), t0)
+    except MemoryError:
+        ok = 0
+    micropython.heap_unlock()
+    grew = gc.mem_alloc() - before
+    ts.sort()
+    print("RESULT", h, ts[len(ts) // 2], ts[len(ts) * 9 // 10], ts[-1], m1 - m0, m2 - m1, ok,
+          grew)
 """
+
+
+def _compile(tmp: Path, name: str, extra: list[str]) -> bytes:
+    shutil.copy(SRC, tmp / f"{name}.py")
+    subprocess.run([sys.executable, "-m", "mpy_cross", "-march=armv6m", *extra, f"{name}.py"],
+                   cwd=tmp, check=True, capture_output=True)
+    return (tmp / f"{name}.mpy").read_bytes()
 
 
 def main() -> int:
@@ -72,29 +91,44 @@ def main() -> int:
 
     case = make_case("circle", 1, epochs=EPOCHS)
     want = run(case)[-1]
-    src = SRC.read_text()
-    code = src + "\nsin_table()\nCASE = " + repr(case) + "\n" + _BENCH
+    tmp = Path(tempfile.mkdtemp(prefix="intpose_pico_"))
+    builds = {"ipb": ("bytecode .mpy", _compile(tmp, "ipb", [])),
+              "ipn": ("native .mpy (-X emit=native)", _compile(tmp, "ipn", ["-X", "emit=native"]))}
+    shutil.rmtree(tmp)
     cfg = LoopbackConfig(nodes=1, virtual_time=True, noise=0.0, speed=0.0)
     t0 = time.perf_counter()
     eng = Rp2040Engine(cfg, images={1: None}, record=False)
+    outs = {}
     try:
         eng.advance_to(300_000)
-        out = eng.exec(1, code, timeout_us=120_000_000)
+        for name, (_, data) in builds.items():
+            b64 = base64.b64encode(data).decode()
+            eng.exec(1, f"import binascii\nf = open('{name}.mpy', 'wb')\n"
+                        f"f.write(binascii.a2b_base64('{b64}'))\nf.close()\n",
+                     timeout_us=60_000_000)
+        eng.exec(1, "CASE = " + repr(case) + "\n" + _BENCH, timeout_us=60_000_000)
+        for name in builds:
+            outs[name] = eng.exec(1, f"import {name}\ngo({name})\n", timeout_us=120_000_000)
     finally:
         eng.close()
-    line = next((ln for ln in out.splitlines() if ln.startswith("RESULT")), None)
-    if line is None:
-        print(f"intpose on the emulated Pico: no result; output {out[-500:]!r}")
-        return 1
-    h, p50, p90, pmax, ram, locked, lost, free = (int(v) for v in line.split()[1:])
-    same = "the same integers as CPython" if h == want else "DIFFERENT integers from CPython"
-    print(f"intpose on the emulated Pico (MicroPython 1.27 rp2, rp2040js cycle model), "
-          f"{EPOCHS} epochs of the paper circle, 3 beacons: one epoch (fix + predict + update, "
-          f"the pose) median {p50} µs, p90 {p90} µs, max {pmax} µs (target <= 2000 µs); "
-          f"one IntPose {ram} bytes of heap (plus the 2 KiB sine table); steady state under "
-          f"heap_lock: {'no allocation' if locked and lost == 0 else 'ALLOCATES'}; {same}; "
-          f"free heap {free} bytes; {time.perf_counter() - t0:.0f} s wall")
-    return 0 if h == want and locked else 1
+    rc = 0
+    for name, (label, data) in builds.items():
+        line = next((ln for ln in outs[name].splitlines() if ln.startswith("RESULT")), None)
+        if line is None:
+            print(f"intpose on the emulated Pico, {label}: no result: {outs[name][-300:]!r}")
+            rc = 1
+            continue
+        h, p50, p90, pmax, tab, ram, locked, grew = (int(v) for v in line.split()[1:])
+        same = "the same integers as CPython" if h == want else "DIFFERENT integers from CPython"
+        alloc = "no allocation" if locked and grew == 0 else "ALLOCATES"
+        print(f"intpose on the emulated Pico (MicroPython 1.27 rp2, rp2040js cycle model), "
+              f"{label}, {len(data)} bytes: one epoch of 3 bearings (min-S fix + predict + "
+              f"Joseph update, the pose), {EPOCHS} epochs of the paper circle: median {p50} µs, "
+              f"p90 {p90} µs, max {pmax} µs (target <= 2000 µs); heap: sine table {tab} B, one "
+              f"IntPose {ram} B; steady state under heap_lock: {alloc}; {same}")
+        rc |= 0 if h == want and locked else 1
+    print(f"({time.perf_counter() - t0:.0f} s wall)")
+    return rc
 
 
 if __name__ == "__main__":
