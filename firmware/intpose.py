@@ -48,19 +48,21 @@ and what stops it:
   bounded by 2 P_LIM. A gain is clamped to K_LIM (only ever smaller in magnitude than k*,
   which keeps those bounds, and the Joseph form stays the exact covariance of the gain used,
   and no diagonal entry can grow). An innovation beyond Y_MAX restarts the track from the fix.
-- Tables and constants are built from integers once (`setup`, may use big ints); the steady
-  state uses small ints only and allocates nothing (tested with micropython.heap_lock()).
+- Tables and constants are built from integers once (setup may use big ints); the steady
+  state uses small ints only and allocates nothing (tested with micropython.heap_lock() on the
+  WebAssembly port, whose small ints are 31-bit like the RP2040's, and on the emulated Pico).
+  Checked on CPython too: tests/firmware/test_intpose_ranges.py runs every operation on ints
+  that fail outside -2**30 .. 2**30 - 1 (hypothesis), tests/bench/intpose_bench.py 10**6
+  bearing sets. The largest intermediate seen is 2**29.
+The board's hot path (fix, predict, _scalar) has `mul` written out in place and the update
+unrolled; the comments there give the measured cost.
 Same inputs give the same integers on CPython and MicroPython: only +, -, *, //, >>, &, and
 comparisons of ints, whose semantics (floor division, arithmetic shift) the two share.
 """
 
-try:
-    from micropython import const
-except ImportError:  # CPython
-    def const(x):
-        return x
-
 from array import array
+
+from protocol.ticks import const
 
 BAU_BITS = const(24)
 BAU_MASK = const((1 << 24) - 1)
@@ -173,6 +175,7 @@ def _ldiv(n, d, sh):
 class IntPose:
     """Min-S pair fix → constant-velocity Kalman filter, fixed R, all in integers.
 
+    th passed to fix()/epoch() may hold any small ints (masked to BAU); dt_us >= 0.
     beacons: list of (x, y) Q16 grid units (N >= 2, distinct, |coordinate| <= 128 gu).
     r: (r00, r01, r11) the fixed R_c, Q22 gu² (positive definite, diagonal <= P_LIM).
     q: white-acceleration density, Q22 gu²/s³ (0 <= q <= 16 gu²/s³).
@@ -276,9 +279,11 @@ class IntPose:
 
         Sets fx, fy (Q16), s (Q12) and pair_i, pair_j; returns True if some pair is
         non-singular (pair -1 and s -1 otherwise)."""
-        # Board hot path: `mul(a, b, s)` is written out in place (the same integers); with
-        # the baseline's halves precomputed this took one epoch from 5.3 to 2.x ms on the
-        # emulated Pico (tests/bench/intpose_pico_bench.py).
+        # Board hot path: `mul(a, b, s)` written out in place (the same integers), the
+        # baselines' halves precomputed, sin and cos from one quadrant decomposition. Measured
+        # on the emulated Pico (tests/bench/intpose_pico_bench.py, bytecode): one epoch took
+        # 5345 µs with mul calls, 3487 µs with fix and predict written out, 2718 µs with the
+        # update unrolled too; 1703 µs as native code (mpy-cross -X emit=native).
         c = self.c
         sn = self.sn
         tab = _SIN
@@ -495,9 +500,9 @@ class IntPose:
 
         Joseph form: B = (I − k hᵀ) P = P − k gᵀ (g = P h), P⁺ = B (I − k hᵀ)ᵀ + d k kᵀ
         = B + (d k − B h) kᵀ, only the upper triangle computed (P⁺ is symmetric)."""
-        # Board hot path, unrolled, with every mul(a, b, s) written out in place (the same
-        # integers): 4 x 4 loops with mul calls took the update from 2.0 to 1.x ms per epoch
-        # on the emulated Pico (tests/bench/intpose_pico_bench.py).
+        # Board hot path, unrolled, every mul(a, b, s) written out in place (the same
+        # integers): 3487 -> 2718 µs per epoch on the emulated Pico against 4 × 4 loops with
+        # mul calls (see fix()).
         P = self.P
         x = self.x
         if lq:

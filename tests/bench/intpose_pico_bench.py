@@ -101,6 +101,11 @@ def main() -> int:
     outs = {}
     try:
         eng.advance_to(300_000)
+        pkg = SRC.parents[1] / "protocol"  # intpose imports protocol.ticks (the const shim)
+        files = {f"protocol/{n}": (pkg / n).read_text() for n in ("__init__.py", "ticks.py")}
+        eng.exec(1, "import os\ntry:\n    os.mkdir('protocol')\nexcept OSError:\n    pass\n"
+                    + "".join(f"open({k!r}, 'w').write({v!r})\n" for k, v in files.items()),
+                 timeout_us=60_000_000)
         for name, (_, data) in builds.items():
             b64 = base64.b64encode(data).decode()
             eng.exec(1, f"import binascii\nf = open('{name}.mpy', 'wb')\n"
