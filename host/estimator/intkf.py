@@ -49,6 +49,8 @@ class IntPairKF(_EpochEstimator):
                  r_fixed: Array) -> None:
         if np.any(np.abs(beacons) > 128.0):
             raise ValueError("mins-fixed-int: beacon coordinates must be within 128 grid units")
+        if opts.align:
+            raise ValueError("mins-fixed-int triangulates bearings as measured (no align)")
         norm = "inf" if opts.norm == "inf" else "fro"
         r = np.broadcast_to(np.asarray(r_fixed, dtype=float), (batch, 2, 2))
         q = 0.02 if opts.q is None else float(opts.q)

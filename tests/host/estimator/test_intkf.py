@@ -74,6 +74,11 @@ def test_rejects_beacons_beyond_its_range():
         make_estimator("mins-fixed-int", far, 0.01)
 
 
+def test_rejects_align():
+    with pytest.raises(ValueError, match="no align"):
+        make_estimator("mins-fixed-int", PAPER, 0.01, align=True)
+
+
 def test_cli_study_accepts_the_method(capsys):
     rc = sim_main(["study", "--methods", "mins-fixed-int", "--trials", "2", "--laps", "0.2",
                    "--sigma-deg", "1"])
