@@ -20,7 +20,7 @@ from host.errors import ConfigError
 #: Estimator methods the daemon accepts (host.estimator.make_estimator names).
 METHODS = (
     "mins-fixed", "mins-variable", "avg-fixed", "avg-variable",
-    "ekf-angle", "ml-static", "bearing-filter",
+    "ekf-angle", "ml-static", "bearing-filter", "mins-fixed-int",
 )
 LOG_LEVELS = ("debug", "info", "warning", "error", "critical")
 DEFAULT_TCP = "127.0.0.1:4747"

@@ -84,3 +84,15 @@ def test_cli_study_accepts_the_method(capsys):
                    "--sigma-deg", "1"])
     out = capsys.readouterr().out
     assert rc == 0 and "mins-fixed-int" in out
+
+
+def test_the_daemon_builds_it():
+    import dataclasses
+
+    from host.daemon.config import Config
+    from host.daemon.fusion import build_estimator
+
+    cfg = Config()
+    cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator,
+                                                                 method="mins-fixed-int"))
+    assert build_estimator(cfg).method == "mins-fixed-int"
