@@ -12,11 +12,11 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from host.daemon.buscore import Bearing
 from host.daemon.config import Config
 from host.daemon.sinks import STATUS_DEGRADED, STATUS_OK, STATUS_STALE, Pose, Sink
 from host.errors import ConfigError
@@ -24,19 +24,9 @@ from host.errors import ConfigError
 log = logging.getLogger(__name__)
 
 MIN_BEACONS = 2  # live beacons needed for a position fix
-
-
-@dataclass(frozen=True)
-class Bearing:
-    """One measured bearing, already in the world frame and in host time."""
-
-    address: int
-    index: int  # position of the beacon in the config (estimator's beacon index)
-    t: float  # host Unix time of the measurement (lobe centre)
-    theta: float  # global azimuth, rad, CCW from +x
-    rx_mono: float = 0.0  # host monotonic time its frame arrived
-    quality: int = 0
-    amplitude: int = 0
+#: A bearing measured later than this after "now" is no measurement (the bus core already drops
+#: a lobe time after its reply; this keeps any other source from freezing the track).
+FUTURE_S = 0.1
 
 
 def estimator_options(cfg: Config) -> dict[str, Any]:
@@ -90,8 +80,11 @@ class Fusion:
         self.seq = 0
         self.latest: Pose | None = None
         self.last_emit = -math.inf  # host time the last pose went out
+        self.last_fused = -math.inf  # host time a bearing last went into the estimator
+        self.last_estimate = -math.inf  # host time the last fresh (not re-issued) pose went out
         self.bearings = 0
         self.rejected_old = 0
+        self.rejected_future = 0
         self.resets = 0
         self._theta = np.zeros(1)
 
@@ -100,6 +93,12 @@ class Fusion:
         """Take one bearing; returns the pose published for it (None if no valid estimate)."""
         self.sink.bearing(b)
         i = b.index
+        if b.t > self.now() + FUTURE_S:
+            self.rejected_future += 1
+            if self.rejected_future == 1:
+                log.warning("a bearing from node %d lies %.3f s in the future: dropped (counted "
+                            "as rejected_future)", b.address, b.t - self.now())
+            return None
         newest = max(self.last_t)
         if newest > -math.inf and b.t - newest > self.cfg.estimator.reset_after_s:
             log.info("no bearing for %.1f s: the track restarts", b.t - newest)
@@ -112,6 +111,7 @@ class Fusion:
         self.bearings += 1
         self._theta[0] = b.theta
         self.est.observe(b.t, i, self._theta)
+        self.last_fused = self.now()
         if b.t > self.t_est:
             self.t_est = b.t
         # Settle every bearing's epoch now, published or not: a pair estimator flushing an old
@@ -136,7 +136,7 @@ class Fusion:
                     status=status, age=max(0.0, now - self.t_est), pair=pair,
                     S=s if s >= 0 else None, beacons=live, rx_mono=b.rx_mono)
         self.latest = pose
-        self.last_emit = now
+        self.last_emit = self.last_estimate = now
         self.sink.pose(pose)
         return pose
 
@@ -151,9 +151,14 @@ class Fusion:
     # ---------------------------------------------------------------- output helpers
     def status(self, now: float) -> str:
         """ok: every beacon live; degraded: fewer, but at least two; stale: no fix possible
-        (no bearing for stale_after_s, or only one beacon live)."""
+        (no bearing fused for stale_after_s, no fresh pose for stale_after_s, or only one
+        beacon live). The ages are taken from when bearings were fused and poses made, not
+        only from the bearings' own times, so a pose that stops updating is never ``ok``
+        (even if a bearing's time lay in the future)."""
         newest = max(self.last_t)
-        if now - newest > self.cfg.estimator.stale_after_s:
+        limit = self.cfg.estimator.stale_after_s
+        if (now - newest > limit or now - self.last_fused > limit
+                or now - self.last_estimate > limit):
             return STATUS_STALE
         live = self._live(now)
         if len(live) < MIN_BEACONS:
@@ -213,3 +218,4 @@ class Fusion:
         n = len(self.addresses)
         self.last_t = [-math.inf] * n
         self.t_est = -math.inf
+        self.last_fused = -math.inf

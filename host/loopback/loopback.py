@@ -6,6 +6,10 @@ engine is CPU work in Python: in-process it would hold the GIL in bursts and del
 event loop (the GIL switch interval is 5 ms), and the daemon's CPU figures would include node
 emulation. The child dies with its parent (stdin EOF).
 
+On the emulated clock (``rp2040=True`` or a ``time_scale``: host.loopback.server) the child
+publishes emulated time at ``self.clock`` (host.emuclock); ``truth(t)`` then takes Unix times
+of that clock (its t0 + emulated seconds), which is what a daemon on it stamps poses with.
+
 Virtual-time mode (``virtual_time=True``) runs the engine in-process, with no pty and no clock:
 the test is the host, writing bytes and advancing time (``write``, ``read``, ``advance``,
 ``transact``), so a minute of bus traffic runs in seconds.
@@ -31,6 +35,7 @@ __all__ = ["Loopback", "LoopbackError"]
 
 _REPO = Path(__file__).resolve().parents[2]
 _START_TIMEOUT = 30.0
+_START_TIMEOUT_RP2040 = 900.0  # s: a first run flashes each node (~1 min each), then cached
 _JUMP = 5000  # µs: the most a waiting virtual host skips at once
 
 
@@ -62,7 +67,9 @@ class Loopback:
         self.port: str | None = None
         self.slave: str | None = None
         self.final_stats: dict | None = None
-        self.server_pid: int | None = None  # the wall-clock server process
+        self.server_pid: int | None = None  # the server process
+        self.clock: str | None = None  # its emulated clock file (host.emuclock), if it has one
+        self._clock_reader: Any = None
 
     # ----- lifecycle
     def start(self) -> Loopback:
@@ -79,12 +86,16 @@ class Loopback:
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       env=env, cwd=str(_REPO), start_new_session=True)
         try:
-            first = self._read_line(_START_TIMEOUT)
+            first = self._read_line(_START_TIMEOUT_RP2040 if self.cfg.rp2040 else _START_TIMEOUT)
         except LoopbackError:
             self._kill()
             raise
+        if "error" in first:
+            self._kill()
+            raise LoopbackError(first["error"])
         self.port, self.slave, self._t0 = first["port"], first["slave"], first["t0"]
         self.server_pid = int(first["pid"])
+        self.clock = first.get("clock")
         return self
 
     def stop(self) -> None:
@@ -93,6 +104,9 @@ class Loopback:
             self.final_stats = self.engine.stats
             self.engine.close()
             self.engine = None
+        if self._clock_reader is not None:
+            self._clock_reader.close()
+            self._clock_reader = None
         proc, self._proc = self._proc, None
         if proc is None:
             return
@@ -198,9 +212,17 @@ class Loopback:
         return self.engine is not None or self._proc is not None
 
     def world_time(self, t: float | None = None) -> float:
-        """World seconds at host Unix time t (wall-clock mode) or now (virtual time)."""
+        """World seconds at host Unix time t (default now), or now (virtual time). On the
+        emulated clock, host Unix time is the clock's t0 + emulated seconds, and now is the
+        clock's."""
         if self.engine is not None:
             return self.engine.t / 1e6 if t is None else t
+        if t is None and self.clock is not None:
+            if self._clock_reader is None:
+                from host.emuclock import EmulatedClock
+
+                self._clock_reader = EmulatedClock(self.clock)
+            return self._clock_reader.seconds()
         return (time.time() if t is None else t) - self._t0
 
     def truth(self, t: float | None = None) -> tuple[float, float, float, float]:

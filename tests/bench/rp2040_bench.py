@@ -87,9 +87,13 @@ def track(eng, seconds: float, foreign: bool = False) -> dict:
     ev = eng.events[n0:]
     steps = []
     de = []
+    held = []
+    local = []
     for i in range(len(eng.addresses)):
         steps += [abs(x) for x in M.cruise_period_errors(ev, i, NOMINAL_US)]
         de += M.de_release(ev, i)
+        held += M.stalls(ev, i, 1e6 / 1000)  # settings.DEFAULTS["start_speed"]
+        local += M.local_period_errors(ev, i)
     rr = M.request_reply_gaps(ev)
     return {
         "seconds": dur,
@@ -97,6 +101,10 @@ def track(eng, seconds: float, foreign: bool = False) -> dict:
         "states": {a: m.STATE_NAMES[s] for a, s in states.items()},
         "step_err": (M.pct(steps, 50), M.pct(steps, 99), max(steps) if steps else math.nan,
                      len(steps)),
+        "step_local": (M.pct(local, 50), M.pct(local, 99), max(local) if local else math.nan,
+                       len(local)),
+        "stalls": (len(held), max(held) if held else 0.0,
+                   sum(len(r) for i in range(len(eng.addresses)) for r in M.step_runs(ev, i))),
         "req_reply": (M.pct(rr, 50), M.pct(rr, 99), len(rr)),
         "de": (M.pct(de, 50), M.pct(de, 99), max(de) if de else math.nan, len(de)),
         "answered": probe.answered, "sent": probe.sent,
@@ -113,10 +121,11 @@ from firmware.board import Board
 from firmware.node import Node
 b = Board(**getattr(cfg, 'BOARD', {}))
 n = Node(b, cfg.ADDRESS, getattr(cfg, 'SETTINGS', None))
-H = 1500
-hist = [array('H', bytes(2 * H)) for _ in range(14)]
-mx = array('l', bytes(4 * 14))
-cnt = array('l', bytes(4 * 14))
+H = 2000
+SLOT = {2: 0, 3: 1, 4: 2, 5: 3}
+hist = [array('H', bytes(2 * H)) for _ in range(8)]
+mx = array('l', bytes(4 * 8))
+cnt = array('l', bytes(4 * 8))
 heap = array('l', bytes(4 * 64))
 hk = 0
 gc.collect()
@@ -132,13 +141,16 @@ while True:
         break
     poll(t)
     d = td(tk(), t)
-    k = n.state * 2 + ((el // PHASE) & 1)
-    cnt[k] += 1
-    if d > mx[k]:
-        mx[k] = d
-    if d >= H:
-        d = H - 1
-    hist[k][d] += 1
+    s = SLOT.get(n.state, -1)
+    if s >= 0:
+        k = s * 2 + ((el // PHASE) & 1)
+        cnt[k] += 1
+        if d > mx[k]:
+            mx[k] = d
+        j = d >> 1
+        if j >= H:
+            j = H - 1
+        hist[k][j] += 1
     if el >= nxt and hk < 64:
         heap[hk] = gc.mem_free()
         hk += 1
@@ -153,7 +165,7 @@ def pc(h, q):
     for i in range(len(h)):
         acc += h[i]
         if acc > lim:
-            return i
+            return 2 * i + 1
     return -1
 gcp = 0
 for _ in range(3):
@@ -162,7 +174,9 @@ for _ in range(3):
     d = td(tk(), t)
     if d > gcp:
         gcp = d
-print('@@poll', [(k, cnt[k], pc(hist[k], 50), pc(hist[k], 99), mx[k]) for k in range(14) if cnt[k]])
+ST = (2, 3, 4, 5)
+print('@@poll', [(ST[k >> 1] * 2 + (k & 1), cnt[k], pc(hist[k], 50), pc(hist[k], 99), mx[k])
+                 for k in range(8) if cnt[k]])
 print('@@heap', list(heap[:hk]), DUR // 32, gcp, gc.mem_free())
 """
 
@@ -208,8 +222,8 @@ def poll_costs(seconds: float) -> dict:
                 probe.scan(1)
                 link.wait(0.001)
             elif state in (m.ST_SCANNING, m.ST_TRACKING, m.ST_LOST) and k % 3 == 0:
-                if eng.t - t0 > dur_us // 2:
-                    _hint(probe, eng.world, 0, 1, link.now)  # second half: TRACKING
+                if eng.t - t0 > dur_us // 3:
+                    _hint(probe, eng.world, 0, 1, link.now)  # the last two thirds: TRACKING
                     link.wait(0.001)
             probe.get_bearing(1)
             link.wait(0.001)
@@ -260,13 +274,15 @@ def main() -> int:
     pc = poll_costs(max(2.0, 2 * _RUN_S))
     print(f"(instrumented loop: {time.perf_counter() - t0:.0f} s wall)")
     names = m.STATE_NAMES
-    print("per poll() cost, µs (median / p99 / max, polls), without | with other nodes' traffic:")
+    print("per poll() cost, µs (median / p99 / max, polls; 2 µs bins), "
+          "without | with other nodes' traffic:")
     by = {k: (n, p50, p99, mx) for k, n, p50, p99, mx in pc.get("poll", [])}
     for st in (m.ST_IDLE, m.ST_SCANNING, m.ST_TRACKING):
         cells = []
         for ph in (0, 1):
             v = by.get(st * 2 + ph)
-            cells.append("-" if v is None else f"{v[1]} / {v[2]} / {v[3]} ({v[0]})")
+            p99 = ">4000" if v is not None and v[2] >= 3999 else (v[2] if v else 0)
+            cells.append("-" if v is None else f"{v[1]} / {p99} / {v[3]} ({v[0]})")
         print(f"  {names[st]:9s} {cells[0]:>26s} | {cells[1]}")
     heap = pc.get("heap", [])
     if len(heap) >= 4:
@@ -296,6 +312,11 @@ def main() -> int:
               f"(target <= 1 byte = {byte_us:.1f})")
         print(f"  STEP period error |p50/p99/max| µs (cruise of full sweeps): "
               f"{_fmt3(r['step_err'])}   (target: none delayed > 50 by traffic)")
+        print(f"  STEP period vs its 8 neighbours' median |p50/p99/max| µs: "
+              f"{_fmt3(r['step_local'])}")
+        n_st, worst, total = r["stalls"]
+        print(f"  steps held past the profile's slowest period (1 ms) inside a sweep: {n_st} "
+              f"of {total}, worst held {worst:.0f} µs")
         print(f"  answered {r['answered']}/{r['sent']}; bus {r['counters']}")
     return 0
 

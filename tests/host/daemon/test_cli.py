@@ -84,7 +84,7 @@ async def start_daemon(bus: FakeBus, tmp_path, *extra: str):
     return p, port, sock
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 async def test_signal_is_a_clean_shutdown(fakebus, tmp_path, sig):
     p, port, sock = await start_daemon(fakebus, tmp_path)
     r, w = await asyncio.open_unix_connection(sock)
@@ -182,3 +182,62 @@ async def test_record_then_replay_serves_the_same_poses(fakebus, tmp_path):
     assert q.returncode == 0, e.decode()
     rc, _o, e = await run("-m", "host.daemon.cli", "--replay", str(tmp_path / "none.mcap"))
     assert rc == 2 and len(e.strip().splitlines()) == 1 and "Traceback" not in e
+
+
+async def test_sighup_stops_cleanly_and_the_recording_has_its_footer(fakebus, tmp_path):
+    pytest.importorskip("mcap")
+    from host.record.reader import read_recording
+
+    rec = tmp_path / "hup.mcap"
+    p, _port, sock = await start_daemon(fakebus, tmp_path, "--record", str(rec))
+    r, w = await asyncio.open_unix_connection(sock)
+    assert json.loads(await r.readline())["class"] == "VERSION"
+    w.write(b'?WATCH={"enable":true}\n')
+    await r.readline()
+    assert json.loads(await asyncio.wait_for(r.readline(), 10))["class"] == "POSE"
+    p.send_signal(signal.SIGHUP)  # killed by default action before: no footer, socket left
+    _out, err = await asyncio.wait_for(p.communicate(), 10)
+    assert p.returncode == 0, err.decode()
+    assert not os.path.exists(sock)
+    assert b"Traceback" not in err
+    recording = read_recording(rec)  # strict: a file without its footer is refused
+    assert not recording.truncated and recording.messages
+    assert rec.read_bytes()[-8:] == b"\x89MCAP0\r\n"  # the closing magic after the footer
+    w.close()
+
+
+async def test_help_says_what_sighup_does():
+    rc, out, _err = await run("-m", "host.daemon.cli", "--help")
+    assert rc == 0 and "SIGHUP" in out and "reload" in out
+
+
+@pytest.mark.parametrize("path", ["/dev/zero", "/dev/urandom"])
+async def test_a_config_without_end_exits_2_at_once(path):
+    rc, _out, err = await run("-m", "host.daemon.cli", "--config", path, "--bus", "sim://")
+    assert rc == 2 and "--config" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args, text", [
+    (["--bus", "/dev/null", "--clock", "/nonexistent/bus.clock"], "--clock: emulated clock"),
+    (["--bus", "sim://?time_scale=0.5", "--clock", "/tmp/x.clock"], "starts its own"),
+    (["--bus", "sim://?time_scale=2"], "time_scale=2.0: expected a number in (0, 1]"),
+    (["--bus", "sim://?rp2040=1&faults=corrupt=0.1"], "not available with rp2040"),
+    (["--bus", "sim://?rp2040=1&micropython=1"], "pick one kind of node"),
+])
+async def test_emulated_clock_user_errors_exit_2_with_one_line(tmp_path, args, text):
+    rc, _out, err = await run("-m", "host.daemon.cli", *args, "--listen", "",
+                              "--unix", str(tmp_path / "s.sock"))
+    assert rc == 2, err
+    assert text in err and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1, err
+
+
+async def test_help_states_the_clock_rule():
+    rc, out, _err = await run("-m", "host.daemon.cli", "--help")
+    assert rc == 0
+    text = " ".join(out.split())
+    assert "event loop runs on it" in text and "--clock PATH" in text
+    rc, out, _err = await run("-m", "host.loopback.cli", "--help")
+    assert rc == 0
+    text = " ".join(out.split())
+    assert "emulated clock" in text and "--time-scale" in text and "--rp2040" in text

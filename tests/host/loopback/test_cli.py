@@ -17,7 +17,8 @@ REPO = Path(__file__).resolve().parents[3]
 FAKE = "tests.host.loopback.fakes:echo_node"
 
 
-def run_cli(*args: str, timeout: float = 20) -> subprocess.CompletedProcess:
+def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    # (a generous bound: a loaded machine can take 20 s just to start Python and numpy)
     return subprocess.run([sys.executable, "-m", "host.loopback.cli", *args], cwd=REPO,
                           capture_output=True, text=True, timeout=timeout)
 
@@ -36,6 +37,12 @@ def run_cli(*args: str, timeout: float = 20) -> subprocess.CompletedProcess:
         (["--headings", "a,b"], "expected numbers"),
         (["--nodes", "2", "--beacons", "0,0;1,1;2,2"], "3 positions for 2 nodes"),
         (["--speed", "-1"], "speed"),
+        (["--time-scale", "0"], "time_scale=0.0: expected a number in (0, 1]"),
+        (["--time-scale", "1.5"], "time_scale=1.5"),
+        (["--clock", "/tmp/x.clock"], "only with the emulated clock"),
+        (["--rp2040", "--faults", "corrupt=0.1"], "not available with rp2040"),
+        (["--rp2040", "--micropython"], "pick one kind of node"),
+        (["--tick-ms", "0"], "tick_ms=0.0"),
     ],
 )
 def test_bad_options_one_line_exit_2(args, words):
