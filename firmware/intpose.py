@@ -56,20 +56,13 @@ and what stops it:
   bearing sets. The largest intermediate seen is 2**29.
 The board's hot path (fix, predict, _scalar) has `mul` written out in place and the update
 unrolled; the comments there give the measured cost.
-The const() shim is local, as in the other firmware modules: `from protocol.ticks import
-const` fails on the rp2 port (ImportError: can't import name const, seen on the emulated Pico
-with ticks.py as source; the WebAssembly port imports it).
 Same inputs give the same integers on CPython and MicroPython: only +, -, *, //, >>, &, and
 comparisons of ints, whose semantics (floor division, arithmetic shift) the two share.
 """
 
 from array import array
 
-try:
-    from micropython import const
-except ImportError:  # CPython
-    def const(x):
-        return x
+from protocol.ticks import const
 
 BAU_BITS = const(24)
 BAU_MASK = const((1 << 24) - 1)

@@ -104,7 +104,8 @@ def main() -> int:
         pkg = SRC.parents[1] / "protocol"  # intpose imports protocol.ticks (the const shim)
         files = {f"protocol/{n}": (pkg / n).read_text() for n in ("__init__.py", "ticks.py")}
         eng.exec(1, "import os\ntry:\n    os.mkdir('protocol')\nexcept OSError:\n    pass\n"
-                    + "".join(f"open({k!r}, 'w').write({v!r})\n" for k, v in files.items()),
+                    + "".join(f"f = open({k!r}, 'w')\nf.write({v!r})\nf.close()\n"
+                              for k, v in files.items()),
                  timeout_us=60_000_000)
         for name, (_, data) in builds.items():
             b64 = base64.b64encode(data).decode()
