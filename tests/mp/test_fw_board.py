@@ -207,17 +207,25 @@ def test_main_builds_the_node_answers_and_feeds_the_watchdog():
     fm.GRACE_MS = 0
     FakeWDT.feeds = 0
     FakeWDT.limit = 40  # 40 feeds = 2560 polls, then the stand-in WDT stops the loop
+    stale = encode_frame(9, M.ADDR_HOST, 32, M.PING, {})  # came before the loop: not answered
     ping = encode_frame(9, M.ADDR_HOST, 33, M.PING, {})
     status = encode_frame(9, M.ADDR_HOST, 34, M.CONFIG, {})
     try:
         orig = FakeUART.__init__
+        orig_feed = FakeWDT.feed
 
         def init(self, *a, **kw):
             orig(self, *a, **kw)
-            self.rxq.extend(ping)
-            self.rxq.extend(status)
+            self.rxq.extend(stale)
+
+        def feed(self):
+            if FakeWDT.feeds == 0:  # the loop runs: the requests arrive
+                FakeUART.last.rxq.extend(ping)
+                FakeUART.last.rxq.extend(status)
+            orig_feed(self)
 
         FakeUART.__init__ = init
+        FakeWDT.feed = feed
         try:
             fm.main()
             raise AssertionError("main() returned")
@@ -225,10 +233,11 @@ def test_main_builds_the_node_answers_and_feeds_the_watchdog():
             pass
     finally:
         FakeUART.__init__ = orig
+        FakeWDT.feed = orig_feed
         del sys.modules["node_config"]
     frames = FrameDecoder().feed(bytes(FakeUART.last.out))
     assert len(frames) == 2, frames
-    assert frames[0].kind == M.PONG and frames[0].payload[M.F_ADDR] == 9
+    assert frames[0].kind == M.PONG and frames[0].payload[M.F_ADDR] == 9 and frames[0].seq == 33
     assert frames[1].kind == M.CONFIG_ACK and frames[1].payload[M.F_LOST_K] == 6
     assert FakeWDT.feeds == 40
 
@@ -275,21 +284,22 @@ def test_main_forces_de_low_when_the_loop_dies():
     FakeWDT.feeds = 0
     FakeWDT.limit = 2  # the loop dies (here: an exception from the stand-in) after a reply
     ping = encode_frame(9, M.ADDR_HOST, 35, M.PING, {})
-    orig = FakeUART.__init__
+    orig_feed = FakeWDT.feed
     try:
 
-        def init(self, *a, **kw):
-            orig(self, *a, **kw)
-            self.rxq.extend(ping)
+        def feed(self):
+            if FakeWDT.feeds == 0:  # the loop runs: the request arrives (one from before
+                FakeUART.last.rxq.extend(ping)  # the loop would not be answered)
+            orig_feed(self)
 
-        FakeUART.__init__ = init
+        FakeWDT.feed = feed
         try:
             fm.main()
             raise AssertionError("main() returned")
         except _Stop:
             pass
     finally:
-        FakeUART.__init__ = orig
+        FakeWDT.feed = orig_feed
         del sys.modules["node_config"]
     assert len(FrameDecoder().feed(bytes(FakeUART.last.out))) == 1
     assert FakePin.made[2].v == 0  # the reply's DE timer never fired: DE dropped on exit
