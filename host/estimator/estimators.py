@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -300,7 +301,7 @@ class Estimator(ABC):
         """Take one bearing of beacon ``i`` measured at ``t``."""
 
 
-class _EpochEstimator(Estimator):
+class EpochEstimator(Estimator):
     """Strategies that fuse the latest bearing of every beacon once per timestamp (epoch)."""
 
     def reset(self) -> None:
@@ -323,7 +324,7 @@ class _EpochEstimator(Estimator):
         """Fuse the latest bearings as one epoch at time ``t``."""
 
 
-class PairKF(_EpochEstimator):
+class PairKF(EpochEstimator):
     """mins-* and avg-*: a pair fix per epoch into a constant-velocity Kalman filter."""
 
     def __init__(self, method: str, beacons: Array, sigma: Array, batch: int,
@@ -406,7 +407,7 @@ class PairKF(_EpochEstimator):
         return th + turn, age, grad
 
 
-class MLStatic(_EpochEstimator):
+class MLStatic(EpochEstimator):
     """ml-static: Gauss–Newton ML fix from all fresh bearings each epoch; no motion model."""
 
     method = "ml-static"
@@ -543,6 +544,12 @@ def _fixed_r(method: str, beacons: Array, sigma: Array, opts: EstimatorOptions) 
     return rs[np.asarray(inverse).reshape(-1)]
 
 
+
+#: Strategies defined in other modules of this package register here: name ->
+#: builder(beacons, sigma, batch, options, r_fixed of the min-S pair). host/estimator/__init__.py
+#: imports those modules, so they import this one and not the other way round.
+EXTRA_METHODS: dict[str, Callable[..., Estimator]] = {}
+
 def make_estimator(
     method: str, beacons: ArrayLike, sigma_rad: ArrayLike, batch: int = 1, **options: object
 ) -> Estimator:
@@ -582,10 +589,8 @@ def make_estimator(
     if method in ("mins-fixed", "mins-variable", "avg-fixed", "avg-variable"):
         r = _fixed_r(method, b, sig, opts) if method.endswith("fixed") else None
         return PairKF(method, b, sig, int(batch), opts, r)
-    if method == "mins-fixed-int":  # the integer pipeline (firmware/intpose.py)
-        from host.estimator.intkf import make_int_estimator
-
-        return make_int_estimator(b, sig, int(batch), opts, _fixed_r("mins", b, sig, opts))
+    if method in EXTRA_METHODS:  # e.g. mins-fixed-int, the integer pipeline (intkf.py)
+        return EXTRA_METHODS[method](b, sig, int(batch), opts, _fixed_r("mins", b, sig, opts))
     if method == "ml-static":
         return MLStatic(b, sig, int(batch), opts)
     return BearingEKF(method, b, sig, int(batch), opts)

@@ -21,7 +21,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from firmware.intpose import BAU_MASK, P_Q, POS_Q, S_Q, IntPose
-from host.estimator.estimators import Estimator, EstimatorOptions, _EpochEstimator
+from host.estimator.estimators import (
+    EXTRA_METHODS,
+    EpochEstimator,
+    Estimator,
+    EstimatorOptions,
+)
 
 __all__ = ["IntPairKF", "to_bau", "to_q"]
 
@@ -40,7 +45,7 @@ def to_bau(theta: Array) -> NDArray[np.int64]:
     return np.rint(th * _BAU_PER_RAD).astype(np.int64) & BAU_MASK
 
 
-class IntPairKF(_EpochEstimator):
+class IntPairKF(EpochEstimator):
     """The integer min-S pair → CV Kalman filter, one IntPose per batch element."""
 
     method = "mins-fixed-int"
@@ -106,3 +111,6 @@ def make_int_estimator(beacons: Array, sigma: Array, batch: int, opts: Estimator
                        r_fixed: Array) -> Estimator:
     """Build mins-fixed-int (called by make_estimator)."""
     return IntPairKF(beacons, sigma, batch, opts, r_fixed)
+
+
+EXTRA_METHODS["mins-fixed-int"] = make_int_estimator
