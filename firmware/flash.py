@@ -11,7 +11,12 @@ its watchdog (firmware/main.py), and /MAINTENANCE, written first and removed las
 main.py from starting the node (and its watchdog) until every file is copied. ``--check``
 instead compares the SHA-256 of every file on the board with build/firmware/manifest.json
 and prints the node's configured address.
-``--dry-run`` prints the mpremote command without running it. A host-side tool (CPython);
+``--hostless 1,2,3`` flashes a hostless bus master instead (firmware/hostless.py: the board
+polls those beacon nodes and prints NDJSON poses on its USB serial port): ``--beacons``,
+``--headings``, ``--r``, ``--q``, ``--rate`` describe the installation and the estimator
+(written to node_config.py as HOSTLESS, in the integers the board uses). ``--baud`` sets the
+bus rate of any board (BOARD baud). ``--dry-run`` prints the mpremote command without
+running it. A host-side tool (CPython);
 user errors are one line on stderr and exit status 2.
 """
 
@@ -20,6 +25,7 @@ from __future__ import annotations
 import argparse
 import ast
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -60,17 +66,70 @@ def parse_settings(items: list[str]) -> dict[str, object]:
     return out
 
 
-def node_config_text(addr: int, settings: dict, board: dict, wdt_ms: int) -> str:
-    """The /node_config.py the board's main.py imports."""
+def node_config_text(addr: int, settings: dict, board: dict, wdt_ms: int,
+                     hostless: dict | None = None) -> str:
+    """The /node_config.py the board's main.py imports (HOSTLESS: a bus master's)."""
     stamp = time.strftime("%Y-%m-%d %H:%M:%S")
-    return (
-        f"# node_config.py for optiloc beacon node {addr}; written by firmware/flash.py on "
+    what = "hostless bus master" if hostless is not None else f"beacon node {addr}"
+    text = (
+        f"# node_config.py for optiloc {what}; written by firmware/flash.py on "
         f"{stamp}\n"
         f"ADDRESS = {addr!r}\n"
         f"SETTINGS = {settings!r}\n"
         f"BOARD = {board!r}\n"
         f"WDT_MS = {wdt_ms!r}\n"
     )
+    if hostless is not None:
+        text += f"HOSTLESS = {hostless!r}\n"
+    return text
+
+
+def _floats(text: str, what: str, n: int | None = None) -> list[float]:
+    try:
+        out = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise UsageError(f"{what} {text!r}: expected numbers separated by commas") from None
+    if n is not None and len(out) != n:
+        raise UsageError(f"{what} {text!r}: expected {n} numbers")
+    if not all(math.isfinite(v) for v in out):
+        raise UsageError(f"{what} {text!r}: numbers must be finite")
+    return out
+
+
+def hostless_settings(nodes: list[int], beacons: list[tuple[float, float]],
+                      headings_deg: list[float], r: list[list[float]], q: float = 0.02,
+                      v0_std: float = 0.5, rate_hz: int = 50, max_age_s: float = 0.15,
+                      norm: str = "inf") -> dict:
+    """The HOSTLESS dict of a master's node_config.py: the installation and the estimator in
+    the integer formats of firmware/intpose.py (Q16 gu, BAU, Q22), checked by building the
+    board's IntPose from it (a bad value is a UsageError)."""
+    from firmware.intpose import IntPose
+
+    if len(nodes) < 2 or len(set(nodes)) != len(nodes) or not all(1 <= a <= 254
+                                                                     for a in nodes):
+        raise UsageError(f"--hostless {nodes}: two or more distinct node addresses 1..254")
+    if len(beacons) != len(nodes) or len(headings_deg) != len(nodes):
+        raise UsageError(f"one beacon position and heading per node ({len(nodes)} nodes, "
+                         f"{len(beacons)} beacons, {len(headings_deg)} headings)")
+    if not 1 <= rate_hz <= 1000:
+        raise UsageError(f"--rate {rate_hz}: polls per node per second must be 1..1000")
+    cfg = {
+        "nodes": list(nodes),
+        "beacons": [[round(x * 65536), round(y * 65536)] for x, y in beacons],
+        "headings": [round(h / 360.0 * (1 << 24)) & ((1 << 24) - 1) for h in headings_deg],
+        "r": [round(r[0][0] * (1 << 22)), round(r[0][1] * (1 << 22)),
+              round(r[1][1] * (1 << 22))],
+        "q": round(q * (1 << 22)),
+        "v0var": round(v0_std * v0_std * (1 << 22)),
+        "rate_hz": int(rate_hz),
+        "max_age_us": round(max_age_s * 1e6),
+        "norm": norm,
+    }
+    try:
+        IntPose(cfg["beacons"], cfg["r"], cfg["q"], cfg["v0var"], norm)
+    except ValueError as err:
+        raise UsageError(f"hostless estimator: {err}") from None
+    return cfg
 
 
 def flashed_files(build: Path) -> list[str]:
@@ -188,6 +247,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--driver", default=None, help="a4988 (default), drv8825, tmc2209, none")
     p.add_argument("--no-home-switch", action="store_true", help="the board has no switch")
     p.add_argument("--wdt-ms", type=int, default=2000, help="watchdog timeout, 0 = off")
+    p.add_argument("--baud", type=int, default=None, help="bus baud rate (115200)")
+    p.add_argument("--hostless", metavar="ADDRS", default=None,
+                   help="flash a hostless bus master for these beacon nodes (e.g. 1,2,3)")
+    p.add_argument("--beacons", default="-3,-3;0,0;3,-3",
+                   help="hostless: beacon positions X,Y;X,Y;... in grid units (the paper's)")
+    p.add_argument("--headings", default=None,
+                   help="hostless: heading offsets in degrees, H1,H2,... (0)")
+    p.add_argument("--r", default="2e-5,0,2e-5", metavar="R00,R01,R11",
+                   help="hostless: the fixed R_c in grid units² (host-calibrate's R)")
+    p.add_argument("--q", type=float, default=0.02, help="hostless: q, grid units²/s³")
+    p.add_argument("--rate", type=int, default=50, help="hostless: polls per node per s")
     p.add_argument("--check", action="store_true", help="verify a flashed board, change nothing")
     p.add_argument("--dry-run", action="store_true", help="print the mpremote command only")
     ns = p.parse_args(argv)
@@ -208,7 +278,10 @@ def _run(ns: argparse.Namespace) -> int:
         raise UsageError("mpremote is not installed (pip install mpremote)")
     if ns.check:
         return check(mpremote, ns.port, build, files)
-    if ns.addr is None or not 1 <= ns.addr <= 254:
+    hostless = _hostless(ns) if ns.hostless is not None else None
+    if hostless is not None and ns.addr is None:
+        ns.addr = 0  # the master speaks as the host
+    elif ns.addr is None or not 1 <= ns.addr <= 254:
         raise UsageError(f"--addr must be a node address 1..254, got {ns.addr}")
     if ns.wdt_ms and not 100 <= ns.wdt_ms <= 8000:
         raise UsageError("--wdt-ms must be 0 or 100..8000 (the RP2040's limit is 8388)")
@@ -232,7 +305,11 @@ def _run(ns: argparse.Namespace) -> int:
         board["driver"] = drv
     if ns.no_home_switch:
         board["pins"] = {"home": None}
-    text = node_config_text(ns.addr, settings, board, ns.wdt_ms)
+    if ns.baud is not None:
+        if not 1200 <= ns.baud <= 4000000:
+            raise UsageError(f"--baud {ns.baud}: expected 1200..4000000")
+        board["baud"] = ns.baud
+    text = node_config_text(ns.addr, settings, board, ns.wdt_ms, hostless)
     with tempfile.TemporaryDirectory() as tmp:
         cfg = Path(tmp) / "node_config.py"
         cfg.write_text(text)
@@ -245,9 +322,26 @@ def _run(ns: argparse.Namespace) -> int:
         res = subprocess.run(cmd, check=False)
     if res.returncode != 0:
         raise UsageError(f"mpremote failed (exit {res.returncode}) on {ns.port}")
+    if hostless is not None:
+        print(f"done: the hostless master resets and polls nodes {hostless['nodes']}; read its "
+              f"poses with `mpremote connect {ns.port}` (one NDJSON POSE line each)")
+        return 0
     print(f"done: node {ns.addr} resets; its LED flickers (BOOT), blinks at 2.5 Hz (HOMING), "
           "then once every 2 s (IDLE)")
     return 0
+
+
+def _hostless(ns: argparse.Namespace) -> dict:
+    nodes = [int(v) for v in _floats(ns.hostless, "--hostless") if v == int(v)]
+    beacons = []
+    for part in ns.beacons.split(";"):
+        x, y = _floats(part, "--beacons", 2)
+        beacons.append((x, y))
+    headings = (_floats(ns.headings, "--headings") if ns.headings is not None
+                else [0.0] * len(nodes))
+    r00, r01, r11 = _floats(ns.r, "--r", 3)
+    return hostless_settings(nodes, beacons, headings, [[r00, r01], [r01, r11]], ns.q,
+                             rate_hz=ns.rate)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,9 @@ board and the node from /node_config.py, then poll the node forever and feed the
 
 node_config.py (written by firmware/flash.py) holds ADDRESS and, optionally, BOARD (keyword
 arguments of firmware.board.Board), SETTINGS (overrides of firmware.settings.DEFAULTS) and
-WDT_MS (watchdog timeout, 0 = none).
+WDT_MS (watchdog timeout, 0 = none). With HOSTLESS (``flash --hostless``) the board is the
+bus master of its beacon nodes instead (firmware.hostless.Master, which prints NDJSON poses on
+the USB serial port); everything else below is the same for it.
 
 Maintenance (re-flashing a running node): the watchdog keeps counting through mpremote's
 Ctrl-C and soft reset, and copying the files takes longer than its timeout. So:
@@ -97,17 +99,27 @@ def main():
         _blink_forever("LED", 100)
         return
     addr = getattr(cfg, "ADDRESS", None)
-    if not isinstance(addr, int) or not 1 <= addr <= 254:
+    hostless = getattr(cfg, "HOSTLESS", None)
+    if hostless is None and (not isinstance(addr, int) or not 1 <= addr <= 254):
         print("optiloc: node_config.ADDRESS must be 1..254, got %r" % (addr,))
         _blink_forever("LED", 100)
         return
     from firmware.board import Board
-    from firmware.node import Node
 
     board = Board(**getattr(cfg, "BOARD", {}))
     try:
-        node = Node(board, addr, getattr(cfg, "SETTINGS", None))
-        print("optiloc node %d: %d steps/turn; starting in %d ms" % (addr, board.spt, GRACE_MS))
+        if hostless is not None:
+            from firmware.hostless import Master
+
+            node = Master(board, hostless)
+            print("optiloc hostless master of nodes %s; starting in %d ms"
+                  % (hostless["nodes"], GRACE_MS))
+        else:
+            from firmware.node import Node
+
+            node = Node(board, addr, getattr(cfg, "SETTINGS", None))
+            print("optiloc node %d: %d steps/turn; starting in %d ms"
+                  % (addr, board.spt, GRACE_MS))
         _sleep_ms(GRACE_MS)
         if in_maintenance():
             print("optiloc: /%s exists: maintenance, node not started" % MAINTENANCE)
@@ -130,7 +142,11 @@ def _run(node, wdt_ms):
     # the host's requests of the last GRACE_MS (and of the set-up before it) wait in the
     # UART's buffer; answered now, every node would reply to each at once, seconds after the
     # host gave up on them (SPEC 1.1: a node answers a request within T_reply or not at all)
-    node.commands.discard()
+    if hasattr(node, "hello"):  # the hostless master: its replies to nobody, then VERSION
+        node.discard()
+        node.hello()
+    else:
+        node.commands.discard()
     poll = node.poll
     ticks = node.board.ticks_us  # time.ticks_us on a board
     if wdt is None:

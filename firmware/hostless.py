@@ -1,0 +1,467 @@
+"""Hostless mode: one board is the bus master for its neighbours (no Linux host). It brings
+the beacon nodes up, polls them for bearings under the timing contract of protocol/SPEC.md
+§1.1, fuses the bearings with the integer estimator (firmware/intpose.py, `mins-fixed-int`)
+and prints one NDJSON POSE line per estimate on its USB serial port, in the daemon's format.
+
+    master = Master(board, HOSTLESS)     # HOSTLESS: the dict node_config.py holds
+    while True:
+        master.poll(time.ticks_us())     # firmware/main.py runs this loop
+
+HOSTLESS (written by ``python -m firmware.flash --hostless``, every number an int):
+
+    nodes      bus addresses of the beacons, in beacon order             [1, 2, 3]
+    beacons    their positions, Q16 grid units                           [[x, y], ...]
+    headings   each beacon's heading offset, BAU (global = stepper + h)  [h, ...]
+    r          the fixed R_c (r00, r01, r11), Q22 grid units²
+    q          white-acceleration density, Q22 gu²/s³
+    v0var      prior velocity variance, Q22 (gu/s)²
+    rate_hz    GET_BEARING polls per node per second (50)
+    max_age_us a bearing older than this joins no fix (150000)
+    timeout_us reply timeout beyond the exchange's own air time (30000; SPEC §1.1)
+    norm       "inf" (the seed's S) or "fro"
+    byte_us    the bus's byte time, µs (from the board's baud rate if absent)
+
+The bus (SPEC §1.1): one request in flight; a reply is matched by (src, seq, kind); the
+master waits the request's and a 64-byte reply's air time + ``timeout_us`` before it gives
+up; after a reply's last byte, or a timeout, it keeps the line quiet for T_guard = max(2 byte
+times, 100 µs) before the next request. The master speaks as the host (src 0x00) and drives
+DE only while it sends (firmware.board.Board.send: DE drops from a timer at the last stop
+bit). Bring-up per node: PING until it answers, STATUS until it has homed (IDLE: SCAN it),
+then GET_BEARING round-robin at ``rate_hz``; a node that fails 3 polls in a row is probed
+again every 0.5 s; a BEARING reporting IDLE (a reset node) is answered with SCAN, one
+reporting BOOT/HOMING sends the node back to waiting.
+
+Clocks: each node's ticks are mapped to the master's by the smallest offset seen, the
+master's time when a reply's first byte began (its completion time minus its air time) minus
+the node's ``now`` in it, leaking 4 µs per reply so a drifting crystal is followed (100 ppm
+at 25 replies/s). A bearing's lobe time ``t`` + offset is its time on the master.
+
+Fusion, as the daemon's mins-fixed-int does it (host/daemon/fusion.py): every new bearing
+(``n`` advanced, no Q_NONE/Q_MULTIPLE) is one epoch at its time (never before the last
+epoch): the latest bearing of every beacon measured within ``max_age_us`` (global BAU: the
+stepper angle + the heading), predict, min-S pair fix, Joseph update. A pose goes out once
+the filter is valid and at least two beacons are live: ``status`` ok (all live) or degraded.
+
+The POSE line has the daemon's fields (host/daemon/sinks.py Pose.to_dict): class, seq, time,
+x, y, vx, vy, cov (4×4), method, status, age, beacons, pair, S. ``time`` is the master's
+uptime in seconds (it has no Unix clock); numbers are decimal fractions made from the
+integers (positions to 1e-6 gu, covariances to 1e-7 gu²; no floats on the board). At start
+a VERSION line says what it is. Counters: ``requests``, ``timeouts``, ``bad`` (frames not
+matching the request in flight), ``bearings``, ``poses``, per node ``polls``/``got``.
+"""
+
+import sys
+
+from firmware.intpose import BAU_MASK, IntPose
+from firmware.wire import HEADER_LEN, INT_OK, MapReader, RequestReader, encode_keys
+from protocol import messages as M
+from protocol.frames import FrameWriter
+from protocol.ticks import TICKS_MASK, const, ticks_add, ticks_diff
+
+RELEASE = "optiloc-hostless 0.1.0"
+METHOD = "mins-fixed-int"
+
+PH_PROBE = const(0)     # PING until it answers
+PH_WAIT = const(1)      # STATUS until it has homed
+PH_TRACK = const(2)     # GET_BEARING
+PH_SCAN = const(3)      # homed and idle: SCAN
+OFFLINE_AFTER = const(3)
+REPROBE_US = const(500000)
+STATUS_US = const(100000)
+GUARD_MIN_US = const(100)
+LEAK_US = const(4)
+_REPLY_AIR_BYTES = const(64)
+_CHUNK = const(64)
+_CHUNKS = const(8)
+
+_K_BEARING = encode_keys((M.F_ANGLE, M.F_TIME, M.F_NOW, M.F_QUAL, M.F_MSEQ, M.F_STATE))
+_K_STATE = encode_keys((M.F_STATE,))
+_REJECT_Q = M.Q_NONE | M.Q_MULTIPLE
+
+
+def _q16(v, out):
+    """Append the decimal of a Q16 value (6 places) to the list ``out``."""
+    if v < 0:
+        out.append("-")
+        v = -v
+    out.append("%d.%06d" % (v >> 16, ((v & 0xFFFF) * 15625 + 512) >> 10))
+
+
+def _q22(v, out):
+    """Append the decimal of a Q22 value (7 places): frac * 10**7 / 2**22 = frac * 78125 /
+    2**15, with the fraction split in two so no product passes 2**30."""
+    if v < 0:
+        out.append("-")
+        v = -v
+    f = v & 0x3FFFFF
+    a = (f >> 11) * 78125           # <= 2047 * 78125 < 2**28
+    b = (f & 2047) * 78125          # < 2**28
+    d = (a >> 4) + ((((a & 15) << 11) + b + 16384) >> 15)
+    i = v >> 22
+    if d >= 10000000:
+        i += 1
+        d -= 10000000
+    out.append("%d.%07d" % (i, d))
+
+
+class Master:
+    """The bus master and pose source of a hostless build (see the module docstring)."""
+
+    def __init__(self, board, cfg, out=None):
+        nodes = cfg["nodes"]
+        n = len(nodes)
+        if n < 2:
+            raise ValueError("hostless: need at least 2 beacon nodes")
+        for a in nodes:
+            if not M.ADDR_MIN_NODE <= a <= M.ADDR_MAX_NODE:
+                raise ValueError("hostless: node address %r is not 1..254" % (a,))
+        if len(cfg["beacons"]) != n or len(cfg.get("headings", [0] * n)) != n:
+            raise ValueError("hostless: one beacon position and heading per node")
+        self.board = board
+        self.nodes = list(nodes)
+        self.n = n
+        self.heading = list(cfg.get("headings", [0] * n))
+        self.ip = IntPose(cfg["beacons"], cfg["r"], cfg["q"], cfg["v0var"],
+                          cfg.get("norm", "inf"))
+        self.out = out if out is not None else sys.stdout
+        rate = cfg.get("rate_hz", 50)
+        self.period_us = 1000000 // rate
+        self.max_age_us = cfg.get("max_age_us", 150000)
+        byte_us = cfg.get("byte_us", getattr(board, "byte_us", 87))
+        self.byte_us = byte_us
+        self.guard_us = max(2 * byte_us, GUARD_MIN_US)
+        self.timeout_us = cfg.get("timeout_us", 30000)
+        uart = board.uart
+        self._any = uart.any
+        self._readinto = uart.readinto
+        self._send = board.send
+        self._chunk = bytearray(_CHUNK)
+        self.reader = RequestReader(None)
+        self._map = MapReader()
+        self._writer = FrameWriter()
+        # per node
+        self.phase = [PH_PROBE] * n
+        self.due = [0] * n          # ticks: when the node is next asked
+        self.fails = [0] * n
+        self.polls = [0] * n
+        self.got = [0] * n          # replies
+        self.bearings_n = [-1] * n  # the node's last measurement seq
+        self.off = [0] * n          # master ticks - node ticks (mod 2**30)
+        self.have_off = [False] * n
+        self.th = [0] * n           # latest global bearing, BAU
+        self.tb = [0] * n           # its time, master ticks
+        self.have_b = [False] * n
+        self.boot = [-1] * n
+        # the request in flight
+        self.busy = False
+        self.cur = -1
+        self.kind = 0
+        self.seq = 0
+        self.sent_at = 0
+        self.deadline = 0
+        self.quiet_until = 0
+        self.rr = 0                 # round-robin start
+        # the estimator's clock
+        self.t_epoch = 0
+        self.have_epoch = False
+        self.up_s = 0               # uptime of the last epoch: seconds + µs
+        self.up_us = 0
+        # counters
+        self.requests = 0
+        self.timeouts = 0
+        self.bad = 0
+        self.bearings = 0
+        self.poses = 0
+        self.epoch_us = 0           # cost of the last epoch (board clock)
+
+    # ------------------------------------------------------------------ output
+    def hello(self):
+        """The VERSION line (printed once at start)."""
+        self.out.write('{"class":"VERSION","release":"%s","method":"%s","nodes":[%s]}\n'
+                       % (RELEASE, METHOD, ",".join("%d" % a for a in self.nodes)))
+
+    def discard(self):
+        """Read and drop what the UART holds (replies to nobody: set-up and grace time)."""
+        chunk = self._chunk
+        for _ in range(_CHUNKS * 16):
+            k = self._any()
+            if k <= 0:
+                break
+            k = self._readinto(chunk, k if k < _CHUNK else _CHUNK)
+            if not k:
+                break
+
+    # ------------------------------------------------------------------ the loop
+    def poll(self, now):
+        """One pass: take what arrived, give up on a late reply, send the next request."""
+        now &= TICKS_MASK
+        if self._any() > 0:
+            self._receive()
+        if self.busy:
+            if ticks_diff(now, self.deadline) < 0:
+                return
+            self.busy = False
+            self.timeouts += 1
+            self._failed(self.cur, now)
+            self.quiet_until = ticks_add(now, self.guard_us)
+            return
+        if ticks_diff(now, self.quiet_until) < 0:
+            return
+        n = self.n
+        best = -1
+        for k in range(n):
+            i = (self.rr + k) % n
+            if ticks_diff(now, self.due[i]) >= 0:
+                best = i
+                break
+        if best < 0:
+            return
+        self.rr = (best + 1) % n
+        ph = self.phase[best]
+        if ph == PH_TRACK:
+            self._request(best, M.GET_BEARING, now)
+            self.due[best] = ticks_add(self.due[best], self.period_us)
+            if ticks_diff(now, self.due[best]) > 0:  # fell behind: no burst to catch up
+                self.due[best] = ticks_add(now, self.period_us)
+        elif ph == PH_WAIT:
+            self._request(best, M.STATUS, now)
+            self.due[best] = ticks_add(now, STATUS_US)
+        elif ph == PH_SCAN:
+            self._request(best, M.SCAN, now)
+            self.due[best] = ticks_add(now, STATUS_US)
+        else:
+            self._request(best, M.PING, now)
+            self.due[best] = ticks_add(now, REPROBE_US)
+
+    def _request(self, i, kind, now):
+        w = self._writer
+        self.seq = (self.seq + 1) & 0xFF
+        w.begin(self.nodes[i], M.ADDR_HOST, self.seq, kind)
+        w.map_header(0)
+        buf = w.finish()
+        self.cur = i
+        self.kind = kind
+        self.busy = True
+        self.sent_at = now
+        air = (len(buf) + _REPLY_AIR_BYTES) * self.byte_us
+        self.deadline = ticks_add(now, air + self.timeout_us)
+        self.requests += 1
+        self.polls[i] += 1
+        self._send(buf)
+
+    def _failed(self, i, now):
+        self.fails[i] += 1
+        if self.fails[i] >= OFFLINE_AFTER and self.phase[i] != PH_PROBE:
+            self.phase[i] = PH_PROBE
+            self.have_b[i] = False
+            self.due[i] = ticks_add(now, REPROBE_US)
+
+    # ------------------------------------------------------------------ receive
+    def _receive(self):
+        rd = self.reader
+        chunk = self._chunk
+        for _ in range(_CHUNKS):
+            k = self._any()
+            if k <= 0:
+                return
+            k = self._readinto(chunk, k if k < _CHUNK else _CHUNK)
+            if not k:
+                return
+            i = 0
+            while i < k:
+                i = rd.feed(chunk, i, k)
+                if rd.ready:
+                    rd.ready = False
+                    self._frame()
+
+    def _frame(self):
+        rd = self.reader
+        body = rd.body
+        if body[1] != M.ADDR_HOST or body[2] == M.ADDR_HOST:
+            return  # a request (ours heard back, or another master's): not a reply
+        now = self.board.ticks_us() & TICKS_MASK
+        i = self.cur
+        kind = body[4]
+        if (not self.busy or body[2] != self.nodes[i] or body[3] != self.seq
+                or (kind != (self.kind | M.REPLY_BIT) and kind != M.ERROR)):
+            self.bad += 1
+            return
+        self.busy = False
+        self.quiet_until = ticks_add(now, self.guard_us)
+        self.fails[i] = 0
+        self.got[i] += 1
+        if kind == M.ERROR:
+            if self.kind == M.SCAN:  # not homed after all (E_BAD_STATE): wait again
+                self.phase[i] = PH_WAIT
+            return
+        r = self._map
+        end = rd.size - 2
+        if r.begin(body, HEADER_LEN, end) < 0:
+            self.bad += 1
+            return
+        if kind == M.BEARING:
+            self._bearing(i, r, now, rd.size)
+        elif kind == M.PONG:
+            self.phase[i] = PH_WAIT
+            self.due[i] = now
+        elif kind == M.STATUS_REPLY:
+            st = self._state(r)
+            if st == M.ST_IDLE:
+                self.phase[i] = PH_SCAN
+                self.due[i] = now
+            elif st in (M.ST_SCANNING, M.ST_TRACKING, M.ST_LOST):
+                self.phase[i] = PH_TRACK
+                self.due[i] = now
+        elif kind == M.SCAN_ACK:
+            self.phase[i] = PH_TRACK
+            self.due[i] = ticks_add(now, self.period_us)
+
+    def _state(self, r):
+        st = -1
+        keys = _K_STATE
+        for _ in range(16):
+            if r.done():
+                break
+            k = r.key(keys)
+            if k == 0 and r.read_int() == INT_OK:
+                st = r.value
+            elif k < -1 or not r.skip():
+                break
+        return st
+
+    def _bearing(self, i, r, now, size):
+        a = t = nw = q = mseq = st = -1
+        keys = _K_BEARING
+        for _ in range(16):
+            if r.done():
+                break
+            k = r.key(keys)
+            if k < 0:
+                if k < -1 or not r.skip():
+                    self.bad += 1
+                    return
+                continue
+            if r.read_int() != INT_OK:
+                self.bad += 1
+                return
+            v = r.value
+            if k == 0:
+                a = v
+            elif k == 1:
+                t = v
+            elif k == 2:
+                nw = v
+            elif k == 3:
+                q = v
+            elif k == 4:
+                mseq = v
+            else:
+                st = v
+        if a < 0 or t < 0 or nw < 0 or q < 0 or mseq < 0 or st < 0:
+            self.bad += 1
+            return
+        if st == M.ST_IDLE:  # reset and homed again: scan
+            self.phase[i] = PH_SCAN
+            self.due[i] = now
+            self.have_b[i] = False
+            return
+        if st == M.ST_BOOT or st == M.ST_HOMING or st == M.ST_FAULT:
+            self.phase[i] = PH_WAIT
+            self.have_b[i] = False
+            return
+        # clock map: the reply's first byte began (size + COBS + delimiter) byte times ago
+        began = ticks_add(now, -(size + 2) * self.byte_us)
+        off = (began - nw) & TICKS_MASK
+        if not self.have_off[i] or ticks_diff(off, ticks_add(self.off[i], LEAK_US)) < 0:
+            self.off[i] = off
+            self.have_off[i] = True
+        else:
+            self.off[i] = ticks_add(self.off[i], LEAK_US)
+        if q & _REJECT_Q or mseq == self.bearings_n[i]:
+            self.bearings_n[i] = mseq
+            return
+        self.bearings_n[i] = mseq
+        tb = (t + self.off[i]) & TICKS_MASK
+        if ticks_diff(tb, now) > 0:  # a lobe after the reply that reports it: not a time
+            self.bad += 1
+            return
+        if self.have_b[i] and ticks_diff(tb, self.tb[i]) <= 0:
+            return
+        self.th[i] = (a + self.heading[i]) & BAU_MASK
+        self.tb[i] = tb
+        self.have_b[i] = True
+        self.bearings += 1
+        self._epoch(tb, now)
+
+    # ------------------------------------------------------------------ fusion
+    def _epoch(self, tb, now):
+        if not self.have_epoch:
+            self.t_epoch = tb
+            self.have_epoch = True
+            self.up_s = tb // 1000000
+            self.up_us = tb % 1000000
+            dt = 0
+        else:
+            dt = ticks_diff(tb, self.t_epoch)
+            if dt < 0:
+                dt = 0  # never predict backwards: the epoch is at the last one's time
+            else:
+                self.t_epoch = tb
+                us = self.up_us + dt
+                while us >= 1000000:
+                    us -= 1000000
+                    self.up_s += 1
+                self.up_us = us
+        fresh = 0
+        live = 0
+        t_e = self.t_epoch
+        for j in range(self.n):
+            if self.have_b[j] and ticks_diff(t_e, self.tb[j]) <= self.max_age_us:
+                fresh |= 1 << j
+                live += 1
+        ip = self.ip
+        t0 = self.board.ticks_us()
+        ip.epoch(dt, self.th, fresh)
+        self.epoch_us = ticks_diff(self.board.ticks_us(), t0)
+        if ip.valid and live >= 2:
+            self._pose(fresh, live, now)
+
+    def _pose(self, fresh, live, now):
+        ip = self.ip
+        self.poses += 1
+        x = ip.x
+        P = ip.P
+        o = ["{\"class\":\"POSE\",\"seq\":%d,\"time\":%d.%06d,\"x\":" % (
+            self.poses, self.up_s, self.up_us)]
+        _q16(x[0], o)
+        o.append(",\"y\":")
+        _q16(x[1], o)
+        o.append(",\"vx\":")
+        _q16(x[2], o)
+        o.append(",\"vy\":")
+        _q16(x[3], o)
+        o.append(",\"cov\":[")
+        for r in range(4):
+            o.append("[" if r == 0 else "],[")
+            for c in range(4):
+                if c:
+                    o.append(",")
+                _q22(P[4 * r + c], o)
+        age = ticks_diff(now, self.t_epoch)
+        if age < 0:
+            age = 0
+        o.append("]],\"method\":\"%s\",\"status\":\"%s\",\"age\":%d.%06d,\"beacons\":["
+                 % (METHOD, "ok" if live == self.n else "degraded", age // 1000000,
+                    age % 1000000))
+        first = True
+        for j in range(self.n):
+            if (fresh >> j) & 1:
+                o.append("%d" % self.nodes[j] if first else ",%d" % self.nodes[j])
+                first = False
+        o.append("]")
+        if ip.pair_i >= 0:
+            o.append(",\"pair\":[%d,%d],\"S\":" % (self.nodes[ip.pair_i], self.nodes[ip.pair_j]))
+            s = ip.s  # Q12 gu/rad: to six places as Q16
+            _q16(s << 4, o)
+        o.append("}\n")
+        self.out.write("".join(o))

@@ -1,0 +1,104 @@
+"""Test support: firmware/hostless.py's Master on CPython as the host side of a loopback engine
+(the CPython loopback's SimBoard nodes, in virtual time), and the hostless config a flash would
+write, computed from float geometry the way ``python -m firmware.flash --hostless`` does.
+
+    eng, master, out = cpython_run(seconds=4.0)      # nodes + master, virtual µs
+    poses = parse_poses(out.getvalue())
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from typing import Any
+
+from protocol.ticks import TICKS_MASK
+
+
+class HostSideBoard:
+    """What Master needs of a board (uart.any/readinto, send, ticks_us, byte_us), on the
+    host side of a loopback engine: bytes the engine delivers to the host are the UART's
+    input, ``send`` is ``host_write`` (the engine keeps the line's timing)."""
+
+    def __init__(self, eng: Any) -> None:
+        self.eng = eng
+        self.rx = bytearray()
+        self.byte_us = int(math.ceil(eng.byte_us)) if eng.byte_us else 1
+        self.uart = self
+        self.sent = 0
+
+    def any(self) -> int:
+        self.rx += self.eng.take_host_bytes()
+        return len(self.rx)
+
+    def readinto(self, buf: bytearray, n: int) -> int:
+        n = min(n, len(self.rx), len(buf))
+        buf[:n] = self.rx[:n]
+        del self.rx[:n]
+        return n
+
+    def send(self, buf: Any) -> None:
+        self.sent += 1
+        self.eng.host_write(bytes(buf))
+
+    def ticks_us(self) -> int:
+        return self.eng.t & TICKS_MASK
+
+
+def hostless_config(beacons: list[tuple[float, float]], nodes: list[int],
+                    r: list[list[float]], headings_deg: list[float] | None = None,
+                    q: float = 0.02, v0_std: float = 0.5, **extra: Any) -> dict:
+    """The HOSTLESS dict (ints) for these beacons, R_c (gu²) and q (gu²/s³)."""
+    from firmware.flash import hostless_settings
+
+    return hostless_settings(nodes, beacons, headings_deg or [0.0] * len(nodes), r, q,
+                             v0_std, **extra)
+
+
+def fixed_r(beacons: list[tuple[float, float]], sigma_deg: float) -> list[list[float]]:
+    """The daemon's R_c for mins-fixed: the seed's calibration formula at bearing noise
+    sigma_deg (make_estimator's own, default calibration points)."""
+    import numpy as np
+
+    from host.estimator import make_estimator
+
+    b = np.array(beacons, dtype=float)
+    est = make_estimator("mins-fixed", b, np.full(len(b), math.radians(sigma_deg)))
+    return np.asarray(est.r_fixed[0]).tolist()
+
+
+def parse_poses(text: str) -> list[dict]:
+    """The POSE objects of a master's output (other lines skipped)."""
+    out = []
+    for line in text.splitlines():
+        if line.startswith("{"):
+            obj = json.loads(line)
+            if obj.get("class") == "POSE":
+                out.append(obj)
+    return out
+
+
+def cpython_run(seconds: float = 4.0, seed: int = 3, baud: int = 230400, step_us: int = 100,
+                sigma_deg: float = 0.02,
+                **cfg_kw: Any) -> tuple[Any, Any, io.StringIO]:
+    """Three SimBoard nodes (the CPython loopback) and a Master on the host side, run for
+    ``seconds`` of virtual time; (engine, master, its output)."""
+    from firmware.hostless import Master
+    from host.loopback.config import LoopbackConfig
+    from host.loopback.engine import Engine
+
+    cfg = LoopbackConfig(nodes=3, virtual_time=True, seed=seed, baud=baud)
+    eng = Engine(cfg)
+    beacons = [tuple(map(float, b)) for b in eng.world.beacons]
+    r = fixed_r(beacons, sigma_deg)
+    hl = hostless_config(beacons, list(cfg.addresses or [1, 2, 3]), r, **cfg_kw)
+    board = HostSideBoard(eng)
+    out = io.StringIO()
+    m = Master(board, hl, out=out)
+    m.hello()
+    end = int(seconds * 1e6)
+    while eng.t < end:
+        m.poll(eng.t)
+        eng.advance_to(eng.t + step_us)
+    return eng, m, out
