@@ -24,6 +24,11 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_PACKAGES = ("protocol", "firmware")
 # CPython tools that live in firmware/ but are not firmware.
 HOST_ONLY = frozenset({"firmware/build.py", "firmware/flash.py"})
+# Compiled to Cortex-M0+ machine code (mpy-cross -march=armv6m -X emit=native): the integer
+# estimator and the hostless master's loop. The same source runs as bytecode on CPython-free
+# ports without a native emitter (the WebAssembly port's tests load the .py). One epoch on the
+# emulated Pico: 2722 µs as bytecode, 1707 µs native (tests/bench/intpose_pico_bench.py).
+NATIVE = frozenset({"firmware/intpose.py", "firmware/hostless.py"})
 
 
 class BuildError(Exception):
@@ -77,6 +82,8 @@ def compile_one(exe: str, root: Path, rel: Path, out: Path, opt: int) -> Path:
     dst = (out / rel).with_suffix(".mpy")
     dst.parent.mkdir(parents=True, exist_ok=True)
     cmd = [exe, f"-O{opt}", "-s", rel.as_posix(), "-o", str(dst), str(root / rel)]
+    if rel.as_posix() in NATIVE:
+        cmd[1:1] = ["-march=armv6m", "-X", "emit=native"]
     res = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if res.returncode != 0:
         dst.unlink(missing_ok=True)

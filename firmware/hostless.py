@@ -58,6 +58,8 @@ from protocol import messages as M
 from protocol.frames import FrameWriter
 from protocol.ticks import TICKS_MASK, const, ticks_add, ticks_diff
 
+_K_HINT = (M.F_ANGLE, M.F_RATE)
+
 RELEASE = "optiloc-hostless 0.1.0"
 METHOD = "mins-fixed-int"
 
@@ -71,6 +73,12 @@ STATUS_US = const(100000)
 GUARD_MIN_US = const(100)
 LEAK_US = const(4)
 _REPLY_AIR_BYTES = const(64)
+HINT_US = const(250000)         # HINT a TRACKING node this often (the daemon's hint_interval_s)
+SEARCH_HINT_US = const(50000)   # ... a SCANNING or LOST one
+_ALIGN_LIM = const(64 << 16)    # align/hint only within 64 gu of a beacon (Q16) ...
+_V_LIM = const(16 << 16)        # ... at speeds up to 16 gu/s ...
+_R2_MIN = const(1 << 12)        # ... and beyond 0.25 gu of it (r² in Q16 gu²)
+_RATE_LIM = const(205887)       # π rad/s in Q16 (the node's HINT rate limit: half a turn/s)
 _CHUNK = const(64)
 _CHUNKS = const(8)
 
@@ -102,6 +110,15 @@ def _q22(v, out):
         i += 1
         d -= 10000000
     out.append("%d.%07d" % (i, d))
+
+
+def _bau(rate, age_us):
+    """BAU turned in age_us (0 .. 10**6) at rate (Q16 rad/s, |rate| <= π·2**16): age in Q15
+    s, the product split in 15-bit halves (no intermediate passes 2**30), then Q16 rad ->
+    BAU: x 2**24 / (2π 2**16) = 40.74 (163/4)."""
+    f = (age_us * 512 + 7812) // 15625              # Q15 s, <= 2**15
+    v = ((rate >> 15) * f) + (((rate & 32767) * f + 16384) >> 15)   # Q16 rad, <= 2**20
+    return (v * 163) >> 2
 
 
 class Master:
@@ -149,9 +166,15 @@ class Master:
         self.off = [0] * n          # master ticks - node ticks (mod 2**30)
         self.have_off = [False] * n
         self.th = [0] * n           # latest global bearing, BAU
+        self.th_e = [0] * n         # the epoch's bearings (aligned to its time)
         self.tb = [0] * n           # its time, master ticks
         self.have_b = [False] * n
         self.boot = [-1] * n
+        self.a_raw = [0] * n        # latest stepper-frame bearing, BAU
+        self.hint_due = [0] * n
+        self.state = [-1] * n       # the node's last reported state
+        self.hints = 0
+        self.align = cfg.get("align", True)
         # the request in flight
         self.busy = False
         self.cur = -1
@@ -170,6 +193,7 @@ class Master:
         self.requests = 0
         self.timeouts = 0
         self.bad = 0
+        self.errors = 0             # ERROR replies
         self.bearings = 0
         self.poses = 0
         self.epoch_us = 0           # cost of the last epoch (board clock)
@@ -219,6 +243,9 @@ class Master:
         self.rr = (best + 1) % n
         ph = self.phase[best]
         if ph == PH_TRACK:
+            if self.ip.valid and ticks_diff(now, self.hint_due[best]) >= 0:
+                if self._hint(best, now):
+                    return
             self._request(best, M.GET_BEARING, now)
             self.due[best] = ticks_add(self.due[best], self.period_us)
             if ticks_diff(now, self.due[best]) > 0:  # fell behind: no burst to catch up
@@ -233,11 +260,73 @@ class Master:
             self._request(best, M.PING, now)
             self.due[best] = ticks_add(now, REPROBE_US)
 
+    def _hint(self, i, now):
+        """HINT node i with the filter's predicted bearing (stepper frame) and its rate, if
+        the geometry allows; True if sent. The next one is due in HINT_US (TRACKING) or
+        SEARCH_HINT_US (SCANNING, LOST)."""
+        st = self.state[i]
+        self.hint_due[i] = ticks_add(now, HINT_US if st == M.ST_TRACKING else SEARCH_HINT_US)
+        rate = self._rate(i)
+        if rate is None or not self.have_b[i]:
+            return False
+        # the bearing now = the last one + rate × its age (the lobe was measured at tb)
+        age = ticks_diff(now, self.tb[i])
+        if age < 0 or age > 1000000:
+            return False
+        a = (self.a_raw[i] + _bau(rate, age)) & BAU_MASK
+        r = (rate * 163) >> 2  # Q16 rad/s -> BAU/s: x 2**24 / (2π 2**16) = 40.74 (163/4)
+        self._send_request(i, M.HINT, now, a, r)
+        self.hints += 1
+        return True
+
+    def _rate(self, i):
+        """dθ_i/dt of the filter's state (Q16 rad/s): (d × v) / |d|², d = p − B_i; None out
+        of the bounds that keep it in small ints (within 64 gu, 16 gu/s, beyond 0.25 gu)."""
+        ip = self.ip
+        x = ip.x
+        dx = x[0] - ip.bx[i]
+        dy = x[1] - ip.by[i]
+        vx = x[2]
+        vy = x[3]
+        if (dx > _ALIGN_LIM or dx < -_ALIGN_LIM or dy > _ALIGN_LIM or dy < -_ALIGN_LIM
+                or vx > _V_LIM or vx < -_V_LIM or vy > _V_LIM or vy < -_V_LIM):
+            return None
+        dx >>= 8                    # Q8: |d| <= 2**14, |v| <= 2**12
+        dy >>= 8
+        vx >>= 8
+        vy >>= 8
+        r2 = dx * dx + dy * dy      # Q16 gu², <= 2**29
+        if r2 < _R2_MIN:
+            return None
+        c = dx * vy - dy * vx       # Q16 gu²/s, |c| <= 2**27
+        while r2 >= 16384:          # r2 < 2**14 so the remainder's shift below stays small
+            r2 >>= 1
+            c >>= 1
+        if r2 == 0:
+            return None
+        q0 = c // r2                # |c / r2| <= |v| / |d| <= 64 rad/s
+        rate = (q0 << 16) + (((c - q0 * r2) << 16) // r2)
+        if rate > _RATE_LIM:
+            rate = _RATE_LIM
+        elif rate < -_RATE_LIM:
+            rate = -_RATE_LIM
+        return rate
+
     def _request(self, i, kind, now):
+        self._send_request(i, kind, now, -1, 0)
+
+    def _send_request(self, i, kind, now, a, r):
         w = self._writer
         self.seq = (self.seq + 1) & 0xFF
         w.begin(self.nodes[i], M.ADDR_HOST, self.seq, kind)
-        w.map_header(0)
+        if kind == M.HINT:
+            w.map_header(2)
+            w.put_key(_K_HINT[0])
+            w.put_int(a)
+            w.put_key(_K_HINT[1])
+            w.put_int(r)
+        else:
+            w.map_header(0)
         buf = w.finish()
         self.cur = i
         self.kind = kind
@@ -291,6 +380,7 @@ class Master:
         self.fails[i] = 0
         self.got[i] += 1
         if kind == M.ERROR:
+            self.errors += 1
             if self.kind == M.SCAN:  # not homed after all (E_BAD_STATE): wait again
                 self.phase[i] = PH_WAIT
             return
@@ -360,6 +450,7 @@ class Master:
         if a < 0 or t < 0 or nw < 0 or q < 0 or mseq < 0 or st < 0:
             self.bad += 1
             return
+        self.state[i] = st
         if st == M.ST_IDLE:  # reset and homed again: scan
             self.phase[i] = PH_SCAN
             self.due[i] = now
@@ -388,6 +479,7 @@ class Master:
         if self.have_b[i] and ticks_diff(tb, self.tb[i]) <= 0:
             return
         self.th[i] = (a + self.heading[i]) & BAU_MASK
+        self.a_raw[i] = a
         self.tb[i] = tb
         self.have_b[i] = True
         self.bearings += 1
@@ -415,13 +507,23 @@ class Master:
         fresh = 0
         live = 0
         t_e = self.t_epoch
-        for j in range(self.n):
-            if self.have_b[j] and ticks_diff(t_e, self.tb[j]) <= self.max_age_us:
-                fresh |= 1 << j
-                live += 1
         ip = self.ip
+        th = self.th_e
+        for j in range(self.n):
+            th[j] = self.th[j]
+            if self.have_b[j]:
+                age = ticks_diff(t_e, self.tb[j])
+                if age <= self.max_age_us:
+                    fresh |= 1 << j
+                    live += 1
+                    if age > 0 and self.align and ip.valid:
+                        # the bearing as it would be at the epoch's time, by the filter's
+                        # bearing rate (the float mins-fixed's `align`, to first order)
+                        rate = self._rate(j)
+                        if rate is not None:
+                            th[j] = (th[j] + _bau(rate, age)) & BAU_MASK
         t0 = self.board.ticks_us()
-        ip.epoch(dt, self.th, fresh)
+        ip.epoch(dt, th, fresh)
         self.epoch_us = ticks_diff(self.board.ticks_us(), t0)
         if ip.valid and live >= 2:
             self._pose(fresh, live, now)

@@ -49,7 +49,8 @@ def build_firmware(out: Path = _BUILD) -> Path:
     return out
 
 
-def _key(addr: int, baud: int, wdt_ms: int | None, build: Path) -> str:
+def _key(addr: int, baud: int, wdt_ms: int | None, build: Path,
+         args: tuple[str, ...] = ()) -> str:
     h = hashlib.sha256()
     h.update((build / "manifest.json").read_bytes())
     h.update((REPO / "firmware" / "main.py").read_bytes())
@@ -57,6 +58,8 @@ def _key(addr: int, baud: int, wdt_ms: int | None, build: Path) -> str:
     uf2 = image_dir() / UF2
     h.update(str(uf2.stat().st_size).encode() + uf2.name.encode())
     h.update(f"{addr}:{baud}:{wdt_ms}".encode())
+    if args:
+        h.update("\0".join(args).encode())
     return h.hexdigest()[:16]
 
 
@@ -139,13 +142,15 @@ def run_flash_tool(eng: Any, addr: int, args: list[str], timeout_s: float = 180.
 
 
 def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
-                build: str | Path | None = None) -> Path:
-    """The flash image of a node flashed with address ``addr`` (made and cached once)."""
+                build: str | Path | None = None, args: tuple[str, ...] = ()) -> Path:
+    """The flash image of a node flashed with address ``addr`` (made and cached once).
+    ``args``: more firmware.flash options (e.g. ``--hostless 1,2,3 --baud 230400`` for a
+    hostless master; then ``baud`` must stay 115200: ``--baud`` sets it)."""
     from host.loopback.config import LoopbackConfig
     from host.loopback.rp2040.engine import Rp2040Engine
 
     b = Path(build) if build is not None else build_firmware()
-    key = _key(addr, baud, wdt_ms, b)
+    key = _key(addr, baud, wdt_ms, b, tuple(args))
     path = CACHE / f"node-{addr}-{key}.flash"
     if path.exists():
         return path
@@ -154,10 +159,10 @@ def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
     eng = Rp2040Engine(cfg, images={addr: None})
     try:
         eng.advance_to(300_000)  # to the REPL (a blank filesystem is made on first boot)
-        args = ["--addr", str(addr), "--build", str(b)]
+        cmd = ["--addr", str(addr), "--build", str(b), *args]
         if wdt_ms is not None:
-            args += ["--wdt-ms", str(wdt_ms)]
-        rc, out = run_flash_tool(eng, addr, args)
+            cmd += ["--wdt-ms", str(wdt_ms)]
+        rc, out = run_flash_tool(eng, addr, cmd)
         if rc != 0:
             raise PicoError(f"firmware.flash failed on the emulated board (exit {rc}): "
                             f"{out.strip().splitlines()[-3:]}")
