@@ -50,6 +50,7 @@ a VERSION line says what it is. Counters: ``requests``, ``timeouts``, ``bad`` (f
 matching the request in flight), ``bearings``, ``poses``, per node ``polls``/``got``.
 """
 
+import gc
 import sys
 
 from firmware.intpose import BAU_MASK, IntPose
@@ -114,11 +115,11 @@ def _q22(v, out):
 
 def _bau(rate, age_us):
     """BAU turned in age_us (0 .. 10**6) at rate (Q16 rad/s, |rate| <= π·2**16): age in Q15
-    s, the product split in 15-bit halves (no intermediate passes 2**30), then Q16 rad ->
-    BAU: x 2**24 / (2π 2**16) = 40.74 (163/4)."""
+    s, the product (Q31) taken to Q20 rad in two 15-bit halves (<= π·2**20: no intermediate
+    passes 2**30), then Q20 rad -> BAU: x 2**24 / (2π 2**20) = 2.5465 (163/64)."""
     f = (age_us * 512 + 7812) // 15625              # Q15 s, <= 2**15
-    v = ((rate >> 15) * f) + (((rate & 32767) * f + 16384) >> 15)   # Q16 rad, <= 2**20
-    return (v * 163) >> 2
+    v = (((rate >> 15) * f) << 4) + (((rate & 32767) * f + 1024) >> 11)
+    return (v * 163 + 32) >> 6
 
 
 class Master:
@@ -197,12 +198,37 @@ class Master:
         self.bearings = 0
         self.poses = 0
         self.epoch_us = 0           # cost of the last epoch (board clock)
+        self.cost_n = 0             # bearings handled since the last STATS line, and
+        self.cost_sum = 0           # their cost: reply parsed -> epoch -> POSE line written
+        self.cost_max = 0
+        self.epoch_max = 0
+        self.stats_us = cfg.get("stats_us", 1000000)
+        self.stats_due = 0
+        self._mem_free = getattr(gc, "mem_free", None)
 
     # ------------------------------------------------------------------ output
     def hello(self):
         """The VERSION line (printed once at start)."""
         self.out.write('{"class":"VERSION","release":"%s","method":"%s","nodes":[%s]}\n'
                        % (RELEASE, METHOD, ",".join("%d" % a for a in self.nodes)))
+
+    def stats_line(self):
+        """A STATS line: bus counters, per-node replies, and what a bearing costs here (µs:
+        reply parsed -> epoch -> POSE written, mean and max since the last line; the epoch
+        alone, max), free heap. Not a daemon class: clients skip it."""
+        n = self.cost_n
+        self.out.write(
+            '{"class":"STATS","requests":%d,"timeouts":%d,"bad":%d,"errors":%d,'
+            '"bearings":%d,"poses":%d,"hints":%d,"got":[%s],"bearing_us_mean":%d,'
+            '"bearing_us_max":%d,"epoch_us_max":%d,"mem_free":%d}\n'
+            % (self.requests, self.timeouts, self.bad, self.errors, self.bearings, self.poses,
+               self.hints, ",".join("%d" % g for g in self.got),
+               self.cost_sum // n if n else 0, self.cost_max, self.epoch_max,
+               self._mem_free() if self._mem_free is not None else -1))
+        self.cost_n = 0
+        self.cost_sum = 0
+        self.cost_max = 0
+        self.epoch_max = 0
 
     def discard(self):
         """Read and drop what the UART holds (replies to nobody: set-up and grace time)."""
@@ -221,6 +247,9 @@ class Master:
         now &= TICKS_MASK
         if self._any() > 0:
             self._receive()
+        if self.stats_us and ticks_diff(now, self.stats_due) >= 0:
+            self.stats_due = ticks_add(now, self.stats_us)
+            self.stats_line()
         if self.busy:
             if ticks_diff(now, self.deadline) < 0:
                 return
@@ -390,7 +419,14 @@ class Master:
             self.bad += 1
             return
         if kind == M.BEARING:
+            b0 = self.bearings
             self._bearing(i, r, now, rd.size)
+            if self.bearings != b0:
+                c = ticks_diff(self.board.ticks_us(), now)
+                self.cost_n += 1
+                self.cost_sum += c
+                if c > self.cost_max:
+                    self.cost_max = c
         elif kind == M.PONG:
             self.phase[i] = PH_WAIT
             self.due[i] = now
@@ -525,6 +561,8 @@ class Master:
         t0 = self.board.ticks_us()
         ip.epoch(dt, th, fresh)
         self.epoch_us = ticks_diff(self.board.ticks_us(), t0)
+        if self.epoch_us > self.epoch_max:
+            self.epoch_max = self.epoch_us
         if ip.valid and live >= 2:
             self._pose(fresh, live, now)
 

@@ -80,7 +80,7 @@ def parse_poses(text: str) -> list[dict]:
 
 
 def cpython_run(seconds: float = 4.0, seed: int = 3, baud: int = 230400, step_us: int = 100,
-                sigma_deg: float = 0.02,
+                sigma_deg: float = 0.02, faults: str = "",
                 **cfg_kw: Any) -> tuple[Any, Any, io.StringIO]:
     """Three SimBoard nodes (the CPython loopback) and a Master on the host side, run for
     ``seconds`` of virtual time; (engine, master, its output)."""
@@ -88,7 +88,7 @@ def cpython_run(seconds: float = 4.0, seed: int = 3, baud: int = 230400, step_us
     from host.loopback.config import LoopbackConfig
     from host.loopback.engine import Engine
 
-    cfg = LoopbackConfig(nodes=3, virtual_time=True, seed=seed, baud=baud)
+    cfg = LoopbackConfig(nodes=3, virtual_time=True, seed=seed, baud=baud, faults=faults)
     eng = Engine(cfg)
     beacons = [tuple(map(float, b)) for b in eng.world.beacons]
     r = fixed_r(beacons, sigma_deg)
