@@ -102,3 +102,51 @@ def cpython_run(seconds: float = 4.0, seed: int = 3, baud: int = 230400, step_us
         m.poll(eng.t)
         eng.advance_to(eng.t + step_us)
     return eng, m, out
+
+
+class RecordingBoard(HostSideBoard):
+    """HostSideBoard that keeps, per poll step, the bytes the master read and the frames it
+    sent: a transcript to replay on MicroPython (tests/mp/hostless_mp.py)."""
+
+    def __init__(self, eng: Any) -> None:
+        super().__init__(eng)
+        self.step = 0
+        self.rx_log: dict[int, bytes] = {}
+        self.tx_log: list[tuple[int, bytes]] = []
+
+    def readinto(self, buf: bytearray, n: int) -> int:
+        k = super().readinto(buf, n)
+        if k:
+            self.rx_log[self.step] = self.rx_log.get(self.step, b"") + bytes(buf[:k])
+        return k
+
+    def send(self, buf: Any) -> None:
+        self.tx_log.append((self.step, bytes(buf)))
+        super().send(buf)
+
+
+def transcript(seconds: float = 3.0, seed: int = 3, step_us: int = 100) -> dict:
+    """A CPython master run as a replayable transcript: its config, the bytes it read at
+    each step, the frames it sent and every line it wrote except STATS (whose cost and heap
+    figures are the interpreter's)."""
+    from firmware.hostless import Master
+    from host.loopback.config import LoopbackConfig
+    from host.loopback.engine import Engine
+
+    cfg = LoopbackConfig(nodes=3, virtual_time=True, seed=seed, baud=230400)
+    eng = Engine(cfg)
+    beacons = [tuple(map(float, b)) for b in eng.world.beacons]
+    hl = hostless_config(beacons, [1, 2, 3], fixed_r(beacons, 0.02))
+    board = RecordingBoard(eng)
+    out = io.StringIO()
+    m = Master(board, hl, out=out)
+    m.hello()
+    steps = int(seconds * 1e6) // step_us
+    for k in range(steps):
+        board.step = k
+        m.poll(eng.t)
+        eng.advance_to(eng.t + step_us)
+    lines = [x for x in out.getvalue().splitlines() if '"class":"STATS"' not in x]
+    return {"cfg": hl, "step_us": step_us, "steps": steps, "byte_us": board.byte_us,
+            "rx": {k: v.hex() for k, v in board.rx_log.items()},
+            "tx": [(k, v.hex()) for k, v in board.tx_log], "lines": lines}
