@@ -4,12 +4,12 @@ pose), RAM of one IntPose, and whether the steady state allocates (heap_lock). P
 
     python -m tests.bench.intpose_pico_bench        (also run by `make bench`)
 
-firmware/intpose.py, unchanged, is compiled by mpy-cross twice — bytecode (what
-firmware/build.py ships today) and `-march=armv6m -X emit=native` (machine code for the
-Cortex-M0+, the same MicroPython integer semantics) — both written to the board's file system
-over the raw REPL and imported. The epochs are the paper-layout scenario of
-tests/firmware/intpose_cases.py; each run's digest is compared with CPython's, so both figures
-are for the same integers.
+firmware/intpose.py, unchanged, runs twice: compiled to bytecode by mpy-cross here, and as
+firmware/build.py ships it (build/firmware/firmware/intpose.mpy: `-march=armv6m -X
+emit=native`, machine code for the Cortex-M0+, the same MicroPython integer semantics) —
+both written to the board's file system over the raw REPL and imported. The epochs are the
+paper-layout scenario of tests/firmware/intpose_cases.py; each run's digest is compared with
+CPython's, so both figures are for the same integers.
 """
 
 from __future__ import annotations
@@ -92,8 +92,12 @@ def main() -> int:
     case = make_case("circle", 1, epochs=EPOCHS)
     want = run(case)[-1]
     tmp = Path(tempfile.mkdtemp(prefix="intpose_pico_"))
+    from host.loopback.rp2040.flashing import build_firmware
+
+    shipped = build_firmware() / "firmware" / "intpose.mpy"
     builds = {"ipb": ("bytecode .mpy", _compile(tmp, "ipb", [])),
-              "ipn": ("native .mpy (-X emit=native)", _compile(tmp, "ipn", ["-X", "emit=native"]))}
+              "ipn": ("native .mpy as firmware/build.py ships it (-X emit=native)",
+                      shipped.read_bytes())}
     shutil.rmtree(tmp)
     cfg = LoopbackConfig(nodes=1, virtual_time=True, noise=0.0, speed=0.0)
     t0 = time.perf_counter()

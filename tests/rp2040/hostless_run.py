@@ -47,8 +47,11 @@ def master_args(beacons: list[tuple[float, float]], r: list[list[float]],
 
 
 def hostless_session(seconds: float = 8.0, seed: int = 3, sigma_deg: float = 0.02,
-                     rate_hz: int = 50, step_us: int = 20_000) -> HostlessRun:
-    """Power on 3 beacons + the master, run ``seconds`` emulated s, collect the poses."""
+                     rate_hz: int = 50, step_us: int = 20_000,
+                     rotor0: list[int] | None = None) -> HostlessRun:
+    """Power on 3 beacons + the master, run ``seconds`` emulated s, collect the poses.
+    rotor0: the beacons' rotors at power-on (steps; default: the seed's, as a ``sim://``
+    daemon run of the same seed has them; near 1560 homing is quick)."""
     from host.loopback.config import LoopbackConfig
     from host.loopback.rp2040.engine import Rp2040Engine
     from host.loopback.rp2040.flashing import build_firmware, flash_image
@@ -64,7 +67,8 @@ def hostless_session(seconds: float = 8.0, seed: int = 3, sigma_deg: float = 0.0
     r = fixed_r(beacons, sigma_deg)
     images = {a: str(flash_image(a, baud=BAUD, build=build)) for a in NODES}
     images[MASTER] = str(flash_image(MASTER, build=build, args=master_args(beacons, r, rate_hz)))
-    eng = Rp2040Engine(cfg, images=images)
+    eng = Rp2040Engine(cfg, images=images,
+                       rotor0=None if rotor0 is None else [*rotor0, 0])
     run = HostlessRun(r=r, sigma_deg=sigma_deg, beacons=beacons)
     out = bytearray()
     w0 = time.monotonic()

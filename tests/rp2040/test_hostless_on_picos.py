@@ -1,0 +1,49 @@
+"""Hostless mode on emulated silicon: four emulated Picos on one RS-485 bus, three beacon nodes
+and a hostless master (``firmware.flash --hostless 1,2,3``; firmware/hostless.py on the real
+MicroPython rp2 port, intpose and the master's loop as native code) that brings the nodes up,
+polls them and prints NDJSON POSE lines on its USB serial port; no host on the bus. One
+session (module fixture): the beacons start near their home switch so bring-up is short, and
+5 emulated seconds from power-on give about a second of tracking. The full figures (and the
+daemon on the same world) are tests/bench/hostless_bench.py's."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.rp2040.hostless_run import hostless_session, summary
+
+pytestmark = pytest.mark.timeout(1500)
+
+SECONDS = 5.0
+
+
+@pytest.fixture(scope="module")
+def run():
+    return hostless_session(seconds=SECONDS, rotor0=[1560, 1560, 1560])
+
+
+def test_master_tracks_the_robot_on_the_emulated_bus(run):
+    s = summary(run)
+    assert s.get("poses"), f"no poses; the master printed: {run.master_out[-1500:]!r}"
+    assert s["window_s"] >= 0.5, s
+    print(f"hostless on 4 emulated Picos: first pose at {s['t_first']:.2f} s, "
+          f"{s['rate']:.1f} poses/s, mean error {s['mean_error']:.5f} gu over "
+          f"{s['window_s']:.2f} s ({run.wall_s:.0f} wall s)")
+    assert s["rate"] >= 20, s
+    assert s["mean_error"] < 0.01, s
+    assert s["ok"] >= 0.9 * s["n"], s
+
+
+def test_master_speaks_the_daemons_pose_format_and_keeps_the_bus_clean(run):
+    lines = [json.loads(x) for x in run.master_out.splitlines() if x.startswith("{")]
+    assert lines and lines[0]["class"] == "VERSION" and lines[0]["method"] == "mins-fixed-int"
+    poses = [x for x in lines if x["class"] == "POSE"]
+    assert poses and set(poses[-1]) == {"class", "seq", "time", "x", "y", "vx", "vy", "cov",
+                                         "method", "status", "age", "beacons", "pair", "S"}
+    stats = [x for x in lines if x["class"] == "STATS"]
+    assert stats and stats[-1]["bad"] == 0 and stats[-1]["errors"] == 0, stats[-1]
+    st = run.stats
+    assert (st["collisions"], st["host_collisions"], st.get("tx_without_de", 0)) == (0, 0, 0), st
+    assert st["master_boots"] == 1  # no watchdog reset, no crash
