@@ -111,7 +111,14 @@ def main():
         if hostless is not None:
             from firmware.hostless import Master
 
-            node = Master(board, hostless)
+            try:
+                node = Master(board, hostless)
+            except (ValueError, TypeError, KeyError) as err:
+                print("optiloc: node_config.HOSTLESS is not usable: %r (flash it again with "
+                      "`firmware.flash --hostless`)" % (err,))
+                board.bus_release()
+                _blink_forever("LED", 100)
+                return
             print("optiloc hostless master of nodes %s; starting in %d ms"
                   % (hostless["nodes"], GRACE_MS))
         else:

@@ -180,3 +180,73 @@ def test_flash_hostless_dry_run_writes_the_master_config(tmp_path, capsys):
                          "--dry-run", *bad])
         err = capsys.readouterr().err
         assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.fixture
+def fake_machine():
+    """The stand-in machine module of tests/mp/test_fw_board.py (main.py on CPython)."""
+    import sys
+
+    saved = {k: sys.modules.get(k) for k in ("machine", "node_config", "firmware.main")}
+    from tests.mp import test_fw_board as fb
+
+    fb._install()
+    yield fb
+    for k, v in saved.items():
+        if v is None:
+            sys.modules.pop(k, None)
+        else:
+            sys.modules[k] = v
+
+
+def test_main_runs_the_master_for_a_hostless_config(fake_machine, capsys):
+    import sys
+
+    from protocol import messages as M
+    from protocol.frames import FrameDecoder
+
+    fb = fake_machine
+    hl = hostless_settings([4, 5, 6], PAPER, [0.0] * 3, fixed_r(PAPER, 0.05))
+
+    class Cfg:
+        ADDRESS = 0
+        BOARD = {"baud": 230400}
+        WDT_MS = 1500
+        HOSTLESS = hl
+
+    sys.modules["node_config"] = Cfg
+    import firmware.main as fm
+
+    fm.GRACE_MS = 0
+    fb.FakeWDT.feeds = 0
+    fb.FakeWDT.limit = 40  # then the stand-in watchdog stops the loop
+    with pytest.raises(fb._Stop):
+        fm.main()
+    out = capsys.readouterr().out
+    assert "optiloc hostless master of nodes [4, 5, 6]" in out
+    assert '{"class":"VERSION","release":"optiloc-hostless' in out
+    frames = FrameDecoder().feed(bytes(fb.FakeUART.last.out))
+    assert frames and all(f.kind == M.PING and f.src == M.ADDR_HOST for f in frames)
+    # nobody answers: node 4 first, the others after its reply timeout (wall-clock ticks here)
+    assert frames[0].dst == 4 and {f.dst for f in frames} <= {4, 5, 6}
+    assert fb.FakeUART.last.baudrate == 230400 and fb.FakePin.made[2].v == 0  # DE low
+
+
+def test_main_refuses_a_broken_hostless_config_with_one_line(fake_machine, capsys):
+    import sys
+
+    class Cfg:
+        ADDRESS = 0
+        HOSTLESS = {"nodes": [1, 2], "beacons": [[0, 0]]}
+
+    sys.modules["node_config"] = Cfg
+    import firmware.main as fm
+
+    def stop(*_a):
+        raise fake_machine._Stop
+
+    fm._blink_forever = stop
+    with pytest.raises(fake_machine._Stop):
+        fm.main()
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1 and "HOSTLESS is not usable" in out[0], out
