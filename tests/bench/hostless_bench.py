@@ -35,7 +35,7 @@ URL = "sim://?nodes=3&seed=3&rp2040=1&baud=230400"
 
 
 def daemon_run(method: str, r: list[list[float]], seconds: float, after_s: float = 0.5,
-               max_bringup: float = 12.0) -> dict:
+               max_bringup: float = 12.0, url: str = URL) -> dict:
     """The daemon on 3 emulated Picos: poses from ``after_s`` after its first to the end of
     ``seconds`` emulated s of tracking."""
     import asyncio
@@ -43,7 +43,7 @@ def daemon_run(method: str, r: list[list[float]], seconds: float, after_s: float
     from host.daemon.config import load_config
     from tests.host.daemon.emurun import run_on_clock, wait_for
 
-    cfg = load_config(None, {"bus.url": URL, "server.listen": "127.0.0.1:0", "server.unix": "",
+    cfg = load_config(None, {"bus.url": url, "server.listen": "127.0.0.1:0", "server.unix": "",
                              "estimator.method": method, "log_level": "error",
                              "bus.reprobe_min_s": 0.1, "bus.reprobe_max_s": 0.5,
                              "bus.rate_hz": 50.0})
@@ -58,7 +58,7 @@ def daemon_run(method: str, r: list[list[float]], seconds: float, after_s: float
                                                          if not p.reissue]}
 
     w0 = time.monotonic()
-    res, lb, _ = run_on_clock(URL, body, config=cfg)
+    res, lb, _ = run_on_clock(url, body, config=cfg)
     res["wall"] = time.monotonic() - w0
     if not res["poses"]:
         return res
@@ -73,6 +73,33 @@ def daemon_run(method: str, r: list[list[float]], seconds: float, after_s: float
                rate=(len(sel) - 1) / span if span > 0 else 0.0, window_s=span,
                stats=lb.final_stats)
     return res
+
+
+def cpython_figures(sigma_deg: float, methods: list[str], seconds: float = 6.0) -> None:
+    """The same comparison on the CPython loopback (SimBoard nodes, seconds of wall time):
+    the master on the host side of the bus vs the daemon on the same world."""
+    from tests.firmware.hostless_harness import cpython_run, fixed_r, parse_poses
+
+    w0 = time.monotonic()
+    eng, m, out = cpython_run(seconds=seconds, seed=3, sigma_deg=sigma_deg)
+    poses = parse_poses(out.getvalue())
+    t0 = poses[0]["time"]
+    sel = [p for p in poses if p["time"] >= t0 + 0.5]
+    errs = [math.hypot(p["x"] - eng.world.pose(p["time"])[0],
+                       p["y"] - eng.world.pose(p["time"])[1]) for p in sel]
+    mean = sum(errs) / len(errs)
+    rate = (len(sel) - 1) / (sel[-1]["time"] - sel[0]["time"])
+    print(f"CPython loopback (SimBoard nodes, 230400 baud, {seconds:g} virtual s, "
+          f"{time.monotonic() - w0:.0f} wall s): hostless master {rate:.0f} poses/s, mean error "
+          f"{mean:.5f} gu (n = {len(sel)}; hints {m.hints}, timeouts {m.timeouts})", flush=True)
+    r = fixed_r([tuple(map(float, b)) for b in eng.world.beacons], sigma_deg)
+    url = "sim://?nodes=3&seed=3&baud=230400&time_scale=1"
+    for method in methods:
+        d = daemon_run(method, r, seconds - t0, url=url)
+        if d.get("n"):
+            print(f"CPython loopback: daemon {method} (same world, R_c, q): {d['rate']:.0f} "
+                  f"poses/s, mean error {d['mean_error']:.5f} gu (n = {d['n']}); hostless / "
+                  f"daemon = {mean / d['mean_error']:.2f}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from tests.rp2040.hostless_run import hostless_session, summary
 
+    cpython_figures(a.sigma_deg, [m for m in a.methods.split(",") if m.strip()])
     run = hostless_session(seconds=a.seconds, sigma_deg=a.sigma_deg)
     s = summary(run)
     stats = [json.loads(x) for x in run.master_out.splitlines() if x.startswith('{"class":"STATS"')]
