@@ -65,8 +65,9 @@ def hostless_session(seconds: float = 8.0, seed: int = 3, sigma_deg: float = 0.0
 
     beacons = [tuple(map(float, b)) for b in World(cfg).beacons[:3]]
     r = fixed_r(beacons, sigma_deg)
-    images = {a: str(flash_image(a, baud=BAUD, build=build)) for a in NODES}
-    images[MASTER] = str(flash_image(MASTER, build=build, args=master_args(beacons, r, rate_hz)))
+    images = {a: str(flash_image(a, baud=BAUD, build=build, timeout_s=900)) for a in NODES}
+    images[MASTER] = str(flash_image(MASTER, build=build, args=master_args(beacons, r, rate_hz),
+                                     timeout_s=900))
     eng = Rp2040Engine(cfg, images=images,
                        rotor0=None if rotor0 is None else [*rotor0, 0])
     run = HostlessRun(r=r, sigma_deg=sigma_deg, beacons=beacons)

@@ -142,10 +142,12 @@ def run_flash_tool(eng: Any, addr: int, args: list[str], timeout_s: float = 180.
 
 
 def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
-                build: str | Path | None = None, args: tuple[str, ...] = ()) -> Path:
+                build: str | Path | None = None, args: tuple[str, ...] = (),
+                timeout_s: float = 180.0) -> Path:
     """The flash image of a node flashed with address ``addr`` (made and cached once).
     ``args``: more firmware.flash options (e.g. ``--hostless 1,2,3 --baud 230400`` for a
-    hostless master; then ``baud`` must stay 115200: ``--baud`` sets it)."""
+    hostless master; then ``baud`` must stay 115200: ``--baud`` sets it). ``timeout_s``: wall
+    seconds the flash tool may take (a loaded machine needs more)."""
     from host.loopback.config import LoopbackConfig
     from host.loopback.rp2040.engine import Rp2040Engine
 
@@ -162,7 +164,7 @@ def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
         cmd = ["--addr", str(addr), "--build", str(b), *args]
         if wdt_ms is not None:
             cmd += ["--wdt-ms", str(wdt_ms)]
-        rc, out = run_flash_tool(eng, addr, cmd)
+        rc, out = run_flash_tool(eng, addr, cmd, timeout_s=timeout_s)
         if rc != 0:
             raise PicoError(f"firmware.flash failed on the emulated board (exit {rc}): "
                             f"{out.strip().splitlines()[-3:]}")
