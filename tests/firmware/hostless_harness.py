@@ -27,9 +27,13 @@ class HostSideBoard:
         self.byte_us = int(math.ceil(eng.byte_us)) if eng.byte_us else 1
         self.uart = self
         self.sent = 0
+        self.wire: list[tuple[float, str, bytes]] = []  # (s, "tx"/"rx", bytes), as recorded
 
     def any(self) -> int:
-        self.rx += self.eng.take_host_bytes()
+        got = self.eng.take_host_bytes()
+        if got:
+            self.wire.append((self.eng.t / 1e6, "rx", got))
+            self.rx += got
         return len(self.rx)
 
     def readinto(self, buf: bytearray, n: int) -> int:
@@ -40,6 +44,7 @@ class HostSideBoard:
 
     def send(self, buf: Any) -> None:
         self.sent += 1
+        self.wire.append((self.eng.t / 1e6, "tx", bytes(buf)))
         self.eng.host_write(bytes(buf))
 
     def ticks_us(self) -> int:
@@ -150,3 +155,83 @@ def transcript(seconds: float = 3.0, seed: int = 3, step_us: int = 100) -> dict:
     return {"cfg": hl, "step_us": step_us, "steps": steps, "byte_us": board.byte_us,
             "rx": {k: v.hex() for k, v in board.rx_log.items()},
             "tx": [(k, v.hex()) for k, v in board.tx_log], "lines": lines}
+
+
+def frames_on_the_bus(bus: list[tuple[float, int]], byte_us: float
+                      ) -> list[tuple[float, str, bytes]]:
+    """Bytes heard on the bus (time each byte's stop bit ended, µs; value) -> frames as the
+    daemon's recorder keeps them: (s, "tx", frame) for the master's requests (src 0x00) at
+    their first start bit, (s, "rx", frame) for replies at their last stop bit."""
+    from protocol.frames import FrameDecoder
+
+    out: list[tuple[float, str, bytes]] = []
+    cur = bytearray()
+    t_first = 0.0
+    for t, b in bus:
+        if not cur:
+            t_first = t - byte_us
+        cur.append(b)
+        if b == 0:
+            frames = FrameDecoder().feed(bytes(cur))
+            if frames:
+                f = frames[0]
+                if f.src == 0:
+                    out.append((t_first / 1e6, "tx", bytes(cur)))
+                else:
+                    out.append((t / 1e6, "rx", bytes(cur)))
+            cur = bytearray()
+    return out
+
+
+def daemon_replay(frames: list[tuple[float, str, bytes]], beacons: list[tuple[float, float]],
+                  r: list[list[float]], method: str, byte_time_s: float,
+                  q: float = 0.02) -> list[Any]:
+    """The host daemon's bus core and fusion (what ``host-daemon --replay`` drives) on the
+    frames a hostless master exchanged: its poses (host time = the frames' time)."""
+    from dataclasses import replace
+
+    from host.daemon.buscore import Bearing, BusCore
+    from host.daemon.config import load_config
+    from host.daemon.fusion import Fusion
+    from host.daemon.sinks import Sink
+    from host.record.replay import ReplayClock
+    from protocol import messages as m
+
+    cfg = load_config(None, {"estimator.method": method, "log_level": "error",
+                             "server.listen": "127.0.0.1:0", "server.unix": ""})
+    cfg = replace(cfg, beacons=tuple(replace(b, position=tuple(p))
+                                     for b, p in zip(cfg.beacons, beacons, strict=True)),
+                  estimator=replace(cfg.estimator, R=(tuple(r[0]), tuple(r[1])), q=q))
+
+    class Keep(Sink):
+        def __init__(self) -> None:
+            self.poses: list[Any] = []
+
+        def pose(self, pose: Any) -> None:
+            self.poses.append(pose)
+
+    clock = ReplayClock(frames[0][0] if frames else 0.0)
+    core = BusCore(cfg.beacons, clock, byte_time_s)
+    sink = Keep()
+    fusion = Fusion(cfg, sink, now=clock.now)
+    from protocol.frames import FrameDecoder
+
+    dec = FrameDecoder()
+    for t, d, data in frames:
+        clock.t = t
+        if d == "tx":
+            for f in dec.feed(data):
+                if f.dst in core.tracks:
+                    core.matcher.settle()
+                    core.matcher.expect(f.dst, f.seq, f.kind, t, len(data))
+            continue
+        reply = core.matcher.feed(data, t)
+        if reply is None:
+            continue
+        if reply.frame.kind == m.BEARING and reply.kind == m.GET_BEARING:
+            b = core.bearing(reply)
+            if isinstance(b, Bearing):
+                fusion.bearing(b)
+        elif reply.frame.kind == m.PONG:
+            core.pong(reply.frame.src, reply.frame.payload)
+    return [p for p in sink.poses if not p.reissue]

@@ -35,14 +35,18 @@ class HostlessRun:
     sigma_deg: float = 0.0
     beacons: list[tuple[float, float]] = field(default_factory=list)
     first_pose_s: float | None = None
+    bus: list[tuple[float, int]] = field(default_factory=list)  # (µs the stop bit ended, byte)
+    byte_us: float = 0.0
+    t0_s: float = 0.0  # the master's boot, world s
 
 
 def master_args(beacons: list[tuple[float, float]], r: list[list[float]],
                 rate_hz: int = 50) -> tuple[str, ...]:
     """firmware.flash options of the hostless master for these beacons and R_c (gu²)."""
+    # NAME=VALUE: a value that starts with "-" would be taken for an option
     return ("--hostless", ",".join(str(a) for a in NODES),
-            "--beacons", ";".join(f"{x!r},{y!r}" for x, y in beacons),
-            "--r", f"{r[0][0]!r},{r[0][1]!r},{r[1][1]!r}",
+            "--beacons=" + ";".join(f"{x!r},{y!r}" for x, y in beacons),
+            f"--r={r[0][0]!r},{r[0][1]!r},{r[1][1]!r}",
             "--rate", str(rate_hz), "--baud", str(BAUD))
 
 
@@ -68,7 +72,7 @@ def hostless_session(seconds: float = 8.0, seed: int = 3, sigma_deg: float = 0.0
     images = {a: str(flash_image(a, baud=BAUD, build=build, timeout_s=900)) for a in NODES}
     images[MASTER] = str(flash_image(MASTER, build=build, args=master_args(beacons, r, rate_hz),
                                      timeout_s=900))
-    eng = Rp2040Engine(cfg, images=images,
+    eng = Rp2040Engine(cfg, images=images, record=True,
                        rotor0=None if rotor0 is None else [*rotor0, 0])
     run = HostlessRun(r=r, sigma_deg=sigma_deg, beacons=beacons)
     out = bytearray()
@@ -78,8 +82,13 @@ def hostless_session(seconds: float = 8.0, seed: int = 3, sigma_deg: float = 0.0
         while eng.t < end:
             eng.advance_to(min(end, eng.t + step_us))
             out += eng.cdc_take(MASTER)
-            eng.take_host_bytes()  # the bus as a listener hears it: not needed here
+            eng.take_host_bytes()
+            # every byte on the bus as a listener hears it (the daemon replays them below)
+            run.bus.extend((e[0], e[3]) for e in eng.events if e[2] == "r")
+            eng.events.clear()
         t0 = eng.state(MASTER)["t0"] / 1e6
+        run.t0_s = t0
+        run.byte_us = eng.byte_us
         run.stats = dict(eng.stats)
         run.stats["master_boots"] = eng.boots[MASTER]
     finally:
@@ -95,6 +104,30 @@ def hostless_session(seconds: float = 8.0, seed: int = 3, sigma_deg: float = 0.0
     if run.poses:
         run.first_pose_s = run.poses[0]["time"]
     return run
+
+
+def daemon_on_the_same_run(run: HostlessRun, method: str, after_s: float = 0.5,
+                           seed: int = 3) -> dict[str, Any]:
+    """The host daemon's bus core and fusion (``host-daemon --replay``'s code) on the bytes
+    the master exchanged with the beacons in this run, with the master's R_c and q: its mean
+    error over the window summary() measures (the same bearings, the same world)."""
+    from host.loopback.config import LoopbackConfig
+    from host.loopback.world import World
+    from tests.firmware.hostless_harness import daemon_replay, frames_on_the_bus
+
+    frames = frames_on_the_bus(run.bus, run.byte_us)
+    poses = daemon_replay(frames, run.beacons, run.r, method, run.byte_us / 1e6)
+    if not run.poses or not poses:
+        return {"n": 0, "poses": len(poses)}
+    world = World(LoopbackConfig(nodes=4, seed=seed))
+    start = run.t0_s + run.poses[0]["time"] + after_s
+    errs = []
+    for p in poses:
+        if p.time >= start:
+            x, y, _, _ = world.pose(p.time)
+            errs.append(math.hypot(p.x - x, p.y - y))
+    return {"n": len(errs), "poses": len(poses), "frames": len(frames),
+            "mean_error": sum(errs) / len(errs) if errs else float("nan")}
 
 
 def summary(run: HostlessRun, after_s: float = 0.5) -> dict[str, Any]:
