@@ -251,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hostless", metavar="ADDRS", default=None,
                    help="flash a hostless bus master for these beacon nodes (e.g. 1,2,3)")
     p.add_argument("--beacons", default="-3,-3;0,0;3,-3",
-                   help="hostless: beacon positions X,Y;X,Y;... in grid units (the paper's)")
+                   help="hostless: beacon positions X,Y;X,Y;... in grid units (the paper's; "
+                        "write --beacons=-3,-3;... when the first is negative)")
     p.add_argument("--headings", default=None,
                    help="hostless: heading offsets in degrees, H1,H2,... (0)")
     p.add_argument("--r", default="2e-5,0,2e-5", metavar="R00,R01,R11",

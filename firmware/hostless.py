@@ -185,6 +185,7 @@ class Master:
         self.deadline = 0
         self.quiet_until = 0
         self.rr = 0                 # round-robin start
+        self._started = False
         # the estimator's clock
         self.t_epoch = 0
         self.have_epoch = False
@@ -245,6 +246,12 @@ class Master:
     def poll(self, now):
         """One pass: take what arrived, give up on a late reply, send the next request."""
         now &= TICKS_MASK
+        if not self._started:  # every schedule counts from the first poll
+            self._started = True
+            for i in range(self.n):
+                self.due[i] = now
+            self.stats_due = now
+            self.quiet_until = now
         if self._any() > 0:
             self._receive()
         if self.stats_us and ticks_diff(now, self.stats_due) >= 0:
