@@ -57,6 +57,33 @@ def test_master_tracks_the_robot_at_more_than_20_poses_per_second(session):
     assert m.hints > 0
 
 
+def test_master_is_within_1_2x_of_the_daemon_on_the_same_bus_exchange(session):
+    """The daemon's bus core and fusion (host-daemon --replay's code) fed the very frames the
+    master exchanged, with its R_c and q: the master's mean error is within 1.2x of the
+    daemon's mins-fixed (float, with align), and far below the daemon's mins-fixed-int
+    (which has no align)."""
+    from tests.firmware.hostless_harness import daemon_replay
+
+    eng, m, text = session
+    poses = parse_poses(text)
+    start = poses[0]["time"] + 0.5
+    mine = _errors(eng, [p for p in poses if p["time"] >= start])
+    beacons = [tuple(map(float, b)) for b in eng.world.beacons]
+    r = fixed_r(beacons, 0.02)
+    got = {}
+    for method in ("mins-fixed", "mins-fixed-int"):
+        theirs = [p for p in daemon_replay(m.board.wire, beacons, r, method, eng.byte_us / 1e6)
+                  if p.time >= start]
+        assert len(theirs) >= 0.9 * len(mine)
+        errs = [math.hypot(p.x - eng.world.pose(p.time)[0], p.y - eng.world.pose(p.time)[1])
+                for p in theirs]
+        got[method] = sum(errs) / len(errs)
+    ours = sum(mine) / len(mine)
+    print(f"same bus exchange: hostless {ours:.5f}, daemon {got}")
+    assert ours <= 1.2 * got["mins-fixed"]
+    assert ours < got["mins-fixed-int"]
+
+
 def test_pose_lines_have_the_daemons_fields(session):
     _, _, text = session
     poses = parse_poses(text)
