@@ -11,10 +11,13 @@ the host daemon on the same world (prints figures, asserts nothing).
    to the end: poses/s (target >= 20) and mean |pose - truth|; the master's own STATS lines
    give what one bearing costs it (reply parsed -> epoch -> POSE line written; target <= 2 ms)
    and its free heap.
-2. The host daemon (``sim://?nodes=3&seed=3&rp2040=1&baud=230400``: the same world, path,
-   seed and beacon images; its bus master and estimator on the emulated clock) with each of
-   ``--methods``, R_c and q the master's: mean error over the same kind of window. Target:
-   hostless mean error <= 1.2 x the daemon's.
+2. The host daemon on the same run: its bus core and fusion (the code ``host-daemon
+   --replay`` drives) fed every frame the master and the beacons exchanged in that session,
+   with each of ``--methods`` and the master's R_c and q: mean error over the same window.
+   Target: hostless mean error <= 1.2 x the daemon's. With ``--live-daemon`` also the daemon
+   itself on 3 emulated Picos (``sim://?nodes=3&seed=3&rp2040=1&baud=230400``: the same world,
+   seed and beacon images; minutes of wall time each).
+0. First the same comparison on the CPython loopback (SimBoard nodes; seconds).
 
 Emulated time is deterministic; the wall time is printed (4 emulated Picos run at about 1-2%
 of real time here). Without the emulated Pico's images it prints one line and returns.
@@ -77,29 +80,35 @@ def daemon_run(method: str, r: list[list[float]], seconds: float, after_s: float
 
 def cpython_figures(sigma_deg: float, methods: list[str], seconds: float = 6.0) -> None:
     """The same comparison on the CPython loopback (SimBoard nodes, seconds of wall time):
-    the master on the host side of the bus vs the daemon on the same world."""
-    from tests.firmware.hostless_harness import cpython_run, fixed_r, parse_poses
+    the master on the host side of the bus, and the daemon's core and fusion on the frames it
+    exchanged."""
+    from tests.firmware.hostless_harness import cpython_run, daemon_replay, fixed_r, parse_poses
 
     w0 = time.monotonic()
     eng, m, out = cpython_run(seconds=seconds, seed=3, sigma_deg=sigma_deg)
     poses = parse_poses(out.getvalue())
     t0 = poses[0]["time"]
     sel = [p for p in poses if p["time"] >= t0 + 0.5]
-    errs = [math.hypot(p["x"] - eng.world.pose(p["time"])[0],
-                       p["y"] - eng.world.pose(p["time"])[1]) for p in sel]
-    mean = sum(errs) / len(errs)
+
+    def err(x: float, y: float, t: float) -> float:
+        tx, ty, _, _ = eng.world.pose(t)
+        return math.hypot(x - tx, y - ty)
+
+    mean = sum(err(p["x"], p["y"], p["time"]) for p in sel) / len(sel)
     rate = (len(sel) - 1) / (sel[-1]["time"] - sel[0]["time"])
     print(f"CPython loopback (SimBoard nodes, 230400 baud, {seconds:g} virtual s, "
           f"{time.monotonic() - w0:.0f} wall s): hostless master {rate:.0f} poses/s, mean error "
           f"{mean:.5f} gu (n = {len(sel)}; hints {m.hints}, timeouts {m.timeouts})", flush=True)
-    r = fixed_r([tuple(map(float, b)) for b in eng.world.beacons], sigma_deg)
-    url = "sim://?nodes=3&seed=3&baud=230400&time_scale=1"
+    beacons = [tuple(map(float, b)) for b in eng.world.beacons]
+    r = fixed_r(beacons, sigma_deg)
     for method in methods:
-        d = daemon_run(method, r, seconds - t0, url=url)
-        if d.get("n"):
-            print(f"CPython loopback: daemon {method} (same world, R_c, q): {d['rate']:.0f} "
-                  f"poses/s, mean error {d['mean_error']:.5f} gu (n = {d['n']}); hostless / "
-                  f"daemon = {mean / d['mean_error']:.2f}", flush=True)
+        ps = [p for p in daemon_replay(m.board.wire, beacons, r, method, eng.byte_us / 1e6)
+              if p.time >= t0 + 0.5]
+        if ps:
+            e = sum(err(p.x, p.y, p.time) for p in ps) / len(ps)
+            print(f"CPython loopback: the daemon's core + fusion, {method}, on the same bus "
+                  f"exchange (same R_c, q): mean error {e:.5f} gu (n = {len(ps)}); hostless / "
+                  f"daemon = {mean / e:.2f} (target <= {TARGET_RATIO:g})", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -110,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the daemon's estimators to compare with ('' = none)")
     ap.add_argument("--sigma-deg", type=float, default=0.02,
                     help="bearing noise R_c is computed for (the seed's formula)")
+    ap.add_argument("--live-daemon", action="store_true",
+                    help="also run the daemon itself on 3 emulated Picos (minutes each)")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
     from host.loopback.rp2040.images import missing
 
@@ -145,7 +156,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f"hostless bus: collisions {st.get('collisions', 0)}, host collisions "
           f"{st.get('host_collisions', 0)}, deaf bytes {st.get('deaf_bytes', 0)}, bytes without "
           f"DE {st.get('tx_without_de', 0)}, master boots {st.get('master_boots')}", flush=True)
-    for method in [m for m in a.methods.split(",") if m.strip()]:
+    from tests.rp2040.hostless_run import daemon_on_the_same_run
+
+    methods = [m for m in a.methods.split(",") if m.strip()]
+    for method in methods:
+        d = daemon_on_the_same_run(run, method)
+        if d.get("n"):
+            print(f"the daemon's bus core + fusion ({method}, R_c and q the master's) on the "
+                  f"{d['frames']} frames of this run: mean error {d['mean_error']:.5f} gu "
+                  f"(n = {d['n']}); hostless / daemon = {s['mean_error'] / d['mean_error']:.2f} "
+                  f"(target <= {TARGET_RATIO:g})", flush=True)
+    for method in methods if a.live_daemon else []:
         d = daemon_run(method, run.r, max(1.0, a.seconds - s["t_first"]))
         if not d.get("poses"):
             print(f"daemon {method}: no poses")
