@@ -4,7 +4,15 @@
 
 Every .py under the source packages is compiled (host-side tools in firmware/ listed in
 HOST_ONLY are skipped: they never go on a board) to <out>/<package>/<module>.mpy, and
-<out>/manifest.json records the mpy-cross version, protocol version and a SHA-256 per file.
+<out>/manifest.json records the mpy-cross version, protocol version, target architecture
+and a SHA-256 per file.
+
+``-march=armv6m`` (the default; ``--march none`` to leave it out) is passed for every module:
+it is what lets a module's ``@micropython.native`` / ``@micropython.viper`` functions be
+compiled to Cortex-M0+ machine code (the RP2040). A module without native code gets no
+architecture in its header and loads on any port of the same bytecode version (mpy 6, e.g.
+the WebAssembly port); a module with native code loads only on an ARMv6-M port whose mpy
+sub-version equals the compiler's (firmware/README.md says which MicroPython versions).
 If the compiler rejects a file the build stops with the compiler's message and exit 1; a
 usage error (missing source, no mpy-cross) is one line on stderr and exit 2. Runs on CPython.
 """
@@ -73,10 +81,17 @@ def sources(root: Path, packages: tuple[str, ...]) -> list[Path]:
     return found
 
 
-def compile_one(exe: str, root: Path, rel: Path, out: Path, opt: int) -> Path:
+ARCHES = ("armv6m", "armv7m", "armv7emsp", "armv7emdp", "xtensa", "xtensawin", "rv32imc",
+          "x64", "x86", "none")
+DEFAULT_ARCH = "armv6m"  # the RP2040's Cortex-M0+
+
+
+def compile_one(exe: str, root: Path, rel: Path, out: Path, opt: int,
+                arch: str = DEFAULT_ARCH) -> Path:
     dst = (out / rel).with_suffix(".mpy")
     dst.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [exe, f"-O{opt}", "-s", rel.as_posix(), "-o", str(dst), str(root / rel)]
+    march = [] if arch == "none" else [f"-march={arch}"]
+    cmd = [exe, f"-O{opt}", *march, "-s", rel.as_posix(), "-o", str(dst), str(root / rel)]
     res = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if res.returncode != 0:
         dst.unlink(missing_ok=True)
@@ -86,7 +101,7 @@ def compile_one(exe: str, root: Path, rel: Path, out: Path, opt: int) -> Path:
 
 
 def build(out: Path, root: Path = REPO, packages: tuple[str, ...] = DEFAULT_PACKAGES,
-          opt: int = 0, jobs: int = 2) -> dict:
+          opt: int = 0, jobs: int = 2, arch: str = DEFAULT_ARCH) -> dict:
     """Compile everything; return the manifest (also written to <out>/manifest.json)."""
     exe = find_mpy_cross()
     files = sources(root, packages)
@@ -95,7 +110,7 @@ def build(out: Path, root: Path = REPO, packages: tuple[str, ...] = DEFAULT_PACK
             old.unlink()
     out.mkdir(parents=True, exist_ok=True)
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = [pool.submit(compile_one, exe, root, rel, out, opt) for rel in files]
+        futures = [pool.submit(compile_one, exe, root, rel, out, opt, arch) for rel in files]
         errors = []
         built = []
         for f in futures:
@@ -108,6 +123,7 @@ def build(out: Path, root: Path = REPO, packages: tuple[str, ...] = DEFAULT_PACK
     manifest = {
         "mpy_cross": mpy_cross_version(exe),
         "protocol_version": protocol_version(root),
+        "arch": arch,
         "files": {
             p.relative_to(out).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(built)
@@ -126,11 +142,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="source package to compile (repeatable; default protocol, firmware)")
     ap.add_argument("-O", dest="opt", type=int, default=0, choices=range(4),
                     help="mpy-cross optimisation level (default 0: keep asserts)")
+    ap.add_argument("--march", dest="arch", default=DEFAULT_ARCH, choices=ARCHES,
+                    help="native code architecture (default armv6m: RP2040; none: no -march)")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
     try:
         manifest = build(Path(args.out), Path(args.root),
-                         tuple(args.packages or DEFAULT_PACKAGES), args.opt)
+                         tuple(args.packages or DEFAULT_PACKAGES), args.opt,
+                         arch=args.arch)
     except UsageError as err:
         print(f"firmware.build: {err}", file=sys.stderr)
         return 2
@@ -139,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     if not args.quiet:
         print(f"compiled {len(manifest['files'])} modules to {args.out} "
-              f"({manifest['mpy_cross']})")
+              f"({manifest['mpy_cross']}, -march={args.arch})")
     return 0
 
 

@@ -50,9 +50,25 @@ def test_every_module_is_compiled(built):
 def test_manifest_matches_the_files(built):
     man = json.loads((built / "manifest.json").read_text())
     assert man["protocol_version"] == 1 and "mpy-cross" in man["mpy_cross"]
+    assert man["arch"] == "armv6m"
     assert set(man["files"]) == {p.relative_to(built).as_posix() for p in built.rglob("*.mpy")}
     for rel, digest in man["files"].items():
         assert hashlib.sha256((built / rel).read_bytes()).hexdigest() == digest
+
+
+def test_native_code_is_armv6m_and_bytecode_is_portable(tmp_path):
+    # `make firmware` passes -march=armv6m: a viper function becomes Cortex-M0+ code (header
+    # byte 2: arch 4 = armv6m << 2 | mpy sub-version 3); a module without native code keeps
+    # arch "none" (byte 0) and loads on any mpy-6 port, the WebAssembly one too
+    root = _tree(tmp_path, "import micropython\n\n\n@micropython.viper\n"
+                           "def f(a: int) -> int:\n    return a + 1\n")
+    out = tmp_path / "out"
+    assert main(["--root", str(root), "--out", str(out), "-q"]) == 0
+    assert (out / "firmware" / "node.mpy").read_bytes()[:3] == b"M\x06\x13"
+    assert (out / "protocol" / "messages.mpy").read_bytes()[:3] == b"M\x06\x00"
+    # without -march mpy-cross refuses native code
+    res = _run_build("--root", str(root), "--out", str(tmp_path / "o2"), "--march", "none")
+    assert res.returncode == 1 and "firmware/node.py" in res.stderr
 
 
 def test_compiled_protocol_runs_on_micropython(built, tmp_path):
