@@ -65,8 +65,11 @@ class Sweeper:
         self._hint_valid = False
 
     # ------------------------------------------------------------------ one step
-    def tick(self, now):
-        """Sample the photodiode (LED off, then on), then step. Returns µs to the next."""
+    def sample(self, missed):
+        """The step's sample slot (see "The sample slot" in firmware/README.md): the rotor
+        stands at this step's position until the next STEP edge; take the readings and give
+        the peak detector exactly 1 + ``missed`` samples (``missed``: earlier slots of this
+        sweep that got no readings because the node was busy; they are filled here)."""
         adc = self._adc
         off = adc() >> 4
         self._led_on()
@@ -80,7 +83,16 @@ class Sweeper:
             if off >= self._sat:
                 self.node.err["amb_sat"] += 1
         pk = self.peak
-        pk.add(on - off, t, sat)
+        d = on - off
+        while missed > 0:  # held: the best a missed slot can have without a reading
+            pk.add(d, t, sat)
+            missed -= 1
+        pk.add(d, t, sat)
+
+    def tick(self, now):
+        """Sample the photodiode (LED off, then on), then step. Returns µs to the next."""
+        self.sample(0)
+        pk = self.peak
         st = self._stepper
         if self.full and pk.last_end >= 0 and pk.n - pk.last_end > _EARLY \
                 and not self.braking:
