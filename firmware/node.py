@@ -67,8 +67,11 @@ class Node:
         self.address = address
         self.spt = board.spt
         self.num, self.den = _ratio(self.spt)
+        # the board's step generator (PIO on the Pico, firmware/README.md) if it has one
+        self._gen = getattr(board, "pulse", None) is not None
         self.stepper = Stepper(board.step, board.dir, getattr(board, "en", None),
-                               s["speed"], s["accel"], s["start_speed"], s["dir_invert"])
+                               s["speed"], s["accel"], s["start_speed"], s["dir_invert"],
+                               pulse=getattr(board, "pulse", None))
         # what CONFIG changes (a new speed/accel waits for the motor's next rest)
         self.sector = sector_bau(s["sector_steps"], self.spt)
         self.sector_steps = s["sector_steps"]
@@ -294,6 +297,17 @@ class Node:
     def _tick(self, now, due):
         mode = self.mode
         late = ticks_diff(now, due)
+        if mode == M_SWEEP and self._gen:
+            # the generator keeps the step times; the sweeper says when its next slot opens
+            self._last_tick = now
+            dt = self.sweeper.tick(now)
+            if self.mode == M_SWEEP:
+                self._due = ticks_add(now, dt)
+            elif self.mode == M_IDLE:
+                self._due = -1
+            else:
+                self._due = now
+            return
         if late > LATE_US and mode == M_SWEEP:
             # the loop was held up (a long request, a GC): the motor has effectively
             # slowed down, so resume from the speed it really had, never at full speed

@@ -34,6 +34,7 @@ except ImportError:  # pragma: no cover
 
 import random as _random
 
+from firmware.stepgen import StepQueue
 from protocol.ticks import TICKS_MASK, const, ticks_diff
 
 TWO_PI = 2.0 * math.pi
@@ -359,6 +360,70 @@ class _NoiseSource:
             yield r * math.sin(TWO_PI * u2)
 
 
+class SimStepGen:
+    """The Pico's PIO step generator on the virtual clock (firmware/README.md, "Stepping in
+    hardware"): queued steps move the rotor at their edges' exact times. The board applies
+    the edges that are due whenever the rotor, the step counters or the clock's effects are
+    looked at, so the rotor is where the real one would be at ``now_us``."""
+
+    def __init__(self, board, depth=8):
+        self._b = board
+        self.q = StepQueue(depth)
+        self.depth = depth
+        self.taken = 0       # rising edges so far (modulo 2**30)
+        self.overflows = 0   # pushes into a full queue (dropped: the real put() would block)
+
+    def pulse(self, dir_level, after_us):
+        b = self._b
+        q = self.q
+        now = b.now_us
+        self.run(now)
+        if q.n >= self.depth:
+            self.overflows += 1
+            return
+        q.push(now, dir_level, after_us)
+        self.run(now)
+
+    def run(self, now):
+        """Take every queued step whose edge is due by ``now``."""
+        q = self.q
+        b = self._b
+        q.expire(now)
+        while q.due(now):
+            lvl = q.head_dir()
+            q.retire()
+            b.dir.v = lvl
+            b.dir_sign = 1 if lvl else -1
+            if b.driving:
+                b._rotor += b.dir_sign
+                b._steps_taken += 1
+            self.taken = (self.taken + 1) & TICKS_MASK
+
+    # the board's interface (bound onto the board)
+    def steps_pending(self):
+        self.run(self._b.now_us)
+        return self.q.n
+
+    def step_room(self):
+        return self.depth - self.steps_pending()
+
+    def steps_done(self):
+        if self.q.n:
+            self.run(self._b.now_us)
+        return self.taken
+
+    def next_edge_us(self):
+        """Time of the next queued edge, or -1 if nothing is queued."""
+        q = self.q
+        if q.n:
+            self.run(self._b.now_us)
+        return q.head_edge() if q.n else -1
+
+    def last_edge_us(self):
+        """Time of the last edge taken (0 before any)."""
+        return self.q.last_edge
+
+
 class _ADC:
     """machine.ADC's shape: read_u16() is the board's own reading (bound once: it is called
     twice per step)."""
@@ -376,8 +441,8 @@ class _BoardBase:
         self.full_steps = full_steps
         self.microsteps = microsteps
         self.now_us = 0
-        self.rotor = start_steps
-        self.steps_taken = 0
+        self._rotor = start_steps
+        self._steps_taken = 0
         self.dir_sign = 1
         self.en_active = 0  # /EN: the driver runs while EN is low
         self.step = _StepPin(self)
@@ -385,6 +450,15 @@ class _BoardBase:
         self.en = _EnPin(self)
         self.led = SimPin(0)
         self.status_led = SimPin(0)
+        # the step generator (the Pico's PIO): what firmware.stepper pulses through
+        g = SimStepGen(self)
+        self.stepgen = g
+        self.pulse = g.pulse
+        self.steps_pending = g.steps_pending
+        self.step_room = g.step_room
+        self.steps_done = g.steps_done
+        self.next_edge_us = g.next_edge_us
+        self.last_edge_us = g.last_edge_us
         self.de = DEPin(self)
         self.uart = SimUart(self, baud)
         self.baud = baud
@@ -396,6 +470,28 @@ class _BoardBase:
         self.adc = _ADC(self)
         self.wdt = None
         self._boot_id = boot_id
+
+    @property
+    def rotor(self):
+        """Rotor position in steps (not wrapped), with the queued steps due by now taken."""
+        if self.stepgen.q.n:
+            self.stepgen.run(self.now_us)
+        return self._rotor
+
+    @rotor.setter
+    def rotor(self, v):
+        self._rotor = v
+
+    @property
+    def steps_taken(self):
+        """Steps the driver has made (while enabled) since the board was made."""
+        if self.stepgen.q.n:
+            self.stepgen.run(self.now_us)
+        return self._steps_taken
+
+    @steps_taken.setter
+    def steps_taken(self, v):
+        self._steps_taken = v
 
     def settle(self):
         """Wait for the photodiode amplifier to settle after an LED change: ``settle_us`` of

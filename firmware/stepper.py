@@ -12,6 +12,12 @@ at the start speed and reversing: the profile never jumps by more than one level
 Position is kept in (micro)steps as a plain integer. Integers only in step(); building the
 table allocates and uses floats (configuration time, never the hot path). Works on CPython
 and MicroPython; the pins are anything with the machine.Pin shape (on/off/value).
+
+With a step generator (``pulse``: firmware/README.md, "Stepping in hardware") step() does
+not touch the STEP and DIR pins: it queues the step with its DIR level and the interval
+after it, and the board's generator (PIO on the Pico) makes the pulse at its exact time.
+``pos`` is then the position the *queued* steps lead to: the rotor follows within the
+queue's few steps. Without one (``pulse=None``) step() pulses the pins itself, at once.
 """
 
 try:
@@ -61,9 +67,13 @@ class Stepper:
     """
 
     def __init__(self, step_pin, dir_pin, en_pin=None, speed=2400, accel=400000,
-                 start_speed=800, dir_invert=False, en_active_low=True):
+                 start_speed=800, dir_invert=False, en_active_low=True, pulse=None):
         self._step_hi = step_pin.on
         self._step_lo = step_pin.off
+        # pulse(dir_level, after_us): the board's step generator, or the pins right now
+        self._pulse = pulse if pulse is not None else self._pins_pulse
+        self._gen = pulse is not None
+        self._dir_level = 0
         self._dir_pin = dir_pin
         self._en_pin = en_pin
         self._dir_invert = 1 if dir_invert else 0
@@ -120,7 +130,14 @@ class Stepper:
 
     def _set_dir(self, d):
         self._dir = d
-        self._dir_pin.value((1 if d > 0 else 0) ^ self._dir_invert)
+        lvl = (1 if d > 0 else 0) ^ self._dir_invert
+        self._dir_level = lvl
+        if not self._gen:  # a generator sets DIR with the step it belongs to
+            self._dir_pin.value(lvl)
+
+    def _pins_pulse(self, _dir_level, _after_us):
+        self._step_hi()
+        self._step_lo()
 
     def move_to(self, target):
         """Go to target (steps). Takes effect at the next step(); never blocks."""
@@ -166,15 +183,14 @@ class Stepper:
                 self._set_dir(mv)
                 ahead = -ahead
             else:
-                self._step_hi()
-                self._step_lo()
+                t = self._table[lvl]
+                self._pulse(self._dir_level, t)
                 self.pos = pos + mv
                 self.level = lvl - 1
-                return self._table[lvl]
-        self._step_hi()
-        self._step_lo()
-        self.pos = pos + mv
+                return t
         t = self._table[lvl]
+        self._pulse(self._dir_level, t)
+        self.pos = pos + mv
         if ahead == 1 and lvl == 0:
             self.moving = 0  # arrived, at the start speed: at rest
             self.level = 0

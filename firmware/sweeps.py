@@ -19,6 +19,8 @@ from protocol import messages as M
 from protocol.ticks import TICKS_MASK, const, ticks_diff
 
 _EARLY = const(30)  # samples past a lobe after which a full sweep may stop
+_LATE_US = const(150)  # an empty step queue this long past its last interval: an underrun
+LEAD = const(8)  # steps queued ahead of the rotor while sweeping (<= the FIFO's depth)
 
 # motion modes of the node (Node.mode)
 M_IDLE = const(0)
@@ -39,6 +41,13 @@ class Sweeper:
         self.peak = PeakDetector(self.scan_hi - self.scan_lo + 8)
         self.peak.fixed_thr = s["thr"]
         self._stepper = node.stepper
+        self._board = board
+        # the board's step generator (firmware/README.md "Stepping in hardware"), if any
+        self._gen = getattr(board, "steps_done", None) is not None
+        self._base = 0     # the generator's step count when this sweep began
+        self._slots = 0    # sample slots of this sweep handled so far
+        self.underruns = 0     # the step queue ran dry while moving (also STATUS "late")
+        self.missed_slots = 0  # sample slots that passed without readings
         self._hint_max_us = s["hint_max_age_ms"] * 1000
         # board access, bound once (each is used on every step)
         self._adc = board.adc.read_u16
@@ -90,7 +99,13 @@ class Sweeper:
         pk.add(d, t, sat)
 
     def tick(self, now):
-        """Sample the photodiode (LED off, then on), then step. Returns µs to the next."""
+        """One pass of a sweep; returns µs until the next pass is due.
+
+        With a step generator (the board's ``pulse``): sample the slot the rotor has
+        reached (once per step; slots that passed unseen are ``missed``), then top the
+        generator's queue up to ``LEAD`` steps. Without one: sample, then step now."""
+        if self._gen:
+            return self._gen_tick(now)
         self.sample(0)
         pk = self.peak
         st = self._stepper
@@ -105,6 +120,53 @@ class Sweeper:
             self.done(now)
             return st.interval_us(0)
         return dt
+
+    def _gen_tick(self, now):
+        b = self._board
+        st = self._stepper
+        pk = self.peak
+        k = (b.steps_done() - self._base) & TICKS_MASK  # steps of this sweep taken
+        pending = b.steps_pending()
+        at_rest = st.moving == 0 and st.pos == st.target
+        if at_rest and pending == 0 and k >= self._slots:
+            # every step taken: the last position gets no slot (as without a generator)
+            if k > self._slots:
+                self.sample(k - self._slots - 1)
+                self.missed_slots += k - self._slots - 1
+            self.done(now)
+            return 0
+        if k >= self._slots:
+            missed = k - self._slots
+            self.missed_slots += missed  # slots that passed unseen: the node was busy
+            self.sample(missed)
+            self._slots = k + 1
+            if self.full and pk.last_end >= 0 and pk.n - pk.last_end > _EARLY \
+                    and not self.braking:
+                # a full sweep has seen a whole lobe: stop here and track it (a second
+                # lobe, if any, is found by the tracking sweeps' multiple-peak check)
+                self.braking = True
+                st.stop_here()
+        if not at_rest:
+            pending = b.steps_pending()
+            if pending == 0 and self._slots > 1:
+                # underrun: the queue ran dry while moving; the motor has stood since its
+                # last edge, so resume from the speed that gap corresponds to
+                gap = ticks_diff(now, b.last_edge_us())
+                if gap > st.interval_us(st.level) + _LATE_US:
+                    self.node.err["late"] += 1
+                    self.underruns += 1
+                    st.match_interval(gap)
+            room = LEAD - pending
+            while room > 0:
+                st.step()
+                room -= 1
+                if st.moving == 0 and st.pos == st.target:
+                    break
+        e = b.next_edge_us()
+        if e < 0:
+            return 1  # nothing queued: the last step's time runs out, then the sweep ends
+        d = ticks_diff(e, now)
+        return d if d > 0 else 1
 
     # ------------------------------------------------------------------ sweep's end
     def done(self, now):
@@ -225,6 +287,9 @@ class Sweeper:
         self.braking = False
         self.direction = 1 if end > pos else -1
         self.peak.begin()
+        if self._gen:
+            self._base = self._board.steps_done()
+            self._slots = 0
         stp.move_to(end)
         node.mode = M_SWEEP
         node.schedule_now(now)

@@ -666,16 +666,52 @@ def test_get_bearing_sequence_numbers_and_repeats():
     assert f3[M.F_MSEQ] >= f1[M.F_MSEQ] + 3
 
 
-def test_a_held_up_loop_resumes_from_the_speed_it_had():
+def _cruising(b):
+    """8 steps queued, the rotor's current step at top speed, the sweep's end far."""
+    stp = b.node.stepper
+    brd = b.board
+    top = len(stp._table) - 1
+    return (stp.level == top and brd.steps_pending() == 8 and abs(stp.target - stp.pos) > top
+            and (brd.next_edge_us() - brd.last_edge_us()) & MASK == stp.interval_us(top))
+
+
+def test_a_loop_held_up_less_than_the_step_queue_loses_no_step():
+    # the step generator has 8 steps queued (3.3 ms at 2400 steps/s): a 3 ms hold-up of
+    # the main loop leaves the motor at speed; only the sample slots of those steps pass
     b = Bench(seed=31, target=_static(1.3))
     assert b.tracking()
     node = b.node
     stp = node.stepper
     top = len(stp._table) - 1
-    assert b.run(200000, lambda: stp.level == top)  # cruising
+    assert b.run(200000, lambda: _cruising(b))
+    taken = b.board.steps_taken
+    missed = node.sweeper.missed_slots
     b.t += 3000  # the main loop was held up for 3 ms: no polls
+    b.board.now_us = b.now()
+    n = b.board.steps_taken - taken
+    assert 7 <= n <= 8  # the queued steps kept their time meanwhile (3000 / 417 = 7.2)
     b._poll()
-    assert stp.level <= 1 and node.err["late"] == 1
+    assert node.err["late"] == 0 and node.sweeper.underruns == 0 and stp.level >= top - 1
+    assert node.sweeper.missed_slots - missed == n - 1  # the slot it polls in is sampled
+    b.run(200000)
+    assert node.state == M.ST_TRACKING and node.err["lost"] == 0
+
+
+def test_a_held_up_loop_resumes_from_the_speed_it_had():
+    # held up longer than the queue: the motor stopped when it ran dry; it resumes from the
+    # speed that pause corresponds to, never at full speed
+    b = Bench(seed=31, target=_static(1.3))
+    assert b.tracking()
+    node = b.node
+    stp = node.stepper
+    assert b.run(200000, lambda: _cruising(b))
+    b.t += 20000  # 20 ms without a poll
+    b._poll()
+    assert node.err["late"] == 1 and node.sweeper.underruns == 1
+    # the first step after the pause came at once, the next one a start-speed period later
+    brd = b.board
+    assert brd.last_edge_us() == b.now()
+    assert (brd.next_edge_us() - brd.last_edge_us()) & MASK == stp.interval_us(0)
     b.run(200000)
     assert node.state == M.ST_TRACKING and node.err["lost"] == 0
 
