@@ -13,6 +13,7 @@ Reference pin map (GPn = the RP2040's GPIO n; see firmware/README.md for the wir
     "LED" status   onboard LED (GP25 on a Pico, the WLAN chip's pin on a Pico W)
 """
 
+from firmware.stepgen import StepQueue
 from protocol.ticks import TICKS_MASK, const, ticks_add, ticks_diff
 
 PINS = {
@@ -37,6 +38,99 @@ _IN_FLIGHT_US = const(1 << 21)  # a transmission ends at most this far ahead (51
 # emulated Pico; armed 60 µs early DE fell 74 µs after the last stop bit, 160 µs early
 # 17 µs (115200) and 20 µs (230400), tests/rp2040/test_rp2040_defects.py
 _EARLY_US = const(160)
+
+
+# The step generator: PIO state machine 0 at 1 MHz (125 MHz / 125: an integer divider, no
+# jitter), one TX FIFO word per step = (after_us - STEP_OVERHEAD) << 1 | DIR level. Per word:
+#   pull block     1 cycle (+ the stall while the FIFO is empty: an underrun)
+#   out pins, 1    DIR                          1
+#   out x, 31      the wait                     1
+#   set pins, 1 [1]  STEP high for 2 µs          2   (A4988 >= 1 µs, DRV8825 >= 1.9 µs)
+#   set pins, 0                                 1
+#   jmp x-- self   x + 1 cycles
+# so a step's rising edge is 3 cycles after its pull and the next edge x + 7 cycles later.
+# DIR changes 2 µs before STEP rises (setup: A4988 200 ns, DRV8825 650 ns). The opcodes, as
+# the datasheet encodes them (tests/firmware/test_step_pio.py runs them in a PIO model):
+STEP_PROGRAM = (0x80A0, 0x6001, 0x603F, 0xE101, 0xE000, 0x0045)
+STEP_OVERHEAD = const(7)  # cycles (µs) of a word besides its wait
+STEP_SM_HZ = const(1000000)
+STEP_FIFO = const(8)  # TX joined
+
+
+def _step_program(rp2):
+    """The PIO program above, assembled by MicroPython (at run time: no work at import)."""
+
+    @rp2.asm_pio(set_init=rp2.PIO.OUT_LOW, out_init=rp2.PIO.OUT_LOW,
+                 out_shiftdir=rp2.PIO.SHIFT_RIGHT, fifo_join=rp2.PIO.JOIN_TX)
+    def step_gen():
+        pull(block)  # noqa: F821 - names of rp2.asm_pio's assembler
+        out(pins, 1)  # noqa: F821
+        out(x, 31)  # noqa: F821
+        set(pins, 1)[1]  # noqa: F821
+        set(pins, 0)  # noqa: F821
+        label("wait")  # noqa: F821
+        jmp(x_dec, "wait")  # noqa: F821
+
+    return step_gen
+
+
+class StepGen:
+    """The PIO step generator (see STEP_PROGRAM): ``pulse`` puts one word in the FIFO (it
+    never blocks: the node checks ``step_room`` first; a full FIFO drops the step and counts
+    it), the edge times are predicted by firmware.stepgen.StepQueue and retired as the state
+    machine pulls its words (``pushed - tx_fifo()`` words have been pulled)."""
+
+    def __init__(self, rp2, step_pin, dir_pin, ticks_us, sm_id=0):
+        self.sm = rp2.StateMachine(sm_id, _step_program(rp2), freq=STEP_SM_HZ,
+                                   set_base=step_pin, out_base=dir_pin)
+        self._put = self.sm.put
+        self._level = self.sm.tx_fifo
+        self._ticks = ticks_us
+        self.q = StepQueue(STEP_FIFO)
+        self.depth = STEP_FIFO
+        self.overflows = 0
+        self.sm.active(1)
+
+    def _sync(self):
+        """Retire the queued steps the state machine has pulled (their edges are out)."""
+        q = self.q
+        k = q.n - self._level()
+        while k > 0:
+            q.retire()
+            k -= 1
+        q.expire(self._ticks())
+        return q
+
+    def pulse(self, dir_level, after_us):
+        q = self._sync()
+        if q.n >= STEP_FIFO:
+            self.overflows += 1
+            return
+        x = after_us - STEP_OVERHEAD
+        if x < 0:
+            x = 0
+        q.push(self._ticks(), dir_level, after_us)
+        self._put((x << 1) | dir_level)
+
+    def steps_pending(self):
+        return self._sync().n
+
+    def step_room(self):
+        return STEP_FIFO - self._sync().n
+
+    def steps_done(self):
+        q = self._sync()
+        return (q.pushed - q.n) & TICKS_MASK
+
+    def next_edge_us(self):
+        q = self._sync()
+        return q.head_edge() if q.n else -1
+
+    def last_edge_us(self):
+        return self.q.last_edge
+
+    def stop(self):
+        self.sm.active(0)
 
 
 def microstep_levels(driver, microsteps):
@@ -67,6 +161,7 @@ class Board:
     driver: "a4988", "drv8825", "tmc2209" to set the microstep pins, or None (jumpers).
     settle_us: photodiode amplifier settling time after the LED switches.
     rx_guard_us: a UART read is put after a step due within this long (0: never).
+    step_pio: STEP/DIR from the PIO step generator (StepGen; rp2 only), else from Python.
 
     The bus: ``send(frame)`` raises DE, writes the frame into the UART's buffer (it returns
     at once) and arms a one-shot hard timer interrupt for the moment the last stop bit is
@@ -76,7 +171,8 @@ class Board:
     """
 
     def __init__(self, pins=None, baud=_DEFAULT_BAUD, full_steps=200, microsteps=8,
-                 driver="a4988", settle_us=30, home_active=0, rx_guard_us=250):
+                 driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
+                 step_pio=True):
         import time
 
         import machine
@@ -115,6 +211,23 @@ class Board:
             self.ms = []
             for i in range(3):
                 self.ms.append(Pin(p["ms"][i], Pin.OUT, value=levels[i]))
+        self.stepgen = None
+        if step_pio:
+            try:
+                import rp2
+            except ImportError:
+                rp2 = None
+            if rp2 is not None:
+                g = StepGen(rp2, self.step, self.dir, self.ticks_us_fn())
+                self.stepgen = g
+                self.pulse = g.pulse
+                self.steps_pending = g.steps_pending
+                self.step_room = g.step_room
+                self.steps_done = g.steps_done
+                self.next_edge_us = g.next_edge_us
+                self.last_edge_us = g.last_edge_us
+                # the PIO owns STEP/DIR now; a receive pass no longer delays a step
+                self.rx_guard_us = 0
         self.led = Pin(p["led"], Pin.OUT, value=0)
         self.status_led = None
         if p["status_led"] is not None:
@@ -143,6 +256,14 @@ class Board:
         self._timer = Timer(-1) if Timer is not None else None
         self._one_shot = Timer.ONE_SHOT if Timer is not None else 0
         self._release_cb = self._release  # bound once: the interrupt allocates nothing
+
+    @staticmethod
+    def ticks_us_fn():
+        import time
+
+        if hasattr(time, "ticks_us"):
+            return time.ticks_us
+        return lambda: int(time.monotonic() * 1e6) & TICKS_MASK
 
     def settle(self):
         """Wait for the photodiode amplifier after an LED change (a short, bounded wait)."""
@@ -192,10 +313,13 @@ class Board:
         self._de_low()
 
     def bus_release(self):
-        """DE low now, and no timer left to touch it (a crash, a stop, maintenance)."""
+        """DE low now, and no timer left to touch it (a crash, a stop, maintenance); the
+        step generator stops."""
         if self._timer is not None:
             self._timer.deinit()
         self.de.off()
+        if self.stepgen is not None:
+            self.stepgen.stop()
 
     def boot_id(self):
         """A random 16-bit id per reset, so the host notices reboots."""
