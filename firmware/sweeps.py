@@ -48,6 +48,7 @@ class Sweeper:
         self._slots = 0    # sample slots of this sweep handled so far
         self.underruns = 0     # the step queue ran dry while moving (also STATUS "late")
         self.missed_slots = 0  # sample slots that passed without readings
+        self._last_d = 0
         self._hint_max_us = s["hint_max_age_ms"] * 1000
         # board access, bound once (each is used on every step)
         self._adc = board.adc.read_u16
@@ -93,9 +94,16 @@ class Sweeper:
                 self.node.err["amb_sat"] += 1
         pk = self.peak
         d = on - off
-        while missed > 0:  # held: the best a missed slot can have without a reading
-            pk.add(d, t, sat)
-            missed -= 1
+        if missed > 0:
+            # no readings there: interpolated between this slot and the one before (held
+            # at a sweep's start); a bias only where the lobe curves within the gap
+            prev = self._last_d if pk.n else d
+            m = missed + 1
+            i = 1
+            while i < m:  # (no range object: allocation-free on MicroPython)
+                pk.add(prev + ((d - prev) * i) // m, t, sat)
+                i += 1
+        self._last_d = d
         pk.add(d, t, sat)
 
     def tick(self, now):

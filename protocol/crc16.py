@@ -1,8 +1,10 @@
 """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no xorout; check 0x29B1.
 
 `crc16` is the portable table-driven version (the table is built once at import; computing
-allocates nothing on MicroPython). `crc16_fast` is what frames use: CPython's C
-`binascii.crc_hqx` (the same CRC when started at 0xFFFF) where it exists, else `crc16`.
+allocates nothing on MicroPython); on a board with a native emitter (the rp2 port) it runs
+protocol.fastloops' viper loop instead (same result; measured gain in firmware/README.md).
+`crc16_fast` is what frames use: CPython's C `binascii.crc_hqx` (the same CRC when started
+at 0xFFFF) where it exists, else `crc16`.
 """
 
 try:
@@ -28,8 +30,24 @@ def _table():
 _T = _table()
 
 
+try:  # machine code where the port has a native emitter (never on CPython, WebAssembly)
+    from protocol.fastloops import crc16_span as _native
+except (ImportError, SyntaxError, ValueError):
+    _native = None
+
+
 def crc16(data, start=0, end=-1, crc=INIT):
     """CRC-16/CCITT-FALSE of data[start:end] (end=-1: to the end), continuing from crc."""
+    n = len(data)
+    if end < 0:
+        end = n
+    if _native is not None and 0 <= start <= end <= n:
+        return _native(data, start, end, crc)
+    return crc16_py(data, start, end, crc)
+
+
+def crc16_py(data, start=0, end=-1, crc=INIT):
+    """crc16 in plain Python (the portable loop; what CPython and the WebAssembly port run)."""
     if end < 0:
         end = len(data)
     t = _T

@@ -200,9 +200,15 @@ class ReplyMatcher:
                 "late": sum(self.late.values())}
 
 
+#: SPEC 1.1: a node's reply starts at most this long after the request's last stop bit
+T_REPLY_MAX_S = 0.010
+
+
 @dataclass
 class TrackStats:
     bearings: int = 0  # new bearings passed on
+    late_replies: int = 0  # replies that started more than T_REPLY_MAX_S after the request
+    t_reply_max_s: float = 0.0  # the longest T_reply seen (the host's upper bound)
     repeats: int = 0  # polls that returned an already-seen measurement
     rejected: int = 0  # bearings dropped for their quality flags
     bad_time: int = 0  # bearings dropped: lobe centre after the reply or > one sweep before it
@@ -231,6 +237,7 @@ class NodeTrack:
         return {"address": self.address, "boot": self.boot, "bearing_age": age,
                 "bearings": s.bearings, "repeats": s.repeats, "rejected": s.rejected,
                 "bad_time": s.bad_time, "reboots": s.reboots,
+                "late_replies": s.late_replies, "t_reply_max_ms": round(s.t_reply_max_s * 1e3, 3),
                 "clock_drift_ppm": round(-self.clock.skew * 1e6, 2),
                 "clock_resets": self.clock.resets}
 
@@ -269,6 +276,27 @@ class BusCore:
             tr.last_mseq = None
         tr.boot = boot
         return rebooted
+
+    def reply_timing(self, reply: Reply) -> float:
+        """T_reply of a matched reply as the host sees it (protocol/SPEC.md 1.1): from the
+        request's last stop bit (handed to the port + its frame time) to the reply's first
+        start bit (its chunk's arrival - its frame time), seconds. The host's stamps come
+        after the events, not before, so this is an upper bound (a USB adapter's latency is
+        in it). Above T_REPLY_MAX_S it counts as the node's ``late_replies`` (?NODES;)."""
+        bt = self.byte_time_s
+        t = (reply.t_rx - reply.rx_len * bt) - (reply.t_tx + reply.tx_len * bt)
+        tr = self.tracks.get(reply.frame.src)
+        if tr is not None:
+            st = tr.stats
+            if t > st.t_reply_max_s:
+                st.t_reply_max_s = t
+            if t > T_REPLY_MAX_S:
+                st.late_replies += 1
+                if st.late_replies == 1:
+                    log.warning("node %d: a reply started %.1f ms after its request (SPEC 1.1: "
+                                "at most %.0f ms; counted as late_replies)", tr.address,
+                                t * 1e3, T_REPLY_MAX_S * 1e3)
+        return t
 
     def bearing(self, reply: Reply) -> Bearing | str:
         """The Bearing in a BEARING reply, or why there is none (LOST_SCAN, MALFORMED, ...)."""

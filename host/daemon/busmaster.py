@@ -614,6 +614,7 @@ class BusMaster:
                 self._reply = None
                 n.stats.bad_frames += matcher.settle()
             n.stats.frames += 1
+            self.core.reply_timing(reply)  # T_reply, counted per node (SPEC 1.1)
             frame = reply.frame
             if frame.kind == m.ERROR:
                 n.stats.errors += 1

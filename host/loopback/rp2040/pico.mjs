@@ -31,7 +31,14 @@
 //   high; bytes from two drivers overlapping in time collide (garbled, counted);
 // - the world at the pins: STEP rising edges (while /EN low) move a rotor by DIR, the home
 //   switch input follows the rotor, the photodiode ADC channel is evaluated per conversion
-//   from the rotor angle, the LED pin and the target line Python sends (angle, amplitude).
+//   from the rotor angle, the LED pin and the target line Python sends (angle, amplitude);
+// - a PIO timing model: rp2040js executes PIO instructions back to back from a JS timer,
+//   ignoring clock dividers and delays; here each enabled state machine executes its next
+//   instruction when the emulated clock reaches it, (1 + delay) x its clock divider system
+//   cycles after the one before (a stalled instruction is retried every SM clock; a `jmp x--`
+//   to itself without delay is taken in one go: x + 1 SM clocks), and pin edges it makes
+//   are stamped with that time. So STEP edges from the firmware's PIO step generator come
+//   at the times the silicon would make them.
 // Events (record:true): [t_us, board, kind, value]; kinds: "S" step edge (value: rotor),
 // "D" DE level, "T" UART byte start (value byte) and "E" its stop bit's end, "H" host byte
 // start, "h" its end, "R" byte delivered to the board's RX, "X" boot/reset.
@@ -326,6 +333,15 @@ class Board {
     this.cdcReady = false;
     this.cdc.onDeviceConnected = () => { this.cdcReady = true; };
     this.cdc.onSerialData = (buf) => { for (const b of buf) this.cdcOut.push(b); };
+    // the PIO timing model (see the header): no JS-timer runs of the PIO
+    this.pioT = null;
+    this.pioNextNs = Infinity;
+    for (const pio of mcu.pio) {
+      pio.run = () => {};
+      const w = pio.writeUint32.bind(pio);
+      pio.writeUint32 = (o, v) => { w(o, v); this.pioNextNs = 0; };
+      for (const sm of pio.machines) sm._ready = -1;
+    }
     this.mcu = mcu;
     this.t0 = tWorld;
     this.resetPending = false;
@@ -335,7 +351,42 @@ class Board {
     rec(tWorld, this.index, "X", this.boots);
   }
 
-  get now() { return this.t0 + this.mcu.clock.nanos / 1000; }
+  get now() { return this.t0 + (this.pioT !== null ? this.pioT : this.mcu.clock.nanos) / 1000; }
+
+  // --- the PIO timing model: run each enabled state machine up to the emulated now
+  pioTick() {
+    const now = this.mcu.clock.nanosCounter;
+    let next = Infinity;
+    for (const pio of this.mcu.pio) {
+      for (const sm of pio.machines) {
+        if (!sm.enabled) { sm._ready = -1; continue; }
+        const div = (sm.clockDivInt || 65536) + sm.clockDivFrac / 256;
+        const clkNs = div * 1e9 / 125e6;
+        if (sm._ready < 0) sm._ready = now;
+        while (sm._ready <= now) {
+          this.pioT = sm._ready;
+          const op = pio.instructions[sm.pc];
+          if (!sm.waiting && !sm.execValid && (op & 0xe000) === 0 && ((op >> 5) & 7) === 2 &&
+              ((op >> 8) & 0x1f) === 0 && (op & 0x1f) === sm.pc) {
+            const n = (sm.x >>> 0) + 1; // jmp x-- to itself: x + 1 clocks, then fall through
+            sm.x = 0xffffffff;
+            sm.nextPC();
+            sm._ready += n * clkNs;
+            continue;
+          }
+          const c0 = sm.cycles;
+          sm.step();
+          pio.checkChangedPins();
+          const used = sm.cycles - c0;
+          sm._ready += (used > 0 ? used : 1) * clkNs;
+          if (sm.waiting) count("pio_stall_clocks");
+        }
+        if (sm._ready < next) next = sm._ready;
+      }
+    }
+    this.pioT = null;
+    this.pioNextNs = next;
+  }
 
   onBreak(code) {
     const core = this.mcu.core;
@@ -450,8 +501,11 @@ class Board {
     const mcu = this.mcu, core = mcu.core, clock = mcu.clock;
     let target = (t - this.t0) * 1000;
     while (clock.nanosCounter < target) {
+      if (clock.nanosCounter >= this.pioNextNs) this.pioTick();
       if (core.waiting) {
         let dn = clock.nextAlarm ? clock.nextAlarm.nanos - clock.nanosCounter : Infinity;
+        const dp = this.pioNextNs - clock.nanosCounter;
+        if (dp < dn) dn = dp;
         if (clock.nanosCounter + dn > target) { clock.tick(target - clock.nanosCounter); break; }
         if (dn < 8) dn = 8; // an alarm due now (or late) must not stall emulated time
         clock.tick(dn);

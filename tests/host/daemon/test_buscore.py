@@ -188,6 +188,24 @@ def test_bearing_outcomes_lost_scan_and_repeat() -> None:
             assert got == expect
 
 
+def test_a_reply_later_than_the_timing_contract_is_counted_per_node() -> None:
+    beacons = [type("B", (), {"address": a, "heading_rad": 0.0})() for a in (1, 2)]
+    bt = 10 / 115200
+    core = BusCore(beacons, Clock(), byte_time_s=bt)
+    req = encode_frame(1, 0, 1, m.GET_BEARING, {})
+    rep = encode_frame(0, 1, 1, m.BEARING, bearing_payload(0, 1000.001, 0, 5, 1000.0))
+    for t_reply, late in ((0.0015, 0), (0.0099, 0), (0.0125, 1)):
+        core.matcher.expect(1, 1, m.GET_BEARING, 1000.0, len(req))
+        # the reply's last byte arrives T_reply + both frames' wire times after the send
+        t_rx = 1000.0 + len(req) * bt + t_reply + len(rep) * bt
+        r = core.matcher.feed(rep, t_rx)
+        core.matcher.settle()
+        assert core.reply_timing(r) == pytest.approx(t_reply, abs=1e-9)
+        info = {d["address"]: d for d in core.nodes_info(1001.0)}
+        assert info[1]["late_replies"] == late and info[2]["late_replies"] == 0
+    assert info[1]["t_reply_max_ms"] == pytest.approx(12.5)
+
+
 def test_wire_text_escapes_what_could_forge_a_log_line() -> None:
     evil = "1.0\n2026-01-01 CRITICAL forged\x1b[31m red \u202e"
     safe = wire_text(evil)
