@@ -32,6 +32,9 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_PACKAGES = ("protocol", "firmware")
 # CPython tools that live in firmware/ but are not firmware.
 HOST_ONLY = frozenset({"firmware/build.py", "firmware/flash.py"})
+# modules of native code only (viper): left out of a --march none build (the board then runs
+# the plain-Python loops that stand in for them)
+NATIVE_ONLY = frozenset({"protocol/fastloops.py"})
 
 
 class BuildError(Exception):
@@ -66,7 +69,7 @@ def protocol_version(root: Path) -> int | None:
     return int(m.group(1)) if m else None
 
 
-def sources(root: Path, packages: tuple[str, ...]) -> list[Path]:
+def sources(root: Path, packages: tuple[str, ...], arch: str = "armv6m") -> list[Path]:
     """Every .py file to compile, relative to root, sorted."""
     found: list[Path] = []
     for pkg in packages:
@@ -76,6 +79,8 @@ def sources(root: Path, packages: tuple[str, ...]) -> list[Path]:
         for p in sorted(base.rglob("*.py")):
             rel = p.relative_to(root)
             if "__pycache__" in rel.parts or rel.as_posix() in HOST_ONLY:
+                continue
+            if arch == "none" and rel.as_posix() in NATIVE_ONLY:
                 continue
             found.append(rel)
     return found
@@ -104,7 +109,7 @@ def build(out: Path, root: Path = REPO, packages: tuple[str, ...] = DEFAULT_PACK
           opt: int = 0, jobs: int = 2, arch: str = DEFAULT_ARCH) -> dict:
     """Compile everything; return the manifest (also written to <out>/manifest.json)."""
     exe = find_mpy_cross()
-    files = sources(root, packages)
+    files = sources(root, packages, arch)
     for pkg in packages:  # drop stale outputs of earlier builds
         for old in (out / pkg).rglob("*.mpy") if (out / pkg).is_dir() else ():
             old.unlink()

@@ -381,14 +381,16 @@ class SimStepGen:
         if q.n >= self.depth:
             self.overflows += 1
             return
-        q.push(now, dir_level, after_us)
-        self.run(now)
+        if q.push(now, dir_level, after_us) == now:
+            self.run(now)
 
     def run(self, now):
         """Take every queued step whose edge is due by ``now``."""
         q = self.q
+        if q.n == 0:
+            q.expire(now)
+            return
         b = self._b
-        q.expire(now)
         while q.due(now):
             lvl = q.head_dir()
             q.retire()

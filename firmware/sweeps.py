@@ -49,6 +49,10 @@ class Sweeper:
         self.underruns = 0     # the step queue ran dry while moving (also STATUS "late")
         self.missed_slots = 0  # sample slots that passed without readings
         self._last_d = 0
+        # the refill margin (benchmarks): fewest / sum of steps still queued at a refill
+        self.min_queued = LEAD
+        self.queued_sum = 0
+        self.refills = 0
         self._hint_max_us = s["hint_max_age_ms"] * 1000
         # board access, bound once (each is used on every step)
         self._adc = board.adc.read_u16
@@ -164,6 +168,12 @@ class Sweeper:
                     self.node.err["late"] += 1
                     self.underruns += 1
                     st.match_interval(gap)
+            elif self._slots > 1:
+                # the refill margin: steps still queued when the node came back to refill
+                if pending < self.min_queued:
+                    self.min_queued = pending
+                self.queued_sum += pending
+                self.refills += 1
             room = LEAD - pending
             while room > 0:
                 st.step()

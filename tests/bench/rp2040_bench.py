@@ -3,6 +3,8 @@ cycle model), against issue 10's targets. Prints figures; asserts nothing about 
 
     python -m tests.bench.rp2040_bench          (also run by `make bench`)
     OPTILOC_RP2040_BENCH_S=2.0                  emulated seconds of tracking per run
+    OPTILOC_RP2040_STEP_PIO=0                   the instrumented loop without the PIO step
+                                                generator (Python steps: the "before")
 
 Figures: per poll() cost (median/p99 µs, SCANNING and TRACKING, with and without other nodes'
 traffic: an instrumented main loop run over the raw REPL, timing each poll with ticks_us);
@@ -26,6 +28,8 @@ from host.loopback.rp2040.images import missing
 
 NOMINAL_US = 1e6 / 2400
 _RUN_S = float(os.environ.get("OPTILOC_RP2040_BENCH_S", "1.5"))
+# 0: the instrumented loop steps from Python (the firmware before the PIO step generator)
+_STEP_PIO = os.environ.get("OPTILOC_RP2040_STEP_PIO", "1") != "0"
 
 
 def _engine(nodes: int, baud: int, record: bool = True):
@@ -119,7 +123,9 @@ from array import array
 import node_config as cfg
 from firmware.board import Board
 from firmware.node import Node
-b = Board(**getattr(cfg, 'BOARD', {}))
+kw = dict(getattr(cfg, 'BOARD', {}))
+kw['step_pio'] = STEP_PIO
+b = Board(**kw)
 n = Node(b, cfg.ADDRESS, getattr(cfg, 'SETTINGS', None))
 H = 2000
 SLOT = {2: 0, 3: 1, 4: 2, 5: 3}
@@ -127,6 +133,8 @@ hist = [array('H', bytes(2 * H)) for _ in range(8)]
 mx = array('l', bytes(4 * 8))
 cnt = array('l', bytes(4 * 8))
 heap = array('l', bytes(4 * 64))
+idle = array('l', bytes(4 * 8))
+work = array('l', bytes(4 * 8))
 hk = 0
 gc.collect()
 tk = time.ticks_us
@@ -139,11 +147,16 @@ while True:
     el = td(t, t0)
     if el > DUR:
         break
+    w = n.due_in_us()
     poll(t)
     d = td(tk(), t)
     s = SLOT.get(n.state, -1)
     if s >= 0:
         k = s * 2 + ((el // PHASE) & 1)
+        if w > 0:
+            idle[k] += d
+        else:
+            work[k] += d
         cnt[k] += 1
         if d > mx[k]:
             mx[k] = d
@@ -178,6 +191,42 @@ ST = (2, 3, 4, 5)
 print('@@poll', [(ST[k >> 1] * 2 + (k & 1), cnt[k], pc(hist[k], 50), pc(hist[k], 99), mx[k])
                  for k in range(8) if cnt[k]])
 print('@@heap', list(heap[:hk]), DUR // 32, gcp, gc.mem_free())
+from protocol import cobs as K, crc16 as C, frames as F
+buf = bytearray(range(1, 58))
+enc = bytearray(70)
+m = K.encode_into(buf, 0, 57, enc)
+dec = bytearray(70)
+def tm(f, a, b2, c, d):
+    t = tk()
+    for _ in range(20):
+        f(a, b2, c, d)
+    return td(tk(), t) // 20
+wr = F.FrameWriter()
+def reply(_a, _b, _c, _d):
+    wr.begin(0, 5, 1, 0x16)
+    wr.map_header(2)
+    wr.put_key('a')
+    wr.put_int(4200000)
+    wr.put_key('t')
+    wr.put_int(1041234567)
+    return wr.finish()
+nat = (tm(C.crc16, buf, 0, 57, 0xFFFF), tm(K.encode_into, buf, 0, 57, enc),
+       tm(K.decode_into, enc, 0, m, dec), tm(reply, 0, 0, 0, 0))
+same = (C.crc16(buf, 0, 57, 0xFFFF) == C.crc16_py(buf, 0, 57, 0xFFFF))
+ok_n = C._native is not None and K._nencode is not None
+C._native = None
+K._nencode = K._ndecode = None
+e2 = bytearray(70)
+m2 = K.encode_into(buf, 0, 57, e2)
+same = same and m2 == m and e2 == enc
+py = (tm(C.crc16, buf, 0, 57, 0xFFFF), tm(K.encode_into, buf, 0, 57, enc),
+      tm(K.decode_into, enc, 0, m, dec), tm(reply, 0, 0, 0, 0))
+print('@@hot', [ok_n, same, list(py), list(nat)])
+print('@@idle', [(ST[k >> 1] * 2 + (k & 1), idle[k], work[k]) for k in range(8) if cnt[k]])
+sw = n.sweeper
+g = getattr(b, 'stepgen', None)
+print('@@gen', g is not None, sw.missed_slots, sw.underruns, sw.min_queued, sw.queued_sum,
+      sw.refills, g.overflows if g is not None else -1, n.err['late'])
 """
 
 
@@ -201,7 +250,8 @@ def poll_costs(seconds: float) -> dict:
             buf += eng.cdc_take(1)
         dur_us = int(seconds * 1e6)
         phase_us = 200_000
-        code = _POLL_SCRIPT.replace("DUR", str(dur_us)).replace("PHASE", str(phase_us))
+        code = _POLL_SCRIPT.replace("DUR", str(dur_us)).replace("PHASE", str(phase_us)) \
+            .replace("STEP_PIO", "True" if _STEP_PIO else "False")
         deadline = eng.t + dur_us + 10_000_000
         out = raw_start(eng, 1, code, deadline)
         t0 = eng.t  # the loop starts about now (node and host share the emulated clock)
@@ -240,6 +290,12 @@ def poll_costs(seconds: float) -> dict:
     for line in text.splitlines():
         if line.startswith("@@poll "):
             res["poll"] = ast.literal_eval(line[7:])
+        elif line.startswith("@@hot "):
+            res["hot"] = ast.literal_eval(line[6:])
+        elif line.startswith("@@idle "):
+            res["idle"] = ast.literal_eval(line[7:])
+        elif line.startswith("@@gen "):
+            res["gen"] = line[6:].split()
         elif line.startswith("@@heap "):
             heap, every_us, gcp, free = _heap_line(line[7:])
             res["heap"], res["heap_every_us"], res["gc_pause_us"], res["free"] = \
@@ -284,6 +340,27 @@ def main() -> int:
             p99 = ">4000" if v is not None and v[2] >= 3999 else (v[2] if v else 0)
             cells.append("-" if v is None else f"{v[1]} / {p99} / {v[3]} ({v[0]})")
         print(f"  {names[st]:9s} {cells[0]:>26s} | {cells[1]}")
+    if "hot" in pc:
+        ok_n, same, py, nat = pc["hot"]
+        print(f"hot loops, µs per call (plain Python -> viper; native code loaded: {ok_n}, same "
+              f"results: {same}): CRC-16 of 57 B {py[0]} -> {nat[0]}, COBS encode {py[1]} -> "
+              f"{nat[1]}, decode {py[2]} -> {nat[2]}, a BEARING-sized FrameWriter frame "
+              f"{py[3]} -> {nat[3]}")
+    for k, idle, work in pc.get("idle", []):
+        st, ph = k >> 1, k & 1
+        tot = idle + work
+        print(f"  {names[st]:9s} {'with' if ph else 'without'} traffic: CPU idle (polls with "
+              f"nothing due) {100 * idle / tot if tot else 0:.0f}% of {tot / 1e3:.0f} ms "
+              f"in poll()   (target in TRACKING >= 30%)")
+    if "gen" in pc:
+        g = pc["gen"]
+        if g[0] == "True":
+            refills = int(g[5]) or 1
+            print(f"  step generator (PIO): slots missed {g[1]}, underruns {g[2]}, steps still "
+                  f"queued at a refill: min {g[3]}, mean {int(g[4]) / refills:.1f} of 8 "
+                  f"({refills} refills), FIFO overflows {g[6]}, STATUS late {g[7]}")
+        else:
+            print("  step generator: none (steps from Python)")
     heap = pc.get("heap", [])
     if len(heap) >= 4:
         every = pc["heap_every_us"] / 1e6

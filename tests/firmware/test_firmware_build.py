@@ -45,6 +45,10 @@ def test_every_module_is_compiled(built):
     for rel in got:
         head = (built / rel).read_bytes()[:2]
         assert head == b"M\x06", (rel, head)  # .mpy magic, format version 6
+    # the viper loops are Cortex-M0+ code (arch 4 = armv6m, mpy sub-version 3: v1.23+);
+    # everything else bytecode (no arch: loads on the WebAssembly port too)
+    assert (built / "protocol/fastloops.mpy").read_bytes()[2] == 0x13
+    assert (built / "protocol/crc16.mpy").read_bytes()[2] == 0
 
 
 def test_manifest_matches_the_files(built):
