@@ -76,9 +76,9 @@ def _step_program(rp2):
 
 class StepGen:
     """The PIO step generator (see STEP_PROGRAM): ``pulse`` puts one word in the FIFO (it
-    never blocks: the node checks ``step_room`` first; a full FIFO drops the step and counts
-    it), the edge times are predicted by firmware.stepgen.StepQueue and retired as the state
-    machine pulls its words (``pushed - tx_fifo()`` words have been pulled)."""
+    never blocks: the node checks the room first; a full FIFO drops the step and counts it),
+    the edge times are predicted by firmware.stepgen.StepQueue and retired by ``sync()`` as
+    the state machine pulls its words (queued - tx_fifo() words have been pulled)."""
 
     def __init__(self, rp2, step_pin, dir_pin, ticks_us, sm_id=0):
         self.sm = rp2.StateMachine(sm_id, _step_program(rp2), freq=STEP_SM_HZ,
@@ -89,42 +89,46 @@ class StepGen:
         self.q = StepQueue(STEP_FIFO)
         self.depth = STEP_FIFO
         self.overflows = 0
+        self.taken = 0  # rising edges so far (modulo 2**30)
         self.sm.active(1)
 
-    def _sync(self):
-        """Retire the queued steps the state machine has pulled (their edges are out)."""
+    def sync(self):
+        """Retire the queued steps the state machine has pulled (their edges are out);
+        returns how many are still queued. One call a pass (the sweeper's hot path)."""
         q = self.q
         k = q.n - self._level()
-        while k > 0:
-            q.retire()
-            k -= 1
-        q.expire(self._ticks())
-        return q
+        if k > 0:
+            self.taken = (self.taken + k) & TICKS_MASK
+            while k > 0:
+                q.retire()
+                k -= 1
+        if q.n == 0:
+            q.expire(self._ticks())
+        return q.n
 
     def pulse(self, dir_level, after_us):
-        q = self._sync()
+        """Queue one step (call sync() first: this one does not look at the FIFO)."""
+        q = self.q
         if q.n >= STEP_FIFO:
             self.overflows += 1
             return
         x = after_us - STEP_OVERHEAD
-        if x < 0:
-            x = 0
         q.push(self._ticks(), dir_level, after_us)
-        self._put((x << 1) | dir_level)
+        self._put(((x if x > 0 else 0) << 1) | dir_level)
 
     def steps_pending(self):
-        return self._sync().n
+        return self.sync()
 
     def step_room(self):
-        return STEP_FIFO - self._sync().n
+        return STEP_FIFO - self.sync()
 
     def steps_done(self):
-        q = self._sync()
-        return (q.pushed - q.n) & TICKS_MASK
+        self.sync()
+        return self.taken
 
     def next_edge_us(self):
-        q = self._sync()
-        return q.head_edge() if q.n else -1
+        q = self.q
+        return q.head_edge() if self.sync() else -1
 
     def last_edge_us(self):
         return self.q.last_edge

@@ -402,6 +402,12 @@ class SimStepGen:
             self.taken = (self.taken + 1) & TICKS_MASK
 
     # the board's interface (bound onto the board)
+    def sync(self):
+        """Take the steps due by now; how many are still queued (the sweeper's one call a
+        pass, as on the Pico)."""
+        self.run(self._b.now_us)
+        return self.q.n
+
     def steps_pending(self):
         self.run(self._b.now_us)
         return self.q.n

@@ -43,7 +43,8 @@ class Sweeper:
         self._stepper = node.stepper
         self._board = board
         # the board's step generator (firmware/README.md "Stepping in hardware"), if any
-        self._gen = getattr(board, "steps_done", None) is not None
+        self._stepgen = getattr(board, "stepgen", None)
+        self._gen = self._stepgen is not None
         self._base = 0     # the generator's step count when this sweep began
         self._slots = 0    # sample slots of this sweep handled so far
         self.underruns = 0     # the step queue ran dry while moving (also STATUS "late")
@@ -134,11 +135,11 @@ class Sweeper:
         return dt
 
     def _gen_tick(self, now):
-        b = self._board
+        g = self._stepgen
         st = self._stepper
         pk = self.peak
-        k = (b.steps_done() - self._base) & TICKS_MASK  # steps of this sweep taken
-        pending = b.steps_pending()
+        pending = g.sync()
+        k = (g.taken - self._base) & TICKS_MASK  # steps of this sweep taken
         at_rest = st.moving == 0 and st.pos == st.target
         if at_rest and pending == 0 and k >= self._slots:
             # every step taken: the last position gets no slot (as without a generator)
@@ -159,11 +160,11 @@ class Sweeper:
                 self.braking = True
                 st.stop_here()
         if not at_rest:
-            pending = b.steps_pending()
+            pending = g.sync()  # the sample took time: steps may have been taken since
             if pending == 0 and self._slots > 1:
                 # underrun: the queue ran dry while moving; the motor has stood since its
                 # last edge, so resume from the speed that gap corresponds to
-                gap = ticks_diff(now, b.last_edge_us())
+                gap = ticks_diff(now, g.q.last_edge)
                 if gap > st.interval_us(st.level) + _LATE_US:
                     self.node.err["late"] += 1
                     self.underruns += 1
@@ -180,10 +181,10 @@ class Sweeper:
                 room -= 1
                 if st.moving == 0 and st.pos == st.target:
                     break
-        e = b.next_edge_us()
-        if e < 0:
+        q = g.q
+        if q.n == 0:
             return 1  # nothing queued: the last step's time runs out, then the sweep ends
-        d = ticks_diff(e, now)
+        d = ticks_diff(q.head_edge(), now)
         return d if d > 0 else 1
 
     # ------------------------------------------------------------------ sweep's end
@@ -306,7 +307,8 @@ class Sweeper:
         self.direction = 1 if end > pos else -1
         self.peak.begin()
         if self._gen:
-            self._base = self._board.steps_done()
+            self._stepgen.sync()
+            self._base = self._stepgen.taken
             self._slots = 0
         stp.move_to(end)
         node.mode = M_SWEEP
