@@ -46,6 +46,8 @@ class PoseReport:
     cov: list[list[float]] = field(default_factory=list)
     pair: tuple[int, int] | None = None
     S: float | None = None
+    heading: float | None = None  # rad, CCW from +x (only with the robot's odometry)
+    heading_sigma: float | None = None
     raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
@@ -59,7 +61,19 @@ class PoseReport:
                    vx=f("vx"), vy=f("vy"), status=str(d.get("status", "")), age=f("age"),
                    method=str(d.get("method", "")), cov=d.get("cov") or [],
                    pair=tuple(pair) if isinstance(pair, list) and len(pair) == 2 else None,
-                   S=d.get("S") if isinstance(d.get("S"), int | float) else None, raw=d)
+                   S=d.get("S") if isinstance(d.get("S"), int | float) else None,
+                   heading=_opt(d.get("heading")), heading_sigma=_opt(d.get("heading_sigma")),
+                   raw=d)
+
+
+def _opt(v: Any) -> float | None:
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
+
+
+def _num(v: Any, name: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{name} must be a finite number, got {v!r}")
+    return float(v)
 
 
 def _parse(line: bytes, where: str) -> dict[str, Any]:
@@ -174,6 +188,35 @@ class PoseClient:
     async def nodes(self) -> list[dict[str, Any]]:
         """Node health (``?NODES;``)."""
         return list((await self.request("?NODES;", "NODES")).get("nodes", []))
+
+    async def inputs(self) -> dict[str, Any]:
+        """The robot-input counters (``?INPUTS;``): enabled, odom, imu, future, too_old..."""
+        return await self.request("?INPUTS;", "INPUTS")
+
+    async def send_odom(self, t: float, v: float | None = None, w: float | None = None, *,
+                        left: float | None = None, right: float | None = None) -> None:
+        """Send one odometry sample (``?ODOM=``): time ``t`` is when it was measured, in the
+        host's clock (Unix s; keep the robot's clock on the host's, e.g. with chrony); ``v``
+        grid units/s and ``w`` rad/s, or ``left``/``right`` wheel speeds (grid units/s, the
+        daemon needs ``inputs.track``). Nothing is awaited but the write: a malformed sample
+        comes back as an ERROR line, raised by the next ``request`` (or seen by ``watch``)."""
+        arg: dict[str, float] = {"time": float(t)}
+        if left is not None or right is not None:
+            arg.update(left=_num(left, "left"), right=_num(right, "right"))
+        else:
+            arg.update(v=_num(v, "v"), w=_num(w, "w"))
+        await self._send("?ODOM=" + json.dumps(arg, separators=(",", ":")))
+
+    async def send_imu(self, t: float, wz: float) -> None:
+        """Send one gyro yaw rate (``?IMU=``), rad/s CCW, measured at host time ``t``."""
+        arg = {"time": float(t), "wz": _num(wz, "wz")}
+        await self._send("?IMU=" + json.dumps(arg, separators=(",", ":")))
+
+    async def _send(self, text: str) -> None:
+        await self._ensure()
+        assert self._writer is not None
+        self._writer.write(text.encode() + b"\n")
+        await self._writer.drain()
 
     async def watch_raw(self) -> AsyncIterator[dict[str, Any]]:
         """Every POSE object as a dict, from ``?WATCH={"enable":true}`` on."""

@@ -24,6 +24,7 @@ from host.daemon.busmaster import BusMaster
 from host.daemon.clock import HostClock
 from host.daemon.config import Config
 from host.daemon.fusion import Fusion, build_estimator
+from host.daemon.inputs import Inputs
 from host.daemon.link import Backend, open_backend
 from host.daemon.server import PoseServer
 from host.daemon.sinks import Pose, Sink, SinkSet
@@ -68,6 +69,7 @@ class Daemon:
         self.backend: Backend | None = None
         self.bus: BusMaster | None = None
         self.fusion: Fusion | None = None
+        self.inputs: Inputs | None = None  # the robot's odometry / gyro (host.daemon.inputs)
         self._tasks: list[asyncio.Task[Any]] = []
         self._stop = asyncio.Event()
         self._started = False
@@ -84,6 +86,7 @@ class Daemon:
         try:
             estimator = build_estimator(cfg)
             self.fusion = Fusion(cfg, self.sinks, self.clock.now, estimator)
+            self.inputs = Inputs(cfg.inputs, self.clock.now, self.fusion)
             replay = self.settings.replay
             if replay is not None:
                 replay.bind(cfg.beacons, on_bearing=self._bearing, sink=self.sinks)
@@ -98,7 +101,8 @@ class Daemon:
                                          nodes_provider=self.nodes_info,
                                          pose_provider=self.fusion.current,
                                          bus_provider=self.bus_info,
-                                         unix_clock=self.clock.now)
+                                         unix_clock=self.clock.now,
+                                         inputs=self.inputs)
                 self.sinks.sinks.insert(0, self.server)
             if self.backend is not None and self.bus is not None:
                 await self.backend.start()

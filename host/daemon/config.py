@@ -121,6 +121,24 @@ class ServerConfig:
 
 
 @dataclass(frozen=True)
+class InputsConfig:
+    """The robot's own sensors over the pose socket (?ODOM, ?IMU) or from Python
+    (host.daemon.inputs): off unless ``enabled``; noise models the pose filter uses."""
+
+    enabled: bool = False  # accept ?ODOM / ?IMU (the socket may be shared: off by default)
+    lag_s: float = 0.3  # an input up to this old (host clock) is still fused, at its own time
+    future_s: float = 0.1  # an input more than this in the future is counted, not fused
+    track: float | None = None  # wheel track (grid units): ?ODOM left/right wheel speeds
+    slip: float = 0.02  # wheel-speed noise, a fraction of each wheel's speed (1 sigma)
+    v_sigma: float = 0.005  # ... plus this floor, grid units/s
+    w_sigma: float = 0.005  # yaw-rate floor of odometry without a track width, rad/s
+    gyro_sigma: float = 0.005  # gyro yaw-rate noise per sample, rad/s
+    gyro_bias_sigma: float = 0.02  # prior sigma of the gyro's bias, rad/s
+    gyro_bias_walk: float = 1e-6  # random walk of the bias, rad^2/s^3
+    odom_timeout_s: float = 0.5  # no odometry for this long: poses from the bearings alone
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything the daemon needs, in one object."""
 
@@ -132,6 +150,7 @@ class Config:
     bus: BusConfig = field(default_factory=BusConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     server: ServerConfig = field(default_factory=ServerConfig)
+    inputs: InputsConfig = field(default_factory=InputsConfig)
 
     def beacon_index(self, address: int) -> int:
         for i, b in enumerate(self.beacons):
@@ -399,6 +418,29 @@ def _server(raw: dict[str, Any]) -> ServerConfig:
     return cfg
 
 
+def _inputs(raw: dict[str, Any]) -> InputsConfig:
+    p = "inputs."
+    d = InputsConfig()
+    track = raw.pop("track", None)
+    if track is not None:
+        track = _num({"track": track}, "track", p, 0.0, lo=1e-3, hi=1e3)
+    cfg = InputsConfig(
+        enabled=_bool(raw, "enabled", p, d.enabled),
+        lag_s=_num(raw, "lag_s", p, d.lag_s, lo=0.0, hi=5.0),
+        future_s=_num(raw, "future_s", p, d.future_s, lo=0.0, hi=5.0),
+        track=track,
+        slip=_num(raw, "slip", p, d.slip, lo=0.0, hi=1.0),
+        v_sigma=_num(raw, "v_sigma", p, d.v_sigma, lo=1e-6, hi=10.0),
+        w_sigma=_num(raw, "w_sigma", p, d.w_sigma, lo=1e-6, hi=10.0),
+        gyro_sigma=_num(raw, "gyro_sigma", p, d.gyro_sigma, lo=1e-6, hi=10.0),
+        gyro_bias_sigma=_num(raw, "gyro_bias_sigma", p, d.gyro_bias_sigma, lo=1e-6, hi=10.0),
+        gyro_bias_walk=_num(raw, "gyro_bias_walk", p, d.gyro_bias_walk, lo=0.0, hi=1.0),
+        odom_timeout_s=_num(raw, "odom_timeout_s", p, d.odom_timeout_s, lo=0.01, hi=60.0),
+    )
+    _no_extra(raw, p)
+    return cfg
+
+
 def config_from_dict(data: dict[str, Any]) -> Config:
     """Validate a parsed TOML document (missing keys take their defaults)."""
     raw = dict(data)
@@ -415,9 +457,10 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     check_bus_capacity(bus, len(beacons))
     est = _estimator(_table(raw, "estimator", ""), bus.rate_hz)
     server = _server(_table(raw, "server", ""))
+    inputs = _inputs(_table(raw, "inputs", ""))
     _no_extra(raw, "")
     return Config(grid_unit_m=grid, log_level=level, beacons=beacons, bus=bus,
-                  estimator=est, server=server)
+                  estimator=est, server=server, inputs=inputs)
 
 
 def set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:

@@ -5,6 +5,12 @@ measurement time and the resulting estimate becomes a ``Pose`` for every sink. `
 gives the bus master the predicted bearing (and rate) for a beacon so it keeps tracking.
 ``Fusion.tick`` (called periodically) re-issues the last pose marked ``stale`` when bearings stop.
 The estimator never learns who listens; a replay source can call ``bearing`` the same way.
+
+With ``inputs.enabled`` the estimator is wrapped in host.estimator.posekf's ``FusedEstimator``:
+``Fusion.odom`` / ``Fusion.imu`` (called by host.daemon.inputs) fuse the robot's odometry and
+gyro at their own times, poses gain ``heading``, and while the beacons see nothing a pose is
+still published from the dead-reckoned track every ``DEAD_RECKONING_S`` of input time
+(``degraded``); without odometry the poses are the configured method's, as without inputs.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import numpy as np
 
 from host.daemon.buscore import Bearing
 from host.daemon.config import Config
+from host.daemon.inputs import GyroRate, Odometry
 from host.daemon.sinks import STATUS_DEGRADED, STATUS_OK, STATUS_STALE, Pose, Sink
 from host.errors import ConfigError
 
@@ -27,6 +34,9 @@ MIN_BEACONS = 2  # live beacons needed for a position fix
 #: A bearing measured later than this after "now" is no measurement (the bus core already drops
 #: a lobe time after its reply; this keeps any other source from freezing the track).
 FUTURE_S = 0.1
+#: While no bearing comes (all beacons blind), odometry still publishes a pose this often (s of
+#: input time), as long as the fused track lasts.
+DEAD_RECKONING_S = 0.1
 
 
 def estimator_options(cfg: Config) -> dict[str, Any]:
@@ -54,12 +64,21 @@ def build_estimator(cfg: Config) -> Any:
     beacons = np.array([b.position for b in cfg.beacons], dtype=float)
     sigma = np.array([b.sigma_rad for b in cfg.beacons], dtype=float)
     try:
-        return make_estimator(cfg.estimator.method, beacons, sigma, batch=1,
-                              **estimator_options(cfg))
+        est = make_estimator(cfg.estimator.method, beacons, sigma, batch=1,
+                             **estimator_options(cfg))
     except TypeError as err:
         raise ConfigError("estimator.options", str(err)) from err
     except ValueError as err:
         raise ConfigError("estimator.options", str(err)) from err
+    if not cfg.inputs.enabled:
+        return est
+    from host.estimator.posekf import FusedEstimator, PoseFilterOptions
+
+    inp = cfg.inputs
+    opts = PoseFilterOptions(bias_std0=inp.gyro_bias_sigma, q_b=inp.gyro_bias_walk,
+                             horizon=inp.lag_s + inp.future_s + 0.05,
+                             odom_timeout=inp.odom_timeout_s)
+    return FusedEstimator(est, opts)
 
 
 class Fusion:
@@ -86,6 +105,7 @@ class Fusion:
         self.rejected_old = 0
         self.rejected_future = 0
         self.resets = 0
+        self.last_input = -math.inf  # host time odometry was last fused
         self._theta = np.zeros(1)
 
     # ---------------------------------------------------------------- input
@@ -117,9 +137,15 @@ class Fusion:
         # Settle every bearing's epoch now, published or not: a pair estimator flushing an old
         # epoch later would take newer bearings into it (and update twice on the same ones).
         e = self.est.estimate(self.t_est)
+        return self._publish(e, b.rx_mono)
+
+    def _publish(self, e: Any, rx_mono: float) -> Pose | None:
+        """Make the estimate e (at self.t_est) a Pose for the sinks, if there is one to give."""
         now = self.now()
         live = self._live(now)
-        if len(live) < MIN_BEACONS:
+        fused = getattr(e, "fused", None)
+        fused_ok = fused is not None and bool(fused[0])
+        if len(live) < MIN_BEACONS and not fused_ok:
             return None  # one bearing cannot fix a position; tick() reports the pose stale
         if not e.valid[0]:
             return None
@@ -130,15 +156,62 @@ class Fusion:
             pair = (self.addresses[i1], self.addresses[i2])
         s = float(e.S[0])
         x, y, vx, vy = e.x[0, :4].tolist()
+        heading = heading_sigma = w = None
+        heading_cov = None
+        if fused_ok:
+            full, fp = e.full[0], e.full_P[0]
+            heading = float(full[2])
+            heading_sigma = math.sqrt(max(float(fp[2, 2]), 0.0))
+            heading_cov = (float(fp[0, 2]), float(fp[1, 2]))
+            w = float(full[4])
         self.seq += 1
         pose = Pose(seq=self.seq, time=self.t_est, x=x, y=y, vx=vx, vy=vy,
                     cov=e.P[0, :4, :4].tolist(), method=self.method,
                     status=status, age=max(0.0, now - self.t_est), pair=pair,
-                    S=s if s >= 0 else None, beacons=live, rx_mono=b.rx_mono)
+                    S=s if s >= 0 else None, beacons=live, rx_mono=rx_mono,
+                    heading=heading, heading_sigma=heading_sigma, heading_cov=heading_cov, w=w)
         self.latest = pose
         self.last_emit = self.last_estimate = now
         self.sink.pose(pose)
         return pose
+
+    # ---------------------------------------------------------------- robot inputs
+    def odom(self, o: Odometry) -> bool:
+        """One odometry sample (host.daemon.inputs calls this); False if older than the
+        filter's history. While the beacons are blind it publishes the dead-reckoned pose."""
+        fuse = getattr(self.est, "odom", None)
+        if fuse is None:
+            return False
+        self.sink.robot_input(o)
+        ok = bool(fuse(o.t, o.v, o.w, ((o.var_v, o.cov_vw), (o.cov_vw, o.var_w))))
+        if ok:
+            self.last_input = self.now()
+            self._dead_reckon(o.t)
+        return ok
+
+    def imu(self, g: GyroRate) -> bool:
+        """One gyro yaw rate (host.daemon.inputs calls this)."""
+        fuse = getattr(self.est, "gyro", None)
+        if fuse is None:
+            return False
+        self.sink.robot_input(g)
+        return bool(fuse(g.t, g.wz, g.var))
+
+    def _dead_reckon(self, t: float) -> None:
+        """A pose from the fused track when no bearing has published one for a while."""
+        if self.latest is None or t - self.t_est < DEAD_RECKONING_S:
+            return
+        e = self.est.estimate(t)
+        if not bool(e.fused[0]):
+            return
+        self.t_est = t
+        self.last_fused = self.now()
+        self._publish(e, 0.0)
+
+    def inputs_info(self) -> dict[str, Any]:
+        """The pose filter's counters for ?INPUTS."""
+        info = getattr(self.est, "inputs_info", None)
+        return info() if info is not None else {}
 
     def _live(self, now: float) -> tuple[int, ...]:
         """Addresses of the beacons whose newest bearing is at most max_age_s old."""
@@ -159,11 +232,21 @@ class Fusion:
         limit = self.cfg.estimator.stale_after_s
         if (now - newest > limit or now - self.last_fused > limit
                 or now - self.last_estimate > limit):
+            if self._dead_reckoning(now):
+                return STATUS_DEGRADED
             return STATUS_STALE
         live = self._live(now)
         if len(live) < MIN_BEACONS:
-            return STATUS_STALE
+            return STATUS_DEGRADED if self._dead_reckoning(now) else STATUS_STALE
         return STATUS_OK if len(live) == len(self.addresses) else STATUS_DEGRADED
+
+    def _dead_reckoning(self, now: float) -> bool:
+        """The latest pose has a heading (the fused track) and odometry and poses are fresh:
+        the pose is good without bearings for now."""
+        limit = self.cfg.estimator.stale_after_s
+        p = self.latest
+        return (p is not None and p.heading is not None and now - self.last_input <= limit
+                and now - self.last_estimate <= limit)
 
     def current(self) -> Pose | None:
         """The latest pose with its status and age brought up to now (for ?POLL)."""

@@ -3,7 +3,10 @@
 On connect a client gets ``VERSION``. Requests (one or more per line, each ending in ``;`` or
 the newline): ``?WATCH={"enable":true}`` streams ``POSE`` objects, ``?WATCH={"enable":false}``
 stops them, ``?POLL;`` returns the latest ``POSE``, ``?NODES;`` node health, ``?VERSION;``.
-Anything else gets ``{"class":"ERROR","message":...}`` and the connection stays up.
+The robot's own sensors come in as ``?ODOM={"time":T,"v":V,"w":W}`` (or ``"left"``/``"right"``
+wheel speeds) and ``?IMU={"time":T,"wz":WZ}`` when the config enables them
+(host.daemon.inputs; no reply when taken, an ERROR when malformed or off); ``?INPUTS;`` reports
+their counters. Anything else gets ``{"class":"ERROR","message":...}`` and the connection stays up.
 
 No client can make the daemon wait, starve the bus or hold unbounded memory:
 
@@ -37,12 +40,13 @@ from collections.abc import Callable
 from typing import Any
 
 from host.daemon.config import ServerConfig, parse_hostport
+from host.daemon.inputs import DISABLED, InputError, Inputs
 from host.daemon.sinks import Pose, Sink
 
 log = logging.getLogger(__name__)
 
 PROTO_MAJOR = 1  # pose-server JSON protocol
-PROTO_MINOR = 1
+PROTO_MINOR = 2  # 2: ?ODOM, ?IMU, ?INPUTS; POSE heading
 WRITE_HIGH_WATER = 16 * 1024  # transport bytes before a client counts as not reading
 WRITE_LOW_WATER = 4 * 1024
 # Kernel send buffer per client. Linux would autotune it up to 4 MB (minutes of poses) before
@@ -51,6 +55,9 @@ SOCKET_SNDBUF = 64 * 1024
 READ_CHUNK = 8 * 1024  # bytes per read from a client (what one read can make us hold)
 REQUESTS_PER_TURN = 16  # requests handled per event-loop turn, per client
 NODES_COST = 5.0  # a ?NODES request's share of the shared request budget
+#: An ?ODOM / ?IMU costs this share of a request (per client and shared): a robot sending
+#: odometry and gyro at 100 Hz each stays well inside the default 100 requests/s.
+INPUT_COST = 0.2
 LISTEN_BACKLOG = 4096  # pending connects the kernel holds (capped by net.core.somaxconn)
 _DECODER = json.JSONDecoder()
 
@@ -317,18 +324,19 @@ class ClientConnection(asyncio.BufferedProtocol):
             mine = self.bucket.refill(now)
             shared = srv.bucket.refill(now)
             cost = self._shared_cost()
-            if mine < 1.0 or shared < cost:
-                if mine < 1.0 and not self.over_budget:
+            own = INPUT_COST if cost == INPUT_COST else 1.0
+            if mine < own or shared < cost:
+                if mine < own and not self.over_budget:
                     self.over_budget = True
                     srv.over_budget += 1
                     self.send(error_line(
                         f"request budget exceeded ({srv.cfg.request_rate:g} requests/s, burst "
                         f"{srv.cfg.request_burst}): the rest is read at that rate"))
                 self._pause_reading()
-                self._schedule(max(self.bucket.wait_s() if mine < 1.0 else 0.0,
+                self._schedule(max(self.bucket.wait_s(own) if mine < own else 0.0,
                                    srv.bucket.wait_s(cost) if shared < cost else 0.0, 0.001))
                 return
-            self.bucket.tokens -= 1.0
+            self.bucket.tokens -= own
             srv.bucket.tokens -= cost
             self.requests += 1
             try:
@@ -351,7 +359,12 @@ class ClientConnection(asyncio.BufferedProtocol):
         """What the next request takes from the shared budget: ?NODES builds a ~1 KB reply
         from every node's counters (~0.1 ms), NODES_COST times a ?POLL."""
         assert self._line is not None
-        return NODES_COST if self._line[self._pos:self._pos + 6].upper() == "?NODES" else 1.0
+        head = self._line[self._pos:self._pos + 6].upper()
+        if head == "?NODES":
+            return NODES_COST
+        if head.startswith(("?ODOM=", "?IMU=")):
+            return INPUT_COST
+        return 1.0
 
     def _next_line(self) -> bool:
         """Take the next whole line from what was received into ``_line``; False if none."""
@@ -447,10 +460,30 @@ class ClientConnection(asyncio.BufferedProtocol):
             if srv.bus_provider is not None:
                 obj["bus"] = srv.bus_provider()
             self.send(_line(obj))
+        elif name in ("ODOM", "IMU"):
+            self._robot_input(name, arg)
+        elif name == "INPUTS":
+            info = srv.inputs.info() if srv.inputs is not None else {"enabled": False}
+            self.send(_line({"class": "INPUTS", **info}))
         elif name == "":
             self.send(error_line("empty request name after '?'"))
         else:
             self.send(error_line(f"unknown request ?{name}"))
+
+    def _robot_input(self, name: str, arg: Any) -> None:
+        """?ODOM / ?IMU: into host.daemon.inputs; silent when taken (counted in ?INPUTS)."""
+        inputs = self.server.inputs
+        if inputs is None or not inputs.cfg.enabled:
+            if inputs is not None:
+                inputs.counts[DISABLED] += 1
+            self.send(error_line(f"?{name}: robot inputs are off (set inputs.enabled = true "
+                                 "in the daemon's config)"))
+            return
+        try:
+            inputs.submit_json(name, arg, source=f"socket {self.peer}")
+        except InputError as err:
+            self.send(error_line(f"?{name}: {err}" if not str(err).startswith("?")
+                                 else str(err)))
 
 
 def _clip(text: str, n: int = 40) -> str:
@@ -465,8 +498,10 @@ class PoseServer(Sink):
                  pose_provider: Callable[[], Pose | None] | None = None,
                  bus_provider: Callable[[], dict[str, Any]] | None = None,
                  clock: Callable[[], float] = time.monotonic,
-                 unix_clock: Callable[[], float] = time.time) -> None:
+                 unix_clock: Callable[[], float] = time.time,
+                 inputs: Inputs | None = None) -> None:
         self.cfg = cfg
+        self.inputs = inputs  # robot odometry / gyro (?ODOM, ?IMU); None: refused
         self.clock = clock  # budgets and log windows (tests move it by hand)
         self.unix_clock = unix_clock  # Unix time of NODES reports: the daemon's host clock
         self.release = release

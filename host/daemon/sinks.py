@@ -50,6 +50,11 @@ class Pose:
     beacons: tuple[int, ...] = ()  # addresses whose bearings are live
     rx_mono: float = 0.0  # host monotonic time the triggering frame arrived (not served)
     reissue: bool = False  # a stale heartbeat re-issuing an earlier estimate
+    heading: float | None = None  # rad, CCW from +x; only when odometry makes it known
+    heading_sigma: float | None = None  # rad
+    #: [cov(x, heading), cov(y, heading)] (grid units rad), with heading
+    heading_cov: tuple[float, float] | None = None
+    w: float | None = None  # yaw rate, rad/s (with heading)
     _line: bytes | None = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -65,6 +70,14 @@ class Pose:
             d["pair"] = list(self.pair)
         if self.S is not None and math.isfinite(self.S) and self.S >= 0:
             d["S"] = self.S
+        if (self.heading is not None and self.heading_sigma is not None
+                and math.isfinite(self.heading) and math.isfinite(self.heading_sigma)):
+            d["heading"] = self.heading
+            d["heading_sigma"] = self.heading_sigma
+            if self.heading_cov is not None:
+                d["heading_cov"] = [_finite(c) for c in self.heading_cov]
+            if self.w is not None:
+                d["w"] = _finite(self.w)
         return d
 
     def line(self) -> bytes:
@@ -79,7 +92,8 @@ class Pose:
         return Pose(seq=seq, time=self.time, x=self.x, y=self.y, vx=self.vx, vy=self.vy,
                     cov=self.cov, method=self.method, status=status, age=age,
                     pair=self.pair, S=self.S, beacons=self.beacons, rx_mono=self.rx_mono,
-                    reissue=True)
+                    reissue=True, heading=self.heading, heading_sigma=self.heading_sigma,
+                    heading_cov=self.heading_cov, w=self.w)
 
 
 class Sink:
@@ -97,6 +111,10 @@ class Sink:
     def bearing(self, b: Any) -> None:
         """A bearing exactly as the fusion glue got it (``host.daemon.buscore.Bearing``), so a
         replay can feed the same sequence through a fresh glue."""
+
+    def robot_input(self, inp: Any) -> None:
+        """An odometry or gyro sample as the fusion glue took it (``host.daemon.inputs``
+        Odometry / GyroRate), so a replay can feed the same inputs in the same order."""
 
     def wire(self, t: float, direction: str, data: bytes) -> None:
         """Raw bus bytes at host Unix time ``t``: ``tx`` one whole frame (incl. its trailing
@@ -136,6 +154,13 @@ class SinkSet(Sink):
                 s.bearing(b)
             except Exception:
                 log.exception("sink %r failed on a bearing", s)
+
+    def robot_input(self, inp: Any) -> None:
+        for s in self.sinks:
+            try:
+                s.robot_input(inp)
+            except Exception:
+                log.exception("sink %r failed on a robot input", s)
 
     def wire(self, t: float, direction: str, data: bytes) -> None:
         for s in self.sinks:
