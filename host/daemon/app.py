@@ -89,7 +89,8 @@ class Daemon:
             self.inputs = Inputs(cfg.inputs, self.clock.now, self.fusion)
             replay = self.settings.replay
             if replay is not None:
-                replay.bind(cfg.beacons, on_bearing=self._bearing, sink=self.sinks)
+                replay.bind(cfg.beacons, on_bearing=self._bearing, sink=self.sinks,
+                            on_input=self._robot_input)
             else:
                 self.backend = self.settings.backend or open_backend(cfg.bus.url, cfg.bus.baud,
                                                                      cfg.bus.rs485)
@@ -185,6 +186,14 @@ class Daemon:
         pose = self.fusion.bearing(b)
         for hook in self.bearing_hooks:
             hook(b, pose)
+
+    def _robot_input(self, inp: Any) -> None:
+        """A recorded odometry / gyro sample from a replay, as the inputs handed it over."""
+        assert self.fusion is not None
+        if hasattr(inp, "wz"):
+            self.fusion.imu(inp)
+        else:
+            self.fusion.odom(inp)
 
     async def _replay(self, replay: Any) -> None:
         stats = await replay.run()

@@ -89,11 +89,11 @@ class PoseFilterOptions:
     lost_var: a position variance (trace, grid units²) beyond this drops the track.
     """
 
-    q_v: float = 0.2
-    q_w: float = 0.2
+    q_v: float = 0.01
+    q_w: float = 0.01
     q_b: float = 1e-6
-    q_pos: float = 1e-5
-    q_theta: float = 1e-5
+    q_pos: float = 1e-7
+    q_theta: float = 1e-7
     bias_std0: float = 0.02
     v_std0: float = 0.3
     w_std0: float = 0.5

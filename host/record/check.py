@@ -15,6 +15,7 @@ from typing import Any
 
 from host.daemon.buscore import Bearing
 from host.daemon.fusion import Fusion
+from host.daemon.inputs import GyroRate, Odometry
 from host.daemon.sinks import Pose, Sink
 from host.record import schemas as S
 from host.record.reader import Recording, RecordingError
@@ -103,6 +104,17 @@ def compare(recorded: dict[str, Any], pose: Pose, k: int, tol: float) -> tuple[f
         if d > tol and first is None:
             first = (f"{where}: cov[{j // 4}][{j % 4}] recorded {a!r}, replayed {b!r} "
                      f"(diff {d:.3g})")
+    rh, gh = recorded.get("heading"), getattr(pose, "heading", None)
+    if (rh is None) != (gh is None):
+        if first is None:
+            first = f"{where}: heading recorded {rh!r}, replayed {gh!r}"
+    elif rh is not None and gh is not None:
+        for name, a, b in (("heading", rh, gh),
+                           ("heading_sigma", recorded.get("heading_sigma"), pose.heading_sigma)):
+            d = _diff(_num(a), float(b) if b is not None else math.nan)
+            worst = max(worst, d)
+            if d > tol and first is None:
+                first = f"{where}: {name} recorded {a!r}, replayed {b!r} (diff {d:.3g})"
     rpair = recorded.get("pair")
     gpair = list(pose.pair) if pose.pair is not None else None
     if rpair != gpair and first is None:
@@ -119,6 +131,26 @@ def compare(recorded: dict[str, Any], pose: Pose, k: int, tol: float) -> tuple[f
     return worst, first
 
 
+def robot_input(topic: str, d: dict[str, Any]) -> Odometry | GyroRate | None:
+    """The recorded odometry / gyro sample of a message (None for other topics)."""
+    if topic == S.T_ODOM:
+        return Odometry(t=float(d["t"]), v=float(d["v"]), w=float(d["w"]),
+                        var_v=float(d["var_v"]), var_w=float(d["var_w"]),
+                        cov_vw=float(d["cov_vw"]), source=str(d.get("source", "recording")))
+    if topic == S.T_IMU:
+        return GyroRate(t=float(d["t"]), wz=float(d["wz"]), var=float(d["var"]),
+                        source=str(d.get("source", "recording")))
+    return None
+
+
+def feed_input(fusion: Fusion, inp: Odometry | GyroRate) -> None:
+    """A recorded input into the glue, as host.daemon.inputs handed it over live."""
+    if isinstance(inp, Odometry):
+        fusion.odom(inp)
+    else:
+        fusion.imu(inp)
+
+
 def replay_bearings(rec: Recording) -> tuple[list[Pose], int]:
     """Run the recorded bearings through a fresh Fusion; (poses published, bearings fed)."""
     try:
@@ -131,6 +163,11 @@ def replay_bearings(rec: Recording) -> tuple[list[Pose], int]:
     fusion = Fusion(cfg, sink, now=lambda: clock["t"])
     n = 0
     for m in rec.messages:
+        if m.topic in (S.T_ODOM, S.T_IMU):
+            inp = robot_input(m.topic, m.data)
+            assert inp is not None
+            feed_input(fusion, inp)
+            continue
         if m.topic != S.T_BEARINGS:
             continue
         d = m.data

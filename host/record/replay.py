@@ -24,6 +24,7 @@ from typing import Any
 
 from host.daemon.buscore import Bearing, BusCore, Reply
 from host.record import schemas as S
+from host.record.check import robot_input
 from host.record.reader import Recording, RecordingError
 from protocol import messages as m
 from protocol.frames import FrameDecoder
@@ -58,6 +59,7 @@ class ReplayStats:
     bearings: int = 0
     reboots: int = 0
     bad_frames: int = 0  # frames the decoder rejected (CRC, truncation, garbage)
+    inputs: int = 0  # robot odometry / gyro samples fed
     wall_s: float = 0.0
 
 
@@ -85,17 +87,21 @@ class ReplaySource:
         self.stats = ReplayStats()
         self.core: BusCore | None = None
         self._on_bearing: Callable[[Bearing], Any] = lambda b: None
+        self._on_input: Callable[[Any], Any] = lambda i: None
         self._sink: Any = None
         self._tx_decoder = FrameDecoder()
         if not recording.topic(S.T_FRAMES):
             raise RecordingError(f"{recording.path}: no bus frames recorded: nothing to replay")
 
     def bind(self, beacons: Iterable[Any], on_bearing: Callable[[Bearing], Any],
-             sink: Any) -> BusCore:
+             sink: Any, on_input: Callable[[Any], Any] | None = None) -> BusCore:
         """Build the bus core for ``beacons`` (the recorded config's); bearings go to
-        ``on_bearing``, the raw frames to ``sink.wire`` as live. Returns the core."""
+        ``on_bearing``, the raw frames to ``sink.wire`` as live, recorded odometry / gyro
+        samples (host.daemon.inputs Odometry / GyroRate) to ``on_input``. Returns the core."""
         self.core = BusCore(beacons, self.clock, self.byte_time_s)
         self._on_bearing = on_bearing
+        if on_input is not None:
+            self._on_input = on_input
         self._sink = sink
         return self.core
 
@@ -143,12 +149,18 @@ class ReplaySource:
         """Feed every recorded frame; returns when the recording is exhausted."""
         if self.core is None:
             raise RuntimeError("bind() first")
-        frames = self.rec.topic(S.T_FRAMES)
+        wanted = (S.T_FRAMES, S.T_ODOM, S.T_IMU)
+        frames = [m for m in self.rec.messages if m.topic in wanted]
         loop = asyncio.get_running_loop()
         wall0 = loop.time()
-        t_first = frames[0].data["t"]
+        t_first = self.rec.topic(S.T_FRAMES)[0].data["t"]
         for k, msg in enumerate(frames):
             d = msg.data
+            if msg.topic != S.T_FRAMES:  # the robot's inputs, in the order the glue took them
+                inp = robot_input(msg.topic, d)
+                self.stats.inputs += 1
+                self._on_input(inp)
+                continue
             t = float(d["t"])
             if self.speed is not None:
                 due = wall0 + (t - t_first) / self.speed
@@ -180,6 +192,7 @@ async def replay_poses(recording: Recording, *, speed: float | None = None,
     """Replay through a fresh glue (no server): the poses it publishes, and the stats."""
     from host.daemon.fusion import Fusion
     from host.daemon.sinks import Sink, SinkSet
+    from host.record.check import feed_input
     from host.record.session import config_from_session
 
     class _Collect(Sink):
@@ -199,6 +212,7 @@ async def replay_poses(recording: Recording, *, speed: float | None = None,
     src = ReplaySource(recording, speed=speed)
     fusion = Fusion(cfg, out, now=src.clock.now)
 
-    src.bind(cfg.beacons, on_bearing=fusion.bearing, sink=out)
+    src.bind(cfg.beacons, on_bearing=fusion.bearing, sink=out,
+             on_input=lambda inp: feed_input(fusion, inp))
     stats = await src.run()
     return got.poses, stats

@@ -7,6 +7,8 @@ One place names every channel so the recorder, the reader, the replay source and
     /pose             foxglove.PoseInFrame (metres, so Foxglove's 3D panel draws the path)
     /pose/state       the served pose in full: state, 4x4 covariance, pair, S, status (grid units)
     /nodes/status     node health and bus events (online, offline, rebooted, port lost)
+    /inputs/odom      every odometry sample the fusion glue took (host.daemon.inputs), in order
+    /inputs/imu       every gyro sample it took
 
 Floats are written with Python's shortest round-trip repr, so a value read back is the same
 double, bit for bit: the replay check compares against what was served.
@@ -29,6 +31,8 @@ T_BEARINGS = "/bearings"
 T_POSE = "/pose"
 T_POSE_STATE = "/pose/state"
 T_NODES = "/nodes/status"
+T_ODOM = "/inputs/odom"
+T_IMU = "/inputs/imu"
 
 _NUM = {"type": "number"}
 _INT = {"type": "integer"}
@@ -88,8 +92,35 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             "pair": {"type": ["array", "null"], "items": _INT},
             "S": {"type": ["number", "null"]},
             "beacons": {"type": "array", "items": _INT},
+            "heading": {"type": ["number", "null"], "description": "rad, CCW from +x"},
+            "heading_sigma": {"type": ["number", "null"]},
+            "heading_cov": {"type": ["array", "null"], "items": _NUM,
+                            "description": "[cov(x, heading), cov(y, heading)]"},
+            "w": {"type": ["number", "null"], "description": "yaw rate, rad/s"},
         },
         "required": ["seq", "time", "x", "y", "vx", "vy", "cov"],
+    }),
+    T_ODOM: ("optiloc.Odometry", {
+        "type": "object",
+        "description": "One odometry sample as the fusion glue took it (host.daemon.inputs).",
+        "properties": {
+            "t": {**_NUM, "description": "measurement time, host Unix s"},
+            "v": {**_NUM, "description": "forward speed, grid units/s"},
+            "w": {**_NUM, "description": "yaw rate, rad/s"},
+            "var_v": _NUM, "var_w": _NUM, "cov_vw": _NUM,
+            "source": _STR,
+        },
+        "required": ["t", "v", "w", "var_v", "var_w", "cov_vw"],
+    }),
+    T_IMU: ("optiloc.GyroRate", {
+        "type": "object",
+        "description": "One gyro yaw rate as the fusion glue took it (host.daemon.inputs).",
+        "properties": {
+            "t": {**_NUM, "description": "measurement time, host Unix s"},
+            "wz": {**_NUM, "description": "yaw rate, rad/s"},
+            "var": _NUM, "source": _STR,
+        },
+        "required": ["t", "wz", "var"],
     }),
     T_NODES: ("optiloc.NodeEvent", {
         "type": "object",
@@ -128,8 +159,11 @@ def frame_msg(t: float, direction: str, data: bytes) -> dict[str, Any]:
     return {"t": t, "dir": direction, "data": base64.b64encode(bytes(data)).decode("ascii")}
 
 
-def pose_in_frame(t: float, x: float, y: float, grid_unit_m: float) -> dict[str, Any]:
-    """foxglove.PoseInFrame; no heading is measured, so the orientation is the identity."""
+def pose_in_frame(t: float, x: float, y: float, grid_unit_m: float,
+                  heading: float | None = None) -> dict[str, Any]:
+    """foxglove.PoseInFrame; the orientation is the heading about +z (identity when no
+    heading is known)."""
+    qz, qw = (0.0, 1.0) if heading is None else (math.sin(heading / 2), math.cos(heading / 2))
     return {"timestamp": stamp(t), "frame_id": FRAME_ID,
             "pose": {"position": {"x": x * grid_unit_m, "y": y * grid_unit_m, "z": 0.0},
-                     "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+                     "orientation": {"x": 0.0, "y": 0.0, "z": qz, "w": qw}}}

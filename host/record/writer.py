@@ -195,8 +195,9 @@ class Recorder(Sink):
     def pose(self, pose: Any) -> None:
         """A served pose (``host.daemon.sinks.Pose``): PoseInFrame plus the full state."""
         t = float(pose.time)
+        heading = getattr(pose, "heading", None)
         self._write(S.T_POSE, t, S.pose_in_frame(t, float(pose.x), float(pose.y),
-                                                 self.grid_unit_m))
+                                                 self.grid_unit_m, heading))
         cov = [float(c) for row in pose.cov for c in row]
         state: dict[str, Any] = {
             "timestamp": S.stamp(t), "frame_id": S.FRAME_ID,
@@ -206,10 +207,26 @@ class Recorder(Sink):
             "pair": list(pose.pair) if pose.pair is not None else None,
             "S": pose.S, "beacons": list(pose.beacons),
         }
+        if heading is not None:
+            state["heading"] = float(heading)
+            state["heading_sigma"] = pose.heading_sigma
+            state["heading_cov"] = list(pose.heading_cov) if pose.heading_cov else None
+            state["w"] = pose.w
         for extra in ("reissue", "reissued"):  # a stale heartbeat re-issuing an old estimate
             if getattr(pose, extra, None) is not None:
                 state["reissue"] = bool(getattr(pose, extra))
         self._write(S.T_POSE_STATE, t, state)
+
+    def robot_input(self, inp: Any) -> None:
+        """An odometry or gyro sample as the fusion glue took it (host.daemon.inputs)."""
+        if hasattr(inp, "wz"):
+            self._write(S.T_IMU, float(inp.t), {"t": float(inp.t), "wz": float(inp.wz),
+                                                "var": float(inp.var), "source": inp.source})
+        else:
+            self._write(S.T_ODOM, float(inp.t), {
+                "t": float(inp.t), "v": float(inp.v), "w": float(inp.w),
+                "var_v": float(inp.var_v), "var_w": float(inp.var_w),
+                "cov_vw": float(inp.cov_vw), "source": inp.source})
 
     def event(self, t: float, name: str, info: dict[str, Any]) -> None:
         """A node or bus event (online, offline, rebooted, status, port lost...)."""

@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
+import math
 import os
+import random
 import sys
 import tempfile
 from pathlib import Path
@@ -28,17 +31,24 @@ from host.record.writer import Recorder
 
 GOLDEN = Path(__file__).with_name("golden")
 BEACONS = [(1, (-3.0, -3.0)), (2, (0.0, 0.0)), (3, (3.0, -3.0))]
-SCENARIOS = ("clean", "faults", "dropout")
-SECONDS = {"clean": 3.0, "faults": 3.0, "dropout": 4.5}
+SCENARIOS = ("clean", "faults", "dropout", "odometry")
+SECONDS = {"clean": 3.0, "faults": 3.0, "dropout": 4.5, "odometry": 4.0}
+#: The odometry scenario's robot: the loopback's circle (radius 1.5 at 0.5 grid units/s), its
+#: wheel odometry and gyro sent over the pose socket at 50 Hz each, 20-60 ms after measuring.
+ODOM_HZ = 50.0
 RATE_HZ = 15.0
 
 
 def pose_record(p: Any) -> dict[str, Any]:
     """Everything a replayed pose must reproduce, at full precision."""
-    return {"time": p.time, "x": p.x, "y": p.y, "vx": p.vx, "vy": p.vy,
-            "cov": [c for row in p.cov for c in row],
-            "pair": list(p.pair) if p.pair is not None else None, "S": p.S,
-            "status": p.status, "beacons": list(p.beacons)}
+    d = {"time": p.time, "x": p.x, "y": p.y, "vx": p.vx, "vy": p.vy,
+         "cov": [c for row in p.cov for c in row],
+         "pair": list(p.pair) if p.pair is not None else None, "S": p.S,
+         "status": p.status, "beacons": list(p.beacons)}
+    if getattr(p, "heading", None) is not None:
+        d["heading"] = p.heading
+        d["heading_sigma"] = p.heading_sigma
+    return d
 
 
 def write_poses(path: Path, poses: list[Any]) -> None:
@@ -47,7 +57,8 @@ def write_poses(path: Path, poses: list[Any]) -> None:
             fh.write(json.dumps(pose_record(p), separators=(",", ":")) + "\n")
 
 
-async def _run_daemon(overrides: dict[str, Any], out: Path, seconds: float, during) -> None:
+async def _run_daemon(overrides: dict[str, Any], out: Path, seconds: float, during,
+                      robot=None) -> None:
     cfg = load_config(None, overrides)
     holder: dict[str, Any] = {}
 
@@ -56,13 +67,33 @@ async def _run_daemon(overrides: dict[str, Any], out: Path, seconds: float, duri
         return session_from_config(cfg, byte_time_s=backend.byte_time_s, source="golden")
 
     rec = Recorder(out, session, overwrite=True)
-    d = Daemon(DaemonSettings(config=cfg, sinks=[rec], serve=False))
+    d = Daemon(DaemonSettings(config=cfg, sinks=[rec], serve=robot is not None))
     holder["daemon"] = d
     await d.start()
     task = asyncio.create_task(d.serve_forever())
+    sender = asyncio.create_task(robot(d)) if robot is not None else None
     await during(seconds)
+    if sender is not None:
+        sender.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await sender
     d.shutdown()
     await asyncio.wait_for(task, 10)
+
+
+async def send_odometry(d: Daemon, seed: int = 7) -> None:
+    """The robot: wheel odometry and gyro of the circle, over the pose socket like a robot."""
+    from host.client import PoseClient
+
+    rng = random.Random(seed)
+    v, w = 0.5, 0.5 / 1.5
+    bias = math.radians(0.5)
+    async with PoseClient(unix=d.cfg.server.unix) as c:
+        while True:
+            t = d.clock.now() - rng.uniform(0.02, 0.06)  # measured a little before it is sent
+            await c.send_odom(t, v * (1 + 0.02 * rng.gauss(0, 1)), w + 0.01 * rng.gauss(0, 1))
+            await c.send_imu(t + 0.005, w + bias + 0.005 * rng.gauss(0, 1))
+            await asyncio.sleep(1.0 / ODOM_HZ)
 
 
 async def record_fake(name: str, out: Path, tmp: str) -> None:
@@ -107,7 +138,11 @@ async def record_loopback(name: str, out: Path, tmp: str) -> None:
           "bus.reprobe_min_s": 0.1, "bus.reprobe_max_s": 0.3,
           "server.unix": os.path.join(tmp, "d.sock"), "estimator.max_age_s": 0.4,
           "estimator.stale_after_s": 0.8}
-    await _run_daemon(ov, out, SECONDS[name] + 2.0, during)  # + homing and the first scan
+    robot = None
+    if name == "odometry":
+        ov.update({"inputs.enabled": True, "estimator.method": "bearing-filter"})
+        robot = send_odometry
+    await _run_daemon(ov, out, SECONDS[name] + 2.0, during, robot)  # + homing, first scan
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,16 +1,19 @@
 """The golden recordings replay to the poses committed next to them, every time, to the bit.
 
-Three short sessions recorded from the real daemon (tests/host/record/make_golden.py): clean,
-with corrupted bytes on the line, and with node 2 dropping out for 1.5 s. Each must (1) pass
-``host-replay --check`` (the recorded bearings re-run through the fusion glue give the recorded
-poses exactly), (2) replay from its raw bus bytes through the daemon's input path to the poses
-in NAME.poses.jsonl (within 1e-9), and (3) give identical doubles on a second replay.
+Four short sessions recorded from the real daemon (tests/host/record/make_golden.py): clean,
+with corrupted bytes on the line, with node 2 dropping out for 1.5 s, and with the robot's
+odometry and gyro sent over the pose socket (inputs fused by the pose filter, some late).
+Each must (1) pass ``host-replay --check`` (the recorded bearings re-run through the fusion
+glue give the recorded poses exactly), (2) replay from its raw bus bytes through the
+daemon's input path to the poses in NAME.poses.jsonl (within 1e-9), and (3) give identical
+doubles on a second replay.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -38,6 +41,11 @@ def _close(a: dict, b: dict, tol: float = 1e-9) -> str | None:
             return f"cov[{j}]: {u!r} != {v!r}"
     for k in ("pair", "status", "beacons"):
         if a[k] != b[k]:
+            return f"{k}: {a[k]!r} != {b[k]!r}"
+    if ("heading" in a) != ("heading" in b):
+        return f"heading: {a.get('heading')!r} != {b.get('heading')!r}"
+    for k in ("heading", "heading_sigma"):
+        if k in a and abs(a[k] - b[k]) > tol:
             return f"{k}: {a[k]!r} != {b[k]!r}"
     if (a["S"] is None) != (b["S"] is None) or (a["S"] is not None
                                                 and abs(a["S"] - b["S"]) > tol * max(1, a["S"])):
@@ -98,3 +106,19 @@ def test_dropout_golden_degrades_and_recovers() -> None:
     assert len(outage) > 10 and all(p["beacons"] == [1, 3] for p in outage)
     last_degraded = max(k for k, s in enumerate(status) if s == "degraded")
     assert "ok" in status[last_degraded:]  # node 2 came back
+
+
+def test_odometry_golden_carries_the_inputs_and_a_heading() -> None:
+    rec = read_recording(GOLDEN / "odometry.mcap")
+    assert rec.counts[S.T_ODOM] > 100 and rec.counts[S.T_IMU] > 100
+    poses = _expected("odometry")
+    with_heading = [p for p in poses if "heading" in p]
+    assert len(with_heading) > 0.7 * len(poses)
+    assert all(0 < p["heading_sigma"] < 0.2 for p in with_heading[-10:])
+    _, stats = asyncio.run(replay_poses(rec))
+    assert stats.inputs == rec.counts[S.T_ODOM] + rec.counts[S.T_IMU]
+    # the robot drives the loopback's circle counter-clockwise: heading = position angle + 90°
+    for p in with_heading[-10:]:
+        expect = math.atan2(p["y"] + 2.0, p["x"]) + math.pi / 2
+        err = (p["heading"] - expect + math.pi) % (2 * math.pi) - math.pi
+        assert abs(err) < math.radians(10), (p, math.degrees(err))
