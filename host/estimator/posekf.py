@@ -68,6 +68,8 @@ _H_ODOM[0, V] = _H_ODOM[1, W] = 1.0
 _H_GYRO = np.zeros(DIM)
 _H_GYRO[W] = _H_GYRO[BIAS] = 1.0
 P_INVALID = 1e6
+#: Largest speed (grid units/s) or rate (rad/s) taken as a measurement; beyond it, not one.
+MAX_RATE = 1e3
 
 
 @dataclass
@@ -243,12 +245,22 @@ class PoseFilter:
         z[:, 0] = v
         z[:, 1] = w
         rr = np.broadcast_to(np.asarray(r, dtype=float), (self.batch, 2, 2))
+        ok = (np.abs(z) <= MAX_RATE).all(axis=-1) & np.isfinite(rr).all(axis=(-2, -1))
+        ok &= (rr[:, 0, 0] > 0) & (rr[:, 1, 1] > 0)
+        ok &= rr[:, 0, 0] * rr[:, 1, 1] > rr[:, 0, 1] * rr[:, 1, 0]
+        if not every(ok):  # no speed of 1e300, no covariance that is not one: not a sample
+            z = np.where(ok[:, None], z, np.nan)
+            rr = np.where(ok[:, None, None], rr, np.eye(2))
         return self._add(t, "odom", (z, rr))
 
     def gyro(self, t: float, wz: ArrayLike, var: ArrayLike) -> bool:
         """Gyro yaw rate (B,) with variance var (scalar or (B,)), measured at t."""
         z = np.broadcast_to(np.asarray(wz, dtype=float), (self.batch,)).copy()
         vv = np.broadcast_to(np.asarray(var, dtype=float), (self.batch,)).copy()
+        ok = (np.abs(z) <= MAX_RATE) & np.isfinite(vv) & (vv > 0)
+        if not every(ok):
+            z = np.where(ok, z, np.nan)
+            vv = np.where(ok, vv, 1.0)
         return self._add(t, "gyro", (z, vv))
 
     def start(self, t: float, mask: Mask, x0: Array, p0: Array) -> bool:
@@ -443,6 +455,7 @@ class FusedEstimator:
         self.base.observe(t, i, theta)
         self.pf.bearing(t, i, theta)
         self._version += 1
+        self._try_start()
 
     def odom(self, t: float, v: ArrayLike, w: ArrayLike, r: ArrayLike) -> bool:
         ok = self.pf.odom(t, v, w, r)
