@@ -83,7 +83,12 @@ class PoseFilterOptions:
     v_std0, w_std0: prior σ of speed and yaw rate at the start, when no odometry is at hand.
     v_min: the robot must move at least this fast (grid units/s) to start the heading.
     heading_std0_max: largest heading σ (rad) the start accepts.
+    start_after: the wrapped strategy's track must be this old (s) before a start: its first
+        velocities are too confident (a start from one of them was 30° off in 3 of 400 trials).
+    heading_inflate: the start's heading variance is this times the velocity direction's
+        (the direction of travel is not quite the heading, and the track is young).
     gate: Mahalanobis distance² above which a bearing is not fused.
+    iterations: Gauss-Newton iterations of the bearing update (1 = EKF).
     reinit_after: the track is dropped (and restarts) when its gated bearings outnumber the
         fused ones by more than this (a leaky count, as bearing-filter's).
     horizon: how far back (s) an input is still fused at its own time.
@@ -100,8 +105,11 @@ class PoseFilterOptions:
     v_std0: float = 0.3
     w_std0: float = 0.5
     v_min: float = 0.05
-    heading_std0_max: float = math.radians(20.0)
+    heading_std0_max: float = math.radians(10.0)
+    start_after: float = 1.0
+    heading_inflate: float = 2.0
     gate: float = 16.0
+    iterations: int = 1
     reinit_after: int = 12
     horizon: float = 0.5
     odom_timeout: float = 0.5
@@ -336,7 +344,8 @@ class PoseFilter:
             if some(have):
                 z = np.where(have, th, 0.0)
                 x, p, applied, _ = kalman.update_bearing(
-                    x, p, z, self.beacons[i], self.var[:, i], gate=o.gate, mask=have)
+                    x, p, z, self.beacons[i], self.var[:, i], gate=o.gate, mask=have,
+                    iterations=int(o.iterations))
                 if every(applied | ~have):
                     rej = np.maximum(rej - have, 0)
                 else:  # a track the bearings keep contradicting is dropped and restarts
@@ -446,6 +455,7 @@ class FusedEstimator:
         self.base.reset()
         self.pf.reset()
         self._odom_last: tuple[float, Array, Array] | None = None  # newest odometry: t, v, w
+        self._base_since = np.full(self.batch, np.inf)  # since when the wrapped one is valid
         self._cache: tuple[float, int] | None = None
         self._cached: FusedEstimate | None = None
         self._version = 0
@@ -484,10 +494,11 @@ class FusedEstimator:
         if t - t_odom > self.opts.odom_timeout:
             return
         e = self.base.estimate(t)
+        self._base_since = np.where(e.valid, np.minimum(self._base_since, t), np.inf)
         vel = e.x[:, 2:4]
         speed = np.hypot(vel[:, 0], vel[:, 1])
         moving = (np.abs(v_odom) >= self.opts.v_min) & (speed >= self.opts.v_min)
-        cand = todo & e.valid & moving
+        cand = todo & e.valid & moving & (t - self._base_since >= self.opts.start_after)
         if not some(cand):
             return
         heading = np.arctan2(vel[:, 1], vel[:, 0]) + np.where(v_odom < 0.0, math.pi, 0.0)
@@ -504,7 +515,7 @@ class FusedEstimator:
         x0[:, W] = w_odom
         p0 = np.zeros((self.batch, DIM, DIM))
         p0[:, :2, :2] = e.P[:, :2, :2]
-        p0[:, TH, TH] = 2.0 * var_th  # the velocity's direction is not quite the heading
+        p0[:, TH, TH] = self.opts.heading_inflate * var_th
         p0[:, V, V] = self.opts.v_std0**2
         p0[:, W, W] = self.opts.w_std0**2
         p0[:, BIAS, BIAS] = self.opts.bias_std0**2
