@@ -126,6 +126,21 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--calib-k", type=int, default=50, help="fixes per R_c calibration point (50)")
     s.add_argument("--json", help="write the results as JSON to this file")
     s.add_argument("--plots", help="write PNG figures into this directory")
+    o = s.add_argument_group("--odometry: bearing-only against the pose filter with the "
+                             "robot's wheel odometry and gyro (issue 15)")
+    o.add_argument("--odometry", action="store_true",
+                   help="run the odometry study (σ default 1,3; methods default mins-fixed,"
+                        "mins-variable,ekf-angle,bearing-filter)")
+    o.add_argument("--odom-rate", type=float, default=50.0, help="odometry and gyro Hz (50)")
+    o.add_argument("--slip", type=float, default=0.02,
+                   help="wheel-speed noise, fraction of each wheel's speed (0.02)")
+    o.add_argument("--track", type=float, default=1.0, help="wheel track, grid units (1)")
+    o.add_argument("--gyro-bias-dps", type=float, default=0.5, help="gyro bias, °/s (0.5)")
+    o.add_argument("--occlusion", default="10+3", metavar="AT+S",
+                   help="all beacons blind from AT s for S s (10+3)")
+    o.add_argument("--lag-ms", type=float, default=200.0,
+                   help="lagged scenario: inputs this late (200)")
+    o.add_argument("--jitter-ms", type=float, default=50.0, help="... ± this, uniform (50)")
 
     m = sub.add_parser("sensitivity-map", help="draw the min-S map of a beacon layout")
     m.add_argument("--beacons", default=_beacon_str(PAPER_BEACONS))
@@ -166,8 +181,70 @@ class _Progress:
             sys.stderr.flush()
 
 
+def _cmd_odometry(a: argparse.Namespace) -> int:
+    from host.sim import odometry as od
+
+    beacons = parse_beacons(a.beacons)
+    try:
+        path = parse_path(a.path)
+    except PathError as err:
+        raise UsageError(f"--path: {err}") from None
+    if path.kind == "static":
+        raise UsageError("--odometry needs a moving --path (a robot standing still has no "
+                         "direction of travel)")
+    for name, v in (("--speed", a.speed), ("--rate", a.rate), ("--laps", a.laps),
+                    ("--odom-rate", a.odom_rate), ("--track", a.track)):
+        _positive(name, v)
+    _positive("--trials", a.trials, integer=True)
+    for name, v in (("--slip", a.slip), ("--gyro-bias-dps", a.gyro_bias_dps),
+                    ("--lag-ms", a.lag_ms), ("--jitter-ms", a.jitter_ms)):
+        if not (math.isfinite(v) and v >= 0):
+            raise UsageError(f"{name} must be a finite number >= 0")
+    at, plus, dur = a.occlusion.partition("+")
+    try:
+        occ_at, occ_s = float(at), float(dur)
+    except ValueError:
+        raise UsageError(f"--occlusion wants AT+S in seconds, e.g. 10+3, got {a.occlusion!r}"
+                         ) from None
+    if not plus or not (math.isfinite(occ_at) and math.isfinite(occ_s)) or occ_at < 0 \
+            or occ_s <= 0:
+        raise UsageError(f"--occlusion wants AT+S in seconds, e.g. 10+3, got {a.occlusion!r}")
+    duration = a.laps * path.lap_time(a.speed)
+    if occ_at + occ_s + 1.0 > duration:
+        raise UsageError(f"--occlusion {a.occlusion}: the run lasts {duration:.1f} s; the "
+                         "beacons must see again at least 1 s before its end")
+    default_sig = ",".join(f"{v:g}" for v in DEFAULT_SIGMAS_DEG)
+    sigmas = (1.0, 3.0) if a.sigma_deg == default_sig else parse_sigmas(a.sigma_deg)
+    methods = od.OdometryConfig.methods if a.methods == "all" else parse_methods(a.methods)
+    cfg = od.OdometryConfig(
+        beacons=beacons, path=path.spec, speed=a.speed, rate=a.rate, laps=a.laps,
+        sigmas_deg=sigmas, trials=a.trials, seed=a.seed, methods=methods,
+        odom_rate=a.odom_rate, slip=a.slip, track=a.track, gyro_bias_dps=a.gyro_bias_dps,
+        occlusion_at=occ_at, occlusion_s=occ_s, lag_s=a.lag_ms / 1e3,
+        jitter_s=a.jitter_ms / 1e3)
+    try:
+        res = od.run_odometry_study(cfg)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    print(od.format_odometry(res))
+    if a.json:
+        _makedirs_for(a.json)
+        with open(a.json, "w", encoding="utf-8") as fh:
+            json.dump(od.to_json(res), fh, indent=1)
+        print(f"wrote {a.json}")
+    if a.plots:
+        from host.sim.plots import write_odometry_plots
+
+        for f in write_odometry_plots(res, a.plots):
+            print(f"wrote {f}")
+    return 0
+
+
 def _cmd_study(a: argparse.Namespace) -> int:
     from host.sim.study import format_table, run_study, to_json
+
+    if a.odometry:
+        return _cmd_odometry(a)
 
     beacons = parse_beacons(a.beacons)
     try:

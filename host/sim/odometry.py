@@ -51,6 +51,7 @@ Array = NDArray[np.float64]
 SCENARIOS = ("in time", "occlusion", "lagged")
 FUSED = "pose-filter"
 JUMP_AFTER_S = 0.3
+SETTLED_S = 5.0  # the heading of a track started at ~1 s has settled by then (the figures)
 
 
 @dataclass
@@ -97,6 +98,8 @@ class OdometryResult:
     #: scenario -> (S, trials, T) heading error of the pose filter, rad (NaN: not fused)
     heading_errors: dict[str, Array] = field(default_factory=dict)
     nees: dict[str, Array] = field(default_factory=dict)  # scenario -> (S, T) trial-mean NEES
+    #: scenario -> (S, T) RMS over trials of the filter's reported heading σ, rad
+    heading_sigma: dict[str, Array] = field(default_factory=dict)
     jump_sigma: Array | None = None  # (S, trials) re-acquisition jump in σ
     elapsed_s: float = 0.0
     rerun_events: int = 0
@@ -372,6 +375,11 @@ def run_odometry_study(cfg: OdometryConfig) -> OdometryResult:
         res.errors[(scenario, FUSED)] = err_of(out["xy"])
         dh = wrap_angle(out["heading"] - head_t[:, None])
         res.heading_errors[scenario] = dh.T.reshape(shape)
+        var_h = np.where(np.isfinite(dh), out["P3"][..., 2, 2], np.nan).T.reshape(shape)
+        n_f = np.isfinite(var_h).sum(axis=1)
+        total = np.where(np.isfinite(var_h), var_h, 0.0).sum(axis=1)
+        res.heading_sigma[scenario] = np.where(n_f > 0, np.sqrt(total / np.maximum(n_f, 1)),
+                                               np.nan)
         e3 = np.concatenate([out["full"][..., :2] - pos_t[:, None, :],
                              wrap_angle(out["full"][..., 2] - head_t[:, None])[..., None]],
                             axis=-1)  # (T, B, 3)
@@ -406,7 +414,12 @@ def targets(res: OdometryResult) -> list[dict[str, Any]]:
                          "met": bool(met)})
 
         h = res.heading_rmse_deg("in time", si)
-        row("heading RMSE (deg), in time", h, 2.0, h <= 2.0)
+        row(f"heading RMSE (deg), in time, after {cfg.warmup_s:g} s", h, 2.0, h <= 2.0)
+        late = res.heading_errors["in time"][si][:, res.times >= SETTLED_S]
+        rows.append({"target": f"heading RMSE (deg), in time, after {SETTLED_S:g} s "
+                               "(information: the settled track)",
+                     "sigma_deg": s, "value": math.degrees(math.sqrt(float(np.nanmean(late**2)))),
+                     "limit": None, "met": None})
         best, best_mean = best_bearing_only(res, si)
         ratio = res.mean_error("in time", FUSED, si) / best_mean
         row(f"position mean error fused / best bearing-only ({best})", ratio, 0.7, ratio <= 0.7)

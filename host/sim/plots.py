@@ -260,3 +260,76 @@ def write_study_plots(res: StudyResult, out_dir: str) -> list[str]:
         draw(target)
         written.append(target)
     return written
+
+
+def _nanmean0(a: np.ndarray) -> np.ndarray:
+    """Mean over axis 0 ignoring NaN; NaN (no warning) where a column has no number."""
+    n = np.isfinite(a).sum(axis=0)
+    total = np.where(np.isfinite(a), a, 0.0).sum(axis=0)
+    return np.where(n > 0, total / np.maximum(n, 1), np.nan)
+
+
+def write_odometry_plots(res: Any, out_dir: str) -> list[str]:
+    """The odometry study's figures (host.sim.odometry.OdometryResult) into out_dir."""
+    from host.sim.odometry import FUSED
+
+    plt = _plt()
+    os.makedirs(out_dir, exist_ok=True)
+    cfg = res.config
+    t = res.times
+    n_sig = len(cfg.sigmas_deg)
+    written = []
+
+    fig, axes = plt.subplots(1, n_sig, figsize=(6.2 * n_sig, 4.6), squeeze=False)
+    for si, s in enumerate(cfg.sigmas_deg):
+        ax = axes[0, si]
+        ax.axvspan(cfg.occlusion_at, cfg.occlusion_at + cfg.occlusion_s, color="0.85",
+                   label=f"all beacons blind ({cfg.occlusion_s:g} s)")
+        for m in (*cfg.methods, FUSED):
+            e = res.errors[("occlusion", m)][si]
+            mean = _nanmean0(e)
+            style = {"color": _COLORS.get(m, "black"), "lw": 2.4 if m == FUSED else 1.2}
+            ax.plot(t, mean, label=m if m != FUSED else "pose filter (odometry + gyro)",
+                    **style)
+        ax.set_yscale("log")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("mean position error (grid units)")
+        ax.set_title(f"error through an occlusion, σ = {s:g}°, {cfg.trials} trials")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    target = os.path.join(out_dir, "odometry_occlusion.png")
+    fig.savefig(target, dpi=110)
+    plt.close(fig)
+    written.append(target)
+
+    fig, axes = plt.subplots(1, n_sig, figsize=(6.2 * n_sig, 4.6), squeeze=False)
+    for si, s in enumerate(cfg.sigmas_deg):
+        ax = axes[0, si]
+        for scenario, color in (("occlusion", "tab:gray"), ("lagged", "tab:orange"),
+                                ("in time", "tab:red")):
+            h = res.heading_errors[scenario][si]
+            rmse = np.degrees(np.sqrt(_nanmean0(h**2)))
+            label = {"in time": "inputs in time",
+                     "lagged": f"inputs {cfg.lag_s * 1e3:g} ± {cfg.jitter_s * 1e3:g} ms late",
+                     "occlusion": f"{cfg.occlusion_s:g} s occlusion"}[scenario]
+            ax.plot(t, rmse, color=color, lw=1.4, label=f"RMSE over trials, {label}")
+        sd = res.heading_sigma.get("in time")
+        if sd is not None:
+            ax.plot(t, np.degrees(sd[si]), "k--", lw=1.2, label="reported σ (in time, RMS)")
+        ax.axhline(2.0, color="tab:green", lw=1, ls=":", label="target 2°")
+        ax.axvline(cfg.warmup_s, color="0.5", lw=0.8)
+        after = res.heading_errors["in time"][si][:, t >= cfg.warmup_s]
+        top = np.degrees(np.sqrt(_nanmean0(after**2)))
+        ax.set_ylim(0, max(6.0, 1.2 * float(np.nanmax(top)) if np.isfinite(top).any() else 6.0))
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("heading error (degrees)")
+        ax.set_title(f"pose filter heading, σ = {s:g}°, gyro bias {cfg.gyro_bias_dps:g}°/s")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    target = os.path.join(out_dir, "odometry_heading.png")
+    fig.savefig(target, dpi=110)
+    plt.close(fig)
+    written.append(target)
+    return written
