@@ -157,8 +157,11 @@ class SinkSet(Sink):
 
     def robot_input(self, inp: Any) -> None:
         for s in self.sinks:
+            take = getattr(s, "robot_input", None)  # sinks written before it may lack it
+            if take is None:
+                continue
             try:
-                s.robot_input(inp)
+                take(inp)
             except Exception:
                 log.exception("sink %r failed on a robot input", s)
 

@@ -116,6 +116,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="engine quantum, ms: on the emulated clock host bytes pass in and out "
                         "every MS of emulated time (default 1)")
     p.add_argument("--node-factory", default=None, help=argparse.SUPPRESS)  # tests' stand-in
+    r = p.add_argument_group("the robot's own sensors (sent to the daemon's pose socket; the "
+                             "daemon needs [inputs] enabled = true)")
+    r.add_argument("--robot", metavar="ADDR", default=None,
+                   help="the daemon's pose socket (unix path or HOST:PORT): send the robot's "
+                        "wheel odometry and gyro there as ?ODOM / ?IMU")
+    r.add_argument("--robot-rate", type=float, default=50.0, metavar="HZ",
+                   help="odometry and gyro samples per second (50)")
+    r.add_argument("--robot-lag-ms", type=float, default=0.0, metavar="MS",
+                   help="each sample is sent this long after it was measured (0)")
+    r.add_argument("--robot-jitter-ms", type=float, default=0.0, metavar="MS",
+                   help="... +- this, uniform (0)")
+    r.add_argument("--robot-slip", type=float, default=0.02,
+                   help="wheel-speed noise, a fraction of each wheel's speed (0.02)")
+    r.add_argument("--robot-track", type=float, default=1.0, help="wheel track, grid units (1)")
+    r.add_argument("--robot-bias-dps", type=float, default=0.5, help="gyro bias, deg/s (0.5)")
+    r.add_argument("--robot-wheels", action="store_true",
+                   help="send left/right wheel speeds instead of v and w")
     return p
 
 
@@ -130,6 +147,10 @@ def config_from_args(ns: argparse.Namespace) -> LoopbackConfig:
         micropython=ns.micropython, addresses=ns.addresses, baud=ns.baud, clock_ppm=ns.ppm,
         echo=ns.echo, link=ns.link, node_factory=ns.node_factory, rp2040=ns.rp2040,
         time_scale=ns.time_scale, clock=ns.clock, tick_ms=ns.tick_ms,
+        robot=ns.robot, robot_rate_hz=ns.robot_rate, robot_lag_ms=ns.robot_lag_ms,
+        robot_jitter_ms=ns.robot_jitter_ms, robot_slip=ns.robot_slip,
+        robot_track=ns.robot_track, robot_bias_dps=ns.robot_bias_dps,
+        robot_wheels=ns.robot_wheels,
     )
 
 

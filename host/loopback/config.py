@@ -3,7 +3,8 @@
 ``config_from_url("sim://?nodes=3&path=circle:0,-2,1.5&seed=1&faults=corrupt=0.01")``;
 query keys: nodes, beacons (``X,Y;X,Y;...``), headings (degrees, ``H1,H2,...``), path, speed,
 noise, faults, seed, micropython, addresses (``1,2,3``), baud, ppm, echo, rp2040 (the nodes
-on the real MicroPython rp2 port in emulated Picos), time_scale, tick_ms. A bad key or value
+on the real MicroPython rp2 port in emulated Picos), time_scale, tick_ms, robot (the daemon's
+pose socket: the robot's odometry goes there) and robot_* (LoopbackConfig). A bad key or value
 raises ``ValueError`` with one line that names it. ``+`` in a query value is a plus sign
 (fault specs use it), not a space.
 """
@@ -64,6 +65,11 @@ class LoopbackConfig:
                        runs on it. rp2040 without time_scale means 1.0 (never ahead of the wall)
     clock              where the emulated clock is published (default: beside the link,
                        LINK.clock); only with the emulated clock
+    robot              the daemon's pose socket (unix path or HOST:PORT): the robot's wheel
+                       odometry and gyro are sent there (host.loopback.robot), at
+                       robot_rate_hz, robot_lag_ms +- robot_jitter_ms late, wheel slip
+                       robot_slip, track robot_track, gyro bias robot_bias_dps;
+                       robot_wheels: left/right wheel speeds instead of v and w
     optics             extra SimBoard keyword arguments (beam width, amplitude, ...)
     node_factory       "module:function" building (board, node) for one address instead of the
                        firmware (tests use a stand-in node); see nodes.CPythonGroup
@@ -90,6 +96,14 @@ class LoopbackConfig:
     rp2040: bool = False
     time_scale: float | None = None
     clock: str | None = None
+    robot: str | None = None
+    robot_rate_hz: float = 50.0
+    robot_lag_ms: float = 0.0
+    robot_jitter_ms: float = 0.0
+    robot_slip: float = 0.02
+    robot_track: float = 1.0
+    robot_bias_dps: float = 0.5
+    robot_wheels: bool = False
 
     def __post_init__(self) -> None:
         self.validate()
@@ -138,6 +152,17 @@ class LoopbackConfig:
             raise ValueError("rp2040 and micropython: pick one kind of node")
         if self.clock is not None and not self.emulated_clock:
             raise ValueError("clock: only with the emulated clock (rp2040 or time_scale)")
+        for name in ("robot_rate_hz", "robot_track"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v}: expected a number > 0")
+        for name in ("robot_lag_ms", "robot_jitter_ms", "robot_slip", "robot_bias_dps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}={v}: expected a number >= 0")
+        if self.robot_jitter_ms > self.robot_lag_ms:
+            raise ValueError("robot_jitter_ms: must not exceed robot_lag_ms (no sample is "
+                             "sent before it was measured)")
         parse_path(self.path)  # PathError (a ValueError) naming what is wrong
         plan = parse_faults(self.faults)
         unknown = plan.addresses - set(self.addresses)
@@ -267,11 +292,19 @@ def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
             kw["time_scale"] = _float(key, value)
         elif key == "tick_ms":
             kw["tick_ms"] = _float(key, value)
+        elif key == "robot":
+            kw["robot"] = value
+        elif key in ("robot_rate_hz", "robot_lag_ms", "robot_jitter_ms", "robot_slip",
+                     "robot_track", "robot_bias_dps"):
+            kw[key] = _float(key, value)
+        elif key == "robot_wheels":
+            kw[key] = _bool(key, value)
         else:
             raise ValueError(
                 f"sim:// URL: unknown key {key!r} (known: nodes, beacons, headings, path, "
                 "speed, noise, faults, seed, micropython, addresses, baud, ppm, echo, rp2040, "
-                "time_scale, tick_ms)"
+                "time_scale, tick_ms, robot, robot_rate_hz, robot_lag_ms, robot_jitter_ms, "
+                "robot_slip, robot_track, robot_bias_dps, robot_wheels)"
             )
     if "nodes" not in kw:
         for k in ("beacons", "headings_deg", "addresses"):

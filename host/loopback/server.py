@@ -76,6 +76,22 @@ class Server:
         self.t0_unix = 0.0
         self.max_lag_us = 0
         self._warned = False
+        self.robot: Any = None  # host.loopback.robot.RobotSender when cfg.robot is set
+
+    def _start_robot(self) -> None:
+        """The robot's odometry and gyro to the daemon's socket (host.loopback.robot)."""
+        cfg = self.cfg
+        if not cfg.robot:
+            return
+        from host.loopback.robot import RobotConfig, RobotSender, WheelRobot
+
+        rc = RobotConfig(address=cfg.robot, rate_hz=cfg.robot_rate_hz, track=cfg.robot_track,
+                         slip=cfg.robot_slip, gyro_bias_dps=cfg.robot_bias_dps,
+                         lag_s=cfg.robot_lag_ms / 1e3, jitter_s=cfg.robot_jitter_ms / 1e3,
+                         wheels=cfg.robot_wheels)
+        robot = WheelRobot(self.engine.world, rc, cfg.seed)
+        self.robot = RobotSender(robot, lambda: self.now_us() * 1e-6, self.t0_unix)
+        self.robot.start()
 
     # ----- lifecycle
     def stop(self, *_: Any) -> None:
@@ -112,11 +128,15 @@ class Server:
                 self.clock.publish(self.engine.t)
             if ready is not None:
                 ready(self)
+            self._start_robot()
             if self.clock is not None:
                 self._serve_emulated()
             else:
                 self._serve_wall()
         finally:
+            if self.robot is not None:
+                self.robot.stop()
+                self.robot.join(2.0)
             stats = self.stats()
             if self.clock is not None:
                 self.clock.close()
@@ -220,6 +240,9 @@ class Server:
             s["clock"] = self.clock_path
             s["time_scale"] = self.cfg.scale
             s["rate"] = round(self.clock.rate, 4)  # emulated s per wall s, last second
+        if self.robot is not None:
+            s["robot_sent"] = self.robot.sent
+            s["robot_errors"] = self.robot.errors
         s["overflow"] = self.port.overflow
         s["port"] = self.port.link
         s["slave"] = self.port.slave_path
