@@ -36,7 +36,7 @@ def cost_per_event(late_s: float, seconds: float = 6.0,
     per: dict[int, list[float]] = {0: [], 1: [], 2: []}
     for j in order:
         k = int(ev.kind[j])
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU time: a loaded machine does not inflate it
         if k == 0:
             est.observe(ev.t[j], int(ev.beacon[j]), ev.a[j])
             est.estimate(ev.t[j])  # the daemon asks for a pose after every bearing
@@ -44,7 +44,7 @@ def cost_per_event(late_s: float, seconds: float = 6.0,
             est.odom(ev.t[j], ev.a[j], ev.b[j], ev.r[j])
         else:
             est.gyro(ev.t[j], ev.a[j], ev.gyro_var)
-        per[k].append((time.perf_counter() - t0) * 1e6)
+        per[k].append((time.process_time() - t0) * 1e6)
     out = {name: statistics.median(per[k][len(per[k]) // 4:])
            for k, name in ((0, "bearing+estimate"), (1, "odom"), (2, "gyro"))}
     total_s = sum(sum(v[len(v) // 4:]) for v in per.values()) * 1e-6
