@@ -20,7 +20,10 @@ SECONDS = 5.0
 # Known failure, seen once (8 emulated s, seed 3, firmware merged with main 91028cf, the PIO
 # step generator): every beacon reported FAULT / E_HOMING_FAILED ("homing": 1) about 5 s after
 # power-on, so no bearings and no poses; the master itself brought the bus up cleanly (3 PINGs
-# and 138 STATUS answered, 0 timeouts, 0 collisions, no reset). Strict: a pass is noticed.
+# and 138 STATUS answered, 0 timeouts, 0 collisions, no reset). Not the master's doing: one
+# beacon alone on the emulated bus (the same image, a host probing STATUS) makes 8 steps (the
+# step generator's queue) at 2.6-3.0 s and then none, HOMING until it faults. Strict: a pass
+# is noticed.
 HOMING = pytest.mark.xfail(strict=True, reason="beacons FAULT with E_HOMING_FAILED on the "
                            "emulated Pico after the merge of the PIO step generator: 0 poses")
 
