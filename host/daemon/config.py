@@ -121,6 +121,35 @@ class ServerConfig:
 
 
 @dataclass(frozen=True)
+class Ros2Config:
+    """ROS 2 topics over DDS (host.ros2, the ``ros2`` extra); off unless enabled.
+
+    Names follow ROS: relative ones go under ``namespace``, absolute ones (``/diagnostics``)
+    stay. ``domain_id`` is ``ROS_DOMAIN_ID`` from the environment unless the file sets it.
+    """
+
+    enabled: bool = False
+    namespace: str = ""
+    domain_id: int = 0
+    localhost_only: bool = True  # loopback interface only; false: the network
+    frame_id: str = "map"
+    pose_topic: str = "optiloc/pose"
+    beacons_topic: str = "optiloc/beacons"
+    diagnostics_topic: str = "/diagnostics"
+    diagnostics_period_s: float = 1.0
+    odom_topic: str = ""  # nav_msgs/Odometry to feed the filter ("" = none)
+
+
+@dataclass(frozen=True)
+class LiveConfig:
+    """The live Foxglove view (host.live, the ``live`` extra): a WebSocket server."""
+
+    listen: str = ""  # HOST:PORT, "" = off
+    scene_rate_hz: float = 10.0  # rays, ellipse, trail redrawn at most this often
+    trail_s: float = 30.0  # length of the drawn trail
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything the daemon needs, in one object."""
 
@@ -132,6 +161,8 @@ class Config:
     bus: BusConfig = field(default_factory=BusConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     server: ServerConfig = field(default_factory=ServerConfig)
+    ros2: Ros2Config = field(default_factory=Ros2Config)
+    live: LiveConfig = field(default_factory=LiveConfig)
 
     def beacon_index(self, address: int) -> int:
         for i, b in enumerate(self.beacons):
@@ -399,6 +430,69 @@ def _server(raw: dict[str, Any]) -> ServerConfig:
     return cfg
 
 
+#: A ROS name: tokens of letters, digits and _, not starting with a digit, joined by single /.
+_ROS_NAME = re.compile(r"/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
+ROS_DOMAIN_MAX = 232  # Cyclone's (and the RTPS port mapping's) last domain id
+
+
+def _ros_name(raw: dict[str, Any], key: str, default: str, *, empty: bool = False) -> str:
+    v = _str(raw, key, "ros2.", default).strip()
+    if not v and empty:
+        return v
+    if not _ROS_NAME.fullmatch(v):
+        raise ConfigError(f"ros2.{key}", f"not a ROS name (letters, digits, _ and single /, "
+                          f"no token starting with a digit), got {_show(v)}")
+    return v
+
+
+def _domain_id(raw: dict[str, Any]) -> int:
+    if "domain_id" in raw:
+        return _int(raw, "domain_id", "ros2.", 0, lo=0, hi=ROS_DOMAIN_MAX)
+    env = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if not env:
+        return 0
+    if not env.isdigit() or int(env) > ROS_DOMAIN_MAX:
+        raise ConfigError("ROS_DOMAIN_ID", f"must be an integer 0..{ROS_DOMAIN_MAX}, "
+                          f"got {_show(env)}")
+    return int(env)
+
+
+def _ros2(raw: dict[str, Any]) -> Ros2Config:
+    d = Ros2Config()
+    ns = _str(raw, "namespace", "ros2.", d.namespace).strip()
+    if ns and not _ROS_NAME.fullmatch(ns if ns.startswith("/") else "/" + ns):
+        raise ConfigError("ros2.namespace", f"not a ROS namespace, got {_show(ns)}")
+    cfg = Ros2Config(
+        enabled=_bool(raw, "enabled", "ros2.", d.enabled),
+        namespace=ns.strip("/"),
+        domain_id=_domain_id(raw),
+        localhost_only=_bool(raw, "localhost_only", "ros2.", d.localhost_only),
+        frame_id=_ros_name(raw, "frame_id", d.frame_id).lstrip("/"),
+        pose_topic=_ros_name(raw, "pose_topic", d.pose_topic),
+        beacons_topic=_ros_name(raw, "beacons_topic", d.beacons_topic),
+        diagnostics_topic=_ros_name(raw, "diagnostics_topic", d.diagnostics_topic),
+        diagnostics_period_s=_num(raw, "diagnostics_period_s", "ros2.",
+                                  d.diagnostics_period_s, lo=0.01, hi=3600.0),
+        odom_topic=_ros_name(raw, "odom_topic", d.odom_topic, empty=True),
+    )
+    _no_extra(raw, "ros2.")
+    return cfg
+
+
+def _live(raw: dict[str, Any]) -> LiveConfig:
+    d = LiveConfig()
+    listen = _str(raw, "listen", "live.", d.listen).strip()
+    if listen:
+        parse_hostport(listen, "live.listen")
+    cfg = LiveConfig(
+        listen=listen,
+        scene_rate_hz=_num(raw, "scene_rate_hz", "live.", d.scene_rate_hz, lo=0.1, hi=100.0),
+        trail_s=_num(raw, "trail_s", "live.", d.trail_s, lo=0.0, hi=3600.0),
+    )
+    _no_extra(raw, "live.")
+    return cfg
+
+
 def config_from_dict(data: dict[str, Any]) -> Config:
     """Validate a parsed TOML document (missing keys take their defaults)."""
     raw = dict(data)
@@ -415,9 +509,11 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     check_bus_capacity(bus, len(beacons))
     est = _estimator(_table(raw, "estimator", ""), bus.rate_hz)
     server = _server(_table(raw, "server", ""))
+    ros2 = _ros2(_table(raw, "ros2", ""))
+    live = _live(_table(raw, "live", ""))
     _no_extra(raw, "")
     return Config(grid_unit_m=grid, log_level=level, beacons=beacons, bus=bus,
-                  estimator=est, server=server)
+                  estimator=est, server=server, ros2=ros2, live=live)
 
 
 def set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
