@@ -66,6 +66,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--clock", metavar="PATH",
                     help="run on the emulated clock published at PATH (host-loopback --rp2040 "
                          "or --time-scale prints it); default: the host's own clock")
+    ap.add_argument("--ros2", action="store_true",
+                    help="publish ROS 2 topics over DDS (/optiloc/pose, /optiloc/beacons, "
+                         "/diagnostics; needs the ros2 extra); domain ROS_DOMAIN_ID")
+    ap.add_argument("--ros2-namespace", metavar="NS",
+                    help="ROS namespace of the topics (/NS/optiloc/pose)")
+    ap.add_argument("--live", metavar="[HOST:]PORT",
+                    help="serve the live Foxglove view on ws://HOST:PORT (HOST 127.0.0.1 by "
+                         "default; needs the live extra)")
     ap.add_argument("--version", action="version", version=f"host-daemon {release()}")
     try:
         from host.record import daemon_options
@@ -80,8 +88,83 @@ def config_from_args(args: argparse.Namespace) -> Config:
         "bus.url": args.bus, "bus.baud": args.baud, "server.listen": args.listen,
         "server.unix": args.unix, "estimator.method": args.method, "bus.rate_hz": args.rate,
         "log_level": args.log_level,
+        "ros2.enabled": True if getattr(args, "ros2", False) else None,
+        "ros2.namespace": getattr(args, "ros2_namespace", None),
+        "live.listen": _live_address(getattr(args, "live", None)),
     }
     return load_config(args.config, overrides)
+
+
+def _live_address(text: str | None) -> str | None:
+    """``--live 8765`` -> ``127.0.0.1:8765``; ``HOST:PORT`` as given."""
+    if text is None:
+        return None
+    text = text.strip()
+    return f"127.0.0.1:{text}" if text.isdigit() else text
+
+
+def _view_sinks(cfg: Config, daemon: Daemon, recorders: list[Any]) -> list[Any]:
+    """The live scene (for --live and into --record files) and the ROS 2 publisher.
+
+    ImportError when an extra is missing (main() says which, exit 2)."""
+    sinks: list[Any] = []
+    outlets = [r for r in recorders if hasattr(r, "write_json")]
+    if cfg.live.listen:
+        try:
+            from host.live.server import LiveServer
+        except ImportError as err:
+            raise ImportError("--live needs the live extra: pip install 'optiloc[live]'"
+                              ) from err
+        from host.daemon.config import parse_hostport
+
+        host, port = parse_hostport(cfg.live.listen, "--live")
+        from host.live.scene import SCHEMAS
+
+        server = LiveServer(host, port, schemas=SCHEMAS)
+        outlets.append(server)
+        sinks.append(server)
+    if outlets:
+        from host.live.scene import SceneSink
+
+        scene = SceneSink(cfg, outlets, nodes=daemon.nodes_info,
+                          current=lambda: daemon.fusion.current() if daemon.fusion else None,
+                          now=daemon.clock.now)
+        for o in outlets:
+            if hasattr(o, "on_subscribe"):
+                o.on_subscribe = scene.redraw
+        sinks.append(scene)
+    if cfg.ros2.enabled:
+        try:
+            from host.ros2.dds import Ros2Sink
+        except ImportError as err:
+            raise ImportError("--ros2 needs the ros2 extra: pip install 'optiloc[ros2]'"
+                              ) from err
+        sinks.append(Ros2Sink(cfg.ros2, cfg, nodes=daemon.nodes_info,
+                              current=lambda: daemon.fusion.current() if daemon.fusion else None,
+                              odom=_odometry_input(daemon)))
+    return sinks
+
+
+def _odometry_input(daemon: Daemon) -> Any:
+    """The daemon's odometry input (host.daemon.inputs) for ROS 2 Odometry messages."""
+    warned = []
+
+    def submit(t: float, v: float, w: float) -> None:
+        inputs = getattr(daemon, "inputs", None)
+        if inputs is None:
+            if not warned:
+                warned.append(1)
+                logging.getLogger("host.daemon").warning(
+                    "ROS 2 odometry arrives but this daemon has no odometry input: dropped")
+            return
+        try:
+            inputs.submit_odom(t, v, w, source="ros2")
+        except ValueError as err:  # InputError: counted as malformed by the inputs
+            if not warned:
+                warned.append(1)
+                logging.getLogger("host.daemon").warning("ROS 2 odometry refused: %s", err)
+
+    return submit
 
 
 def _setup_logging(level: str) -> None:
@@ -98,6 +181,14 @@ def _record_replay(args: argparse.Namespace, cfg: Config) -> tuple[Config, Any, 
 
     cfg, replay = daemon_options.prepare(args, cfg)
     return cfg, replay, lambda daemon: daemon_options.recorder_sinks(args, cfg, lambda: daemon)
+
+
+def _all_sinks(cfg: Config, record_sinks: Any) -> Any:
+    """Recorder(s) first (the scene writes into them from its start), then the views."""
+    def sinks_for(daemon: Daemon) -> list[Any]:
+        recorders = list(record_sinks(daemon))
+        return recorders + _view_sinks(cfg, daemon, recorders)
+    return sinks_for
 
 
 #: Signals that stop the daemon cleanly. SIGHUP (a closed terminal, ``kill -HUP``) would
@@ -147,6 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:  # RecordingError, a bad --speed: one line
         print(f"host-daemon: {err}", file=sys.stderr)
         return 2
+    sinks_for = _all_sinks(cfg, sinks_for)
     _setup_logging(cfg.log_level)
     backend: Backend | None = None
     try:
@@ -175,6 +267,9 @@ def main(argv: list[str] | None = None) -> int:
             return 2  # binding the pose server: address in use, permission...
         where = f" ({err.filename})" if getattr(err, "filename", None) else ""
         print(f"host-daemon: cannot serve poses: {err.strerror or err}{where}", file=sys.stderr)
+        return 2
+    except ImportError as err:  # --live / --ros2 without their extra
+        print(f"host-daemon: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # a second Ctrl-C during shutdown
         return 0

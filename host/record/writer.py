@@ -176,6 +176,31 @@ class Recorder(Sink):
             self._failed = True
             log.error("recording %s stopped: %s", self.path, err.strerror or err)
 
+    def write_json(self, topic: str, schema_name: str, schema: dict[str, Any], t: float,
+                   data: bytes) -> None:
+        """Another sink's JSON message (the live scene, host.live.scene): its channel is
+        registered on first use; ``data`` is the encoded JSON, written as it is."""
+        w = self._writer
+        if w is None or self._failed:
+            return
+        if topic not in self._channels:
+            sid = w.register_schema(name=schema_name, encoding="jsonschema",
+                                    data=json.dumps(schema, separators=(",", ":")).encode())
+            self._channels[topic] = w.register_channel(topic=topic, message_encoding="json",
+                                                       schema_id=sid)
+            self._seq[topic] = 0
+            self.counts.setdefault(topic, 0)
+        ns = max(0, int(round(t * 1e9)))
+        seq = self._seq[topic]
+        self._seq[topic] = seq + 1
+        try:
+            w.add_message(self._channels[topic], log_time=ns, data=data, publish_time=ns,
+                          sequence=seq)
+            self.counts[topic] += 1
+        except OSError as err:
+            self._failed = True
+            log.error("recording %s stopped: %s", self.path, err.strerror or err)
+
     def wire(self, t: float, direction: str, data: bytes) -> None:
         """Raw bus bytes at host Unix time ``t``: tx one frame, rx a chunk as read."""
         self._write(S.T_FRAMES, t, S.frame_msg(t, direction, data))

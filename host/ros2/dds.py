@@ -32,10 +32,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from cyclonedds.core import Listener, Qos
+from cyclonedds.core import DDSException, Listener, Qos
 from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.qos import Policy
+from cyclonedds.internal import InvalidSample
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
@@ -140,8 +141,12 @@ class Ros2Sink(Sink):
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
         r = self.ros2
-        self.domain = Domain(r.domain_id, LOOPBACK_XML if r.localhost_only else OPEN_XML)
-        p = DomainParticipant(r.domain_id, qos=Qos(Policy.Userdata(b"enclave=/;")))
+        try:
+            self.domain = Domain(r.domain_id, LOOPBACK_XML if r.localhost_only else OPEN_XML)
+            p = DomainParticipant(r.domain_id, qos=Qos(Policy.Userdata(b"enclave=/;")))
+        except DDSException as err:
+            await self.close()
+            raise OSError(f"--ros2: cannot join DDS domain {r.domain_id}: {err}") from err
         self.participant = p
         self._pose_w = self._writer(self.pose_topic, msgs.PoseWithCovarianceStamped)
         self._diag_w = self._writer(self.diagnostics_topic, msgs.DiagnosticArray)
@@ -225,6 +230,8 @@ class Ros2Sink(Sink):
         if loop is None or loop.is_closed():
             return
         for s in samples:
+            if isinstance(s, InvalidSample):  # a writer went away: no data
+                continue
             try:
                 loop.call_soon_threadsafe(self._odom_in, s)
             except RuntimeError:  # the loop closed meanwhile
@@ -239,6 +246,11 @@ class Ros2Sink(Sink):
         self.odom_received += 1
         if self.odom is not None:
             self.odom(t, v / self.grid, w)  # m/s -> grid units/s
+
+    def matched(self) -> int:
+        """How many readers the pose writer is matched with now."""
+        w = self._pose_w
+        return len(w.get_matched_subscriptions()) if w is not None else 0
 
     def stats(self) -> dict[str, Any]:
         return {"published": self.published, "skipped_reissues": self.skipped_reissues,

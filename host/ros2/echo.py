@@ -1,15 +1,15 @@
 """A stand-in for ``ros2 topic echo`` with no ROS install: subscribe as a stock ROS 2 node does.
 
     python -m host.ros2.echo /optiloc/pose [/site_b/optiloc/pose ...] [--count N]
-                             [--timeout S] [--domain D] [--cyclone-xml XML|FILE] [--raw]
+                             [--timeout S] [--domain D] [--profile P] [--cyclone-xml XML] [--raw]
 
 Each sample becomes one JSON line on stdout: ``{"topic": ..., "stamp": s, "x": m, "y": m,
 "yaw": rad, "cov": [36], "frame_id": ...}`` for poses, the fields of the others
 (``/optiloc/beacons``, ``/diagnostics``), or with ``--raw`` the sample's XCDR1 bytes in hex.
 The reader has rmw_qos_profile_default (reliable, volatile, keep-last 10; transient-local for
 a ``beacons`` topic, as ``ros2 topic echo`` picks it to match a latched publisher) and, unless
-``--cyclone-xml`` says otherwise, Cyclone's default configuration: what a Humble node with
-rmw_cyclonedds and no CYCLONEDDS_URI runs. The fleet example and the tests use it as the
+``--profile``/``--cyclone-xml`` say otherwise, the Cyclone configuration rmw_cyclonedds
+generates for a Humble node with ``ROS_LOCALHOST_ONLY=1``. The fleet example and the tests use it as the
 ROS-side process.
 """
 
@@ -25,14 +25,26 @@ from typing import Any
 
 from cyclonedds.core import Listener
 from cyclonedds.domain import Domain, DomainParticipant
+from cyclonedds.internal import InvalidSample
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
 from host.ros2 import msgs
 from host.ros2.dds import delete, dds_topic, ros_qos
 
-#: A Humble node's Cyclone configuration when nothing is set (shared/ros2/humble-default.xml).
-HUMBLE_DEFAULT_XML = "<CycloneDDS/>"
+#: The Cyclone configurations rmw_cyclonedds generates for stock nodes (shared/ros2/*.xml).
+PROFILES = {
+    # Humble, ROS_LOCALHOST_ONLY=1
+    "humble-localhost": '<CycloneDDS><Domain><General><Interfaces><NetworkInterface '
+                        'address="127.0.0.1"/></Interfaces></General></Domain></CycloneDDS>',
+    # Jazzy, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+    "jazzy-localhost": "<CycloneDDS><Domain><General><AllowMulticast>false</AllowMulticast>"
+                       "</General><Discovery><ParticipantIndex>auto</ParticipantIndex>"
+                       "<MaxAutoParticipantIndex>32</MaxAutoParticipantIndex><Peers><Peer "
+                       'address="localhost"/></Peers></Discovery></Domain></CycloneDDS>',
+    # Humble with nothing set: the NIC, multicast (see the README: not matched with Cyclone 11)
+    "humble-default": "<CycloneDDS/>",
+}
 
 
 def type_for(topic: str) -> type:
@@ -72,8 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=0.0, help="exit after S seconds (0 = never)")
     ap.add_argument("--domain", type=int, default=None,
                     help="DDS domain (default ROS_DOMAIN_ID or 0)")
-    ap.add_argument("--cyclone-xml", default=HUMBLE_DEFAULT_XML,
-                    help="Cyclone configuration (XML text or file:// URL); default: Humble's")
+    ap.add_argument("--profile", choices=sorted(PROFILES), default="humble-localhost",
+                    help="the stock node's Cyclone configuration (default humble-localhost: "
+                         "Humble with ROS_LOCALHOST_ONLY=1)")
+    ap.add_argument("--cyclone-xml", default=None,
+                    help="any other Cyclone configuration (XML text or file:// URL)")
     ap.add_argument("--raw", action="store_true", help="print the XCDR1 bytes in hex")
     args = ap.parse_args(argv)
     domain_id = args.domain if args.domain is not None else int(
@@ -91,6 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     def on_data(topic: str) -> Any:
         def cb(reader: DataReader) -> None:
             for s in reader.take(N=256):
+                if isinstance(s, InvalidSample):  # a writer went away: no data
+                    continue
                 if args.raw:
                     line = {"topic": topic, "hex": s.serialize().hex()}
                 else:
@@ -103,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
                         done.set()
         return cb
 
-    domain = Domain(domain_id, args.cyclone_xml)
+    domain = Domain(domain_id, args.cyclone_xml or PROFILES[args.profile])
     dp = DomainParticipant(domain_id)
     readers = []
     for t in args.topics:
@@ -114,12 +131,17 @@ def main(argv: list[str] | None = None) -> int:
                                   listener=Listener(on_data_available=on_data(t))))
     print(json.dumps({"ready": args.topics, "pid": os.getpid()}), file=sys.stderr, flush=True)
     deadline = time.monotonic() + args.timeout if args.timeout > 0 else None
+    unmatched = set(range(len(readers)))
     try:
         while not done.is_set():
+            for i in sorted(unmatched):
+                if readers[i].get_matched_publications():
+                    unmatched.discard(i)
+                    print(json.dumps({"matched": args.topics[i]}), file=sys.stderr, flush=True)
             left = None if deadline is None else deadline - time.monotonic()
             if left is not None and left <= 0:
                 break
-            done.wait(0.2 if left is None else min(0.2, left))
+            done.wait(0.05 if left is None else min(0.05, left))
     except KeyboardInterrupt:
         pass
     finally:
