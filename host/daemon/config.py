@@ -459,12 +459,12 @@ def _domain_id(raw: dict[str, Any]) -> int:
 
 def _ros2(raw: dict[str, Any]) -> Ros2Config:
     d = Ros2Config()
-    ns = _str(raw, "namespace", "ros2.", d.namespace).strip()
-    if ns and not _ROS_NAME.fullmatch(ns if ns.startswith("/") else "/" + ns):
+    ns = _str(raw, "namespace", "ros2.", d.namespace).strip().strip("/")
+    if ns and not _ROS_NAME.fullmatch("/" + ns):
         raise ConfigError("ros2.namespace", f"not a ROS namespace, got {_show(ns)}")
     cfg = Ros2Config(
         enabled=_bool(raw, "enabled", "ros2.", d.enabled),
-        namespace=ns.strip("/"),
+        namespace=ns,
         domain_id=_domain_id(raw),
         localhost_only=_bool(raw, "localhost_only", "ros2.", d.localhost_only),
         frame_id=_ros_name(raw, "frame_id", d.frame_id).lstrip("/"),

@@ -34,9 +34,9 @@ from typing import Any
 
 from cyclonedds.core import DDSException, Listener, Qos
 from cyclonedds.domain import Domain, DomainParticipant
+from cyclonedds.internal import InvalidSample
 from cyclonedds.pub import DataWriter
 from cyclonedds.qos import Policy
-from cyclonedds.internal import InvalidSample
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
@@ -131,6 +131,7 @@ class Ros2Sink(Sink):
         self._diag_task: asyncio.Task[None] | None = None
         self.published = 0
         self.skipped_reissues = 0
+        self.skipped_invalid = 0
         self.odom_received = 0
         self.odom_bad = 0
         self.write_errors = 0
@@ -192,7 +193,12 @@ class Ros2Sink(Sink):
             self.skipped_reissues += 1
             return
         try:
-            w.write(msgs.pose_message(pose, self.grid, self.ros2.frame_id))
+            sample = msgs.pose_message(pose, self.grid, self.ros2.frame_id)
+        except ValueError:
+            self.skipped_invalid += 1
+            return
+        try:
+            w.write(sample)
         except Exception as err:  # a DDS error must not stop the daemon's other sinks
             self.write_errors += 1
             if self.write_errors == 1:
@@ -254,5 +260,6 @@ class Ros2Sink(Sink):
 
     def stats(self) -> dict[str, Any]:
         return {"published": self.published, "skipped_reissues": self.skipped_reissues,
+                "skipped_invalid": self.skipped_invalid,
                 "odom_received": self.odom_received, "odom_bad": self.odom_bad,
                 "write_errors": self.write_errors}

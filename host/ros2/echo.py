@@ -9,8 +9,8 @@ Each sample becomes one JSON line on stdout: ``{"topic": ..., "stamp": s, "x": m
 The reader has rmw_qos_profile_default (reliable, volatile, keep-last 10; transient-local for
 a ``beacons`` topic, as ``ros2 topic echo`` picks it to match a latched publisher) and, unless
 ``--profile``/``--cyclone-xml`` say otherwise, the Cyclone configuration rmw_cyclonedds
-generates for a Humble node with ``ROS_LOCALHOST_ONLY=1``. The fleet example and the tests use it as the
-ROS-side process.
+generates for a Humble node with ``ROS_LOCALHOST_ONLY=1``. The fleet example and the tests use
+it as the ROS-side process.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
 from host.ros2 import msgs
-from host.ros2.dds import delete, dds_topic, ros_qos
+from host.ros2.dds import dds_topic, delete, ros_qos
 
 #: The Cyclone configurations rmw_cyclonedds generates for stock nodes (shared/ros2/*.xml).
 PROFILES = {

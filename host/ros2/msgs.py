@@ -13,7 +13,6 @@ otherwise, with the identity quaternion.
 """
 
 import math  # no `from __future__ import annotations`: the IDL types are read at run time
-
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -173,14 +172,19 @@ def _num(v: Any, default: float = 0.0) -> float:
 
 def pose_message(pose: Any, grid_unit_m: float, frame_id: str = "map"
                  ) -> PoseWithCovarianceStamped:
-    """geometry_msgs/PoseWithCovarianceStamped of a daemon ``Pose`` (metres, REP 103)."""
+    """geometry_msgs/PoseWithCovarianceStamped of a daemon ``Pose`` (metres, REP 103).
+
+    ValueError if the position is not finite (no such pose is published); a covariance entry
+    that is not finite becomes "unknown" (UNKNOWN_VAR on the diagonal, 0 off it)."""
     g = grid_unit_m
+    if not (math.isfinite(pose.x) and math.isfinite(pose.y) and math.isfinite(pose.time)):
+        raise ValueError("a pose without a finite position or time")
     cov = _zeros36()
     c = pose.cov
-    cov[0] = _num(c[0][0]) * g * g
-    cov[1] = _num(c[0][1]) * g * g
-    cov[6] = _num(c[1][0]) * g * g
-    cov[7] = _num(c[1][1]) * g * g
+    cov[0] = _num(c[0][0] * g * g, UNKNOWN_VAR)
+    cov[1] = _num(c[0][1] * g * g)
+    cov[6] = _num(c[1][0] * g * g)
+    cov[7] = _num(c[1][1] * g * g, UNKNOWN_VAR)
     heading = getattr(pose, "heading", None)
     if heading is not None and math.isfinite(heading):
         q = yaw_quaternion(float(heading))
@@ -193,7 +197,7 @@ def pose_message(pose: Any, grid_unit_m: float, frame_id: str = "map"
     return PoseWithCovarianceStamped(
         header=Header(stamp=stamp(pose.time), frame_id=frame_id),
         pose=PoseWithCovariance(
-            pose=Pose(position=Point(x=_num(pose.x) * g, y=_num(pose.y) * g, z=0.0),
+            pose=Pose(position=Point(x=pose.x * g, y=pose.y * g, z=0.0),
                       orientation=q),
             covariance=cov))
 
