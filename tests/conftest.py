@@ -7,7 +7,8 @@ import pytest
 from host.loopback.leakcheck import assert_nothing_left_behind
 
 # Folders whose tests own live resources (ptys, sockets, threads, child processes).
-_LIVE = ("tests/host/daemon/", "tests/host/loopback/", "tests/host/record/", "tests/host/calib/")
+_LIVE = ("tests/host/daemon/", "tests/host/loopback/", "tests/host/record/", "tests/host/calib/",
+         "tests/host/ros2/", "tests/host/live/")
 
 
 @pytest.fixture(autouse=True)

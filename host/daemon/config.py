@@ -137,6 +137,9 @@ class Ros2Config:
     beacons_topic: str = "optiloc/beacons"
     diagnostics_topic: str = "/diagnostics"
     diagnostics_period_s: float = 1.0
+    # Writer history (keep-last): how many unacknowledged poses a slow reader may fall behind
+    # before it loses the oldest; depth is not matched against readers (rmw's default is 10).
+    history_depth: int = 100
     odom_topic: str = ""  # nav_msgs/Odometry to feed the filter ("" = none)
 
 
@@ -473,6 +476,7 @@ def _ros2(raw: dict[str, Any]) -> Ros2Config:
         diagnostics_topic=_ros_name(raw, "diagnostics_topic", d.diagnostics_topic),
         diagnostics_period_s=_num(raw, "diagnostics_period_s", "ros2.",
                                   d.diagnostics_period_s, lo=0.01, hi=3600.0),
+        history_depth=_int(raw, "history_depth", "ros2.", d.history_depth, lo=1, hi=10_000),
         odom_topic=_ros_name(raw, "odom_topic", d.odom_topic, empty=True),
     )
     _no_extra(raw, "ros2.")

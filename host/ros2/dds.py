@@ -168,7 +168,8 @@ class Ros2Sink(Sink):
     def _writer(self, ros_name: str, cls: type, *, latched: bool = False) -> DataWriter:
         ros_type = msgs.ROS_TYPES[cls]
         topic = Topic(self.participant, dds_topic(ros_name), cls)
-        return DataWriter(self.participant, topic, qos=ros_qos(ros_type, latched=latched))
+        return DataWriter(self.participant, topic,
+                          qos=ros_qos(ros_type, latched=latched, depth=self.ros2.history_depth))
 
     async def close(self) -> None:
         if self._diag_task is not None:

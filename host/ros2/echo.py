@@ -89,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
                          "Humble with ROS_LOCALHOST_ONLY=1)")
     ap.add_argument("--cyclone-xml", default=None,
                     help="any other Cyclone configuration (XML text or file:// URL)")
+    ap.add_argument("--depth", type=int, default=10,
+                    help="reader history depth (keep-last; default 10, rmw's default)")
     ap.add_argument("--raw", action="store_true", help="print the XCDR1 bytes in hex")
     args = ap.parse_args(argv)
     domain_id = args.domain if args.domain is not None else int(
@@ -127,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
         cls = type_for(t)
         latched = cls is msgs.PoseArray
         topic = Topic(dp, dds_topic(t), cls)
-        readers.append(DataReader(dp, topic, qos=ros_qos(msgs.ROS_TYPES[cls], latched=latched),
+        readers.append(DataReader(dp, topic, qos=ros_qos(msgs.ROS_TYPES[cls], latched=latched,
+                                                             depth=args.depth),
                                   listener=Listener(on_data_available=on_data(t))))
     print(json.dumps({"ready": args.topics, "pid": os.getpid()}), file=sys.stderr, flush=True)
     deadline = time.monotonic() + args.timeout if args.timeout > 0 else None
