@@ -13,7 +13,7 @@ BUS     ?= sim://
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev,plot,record]'
+	$(BIN)/pip install --quiet -e '.[dev,plot,record,ros2,live]'
 	touch $(STAMP)
 
 $(NODE_STAMP): tests/package.json tests/package-lock.json

@@ -27,13 +27,13 @@ STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("daemon: bus", ("host.daemon",)),  # config, clock, sinks, link, buscore, busmaster
     ("daemon: glue", ("host.daemon.fusion", "host.daemon.server", "host.daemon.app")),
     ("record, calib, loopback, sim", ("host.record", "host.calib", "host.loopback",
-                                      "host.sim")),
+                                      "host.sim", "host.ros2", "host.live")),
     ("tools", ("host.daemon.cli", "host.calibrate", "host.replay", "host.demo",
                "host.client")),
 )
 #: Packages in one stage that must not import each other (the emulator is not the study's, the
 #: recorder is not the emulator's...).
-APART = ("host.record", "host.calib", "host.loopback", "host.sim")
+APART = ("host.record", "host.calib", "host.loopback", "host.sim", "host.ros2", "host.live")
 
 
 def _stage(module: str) -> int:
