@@ -47,6 +47,7 @@ def prepare(args: argparse.Namespace, cfg: Any) -> tuple[Any, ReplaySource | Non
         raise RecordingError(f"{args.replay}: the session record has no usable configuration "
                              f"({type(err).__name__}: {err})") from err
     run_cfg = dataclasses.replace(recorded, server=cfg.server, log_level=cfg.log_level,
+                                  ros2=cfg.ros2, live=cfg.live,
                                   bus=dataclasses.replace(recorded.bus,
                                                           url=f"replay:{args.replay}"))
     return run_cfg, ReplaySource(rec, speed=speed)

@@ -11,7 +11,15 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from host.daemon.config import BeaconConfig, BusConfig, Config, EstimatorConfig, ServerConfig
+from host.daemon.config import (
+    BeaconConfig,
+    BusConfig,
+    Config,
+    EstimatorConfig,
+    LiveConfig,
+    Ros2Config,
+    ServerConfig,
+)
 
 
 def session_from_config(cfg: Config, *, bus_url: str = "", byte_time_s: float = 0.0,
@@ -48,9 +56,11 @@ def config_from_session(session: dict[str, Any]) -> Config:
         est_raw["R"] = _tuples(est_raw["R"])
     return Config(
         **{k: v for k, v in _pick(Config, raw).items()
-           if k not in ("beacons", "bus", "estimator", "server")},
+           if k not in ("beacons", "bus", "estimator", "server", "ros2", "live")},
         beacons=beacons,
         bus=BusConfig(**_pick(BusConfig, raw.get("bus"))),
         estimator=EstimatorConfig(**est_raw),
         server=ServerConfig(**_pick(ServerConfig, raw.get("server"))),
+        ros2=Ros2Config(**_pick(Ros2Config, raw.get("ros2"))),
+        live=LiveConfig(**_pick(LiveConfig, raw.get("live"))),
     )
