@@ -11,13 +11,15 @@ look the same. Everything is in the ``map`` frame, metres, z = 0:
                                           tracking green, searching amber, offline red
     /scene/robot   foxglove.SceneUpdate   the 95 % covariance ellipse, heading arrow (once the
                                           estimator has a heading), the trail (trail_s long)
-    /scene/pose    foxglove.PoseInFrame   every fresh pose
+    /scene/pose    foxglove.PoseInFrame   the latest pose (with the robot; every pose at its
+                                          full rate is the recorder's /pose)
     /health        optiloc.NodeHealth     each node's health, the estimator's status (1 Hz)
     /log           foxglove.Log           the daemon's log records (INFO and above)
 
-Rays and robot are redrawn at most ``live.scene_rate_hz`` (10 Hz), the trail at 2 Hz, so the
-cost does not grow with the pose rate. The 95 % ellipse of a 2-D Gaussian is k = sqrt(5.991)
-standard deviations along each eigenvector of the position covariance.
+Rays, robot and pose are redrawn at most ``live.scene_rate_hz`` (10 Hz), the trail at 2 Hz,
+so the cost does not grow with the pose rate (a pose costs the scene a few attribute stores).
+The 95 % ellipse of a 2-D Gaussian is k = sqrt(5.991) standard deviations along each
+eigenvector of the position covariance.
 """
 
 from __future__ import annotations
@@ -224,10 +226,6 @@ class SceneSink(Sink):
             return
         self.latest = pose
         self._dirty = True
-        heading = getattr(pose, "heading", None)
-        yaw = float(heading) if heading is not None and math.isfinite(heading) else 0.0
-        self._emit(T_POSE, pose.time, {"timestamp": _time(pose.time), "frame_id": FRAME,
-                                       "pose": _pose(x * self.g, y * self.g, yaw)})
         if not self.trail or pose.time - self.trail[-1][0] >= TRAIL_PERIOD_S:
             self.trail.append((pose.time, x * self.g, y * self.g))
         while self.trail and pose.time - self.trail[0][0] > self.trail_s:
@@ -320,6 +318,10 @@ class SceneSink(Sink):
             return
         g = self.g
         x, y = p.x * g, p.y * g
+        heading = getattr(p, "heading", None)
+        yaw = float(heading) if heading is not None and math.isfinite(heading) else 0.0
+        self._emit(T_POSE, p.time, {"timestamp": _time(p.time), "frame_id": FRAME,
+                                    "pose": _pose(x, y, yaw)})
         prims: dict[str, list[dict[str, Any]]] = {}
         e = ellipse([[c * g * g for c in row[:2]] for row in p.cov[:2]])
         if e is not None:
@@ -327,7 +329,6 @@ class SceneSink(Sink):
             prims["spheres"] = [{"pose": _pose(x, y, yaw),
                                  "size": _v(max(2 * a, 0.01), max(2 * b, 0.01), 0.01),
                                  "color": COLOURS["robot"]}]
-        heading = getattr(p, "heading", None)
         if heading is not None and math.isfinite(heading):
             prims["arrows"] = [{"pose": _pose(x, y, float(heading)), "shaft_length": 0.25,
                                 "shaft_diameter": 0.03, "head_length": 0.1,

@@ -194,7 +194,7 @@ class Ros2Sink(Sink):
             self.skipped_reissues += 1
             return
         try:
-            sample = msgs.pose_message(pose, self.grid, self.ros2.frame_id)
+            sample = msgs.Preencoded(msgs.pose_bytes(pose, self.grid, self.ros2.frame_id))
         except ValueError:
             self.skipped_invalid += 1
             return

@@ -13,6 +13,7 @@ otherwise, with the identity quaternion.
 """
 
 import math  # no `from __future__ import annotations`: the IDL types are read at run time
+import struct
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -170,13 +171,8 @@ def _num(v: Any, default: float = 0.0) -> float:
     return f if math.isfinite(f) else default
 
 
-def pose_message(pose: Any, grid_unit_m: float, frame_id: str = "map"
-                 ) -> PoseWithCovarianceStamped:
-    """geometry_msgs/PoseWithCovarianceStamped of a daemon ``Pose`` (metres, REP 103).
-
-    ValueError if the position is not finite (no such pose is published); a covariance entry
-    that is not finite becomes "unknown" (UNKNOWN_VAR on the diagonal, 0 off it)."""
-    g = grid_unit_m
+def _pose_fields(pose: Any, g: float) -> tuple[Time, tuple[float, ...], list[float]]:
+    """(stamp, position + orientation (7 doubles), covariance (36)) of a daemon pose."""
     if not (math.isfinite(pose.x) and math.isfinite(pose.y) and math.isfinite(pose.time)):
         raise ValueError("a pose without a finite position or time")
     cov = _zeros36()
@@ -186,20 +182,58 @@ def pose_message(pose: Any, grid_unit_m: float, frame_id: str = "map"
     cov[6] = _num(c[1][0] * g * g)
     cov[7] = _num(c[1][1] * g * g, UNKNOWN_VAR)
     heading = getattr(pose, "heading", None)
+    qz, qw = 0.0, 1.0
+    cov[35] = UNKNOWN_VAR
     if heading is not None and math.isfinite(heading):
-        q = yaw_quaternion(float(heading))
+        qz, qw = math.sin(heading / 2.0), math.cos(heading / 2.0)
         sigma = getattr(pose, "heading_sigma", None)
-        cov[35] = float(sigma) ** 2 if sigma is not None and math.isfinite(sigma) \
-            else UNKNOWN_VAR
-    else:
-        q = Quaternion()
-        cov[35] = UNKNOWN_VAR
+        if sigma is not None and math.isfinite(sigma):
+            cov[35] = float(sigma) ** 2
+    return stamp(pose.time), (pose.x * g, pose.y * g, 0.0, 0.0, 0.0, qz, qw), cov
+
+
+def pose_message(pose: Any, grid_unit_m: float, frame_id: str = "map"
+                 ) -> PoseWithCovarianceStamped:
+    """geometry_msgs/PoseWithCovarianceStamped of a daemon ``Pose`` (metres, REP 103).
+
+    ValueError if the position is not finite (no such pose is published); a covariance entry
+    that is not finite becomes "unknown" (UNKNOWN_VAR on the diagonal, 0 off it)."""
+    st, (x, y, z, qx, qy, qz, qw), cov = _pose_fields(pose, grid_unit_m)
     return PoseWithCovarianceStamped(
-        header=Header(stamp=stamp(pose.time), frame_id=frame_id),
+        header=Header(stamp=st, frame_id=frame_id),
         pose=PoseWithCovariance(
-            pose=Pose(position=Point(x=pose.x * g, y=pose.y * g, z=0.0),
-                      orientation=q),
+            pose=Pose(position=Point(x=x, y=y, z=z),
+                      orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)),
             covariance=cov))
+
+
+_POSE_DOUBLES = struct.Struct("<43d")
+
+
+def pose_bytes(pose: Any, grid_unit_m: float, frame_id: str = "map") -> bytes:
+    """The XCDR1 bytes of ``pose_message(...)``, packed directly: the binding's generic
+    serializer costs ~0.3 ms a pose on this machine, this ~10 us (the daemon's pose rate
+    times that is the sink's CPU). Tests hold it byte for byte against the binding's and
+    mcap_ros2's serializers. Layout: encapsulation 00 01 00 00; int32 sec, uint32 nanosec;
+    uint32 len(frame_id)+1, the bytes and a NUL; padding to 8 (from the payload's start);
+    43 doubles (position, orientation, covariance)."""
+    st, pose7, cov = _pose_fields(pose, grid_unit_m)
+    name = frame_id.encode() + b"\0"
+    head = struct.pack("<iII", st.sec, st.nanosec, len(name)) + name
+    head += b"\0" * (-len(head) % 8)
+    return b"\x00\x01\x00\x00" + head + _POSE_DOUBLES.pack(*pose7, *cov)
+
+
+class Preencoded(PoseWithCovarianceStamped):
+    """A PoseWithCovarianceStamped that the writer takes as it is (``serialize`` returns the
+    bytes ``pose_bytes`` made): ``DataWriter.write`` checks the type, then serialises."""
+
+    def __init__(self, data: bytes) -> None:  # noqa: D107 - no fields: the bytes are the sample
+        self._data = data
+
+    def serialize(self, buffer: Any = None, endianness: Any = None,
+                  use_version_2: bool | None = None) -> bytes:
+        return self._data
 
 
 def beacons_message(beacons: Any, grid_unit_m: float, t: float, frame_id: str = "map"

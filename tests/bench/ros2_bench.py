@@ -1,6 +1,6 @@
 """ROS 2 and Foxglove benchmark: pose -> DDS sample latency, and the daemon's extra CPU.
 
-- latency: the daemon on the 3-node loopback (sim://, wall clock) with the ROS 2 sink; a
+- latency (A: synthetic poses; B: the daemon on the 3-node loopback (sim://, wall clock) with the ROS 2 sink; a
   subscriber in another process (Cyclone, the Humble ROS_LOCALHOST_ONLY=1 configuration, rmw's
   default QoS) notes CLOCK_MONOTONIC when each sample reaches its listener; the daemon notes
   it when the pose reaches the sink. Same host, one system-wide clock: the difference is the
@@ -11,7 +11,10 @@
   base/full/base/full; the extra is the difference of the medians, in points of one core.
   The loopback's node emulation runs in its own process and is not counted.
 
-Targets (issue 16): p99 <= 2 ms; extra CPU <= 3 points of a core at 3 nodes.
+The daemon run (B) depends on the loopback reaching real time; the synthetic run (A) feeds
+the sinks alone at the 3-node full rate (150 poses and 150 bearings a second) and is the
+figure held against the targets. Targets (issue 16): p99 <= 2 ms; extra CPU <= 3 points of
+a core at 3 nodes.
 
     python -m tests.bench.ros2_bench [--seconds 15]
 """
@@ -75,6 +78,94 @@ async def main(port, seconds):
     print(n)
 asyncio.run(main(int(sys.argv[1]), float(sys.argv[2])))
 """
+
+
+async def _synthetic(seconds: float, full: bool, domain: int, tmp: str,
+                     rate: float = 150.0) -> dict[str, Any]:
+    """The sinks alone, fed the 3-node loopback's full rate: 50 polls/s per node = 150
+    bearings and 150 poses a second, with node health as ?NODES gives it. Nothing else runs
+    in this process, so its CPU time is the sinks' (minus the feeding loop: the base run)."""
+    import math
+
+    from host.daemon.buscore import Bearing
+    from host.daemon.config import load_config
+    from host.daemon.sinks import Pose, SinkSet
+
+    cfg = load_config(None, {"ros2.enabled": True, "ros2.domain_id": domain})
+    nodes = [{"address": a, "online": True, "phase": "online", "state": "TRACKING",
+              "frames": 100, "timeouts": 0, "retries": 0, "errors": 0, "offline_count": 0}
+             for a in (1, 2, 3)]
+    sinks = SinkSet()
+    t_pose: dict[tuple[int, int], int] = {}
+    procs: list[subprocess.Popen] = []
+    sub_out = os.path.join(tmp, f"syn-{full}-{time.monotonic_ns()}.json")
+    latest: list[Any] = [None]
+    if full:
+        from host.live.scene import SCHEMAS, SceneSink
+        from host.live.server import LiveServer
+        from host.ros2 import msgs
+        from host.ros2.dds import Ros2Sink
+
+        class Timed(Ros2Sink):
+            def pose(self, pose: Any) -> None:
+                st = msgs.stamp(pose.time)
+                t_pose[(st.sec, st.nanosec)] = time.monotonic_ns()
+                super().pose(pose)
+
+        ros = Timed(cfg.ros2, cfg, nodes=lambda: nodes, current=lambda: latest[0])
+        live = LiveServer("127.0.0.1", 0, schemas=SCHEMAS)
+        scene = SceneSink(cfg, [live], nodes=lambda: nodes, current=lambda: latest[0])
+        live.on_subscribe = scene.redraw
+        for x in (live, scene, ros):
+            sinks.add(x)
+        sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(domain), str(seconds),
+                                sub_out], stdout=subprocess.PIPE, stdin=subprocess.PIPE,
+                               text=True)
+        procs.append(sub)
+        sub.stdout.readline()
+    await sinks.start()
+    if full:
+        procs.append(subprocess.Popen([sys.executable, "-c", WS_CLIENT, str(live.port),
+                                       str(seconds + 60)], stdout=subprocess.PIPE, text=True))
+        t_end = time.monotonic() + 30
+        while ros.matched() == 0 and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(1.0)
+    loop = asyncio.get_running_loop()
+    period = 1.0 / rate
+    cov = [[0.001, 0.0002, 0, 0], [0.0002, 0.0015, 0, 0], [0, 0, 0.01, 0], [0, 0, 0, 0.01]]
+    n = 0
+    cpu0, wall0 = time.process_time(), time.monotonic()
+    t_next = loop.time()
+    while time.monotonic() - wall0 < seconds:
+        t = time.time()
+        k = n % 3
+        x, y = 1.5 * math.cos(0.3 * t), -2 + 1.5 * math.sin(0.3 * t)
+        bx, by = cfg.beacons[k].position
+        sinks.bearing(Bearing(address=k + 1, index=k, t=t, theta=math.atan2(y - by, x - bx)))
+        p = Pose(seq=n + 1, time=t, x=x, y=y, vx=0.0, vy=0.0, cov=cov, method="mins-fixed",
+                 status="ok", age=0.001, beacons=(1, 2, 3))
+        latest[0] = p
+        sinks.pose(p)
+        n += 1
+        t_next += period
+        await asyncio.sleep(max(0.0, t_next - loop.time()))
+    cpu1, wall1 = time.process_time(), time.monotonic()
+    await asyncio.sleep(0.5)
+    await sinks.close()
+    res: dict[str, Any] = {"cpu": (cpu1 - cpu0) / (wall1 - wall0), "rate": n / (wall1 - wall0)}
+    if full:
+        procs[0].stdin.close()
+        for pr in procs:
+            pr.wait(60)
+        with open(sub_out) as f:
+            rows = json.load(f)
+        res["lat_ms"] = [(now - t_pose[(s_, ns)]) / 1e6 for s_, ns, now in rows
+                         if (s_, ns) in t_pose]
+        res["received"] = len(rows)
+        res["published"] = ros.published
+        res["ws_frames"] = int(procs[1].stdout.read().strip() or 0)
+    return res
 
 
 def _pct(v: list[float], q: float) -> float:
@@ -177,23 +268,42 @@ def main(argv: list[str] | None = None) -> int:
     import tempfile
 
     domain = 100 + os.getpid() % 100
+    with tempfile.TemporaryDirectory() as tmp:
+        sb, sf = [], []
+        for _ in range(2):
+            sb.append(asyncio.run(_synthetic(args.seconds, False, domain, tmp)))
+            sf.append(asyncio.run(_synthetic(args.seconds, True, domain, tmp)))
+    lat = [x for r in sf for x in r["lat_ms"]]
+    extra = statistics.median(r["cpu"] for r in sf) - statistics.median(r["cpu"] for r in sb)
+    print(f"A. the sinks at the 3-node full rate ({statistics.median(r['rate'] for r in sf):.0f}"
+          f" poses/s + 150 bearings/s, synthetic):")
+    print(f"   pose -> DDS sample latency: p50 {_pct(lat, 0.5):.3f} ms, p99 "
+          f"{_pct(lat, 0.99):.3f} ms, max {max(lat):.3f} ms over {len(lat)} samples "
+          f"(target p99 <= 2 ms)")
+    print(f"   received {sum(r['received'] for r in sf)} of {sum(r['published'] for r in sf)} "
+          f"published; WebSocket client frames {sum(r['ws_frames'] for r in sf)}")
+    print(f"   CPU: feeding loop alone {100 * statistics.median(r['cpu'] for r in sb):.1f}%, "
+          f"with ROS 2 + live {100 * statistics.median(r['cpu'] for r in sf):.1f}%: extra "
+          f"{100 * extra:.1f} points of one core (target <= 3)")
+    print("B. the whole daemon on the 3-node loopback (its pose rate is what this machine "
+          "let the loopback reach):")
     base, full = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(2):
             base.append(asyncio.run(_run(args.seconds, False, domain, tmp)))
             full.append(asyncio.run(_run(args.seconds, True, domain, tmp)))
-            print(f"round {k + 1}: base {100 * base[-1]['cpu']:.1f}% at "
+            print(f"   round {k + 1}: base {100 * base[-1]['cpu']:.1f}% at "
                   f"{base[-1]['rate']:.0f} poses/s; ROS 2 + live {100 * full[-1]['cpu']:.1f}% "
                   f"at {full[-1]['rate']:.0f} poses/s", flush=True)
     lat = [x for r in full for x in r["lat_ms"]]
     recv = sum(r["received"] for r in full)
     pub = sum(r["published"] for r in full)
     extra = statistics.median(r["cpu"] for r in full) - statistics.median(r["cpu"] for r in base)
-    print(f"pose -> DDS sample latency: p50 {_pct(lat, 0.5):.3f} ms, p99 {_pct(lat, 0.99):.3f} "
-          f"ms, max {max(lat):.3f} ms over {len(lat)} samples (target p99 <= 2 ms)")
-    print(f"received {recv} of {pub} published poses; WebSocket client frames: "
+    print(f"   pose -> DDS sample latency: p50 {_pct(lat, 0.5):.3f} ms, p99 "
+          f"{_pct(lat, 0.99):.3f} ms, max {max(lat):.3f} ms over {len(lat)} samples")
+    print(f"   received {recv} of {pub} published poses; WebSocket client frames: "
           f"{sum(r['ws_frames'] for r in full)}")
-    print(f"daemon CPU: base {100 * statistics.median(r['cpu'] for r in base):.1f}%, "
+    print(f"   daemon CPU: base {100 * statistics.median(r['cpu'] for r in base):.1f}%, "
           f"with ROS 2 + live {100 * statistics.median(r['cpu'] for r in full):.1f}%: extra "
           f"{100 * extra:.1f} points of one core at 3 nodes (target <= 3)")
     return 0

@@ -151,9 +151,23 @@ def test_heading_goes_into_the_quaternion_and_its_variance_into_yaw():
     assert m.pose.covariance[35] == pytest.approx(0.05 ** 2)
 
 
+@pytest.mark.parametrize("frame_id", ["map", "m", "odom", "abcdefgh", "site_a/map"])
+@pytest.mark.parametrize("heading", [None, 0.7, -3.0])
+def test_the_packed_pose_equals_the_binding_serializer(frame_id, heading):
+    p = _HeadingPose(time=1765900000.987654321, x=-1.5, y=0.25, heading=heading) \
+        if heading is not None else _pose()
+    m = msgs.pose_message(p, 0.23, frame_id)
+    data = msgs.pose_bytes(p, 0.23, frame_id)
+    assert data == m.serialize()
+    assert msgs.PoseWithCovarianceStamped.deserialize(data) == m
+    assert msgs.Preencoded(data).serialize(use_version_2=False) == data
+
+
 def test_non_finite_values_never_reach_the_wire():
     with pytest.raises(ValueError):
         msgs.pose_message(_pose(x=math.nan), 0.23)
+    with pytest.raises(ValueError):
+        msgs.pose_bytes(_pose(y=math.inf), 0.23)
     m = msgs.pose_message(_pose(cov=[[math.inf, math.nan, 0, 0], [0, 1, 0, 0],
                                      [0, 0, 1, 0], [0, 0, 0, 1]]), 0.23)
     assert m.pose.covariance[0] == msgs.UNKNOWN_VAR and m.pose.covariance[1] == 0.0

@@ -71,3 +71,40 @@ async def test_ros_odometry_reaches_the_inputs_on_the_loop():
         (round(100.0 + k * 0.02, 6), float(k + 1), -0.1 * k, "ros2") for k in range(5)]
     assert daemon.inputs.threads == {threading.get_ident()}  # on the event loop's thread
     assert sink.odom_received == 6  # the NaN one too: refused by the inputs, not by DDS
+
+
+@pytest.mark.timeout(90)
+async def test_ros_odometry_is_fused_by_a_running_daemon():
+    """The real path: a DDS Odometry writer -> the daemon's Ros2Sink -> Inputs.submit_odom."""
+    import time
+
+    from host.daemon.app import Daemon, DaemonSettings
+
+    domain = 150 + (id(object()) >> 5) % 50
+    cfg = load_config(None, {"bus.url": "sim://?nodes=3&seed=6", "server.unix": "",
+                             "server.listen": "127.0.0.1:0", "ros2.enabled": True,
+                             "ros2.domain_id": domain, "ros2.odom_topic": "/odom",
+                             "inputs.enabled": True})
+    daemon = Daemon(DaemonSettings(config=cfg))
+    sink = Ros2Sink(cfg.ros2, cfg, odom=_odometry_input(daemon))
+    daemon.sinks.add(sink)
+    try:
+        await daemon.start()
+        topic = Topic(sink.participant, dds_topic("/odom"), msgs.Odometry)
+        w = DataWriter(sink.participant, topic, qos=ros_qos("nav_msgs/msg/Odometry"))
+        loop = asyncio.get_running_loop()
+        t_end = loop.time() + 30
+        while not w.get_matched_subscriptions() and loop.time() < t_end:
+            await asyncio.sleep(0.05)
+        for _ in range(10):
+            m = msgs.Odometry(header=msgs.Header(stamp=msgs.stamp(time.time())))
+            m.twist.twist.linear.x = 0.1
+            w.write(m)
+            await asyncio.sleep(0.02)
+        while sink.odom_received < 10 and loop.time() < t_end:
+            await asyncio.sleep(0.05)
+        counts = dict(daemon.inputs.counts)
+    finally:
+        await daemon.aclose()
+    assert sink.odom_received == 10
+    assert counts["odom"] == 10, counts  # fused (not future, too old, malformed or disabled)
