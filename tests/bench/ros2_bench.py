@@ -1,10 +1,11 @@
 """ROS 2 and Foxglove benchmark: pose -> DDS sample latency, and the daemon's extra CPU.
 
-- latency (A: synthetic poses into the sinks; B: the daemon on the 3-node loopback, sim://,
-  wall clock) with the ROS 2 sink: a subscriber in another process (Cyclone, the Humble
-  ROS_LOCALHOST_ONLY=1 configuration, rmw's default QoS) notes CLOCK_MONOTONIC when each
-  sample reaches its listener; the daemon notes it when the pose reaches the sink. Same host, one system-wide clock: the difference is the
-  latency (serialise, write, loopback UDP, receive, deserialise, listener). p50/p99 over the run.
+- latency (A: synthetic poses into the sinks; B: the daemon on the 3-node loopback, sim://, wall
+  clock) with the ROS 2 sink: a subscriber in another process (Cyclone, the Humble
+  ROS_LOCALHOST_ONLY=1 configuration, rmw's default QoS) notes CLOCK_MONOTONIC when each sample
+  reaches its listener; the daemon notes it when the pose reaches the sink. Same host, one
+  system-wide clock: the difference is the latency (serialise, write, loopback UDP, receive,
+  deserialise, listener). p50/p99 over the run.
 - CPU: process CPU time of the daemon's process (all its threads: asyncio, Cyclone's, the
   Foxglove SDK's) per wall second, without and with ROS 2 + the live view (a DDS subscriber and
   a WebSocket client subscribed to every channel, both in other processes), alternated
