@@ -101,6 +101,7 @@ async def _synthetic(seconds: float, full: bool, domain: int, tmp: str,
     procs: list[subprocess.Popen] = []
     sub_out = os.path.join(tmp, f"syn-{full}-{time.monotonic_ns()}.json")
     latest: list[Any] = [None]
+    t_write: list[float] = []
     if full:
         from host.live.scene import SCHEMAS, SceneSink
         from host.live.server import LiveServer
@@ -110,8 +111,10 @@ async def _synthetic(seconds: float, full: bool, domain: int, tmp: str,
         class Timed(Ros2Sink):
             def pose(self, pose: Any) -> None:
                 st = msgs.stamp(pose.time)
-                t_pose[(st.sec, st.nanosec)] = time.monotonic_ns()
+                t0 = time.monotonic_ns()
+                t_pose[(st.sec, st.nanosec)] = t0
                 super().pose(pose)
+                t_write.append((time.monotonic_ns() - t0) / 1e6)
 
         ros = Timed(cfg.ros2, cfg, nodes=lambda: nodes, current=lambda: latest[0])
         live = LiveServer("127.0.0.1", 0, schemas=SCHEMAS)
@@ -164,6 +167,7 @@ async def _synthetic(seconds: float, full: bool, domain: int, tmp: str,
         res["lat_ms"] = [(now - t_pose[(s_, ns)]) / 1e6 for s_, ns, now in rows
                          if (s_, ns) in t_pose]
         res["received"] = len(rows)
+        res["write_ms"] = t_write
         res["published"] = ros.published
         res["ws_frames"] = int(procs[1].stdout.read().strip() or 0)
     return res
@@ -265,27 +269,35 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=15.0)
+    ap.add_argument("--part", choices=("A", "B", "all"), default="all",
+                    help="A: the sinks fed synthetically; B: the whole daemon")
     args = ap.parse_args(argv)
     import tempfile
 
     domain = 100 + os.getpid() % 100
-    with tempfile.TemporaryDirectory() as tmp:
-        sb, sf = [], []
-        for _ in range(2):
-            sb.append(asyncio.run(_synthetic(args.seconds, False, domain, tmp)))
-            sf.append(asyncio.run(_synthetic(args.seconds, True, domain, tmp)))
-    lat = [x for r in sf for x in r["lat_ms"]]
-    extra = statistics.median(r["cpu"] for r in sf) - statistics.median(r["cpu"] for r in sb)
-    print(f"A. the sinks at the 3-node full rate ({statistics.median(r['rate'] for r in sf):.0f}"
-          f" poses/s + 150 bearings/s, synthetic):")
-    print(f"   pose -> DDS sample latency: p50 {_pct(lat, 0.5):.3f} ms, p99 "
-          f"{_pct(lat, 0.99):.3f} ms, max {max(lat):.3f} ms over {len(lat)} samples "
-          f"(target p99 <= 2 ms)")
-    print(f"   received {sum(r['received'] for r in sf)} of {sum(r['published'] for r in sf)} "
-          f"published; WebSocket client frames {sum(r['ws_frames'] for r in sf)}")
-    print(f"   CPU: feeding loop alone {100 * statistics.median(r['cpu'] for r in sb):.1f}%, "
-          f"with ROS 2 + live {100 * statistics.median(r['cpu'] for r in sf):.1f}%: extra "
-          f"{100 * extra:.1f} points of one core (target <= 3)")
+    if args.part != "B":
+        with tempfile.TemporaryDirectory() as tmp:
+            sb, sf = [], []
+            for _ in range(2):
+                sb.append(asyncio.run(_synthetic(args.seconds, False, domain, tmp)))
+                sf.append(asyncio.run(_synthetic(args.seconds, True, domain, tmp)))
+        lat = [x for r in sf for x in r["lat_ms"]]
+        extra = statistics.median(r["cpu"] for r in sf) - statistics.median(r["cpu"] for r in sb)
+        print(f"A. the sinks at the 3-node full rate ({statistics.median(r['rate'] for r in sf):.0f}"
+              f" poses/s + 150 bearings/s, synthetic):")
+        print(f"   pose -> DDS sample latency: p50 {_pct(lat, 0.5):.3f} ms, p99 "
+              f"{_pct(lat, 0.99):.3f} ms, max {max(lat):.3f} ms over {len(lat)} samples "
+              f"(target p99 <= 2 ms)")
+        wr = [x for r in sf for x in r["write_ms"]]
+        print(f"   of which the daemon's side (pose in -> sample handed to DDS): p50 "
+              f"{_pct(wr, 0.5):.3f} ms, p99 {_pct(wr, 0.99):.3f} ms")
+        print(f"   received {sum(r['received'] for r in sf)} of {sum(r['published'] for r in sf)} "
+              f"published; WebSocket client frames {sum(r['ws_frames'] for r in sf)}")
+        print(f"   CPU: feeding loop alone {100 * statistics.median(r['cpu'] for r in sb):.1f}%, "
+              f"with ROS 2 + live {100 * statistics.median(r['cpu'] for r in sf):.1f}%: extra "
+              f"{100 * extra:.1f} points of one core (target <= 3)")
+    if args.part == "A":
+        return 0
     print("B. the whole daemon on the 3-node loopback (its pose rate is what this machine "
           "let the loopback reach):")
     base, full = [], []
