@@ -283,7 +283,8 @@ def main(argv: list[str] | None = None) -> int:
                 sf.append(asyncio.run(_synthetic(args.seconds, True, domain, tmp)))
         lat = [x for r in sf for x in r["lat_ms"]]
         extra = statistics.median(r["cpu"] for r in sf) - statistics.median(r["cpu"] for r in sb)
-        print(f"A. the sinks at the 3-node full rate ({statistics.median(r['rate'] for r in sf):.0f}"
+        rate = statistics.median(r["rate"] for r in sf)
+        print(f"A. the sinks at the 3-node full rate ({rate:.0f}"
               f" poses/s + 150 bearings/s, synthetic):")
         print(f"   pose -> DDS sample latency: p50 {_pct(lat, 0.5):.3f} ms, p99 "
               f"{_pct(lat, 0.99):.3f} ms, max {max(lat):.3f} ms over {len(lat)} samples "
