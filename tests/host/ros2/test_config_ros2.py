@@ -72,3 +72,19 @@ def test_cli_live_port_alone_means_loopback():
     assert _live_address("8765") == "127.0.0.1:8765"
     assert _live_address("0.0.0.0:9000") == "0.0.0.0:9000"
     assert _live_address(None) is None
+
+
+@pytest.mark.parametrize("module,flag,extra", [("cyclonedds", ["--ros2"], "ros2"),
+                                               ("foxglove", ["--live", "0"], "live")])
+def test_a_missing_extra_is_one_line_exit_2(module, flag, extra):
+    import subprocess
+    import sys
+
+    code = (f"import sys; sys.modules[{module!r}] = None\n"
+            "from host.daemon.cli import main\n"
+            f"sys.exit(main(['--bus', 'sim://', '--unix', '', '--listen', '127.0.0.1:0', "
+            f"*{flag!r}]))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip() == (f"host-daemon: {flag[0]} needs the {extra} extra: "
+                                f"pip install 'optiloc[{extra}]'")
