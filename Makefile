@@ -25,8 +25,9 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/python -m host.demo --bus '$(BUS)'
 
+# one pytest worker per core (pytest-xdist); a file's tests stay together on one worker
 test: $(STAMP) $(NODE_STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -n auto --dist loadfile tests
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

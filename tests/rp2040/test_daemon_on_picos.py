@@ -13,7 +13,7 @@ import pytest
 
 from tests.host.daemon.emurun import run_on_clock, wait_for
 
-pytestmark = pytest.mark.timeout(900)
+pytestmark = pytest.mark.timeout(1800)
 
 URL = "sim://?nodes=3&seed=3&rp2040=1&baud=230400"
 POSES = 20  # fresh poses once every node delivers bearings

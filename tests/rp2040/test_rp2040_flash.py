@@ -21,10 +21,10 @@ def test_flash_a_running_node_twice_in_a_row():
         eng.advance_to(eng.t + 300_000)
         for attempt in (1, 2):
             rc, out = run_flash_tool(eng, 3, ["--addr", "3", "--build", str(build)],
-                                     timeout_s=150)
+                                     timeout_s=600)
             assert rc == 0, f"flash attempt {attempt} failed: {out.strip().splitlines()[-2:]}"
             eng.advance_to(eng.t + 500_000)
-        rc, out = run_flash_tool(eng, 3, ["--check", "--build", str(build)], timeout_s=90)
+        rc, out = run_flash_tool(eng, 3, ["--check", "--build", str(build)], timeout_s=300)
         assert rc == 0 and "node address: 3" in out, out
     finally:
         eng.close()

@@ -5,16 +5,16 @@
     with pty_bridge(engine, addr) as port: subprocess.run([... "--port", port ...])
 
 The image is cached under build/rp2040, keyed by the build manifest's hash, main.py, the UF2,
-the address, the baud rate and the watchdog timeout, so tests and loopbacks boot from it in
-a fraction of a second. The firmware is compiled first (``firmware.build``, what `make
-firmware` runs) into build/firmware. A baud rate other than the Board's default (115200) is
-set by copying a node_config.py with BOARD={"baud": N} with mpremote after the flash (the
-flash tool has no option for it).
-"""
+the address, the baud rate and the watchdog timeout, so tests and loopbacks boot from it in a
+fraction of a second. The firmware is compiled first (``firmware.build``, what `make firmware`
+runs) into build/rp2040/fw-<hash of the sources>. A baud rate other than the Board's default
+(115200) is set by copying a node_config.py with BOARD={"baud": N} with mpremote after the flash
+(the flash tool has no option for it)."""
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import os
 import select
@@ -33,20 +33,52 @@ from host.loopback.rp2040.pico import PicoError
 __all__ = ["flash_image", "pty_bridge", "run_flash_tool", "build_firmware", "CACHE"]
 
 CACHE = REPO / "build" / "rp2040"
-_BUILD = REPO / "build" / "firmware"
-_built: set[Path] = set()
+_built: dict[str, Path] = {}
 _lock = threading.Lock()
 
 
-def build_firmware(out: Path = _BUILD) -> Path:
-    """Compile protocol/ and firmware/ to out (once per process)."""
+@contextlib.contextmanager
+def _exclusive(name: str) -> Iterator[None]:
+    """Hold an advisory lock file under build/ (several processes — pytest-xdist workers, two
+    loopbacks — may make the same build or image at once: one makes it, the others wait)."""
+    lockdir = REPO / "build"
+    lockdir.mkdir(parents=True, exist_ok=True)
+    with open(lockdir / f".{name}.lock", "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _sources_key() -> str:
+    """A hash of everything `make firmware` compiles and of how (build.py, mpy-cross)."""
+    from firmware.build import DEFAULT_PACKAGES, find_mpy_cross, mpy_cross_version, sources
+
+    h = hashlib.sha256(mpy_cross_version(find_mpy_cross()).encode())
+    h.update((REPO / "firmware" / "build.py").read_bytes())
+    for rel in sources(REPO, DEFAULT_PACKAGES):
+        h.update(rel.as_posix().encode() + b"\0" + (REPO / rel).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def build_firmware() -> Path:
+    """Compile protocol/ and firmware/ as `make firmware` does, into build/rp2040/fw-<key>
+    (key: a hash of the sources). A build is never rewritten once made, so a process flashing
+    from it cannot read a file another process is recompiling (pytest-xdist workers)."""
     with _lock:
-        if out not in _built:
+        key = _sources_key()
+        if key not in _built:
             from firmware.build import build
 
-            build(out, jobs=2)
-            _built.add(out)
-    return out
+            out = CACHE / f"fw-{key}"
+            with _exclusive(f"fw-{key}"):
+                if not (out / "manifest.json").exists():
+                    tmp = CACHE / f"fw-{key}.{os.getpid()}.tmp"
+                    build(tmp, jobs=2)
+                    tmp.rename(out)
+            _built[key] = out
+    return _built[key]
 
 
 def _key(addr: int, baud: int, wdt_ms: int | None, build: Path) -> str:
@@ -141,15 +173,23 @@ def run_flash_tool(eng: Any, addr: int, args: list[str], timeout_s: float = 180.
 def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
                 build: str | Path | None = None) -> Path:
     """The flash image of a node flashed with address ``addr`` (made and cached once)."""
-    from host.loopback.config import LoopbackConfig
-    from host.loopback.rp2040.engine import Rp2040Engine
-
     b = Path(build) if build is not None else build_firmware()
     key = _key(addr, baud, wdt_ms, b)
     path = CACHE / f"node-{addr}-{key}.flash"
     if path.exists():
         return path
     CACHE.mkdir(parents=True, exist_ok=True)
+    with _exclusive(f"image-{key}"):
+        if path.exists():  # another process made it while this one waited
+            return path
+        _make_image(path, addr, baud, wdt_ms, b)
+    return path
+
+
+def _make_image(path: Path, addr: int, baud: int, wdt_ms: int | None, b: Path) -> None:
+    from host.loopback.config import LoopbackConfig
+    from host.loopback.rp2040.engine import Rp2040Engine
+
     cfg = LoopbackConfig(nodes=1, addresses=[addr], virtual_time=True, baud=115200)
     eng = Rp2040Engine(cfg, images={addr: None})
     try:
@@ -174,12 +214,11 @@ def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
                                                      "+", "reset"], module="mpremote")
             if rc != 0:
                 raise PicoError(f"mpremote could not set the baud rate: {out[-300:]}")
-        tmp_path = path.with_suffix(".tmp")
+        tmp_path = path.with_suffix(f".{os.getpid()}.tmp")
         eng.dump_flash(addr, str(tmp_path))
         tmp_path.replace(path)
     finally:
         eng.close()
-    return path
 
 
 def flashed_engine(cfg: Any, *, wdt_ms: int | None = None, build: str | Path | None = None,
