@@ -77,12 +77,16 @@ def test_only_selects(tmp_path):
 
 
 def test_timeout_kills_and_reports(tmp_path):
+    # a test that never ends (sleeping, not spinning: it costs no CPU on a loaded machine);
+    # the timeout leaves the WebAssembly port time to start first even under load
     p = _write(tmp_path, """
+        import time
+
         def test_spin():
             while True:
-                pass
+                time.sleep(0.05)
     """)
-    run = run_mp_tests(p, dirs=(), timeout=3)
+    run = run_mp_tests(p, dirs=(), timeout=12)
     assert run.timed_out and not run.ok
     assert not run.results["test_spin"].ok
 

@@ -76,12 +76,18 @@ async def start_daemon(bus: FakeBus, tmp_path, *extra: str):
         PY, "-m", "host.daemon.cli", "--bus", bus.port, "--listen", f"127.0.0.1:{port}",
         "--unix", sock, "--log-level", "warning", *extra, cwd=REPO,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
-    for _ in range(200):
-        if os.path.exists(sock):
-            break
-        await asyncio.sleep(0.05)
-    assert os.path.exists(sock), "daemon did not come up"
+    await wait_for_socket(sock, p)
     return p, port, sock
+
+
+async def wait_for_socket(path: str, proc, timeout_s: float = 60.0) -> None:
+    """Until the daemon's unix socket exists (a daemon starting on a loaded machine — numpy's
+    import, two pytest workers, a CPU hog — can take many seconds: the wait ends early)."""
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while not os.path.exists(path) and proc.returncode is None and loop.time() < end:
+        await asyncio.sleep(0.05)
+    assert os.path.exists(path), f"daemon did not come up (exit status {proc.returncode})"
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
@@ -165,10 +171,7 @@ async def test_record_then_replay_serves_the_same_poses(fakebus, tmp_path):
         "--listen", f"127.0.0.1:{port2}", "--unix", sock2, "--log-level", "warning", cwd=REPO,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
     try:
-        for _ in range(200):
-            if os.path.exists(sock2):
-                break
-            await asyncio.sleep(0.02)
+        await wait_for_socket(sock2, q)
         r, w = await asyncio.open_unix_connection(sock2)
         assert json.loads(await r.readline())["class"] == "VERSION"
         w.write(b'?WATCH={"enable":true}\n')

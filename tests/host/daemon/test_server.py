@@ -235,13 +235,13 @@ async def test_200_clients_one_stalls_the_others_get_every_pose(server):
             except (BlockingIOError, ConnectionResetError, BrokenPipeError):
                 pass  # its buffers are full, or it has been dropped already
             await asyncio.sleep(0.005)
-    for _ in range(500):
+    for _ in range(1500):
         if all(len(p.seqs) >= n_poses for _t, p in readers):
             break
         await asyncio.sleep(0.02)
     for _t, p in readers:
         assert p.seqs == list(range(1, n_poses + 1))
-    for _ in range(100):  # the stuck one is disconnected after drop_after_s (0.5 s)
+    for _ in range(1500):  # the stuck one is disconnected after drop_after_s (0.5 s)
         if server.stats()["dropped_clients"]:
             break
         await asyncio.sleep(0.02)

@@ -46,7 +46,7 @@ async def _serve_replay(speed: float | None, tmp_path: Path) -> tuple[list[dict]
     t0 = time.monotonic()
     poses, _ = await replay_poses(rec, speed=speed, sinks=[srv])
     wall = time.monotonic() - t0
-    for _ in range(100):
+    for _ in range(3000):  # the watcher drains its socket (ends early; margin for a loaded box)
         if len(got) >= len(poses):
             break
         await asyncio.sleep(0.01)
