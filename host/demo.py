@@ -4,7 +4,8 @@
 
 Starts the daemon (a child process, on a free local port and a private unix socket), waits until
 it serves, then runs the client in the foreground so live poses scroll within seconds. Ctrl-C
-(or ``--seconds``) stops both cleanly: the client first, then the daemon with SIGTERM.
+(or ``--seconds``, SIGTERM, SIGHUP) stops both cleanly: the client first, then the daemon with
+SIGTERM.
 """
 
 from __future__ import annotations
@@ -53,6 +54,10 @@ def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 10
     return proc.returncode
 
 
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m host.demo",
                                  description="Run host-daemon on the loopback and watch poses.")
@@ -71,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
            "--unix", sock, "--log-level", "warning"]
     if args.method:
         cmd += ["--method", args.method]
+    # SIGTERM (`timeout`, a service manager) and SIGHUP (the terminal closed) stop the demo the
+    # way Ctrl-C does, so the children it started in their own sessions are stopped too
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _interrupt)
     print(f"demo: host-daemon --bus {args.bus} on 127.0.0.1:{port} and {sock}", flush=True)
     # The children run in their own sessions: Ctrl-C reaches only us, and we stop them in order.
     daemon = subprocess.Popen(cmd, start_new_session=True)
