@@ -13,7 +13,7 @@ BUS     ?= sim://
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev,plot,record]'
+	$(BIN)/pip install --quiet -e '.[dev,plot,record,ros2,live]'
 	touch $(STAMP)
 
 $(NODE_STAMP): tests/package.json tests/package-lock.json
@@ -25,8 +25,9 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/python -m host.demo --bus '$(BUS)'
 
+# one pytest worker per core (pytest-xdist); a file's tests stay together on one worker
 test: $(STAMP) $(NODE_STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -n auto --dist loadfile tests
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

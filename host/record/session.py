@@ -17,6 +17,8 @@ from host.daemon.config import (
     Config,
     EstimatorConfig,
     InputsConfig,
+    LiveConfig,
+    Ros2Config,
     ServerConfig,
 )
 
@@ -55,10 +57,13 @@ def config_from_session(session: dict[str, Any]) -> Config:
         est_raw["R"] = _tuples(est_raw["R"])
     return Config(
         **{k: v for k, v in _pick(Config, raw).items()
-           if k not in ("beacons", "bus", "estimator", "server", "inputs")},
+           if k not in ("beacons", "bus", "estimator", "server", "inputs", "ros2",
+                        "live")},
         beacons=beacons,
         bus=BusConfig(**_pick(BusConfig, raw.get("bus"))),
         estimator=EstimatorConfig(**est_raw),
         server=ServerConfig(**_pick(ServerConfig, raw.get("server"))),
+        ros2=Ros2Config(**_pick(Ros2Config, raw.get("ros2"))),
+        live=LiveConfig(**_pick(LiveConfig, raw.get("live"))),
         inputs=InputsConfig(**_pick(InputsConfig, raw.get("inputs"))),
     )
