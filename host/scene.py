@@ -8,10 +8,14 @@ Geometry per DESIGN.md: global bearing theta_i = atan2(y - B_iy, x - B_ix), CCW 
     lissajous:CX,CY,AX,AY,FX,FY    x = CX + AX cos(2π FX s), y = CY + AY sin(2π FY s), s ∈ [0, 1)
                                    one lap; FX, FY positive integers (a closed curve)
     static:X,Y                     the robot stands still at (X, Y)
+    polyline:X1,Y1,X2,Y2,...       straight legs through the points and back to the first
+                                   (a closed route, e.g. through a warehouse's aisles); at
+                                   least two distinct points, no zero-length leg
 
 Every moving path is travelled at constant speed along its arc (units: grid units and seconds),
-so `position(t, speed)` and `velocity(t, speed)` are exact for circles and accurate to ~1e-6 of
-the lap length for Lissajous curves (arc-length table). Times may be any array shape.
+so `position(t, speed)` and `velocity(t, speed)` are exact for circles and polylines and
+accurate to ~1e-6 of the lap length for Lissajous curves (arc-length table). A polyline turns
+on the spot at its corners (the velocity jumps there). Times may be any array shape.
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ def wrap_pi(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-_ARITY = {"circle": 3, "lissajous": 6, "static": 2}
+_ARITY = {"circle": 3, "lissajous": 6, "static": 2, "polyline": -1}
 _LISSAJOUS_SAMPLES = 1 << 14
 
 
@@ -69,7 +73,7 @@ class Path:
         """Length of one lap in grid units (0 for a static path)."""
         if self.kind == "circle":
             return 2.0 * math.pi * self.params[2]
-        if self.kind == "lissajous":
+        if self.kind in ("lissajous", "polyline"):
             assert self._table is not None
             return float(self._table[1][-1])
         return 0.0
@@ -96,6 +100,8 @@ class Path:
             pos = np.stack([cx + r * c, cy + r * s], axis=-1)
             vel = np.stack([-speed * s, speed * c], axis=-1)
             return pos, vel
+        if self.kind == "polyline":
+            return self._polyline_state(t, speed)
         return self._lissajous_state(t, speed)
 
     def position(self, t: ArrayLike, speed: float) -> NDArray[np.float64]:
@@ -136,6 +142,30 @@ class Path:
         return pos, vel
 
 
+    def _polyline_state(
+        self, t: NDArray[np.float64], speed: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        assert self._table is not None
+        pts, cum = self._table  # (K + 1, 2) closed corner list, (K + 1,) distance at each
+        total = cum[-1]
+        dist = speed * t
+        dist = dist - np.floor(dist / total) * total
+        leg = np.clip(np.searchsorted(cum, dist, side="right") - 1, 0, len(cum) - 2)
+        start, end = pts[leg], pts[leg + 1]
+        seg = (cum[leg + 1] - cum[leg])[..., None]
+        direction = (end - start) / seg
+        pos = start + direction * (dist - cum[leg])[..., None]
+        return pos, speed * direction
+
+
+def _polyline_table(vals: tuple[float, ...]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Corners closed back to the first, and the cumulative distance at each corner."""
+    pts = np.array(vals, dtype=float).reshape(-1, 2)
+    pts = np.vstack([pts, pts[:1]])
+    legs = np.hypot(*np.diff(pts, axis=0).T)
+    return pts, np.concatenate([[0.0], np.cumsum(legs)])
+
+
 def _lissajous_table(
     ax: float, ay: float, fx: float, fy: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -148,7 +178,8 @@ def _lissajous_table(
 
 
 def parse_path(spec: str) -> Path:
-    """Parse `circle:CX,CY,R`, `lissajous:CX,CY,AX,AY,FX,FY` or `static:X,Y`.
+    """Parse `circle:CX,CY,R`, `lissajous:CX,CY,AX,AY,FX,FY`, `static:X,Y` or
+    `polyline:X1,Y1,X2,Y2,...`.
 
     Raises
     ------
@@ -158,14 +189,18 @@ def parse_path(spec: str) -> Path:
     if not isinstance(spec, str) or ":" not in spec:
         raise PathError(
             f"malformed path {spec!r}: expected circle:CX,CY,R, "
-            "lissajous:CX,CY,AX,AY,FX,FY or static:X,Y"
+            "lissajous:CX,CY,AX,AY,FX,FY, static:X,Y or polyline:X1,Y1,X2,Y2,..."
         )
     kind, _, rest = spec.partition(":")
     kind = kind.strip().lower()
     if kind not in _ARITY:
-        raise PathError(f"unknown path kind {kind!r} (circle, lissajous or static)")
+        raise PathError(f"unknown path kind {kind!r} (circle, lissajous, static or polyline)")
     parts = [p.strip() for p in rest.split(",")]
-    if len(parts) != _ARITY[kind]:
+    if kind == "polyline":
+        if len(parts) < 4 or len(parts) % 2:
+            raise PathError(f"path polyline takes X,Y pairs of at least two points, got "
+                            f"{len(parts)} numbers in {spec!r}")
+    elif len(parts) != _ARITY[kind]:
         raise PathError(f"path {kind} takes {_ARITY[kind]} numbers, got {len(parts)} in {spec!r}")
     try:
         vals = tuple(float(p) for p in parts)
@@ -184,4 +219,10 @@ def parse_path(spec: str) -> Path:
         if fx <= 0 or fy <= 0 or fx != int(fx) or fy != int(fy):
             raise PathError(f"path {spec!r}: frequencies FX, FY must be positive integers")
         return Path(kind, vals, _lissajous_table(ax, ay, fx, fy))
+    if kind == "polyline":
+        table = _polyline_table(vals)
+        if np.min(np.diff(table[1])) <= 1e-9:
+            raise PathError(f"path {spec!r}: two consecutive points are the same (a leg of "
+                            "length 0)")
+        return Path(kind, vals, table)
     return Path(kind, vals)
