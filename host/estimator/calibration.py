@@ -22,6 +22,8 @@ from host.estimator.geometry import (
     wrap_angle,
 )
 
+from host.estimator.pairsearch import subset_average
+
 __all__ = ["rc_from_fixes", "calibrate_rc", "default_calibration_locations", "pair_average_fix"]
 
 Array = NDArray[np.float64]
@@ -51,15 +53,26 @@ def rc_from_fixes(fixes: ArrayLike, truths: ArrayLike | None = None) -> Array:
 
 
 def pair_average_fix(
-    theta: Array, beacons: Array, *, geom: PairGeometry | None = None
+    theta: Array, beacons: Array, *, geom: PairGeometry | None = None,
+    ref: Array | None = None, search: str = "auto",
 ) -> tuple[Array, Array, NDArray[np.bool_]]:
     """Mean of all non-singular pair fixes for bearings (B, N).
 
     Returns (fix (B, 2), jac (B, 2, N) of the mean w.r.t. every bearing, ok (B,)).
-    `geom` = pair_geometry(beacons), to compute it only once.
+    `geom` = pair_geometry(beacons), to compute it only once. With the bounded search
+    (search "bounded", or "auto" above FULL_SEARCH_MAX beacons) the mean is over the pairs
+    among the K_AVG beacons with bearings nearest `ref` (all of them when no more have one:
+    the same mean), host.estimator.pairsearch.subset_average.
     """
+    from host.estimator.mlfix import use_bounded
+
     g = geom if geom is not None else pair_geometry(beacons)
-    pf = triangulate_pairs(theta, beacons, geom=g)
+    th = np.asarray(theta, dtype=float)
+    if th.ndim == 1:
+        th = th[None, :]
+    if use_bounded(search, th.shape[1]) and g.m == th.shape[1] * (th.shape[1] - 1) // 2:
+        return subset_average(th, g, ref)
+    pf = triangulate_pairs(th, beacons, geom=g)
     count = (~pf.singular).sum(axis=-1)
     ok = count > 0
     inv_n = np.where(ok, 1.0 / np.maximum(count, 1), 0.0)
@@ -105,11 +118,13 @@ def calibrate_rc(
     seed: int = 0,
     strategy: str = "mins",
     norm: str = "inf",
+    visible: ArrayLike | None = None,
 ) -> Array:
     """Simulated R_c (2, 2): `k` repeated fixes at each location with bearing noise sigma_rad.
 
     `strategy` is the fix the filter will be fed: "mins" (min-S pair) or "avg" (mean of pairs).
-    `sigma_rad` is a scalar or (N,). Seeded: same inputs, same R_c.
+    `sigma_rad` is a scalar or (N,). `visible` (L, N) bool: which beacons see each location
+    (default all); the others give no bearing there. Seeded: same inputs, same R_c.
     """
     from host.estimator.mlfix import min_s_fix
 
@@ -120,6 +135,9 @@ def calibrate_rc(
     rng = np.random.default_rng(seed)
     truth = bearings_to(locs, b)  # (L, N)
     noisy = wrap_angle(truth[:, None, :] + sig * rng.standard_normal((len(locs), k, b.shape[0])))
+    if visible is not None:
+        vis = np.asarray(visible, dtype=bool).reshape(len(locs), 1, b.shape[0])
+        noisy = np.where(vis, noisy, np.nan)
     flat = noisy.reshape(-1, b.shape[0])
     if strategy == "mins":
         fix, _, _, _, ok = min_s_fix(flat, b, norm)

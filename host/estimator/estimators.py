@@ -2,6 +2,7 @@
 
     est = make_estimator("bearing-filter", beacons, sigma_rad, batch=B)
     est.observe(t, i, theta)        # one bearing (B,) rad from beacon i, measured at t seconds
+    est.lost(i)                     # beacon i lost sight of the robot: its last bearing is void
     e = est.estimate(t)             # Estimate: x (B,4), P (B,4,4), pair (B,2), S (B,), valid (B,)
     est.predict_bearings(t)         # (B, N) rad: where each beacon should look (the HINT)
 
@@ -42,7 +43,7 @@ from host.estimator.geometry import (
     validate_beacons,
 )
 from host.estimator.masks import every, some
-from host.estimator.mlfix import min_s_fix, ml_fix
+from host.estimator.mlfix import SEARCHES, min_s_fix, ml_fix
 
 __all__ = ["METHODS", "Estimate", "Estimator", "EstimatorOptions", "make_estimator"]
 
@@ -97,6 +98,10 @@ class EstimatorOptions:
         avg-* (their mean keeps near-singular pairs, whose fixes the velocity-referred
         linearisation follows badly: avg-fixed got 10-45% worse in the asynchronous study).
         Synchronous epochs are the same either way.
+    search: how pair methods find their pair(s) (host.estimator.pairsearch): "full" forms all
+        N(N−1)/2 pairs; "bounded" the range-bounded min-S search from the track's predicted
+        position (and, for avg-*, the pairs among the nearest K_AVG beacons with bearings);
+        "auto" (default) is full up to FULL_SEARCH_MAX beacons, bounded above.
     """
 
     motion: str | None = None
@@ -117,6 +122,7 @@ class EstimatorOptions:
     init_wait: float = 1.0
     lost_var: float = 1e4
     align: bool | None = None
+    search: str = "auto"
 
 
 @dataclass
@@ -185,6 +191,20 @@ class Estimator(ABC):
             self.latest_t[:, i] = np.where(newer, t, self.latest_t[:, i])
         self._on_bearing(float(t), i, th)
 
+    def lost(self, i: int, mask: ArrayLike | None = None) -> None:
+        """Beacon i no longer sees the robot: forget its latest bearing (in the elements of
+        `mask` (B,) bool, default all), so no fix uses it again, however fresh it is."""
+        if not (0 <= int(i) < self.n):
+            raise IndexError(f"beacon index {i} out of range 0..{self.n - 1}")
+        self._version += 1
+        if mask is None:
+            self.latest[:, i] = np.nan
+            self.latest_t[:, i] = -np.inf
+        else:
+            m = np.asarray(mask, dtype=bool).reshape(-1)
+            self.latest[:, i] = np.where(m, np.nan, self.latest[:, i])
+            self.latest_t[:, i] = np.where(m, -np.inf, self.latest_t[:, i])
+
     def estimate(self, t: float) -> Estimate:
         """State predicted to time t (the internal state is not changed by the prediction).
 
@@ -240,6 +260,14 @@ class Estimator(ABC):
         if every(fresh):
             return self.latest
         return np.where(fresh, self.latest, np.nan)
+
+    def _ref(self) -> Array | None:
+        """The track's position (B, 2) as the pair search's reference; NaN without a track."""
+        if not some(self.init):
+            return None
+        if every(self.init):
+            return self.x[:, :2]
+        return np.where(self.init[:, None], self.x[:, :2], np.nan)
 
     def _predict(self, x: Array, p: Array, dt: float) -> tuple[Array, Array]:
         if self.motion == "ct":
@@ -344,14 +372,16 @@ class PairKF(EpochEstimator):
         if lagged is not None:
             th = lagged[0]
         if self.average:
-            fix, jac, ok = pair_average_fix(th, self.beacons, geom=self.geom)
+            fix, jac, ok = pair_average_fix(th, self.beacons, geom=self.geom, ref=self._ref(),
+                                            search=self.opts.search)
             s = sensitivity(jac, self.opts.norm)
             pair = self._no_pair
             if self.r_fixed is None:  # R = J Σθ Jᵀ over every bearing that took part
                 var = np.where(np.isfinite(th), self.var, 0.0)
                 r = (jac * var[:, None, :]) @ jac.swapaxes(-1, -2)
         else:
-            fix, pair, s, jac, ok = min_s_fix(th, self.beacons, self.opts.norm, geom=self.geom)
+            fix, pair, s, jac, ok = min_s_fix(th, self.beacons, self.opts.norm, geom=self.geom,
+                                              ref=self._ref(), search=self.opts.search)
             if self.r_fixed is None:  # R = J Σθ Jᵀ over the chosen pair's two bearings
                 var = self.var[self._rows[:, None], np.maximum(pair, 0)]
                 r = (jac * var[:, None, :]) @ jac.swapaxes(-1, -2)
@@ -414,7 +444,8 @@ class MLStatic(EpochEstimator):
 
     def _flush(self, t: float) -> None:
         th = self._fresh_bearings(t)
-        p, cov, ok = ml_fix(th, self.beacons, self.sigma, geom=self.geom)
+        p, cov, ok = ml_fix(th, self.beacons, self.sigma, geom=self.geom, ref=self._ref(),
+                            search=self.opts.search)
         self.t = t
         x = np.zeros((self.batch, 4))
         x[:, :2] = p
@@ -498,9 +529,11 @@ class BearingEKF(Estimator):
         self.wait_start = np.where(todo & np.isnan(self.wait_start), t, self.wait_start)
         count = np.isfinite(th).sum(axis=-1)
         if self.best:
-            pos, cov, ok = ml_fix(th, self.beacons, self.sigma, geom=self.geom)
+            pos, cov, ok = ml_fix(th, self.beacons, self.sigma, geom=self.geom,
+                                  search=self.opts.search)
         else:
-            pos, pair, _, jac, ok = min_s_fix(th, self.beacons, self.opts.norm, geom=self.geom)
+            pos, pair, _, jac, ok = min_s_fix(th, self.beacons, self.opts.norm, geom=self.geom,
+                                              search=self.opts.search)
             var = self.var[self._rows[:, None], np.maximum(pair, 0)]
             cov = (jac * var[:, None, :]) @ jac.swapaxes(-1, -2)
         # Bearings taken before the state's time: the robot may have moved v0_std * age since.
@@ -576,6 +609,8 @@ def make_estimator(
         raise ValueError(f"unknown sensitivity norm {opts.norm!r} (inf or frobenius)")
     if opts.motion is None:
         opts.motion = "ct" if method == "bearing-filter" else "cv"
+    if opts.search not in SEARCHES:
+        raise ValueError(f"unknown pair search {opts.search!r} ({', '.join(SEARCHES)})")
     if opts.motion not in ("cv", "ct"):
         raise ValueError(f"unknown motion model {opts.motion!r} (cv or ct)")
     if opts.motion == "ct" and method not in ("ekf-angle", "bearing-filter"):

@@ -37,6 +37,7 @@ __all__ = [
     "bearings_to",
     "pair_indices",
     "triangulate_pairs",
+    "triangulate_gathered",
     "sensitivity",
     "inv2x2",
     "fisher_information",
@@ -142,6 +143,8 @@ class PairGeometry:
     scatter: Array
     phi2: Array  # (2M,) phi twice, to go with idx
     m: int  # number of pairs
+    pid: NDArray[np.int64]  # (N, N): the index in `pairs` of pair {i, j} either way round, or -1
+    beacons: Array  # (N, 2)
 
 
 def pair_geometry(beacons: ArrayLike, pairs: NDArray[np.int64] | None = None) -> PairGeometry:
@@ -156,8 +159,10 @@ def pair_geometry(beacons: ArrayLike, pairs: NDArray[np.int64] | None = None) ->
     phi = np.arctan2(base[:, 1], base[:, 0])
     idx = np.concatenate([pairs[:, 0], pairs[:, 1]])
     scatter = (pairs.reshape(-1)[:, None] == np.arange(b.shape[0])[None, :]).astype(float)
+    pid = np.full((b.shape[0], b.shape[0]), -1, dtype=np.int64)
+    pid[pairs[:, 0], pairs[:, 1]] = pid[pairs[:, 1], pairs[:, 0]] = np.arange(len(pairs))
     return PairGeometry(pairs, idx, b1, d, phi, _R_MIN_REL * d, scatter, np.concatenate([phi, phi]),
-                        int(pairs.shape[0]))
+                        int(pairs.shape[0]), pid, b)
 
 
 def triangulate_pairs(
@@ -176,8 +181,19 @@ def triangulate_pairs(
     if th.ndim == 1:
         th = th[None, :]
     g = geom if geom is not None else pair_geometry(beacons, pairs)
-    m = g.m
-    th12 = th[:, g.idx]  # (B, 2M): every pair's first bearings, then its second ones
+    return triangulate_gathered(th[:, g.idx], g.b1, g.d, g.phi2, g.r_min, g.m)
+
+
+def triangulate_gathered(
+    th12: Array, b1: Array, d: Array, phi2: Array, r_min: Array, m: int
+) -> PairFixes:
+    """The triangulation of M pairs whose bearings are gathered already.
+
+    th12 (B, 2M): every pair's first bearings, then its second ones (non-finite = missing);
+    b1 (M, 2) or (B, M, 2) the first beacons; d, r_min (M,) or (B, M); phi2 (2M,) or (B, 2M)
+    the baseline azimuths twice. Per-element pair sets (the bounded pair search) pass (B, ...)
+    constants, a fixed set of pairs passes (M, ...) ones.
+    """
     have = np.isfinite(th12)
     missing = None
     if not every(have):
@@ -193,12 +209,12 @@ def triangulate_pairs(
     else:
         parallel = None
     # [sin(θ1 − φ), sin(θ2 − φ)] · d / sin(θ2 − θ1) = [t2, t1]: both ranges in one pass
-    tt = np.sin(th12 - g.phi2).reshape(-1, 2, m) * (g.d / s21)[:, None, :]
+    tt = np.sin(th12 - phi2).reshape(-1, 2, m) * (d / s21)[:, None, :]
     t2, t1 = tt[:, 0], tt[:, 1]
     c1, s1 = np.cos(th1), np.sin(th1)
     fix = np.empty(th1.shape + (2,))
-    fix[..., 0] = g.b1[:, 0] + t1 * c1
-    fix[..., 1] = g.b1[:, 1] + t1 * s1
+    fix[..., 0] = b1[..., 0] + t1 * c1
+    fix[..., 1] = b1[..., 1] + t1 * s1
     k1 = t1 * c21 / s21
     k2 = -t2 / s21
     jac = np.empty(th1.shape + (2, 2))
@@ -209,7 +225,7 @@ def triangulate_pairs(
     s_inf = sensitivity(jac, "inf")
     s_fro = sensitivity(jac, "fro")
     # ~(s_fro <= S_MAX) also catches a non-finite S, hence a non-finite t1, t2 or fix.
-    singular = (np.minimum(t1, t2) <= g.r_min) | ~(s_fro <= S_MAX)
+    singular = (np.minimum(t1, t2) <= r_min) | ~(s_fro <= S_MAX)
     if missing is not None:
         singular |= missing
     if parallel is not None:

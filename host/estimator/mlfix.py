@@ -19,6 +19,7 @@ from host.estimator.geometry import (
     wrap_angle,
 )
 from host.estimator.masks import every, some
+from host.estimator.pairsearch import FULL_SEARCH_MAX, bounded_min_s
 
 __all__ = ["ml_fix", "min_s_fix"]
 
@@ -26,16 +27,35 @@ Array = NDArray[np.float64]
 _STEPS = np.array([1.0, 0.5, 0.25, 0.125])
 
 
+SEARCHES = ("auto", "full", "bounded")
+
+
+def use_bounded(search: str, n: int) -> bool:
+    """Does `search` ("auto", "full" or "bounded") mean the bounded pair search at N = n?"""
+    if search not in SEARCHES:
+        raise ValueError(f"unknown pair search {search!r} ({', '.join(SEARCHES)})")
+    return search == "bounded" or (search == "auto" and n > FULL_SEARCH_MAX)
+
+
 def min_s_fix(
-    theta: Array, beacons: Array, norm: str = "inf", *, geom: PairGeometry | None = None
+    theta: Array, beacons: Array, norm: str = "inf", *, geom: PairGeometry | None = None,
+    ref: Array | None = None, search: str = "auto",
 ) -> tuple[Array, NDArray[np.int64], Array, Array, NDArray[np.bool_]]:
     """The min-S pair's fix for bearings (B, N) (NaN = missing).
 
     Returns (fix (B, 2), pair (B, 2) (−1 where none), S (B,) (inf where none),
     jac (B, 2, 2), ok (B,)). `geom` = pair_geometry(beacons), to compute it only once.
+    search: "full" forms every pair; "bounded" the range-bounded search of
+    host.estimator.pairsearch from reference positions `ref` (B, 2) (NaN / None: none);
+    "auto" is bounded above FULL_SEARCH_MAX beacons.
     """
     g = geom if geom is not None else pair_geometry(beacons)
-    pf = triangulate_pairs(theta, beacons, geom=g)
+    th = np.asarray(theta, dtype=float)
+    if th.ndim == 1:
+        th = th[None, :]
+    if use_bounded(search, th.shape[1]) and g.m == th.shape[1] * (th.shape[1] - 1) // 2:
+        return bounded_min_s(th, g, "inf" if norm == "inf" else "fro", ref)
+    pf = triangulate_pairs(th, beacons, geom=g)
     s = pf.s_inf if norm == "inf" else pf.s_fro
     idx = s.argmin(axis=-1)
     rows = np.arange(s.shape[0])
@@ -64,6 +84,8 @@ def ml_fix(
     *,
     geom: PairGeometry | None = None,
     tol: float = 1e-13,
+    ref: Array | None = None,
+    search: str = "auto",
 ) -> tuple[Array, Array, NDArray[np.bool_]]:
     """ML position from bearings theta (B, N) rad with std sigma (B, N) or (N,) rad.
 
@@ -71,14 +93,15 @@ def ml_fix(
     (fewer than two usable bearings, or all collinear with the fix) p and cov are zero.
     At most `iterations` Gauss–Newton steps; an element stops once its step is within `tol`
     grid units (the loop ends when every element has). `geom` = pair_geometry(beacons), for
-    the starting fix.
+    the starting fix; `ref` and `search` choose its pair as in min_s_fix.
     """
     th = np.asarray(theta, dtype=float)
     sig = np.broadcast_to(np.asarray(sigma, dtype=float), th.shape)
     have = np.isfinite(th)
     th = np.where(have, th, 0.0)
     if p0 is None:
-        p0, _, _, _, ok0 = min_s_fix(np.where(have, th, np.nan), beacons, geom=geom)
+        p0, _, _, _, ok0 = min_s_fix(np.where(have, th, np.nan), beacons, geom=geom, ref=ref,
+                                     search=search)
     else:
         ok0 = np.isfinite(p0).all(axis=-1)
         p0 = np.where(ok0[:, None], p0, 0.0)
