@@ -1,12 +1,17 @@
-"""Benchmark: our batched constant-velocity KF against FilterPy's KalmanFilter in a per-trial loop.
+"""Benchmarks of `host-sim bench`: our batched KF against FilterPy, and the estimators' cost.
 
-Both filters see the same inputs (noisy position fixes along the default path, one set per
-trial) with the same F, Q, R and start; we check they agree to 1e-9 and print filter steps per
-second for each and their ratio. Figures, never assertions: this is a benchmark, not a test.
+1. Our batched constant-velocity KF against FilterPy's KalmanFilter in a per-trial loop. Both
+   filters see the same inputs (noisy position fixes along the default path, one set per trial)
+   with the same F, Q, R and start; we check they agree to 1e-9 and print filter steps per
+   second for each and their ratio.
+2. Every estimator's cost per epoch at batch 1 (the daemon's shape) on the paper's 3 beacons
+   and on the shipped 32-beacon warehouse (host/sites/warehouse.toml) with its visibility.
+Figures, never assertions: this is a benchmark, not a test.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -15,7 +20,7 @@ import numpy as np
 from host.estimator import kalman
 from host.scene import DEFAULT_PATH, parse_path
 
-__all__ = ["BenchResult", "run_bench", "make_inputs"]
+__all__ = ["BenchResult", "run_bench", "make_inputs", "CostRow", "run_cost_bench", "format_cost"]
 
 
 @dataclass
@@ -104,3 +109,96 @@ def run_bench(trials: int = 200, steps: int = 200, seed: int = 0, q: float = 0.0
         trials, steps, n / t_ours, n / t_fp,
         float(np.max(np.abs(xo - xf))), float(np.max(np.abs(po - pf))),
     )
+
+
+# ------------------------------------------------------------------ estimator cost per epoch
+@dataclass
+class CostRow:
+    """Cost of one method on one layout: per-epoch µs (median, p90) and the epochs timed."""
+
+    layout: str
+    n: int
+    method: str
+    median_us: float
+    p90_us: float
+    epochs: int
+    visible_mean: float
+
+
+def _cost_scene(layout: str) -> tuple[np.ndarray, object, float, object]:
+    """(beacons, path, speed, site or None) of the paper's triangle or the shipped warehouse."""
+    from host.scene import DEFAULT_SPEED, PAPER_BEACONS
+    from host.site import WAREHOUSE, load_site
+
+    if layout == "paper":
+        return np.array(PAPER_BEACONS, dtype=float), parse_path(DEFAULT_PATH), DEFAULT_SPEED, None
+    site = load_site(WAREHOUSE)
+    assert site.path is not None
+    return site.positions, parse_path(site.path), float(site.speed or 1.0), site
+
+
+def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "avg-variable",
+                                               "ekf-angle", "ml-static", "bearing-filter"),
+                   epochs: int = 1500, rate: float = 50.0, seed: int = 0) -> list[CostRow]:
+    """Estimator cost per epoch as the daemon pays it (batch 1): one bearing in, one estimate
+    out. The visible beacons are polled round-robin at `rate` per second each (the daemon's
+    default); a beacon that loses sight is reported lost (Estimator.lost) and polled no more
+    until it sees again. Timed: observe() + estimate() of each epoch, after 200 warm-up ones."""
+    from host.estimator import make_estimator
+
+    rows = []
+    for layout in ("paper", "warehouse"):
+        beacons, path, speed, site = _cost_scene(layout)
+        n = len(beacons)
+        rng = np.random.default_rng(seed)
+        sigma = np.radians(1.0)
+        for method in methods:
+            est = make_estimator(method, beacons, sigma, batch=1)
+            theta = np.zeros(1)
+            t, k, vis_prev = 0.0, 0, np.zeros(n, dtype=bool)
+            times, counts = [], []
+            start = 0.37 * path.lap_time(speed) if path.length else 0.0
+            while len(times) < epochs + 200:
+                pos = path.position(start + t, speed)
+                vis = site.visible(pos) if site is not None else np.ones(n, dtype=bool)
+                for i in np.flatnonzero(vis_prev & ~vis):
+                    est.lost(int(i))
+                vis_prev = vis
+                seen = np.flatnonzero(vis)
+                if len(seen) == 0:
+                    t += 1.0 / rate
+                    continue
+                i = int(seen[k % len(seen)])
+                k += 1
+                d = pos - beacons[i]
+                theta[0] = math.atan2(d[1], d[0]) + sigma * rng.standard_normal()
+                t0 = time.perf_counter()
+                est.observe(t, i, theta)
+                est.estimate(t)
+                times.append(time.perf_counter() - t0)
+                counts.append(len(seen))
+                t += 1.0 / (rate * len(seen))
+            us = np.array(times[200:]) * 1e6
+            rows.append(CostRow(layout, n, method, float(np.median(us)),
+                                float(np.percentile(us, 90)), len(us),
+                                float(np.mean(counts[200:]))))
+    return rows
+
+
+def format_cost(rows: list[CostRow]) -> str:
+    """The cost table: each method at N = 3 beside N = 32, and the target."""
+    by = {(r.layout, r.method): r for r in rows}
+    methods = list(dict.fromkeys(r.method for r in rows))
+    out = ["estimator cost per epoch (one bearing in, one estimate out; batch 1, the daemon's "
+           "shape), median (p90) µs",
+           f"  {'method':<15} {'N=3 paper':>18} {'N=32 warehouse':>18}   target N=32 <= 200 µs"]
+    for m in methods:
+        a, b = by.get(("paper", m)), by.get(("warehouse", m))
+        cells = [f"{r.median_us:8.0f} ({r.p90_us:5.0f})" if r else f"{'—':>18}" for r in (a, b)]
+        verdict = "" if b is None else ("met" if b.median_us <= 200 else "MISSED")
+        out.append(f"  {m:<15} {cells[0]:>18} {cells[1]:>18}   {verdict}")
+    w = next((r for r in rows if r.layout == "warehouse"), None)
+    if w is not None:
+        out.append(f"  (warehouse: {w.visible_mean:.1f} of 32 beacons see the robot on average "
+                   f"along its route; {w.epochs} epochs timed per method)")
+    return "\n".join(out)

@@ -1,10 +1,10 @@
 """`host-sim`: the simulation study, sensitivity maps and the KF benchmark from the command line.
 
-    host-sim study [--beacons "X,Y;X,Y;..."] [--path SPEC] [--speed U_PER_S] [--rate HZ]
+    host-sim study [--beacons "X,Y;X,Y;..." | --site FILE] [--path SPEC] [--speed U_PER_S] [--rate HZ]
                    [--laps N] [--sigma-deg LIST] [--trials N] [--seed N] [--methods LIST]
                    [--async] [--json PATH] [--plots DIR]
     host-sim sensitivity-map [--beacons ...] --out PNG
-    host-sim bench [--trials N] [--steps N]
+    host-sim bench [--trials N] [--steps N] [--cost-epochs N]
 
 User errors print one line on stderr and exit with status 2.
 """
@@ -104,12 +104,17 @@ def _build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
 
     s = sub.add_parser("study", help="Monte-Carlo study of every estimator (the paper's Table 1)")
-    s.add_argument("--beacons", default=_beacon_str(PAPER_BEACONS),
+    s.add_argument("--beacons", default=None,
                    help="beacon positions 'X,Y;X,Y;...' (grid units; default the paper's)")
-    s.add_argument("--path", default=DEFAULT_PATH,
+    s.add_argument("--site", default=None,
+                   help="a site file (TOML/JSON: beacons, fields of view, ranges, obstacles, "
+                        "robot route; host/site.py); the beacons see the robot only where "
+                        "the site says ('warehouse': the shipped 32-beacon layout)")
+    s.add_argument("--path", default=None,
                    help="circle:CX,CY,R | lissajous:CX,CY,AX,AY,FX,FY | static:X,Y "
                         f"(default {DEFAULT_PATH})")
-    s.add_argument("--speed", type=float, default=0.5, help="robot speed, grid units/s (0.5)")
+    s.add_argument("--speed", type=float, default=None,
+                   help="robot speed, grid units/s (0.5, or the site's)")
     s.add_argument("--rate", type=float, default=10.0, help="bearings per beacon per second (10)")
     s.add_argument("--laps", type=float, default=1.0, help="laps of the path (1)")
     s.add_argument("--sigma-deg", default=",".join(f"{v:g}" for v in DEFAULT_SIGMAS_DEG),
@@ -140,6 +145,8 @@ def _build_parser() -> argparse.ArgumentParser:
     b.add_argument("--trials", type=int, default=200)
     b.add_argument("--steps", type=int, default=200)
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--cost-epochs", type=int, default=1500,
+                   help="epochs timed per method in the estimator cost table (0: skip it)")
     return p
 
 
@@ -169,11 +176,27 @@ class _Progress:
 def _cmd_study(a: argparse.Namespace) -> int:
     from host.sim.study import format_table, run_study, to_json
 
-    beacons = parse_beacons(a.beacons)
+    site = None
+    if a.site is not None:
+        from host.site import WAREHOUSE, SiteError, load_site
+
+        if a.beacons is not None:
+            raise UsageError("--beacons and --site: the site file lists the beacons")
+        site_file = WAREHOUSE if a.site == "warehouse" else a.site
+        try:
+            site = load_site(site_file)
+        except SiteError as err:
+            raise UsageError(f"--site: {err}") from None
+        beacons = tuple((float(x), float(y)) for x, y in site.positions)
+    else:
+        beacons = parse_beacons(a.beacons if a.beacons is not None else _beacon_str(PAPER_BEACONS))
+    path_spec = a.path or (site.path if site is not None and site.path else DEFAULT_PATH)
     try:
-        path = parse_path(a.path)
+        path = parse_path(path_spec)
     except PathError as err:
         raise UsageError(f"--path: {err}") from None
+    if a.speed is None:
+        a.speed = site.speed if site is not None and site.speed else 0.5
     _positive("--speed", a.speed)
     _positive("--rate", a.rate)
     _positive("--laps", a.laps)
@@ -195,6 +218,7 @@ def _cmd_study(a: argparse.Namespace) -> int:
         beacons=beacons, path=path.spec, speed=a.speed, rate=a.rate, laps=a.laps,
         sigmas_deg=sigmas, trials=a.trials, seed=a.seed, methods=methods,
         asynchronous=a.asynchronous, q=a.q, bearing_motion=a.bearing_motion, calib_k=a.calib_k,
+        site=None if site is None else site.source,
     )
     progress = _Progress()
     t0 = time.perf_counter()
@@ -259,8 +283,15 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
     _positive("--trials", a.trials, integer=True)
     _positive("--steps", a.steps, integer=True)
+    if a.cost_epochs < 0:
+        raise UsageError("--cost-epochs must be >= 0")
     res = run_bench(a.trials, a.steps, a.seed)
     print(res.format())
+    if a.cost_epochs:
+        from host.sim.bench import format_cost, run_cost_bench
+
+        print()
+        print(format_cost(run_cost_bench(epochs=a.cost_epochs, seed=a.seed)))
     return 0 if res.agree else 1
 
 

@@ -6,6 +6,13 @@ interface, so the study exercises exactly the code the daemon runs. Schedules:
   asynchronous beacon i measures at (k + i/N) / rate; one estimate after every bearing.
 Errors are |estimate − truth| at each estimate time, pooled over trials and times per σ; a trial
 diverges when its second-half mean error exceeds 1 grid unit or is not finite.
+
+With a site (`StudyConfig.site`, host/site.py) the beacons and the default route come from
+the site file (σ is still the study's list, the same for every beacon), and a beacon measures only while it sees the robot (range, field of view,
+obstacles): at its first measurement time without sight the estimator is told it lost the robot
+(`Estimator.lost`), so its last bearing is never used again. The CRLB at each time is that of the
+beacons that see the robot then (inf where fewer than two do; the row's CRLB is the RMS over the
+times where it is finite, and `visible_rmse` the method's RMSE over those same times).
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ from numpy.typing import NDArray
 
 from host.estimator import METHODS, calibrate_rc, crlb_rmse, make_estimator, wrap_angle
 from host.scene import DEFAULT_PATH, DEFAULT_SPEED, PAPER_BEACONS, Path, parse_path
+from host.site import load_site
 
 __all__ = [
     "PAPER_BEACONS",
@@ -67,6 +75,7 @@ class StudyConfig:
     q: float | None = None  # None: each model's default (EstimatorOptions)
     bearing_motion: str = "ct"  # motion model of bearing-filter: "ct" or "cv"
     calib_k: int = 50
+    site: str | None = None  # a site file: beacons, σ, visibility (host.site)
 
     def as_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -88,6 +97,7 @@ class MethodResult:
     diverged_trials: int
     trials: int
     crlb_rmse: float
+    visible_rmse: float = math.nan  # RMSE over the times where the CRLB is finite
 
 
 @dataclass
@@ -101,6 +111,8 @@ class StudyResult:
     calibration_locations: Array | None = None
     r_fixed: dict[str, Array] = field(default_factory=dict)  # strategy -> (S, 2, 2)
     elapsed_s: dict[str, float] = field(default_factory=dict)
+    crlb_t: Array | None = None  # (S, T) the CRLB at each estimate time (inf: < 2 see)
+    visible_t: NDArray[np.bool_] | None = None  # (T, N) which beacons see the robot
 
     def row(self, method: str, sigma_deg: float) -> MethodResult:
         for r in self.results:
@@ -161,7 +173,8 @@ def run_study(
     cfg: StudyConfig, progress: Callable[[int, int], None] | None = None
 ) -> StudyResult:
     """Run every method of `cfg` on one shared set of noisy bearings; see the module doc."""
-    beacons = np.asarray(cfg.beacons, dtype=float)
+    site = load_site(cfg.site) if cfg.site is not None else None
+    beacons = np.asarray(cfg.beacons if site is None else site.positions, dtype=float)
     n = beacons.shape[0]
     path = parse_path(cfg.path)
     sig_deg = np.asarray(cfg.sigmas_deg, dtype=float)
@@ -184,21 +197,42 @@ def run_study(
     last_of_time = np.append(t_ev[1:] > t_ev[:-1], True)
     t_est = t_ev[last_of_time]
     truth = path.position(t_est, cfg.speed)
+    if site is None:
+        seen_ev = np.ones(len(t_ev), dtype=bool)
+        vis_est = np.ones((len(t_est), n), dtype=bool)
+    else:
+        seen_ev = site.visible(pos_ev)[np.arange(len(t_ev)), i_ev]
+        vis_est = site.visible(truth)
+    # Each event: 1 = a bearing, -1 = the beacon's first time without sight (lost), 0 = none.
+    action = np.where(seen_ev, 1, 0)
+    if not seen_ev.all():
+        was = [True] * n
+        for e, (i, seen) in enumerate(zip(i_ev.tolist(), seen_ev.tolist(), strict=True)):
+            if not seen and was[i]:
+                action[e] = -1
+            was[i] = seen
+    crlb_t = np.stack([
+        crlb_rmse(truth, beacons, np.where(vis_est, s, np.inf)) for s in np.deg2rad(sig_deg)
+    ])  # (S, T)
+    finite_t = np.isfinite(crlb_t[0])
     crlb = np.array([
-        math.sqrt(float(np.mean(crlb_rmse(truth, beacons, np.full(n, s)) ** 2)))
-        for s in np.deg2rad(sig_deg)
+        math.sqrt(float(np.mean(c[finite_t] ** 2))) if finite_t.any() else math.inf
+        for c in crlb_t
     ])
 
     locs = calibration_locations(path, cfg.speed, beacons)
+    locs_vis = None if site is None else site.visible(locs)
     r_fixed: dict[str, Array] = {}
     for strategy in ("mins", "avg"):
         if any(m.startswith(strategy) and "fixed" in m.split("-") for m in cfg.methods):
             r_fixed[strategy] = np.stack([
-                calibrate_rc(beacons, s, locs, cfg.calib_k, cfg.seed + 1, strategy)
+                calibrate_rc(beacons, s, locs, cfg.calib_k, cfg.seed + 1, strategy,
+                             visible=locs_vis)
                 for s in np.deg2rad(sig_deg)
             ])
 
-    result = StudyResult(cfg, [], t_est, truth, calibration_locations=locs, r_fixed=r_fixed)
+    result = StudyResult(cfg, [], t_est, truth, calibration_locations=locs, r_fixed=r_fixed,
+                         crlb_t=crlb_t, visible_t=vis_est)
     total = len(cfg.methods) * len(t_ev)
     done = 0
     for method in cfg.methods:
@@ -213,7 +247,11 @@ def run_study(
         valid = np.zeros((len(t_est), batch), dtype=bool)
         k = 0
         for e in range(len(t_ev)):
-            est.observe(t_ev[e], int(i_ev[e]), noisy[e])
+            a = action[e]
+            if a > 0:
+                est.observe(t_ev[e], int(i_ev[e]), noisy[e])
+            elif a < 0:
+                est.lost(int(i_ev[e]))
             if last_of_time[e]:
                 out = est.estimate(t_ev[e])
                 xs[k] = out.x[:, :2]
@@ -237,6 +275,8 @@ def run_study(
                 sec_mean = np.nanmean(np.where(np.isfinite(second), second, np.inf), axis=1)
             diverged = int(np.sum(~np.isfinite(sec_mean) | (sec_mean > DIVERGED_ERROR)))
             fin = e_s[np.isfinite(e_s)]
+            vis_e = e_s[:, finite_t]
+            vis_e = vis_e[np.isfinite(vis_e)]
             result.results.append(MethodResult(
                 method=method,
                 sigma_deg=float(s),
@@ -246,6 +286,7 @@ def run_study(
                 diverged_trials=diverged,
                 trials=trials,
                 crlb_rmse=float(crlb[si]),
+                visible_rmse=float(np.sqrt(np.mean(vis_e**2))) if vis_e.size else math.nan,
             ))
     return result
 
@@ -255,8 +296,10 @@ def format_table(res: StudyResult) -> str:
     cfg = res.config
     lines = []
     mode = "asynchronous" if cfg.asynchronous else "synchronous"
+    where = (f"site {cfg.site} ({len(cfg.beacons)} beacons)" if cfg.site else
+             f"beacons {'; '.join(f'({x:g},{y:g})' for x, y in cfg.beacons)}")
     lines.append(
-        f"beacons {'; '.join(f'({x:g},{y:g})' for x, y in cfg.beacons)}  path {cfg.path}  "
+        f"{where}  path {cfg.path}  "
         f"speed {cfg.speed:g} u/s  rate {cfg.rate:g} Hz  laps {cfg.laps:g}  {mode}  "
         f"trials {cfg.trials}  seed {cfg.seed}"
     )
@@ -265,7 +308,12 @@ def format_table(res: StudyResult) -> str:
         f"KF white-acceleration q: {q} u²/s³; bearing-filter motion {cfg.bearing_motion}; "
         f"R_c from {cfg.calib_k} fixes at 3 path points"
     )
-    lines.append("errors in grid units; CRLB = bound for one fix from all bearings at once")
+    if cfg.site:
+        lines.append("errors in grid units; CRLB = bound for one fix from the bearings of the "
+                     "beacons that see the robot, RMS over the times at least two do; "
+                     "RMSE/CRLB over those times")
+    else:
+        lines.append("errors in grid units; CRLB = bound for one fix from all bearings at once")
     head = (f"{'method':<15} {'σ°':>4} {'mean':>8} {'std':>8} {'RMSE':>8} {'CRLB':>8} "
             f"{'RMSE/CRLB':>9} {'diverged':>9}")
     lines.append(head)
@@ -273,7 +321,8 @@ def format_table(res: StudyResult) -> str:
     for m in cfg.methods:
         for s in cfg.sigmas_deg:
             r = res.row(m, s)
-            ratio = r.rmse / r.crlb_rmse if r.crlb_rmse > 0 else math.nan
+            num = r.visible_rmse if cfg.site else r.rmse
+            ratio = num / r.crlb_rmse if r.crlb_rmse > 0 else math.nan
             lines.append(
                 f"{m:<15} {s:>4.1f} {r.mean_error:>8.4f} {r.std_error:>8.4f} {r.rmse:>8.4f} "
                 f"{r.crlb_rmse:>8.4f} {ratio:>9.3f} {r.diverged_trials:>5d}/{r.trials}"
