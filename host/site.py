@@ -49,6 +49,7 @@ import json
 import math
 import os
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -183,6 +184,19 @@ class Site:
             out[k:k + _POINT_CHUNK] = self._visible_flat(flat[k:k + _POINT_CHUNK])
         return out.reshape(shape + (self.n,))
 
+    def visible_from(self, i: int, points: ArrayLike) -> NDArray[np.bool_]:
+        """Which of `points` (P, 2) beacon i sees, (P,) bool (one beacon: the loopback's)."""
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        b = self.beacons[i]
+        d = p - self._pos[i]
+        ok = d[:, 0] ** 2 + d[:, 1] ** 2 <= b.range * b.range
+        if not self._all_round[i]:
+            off = (np.arctan2(d[:, 1], d[:, 0]) - b.aim_rad + np.pi) % (2.0 * np.pi) - np.pi
+            ok &= np.abs(off) <= b.fov_rad / 2.0
+        if self._seg.shape[0] and ok.any():
+            ok &= ~self._blocked(p, i)
+        return ok
+
     def sees(self, i: int, x: float, y: float) -> bool:
         """Does beacon i see the point (x, y)? (One point: plain floats, for the loopback.)"""
         b = self.beacons[i]
@@ -194,6 +208,33 @@ class Site:
             if abs(off) > b.fov_rad / 2.0:
                 return False
         return not bool(self._blocked(np.array([[x, y]]), i)[0])
+
+    def index_of(self, address: int, bus: str | None = None) -> int:
+        """The index of the beacon at `address` (on `bus`, when addresses repeat across
+        buses); KeyError if there is none (or more than one without a bus)."""
+        hits = [k for k, b in enumerate(self.beacons)
+                if b.address == address and (bus is None or b.bus == str(bus))]
+        if len(hits) != 1:
+            where = f" on bus {bus!r}" if bus is not None else ""
+            what = "no beacon" if not hits else "more than one beacon (name the bus)"
+            raise KeyError(f"{self.source}: {what} at address {address}{where}")
+        return hits[0]
+
+    def visibility(self, addresses: list[int], buses: list[str] | None = None
+                   ) -> Callable[[int, float, float], bool]:
+        """A `sees(index, x, y)` for a consumer whose beacon `index` is `addresses[index]`
+        (on `buses[index]`), e.g. the daemon's beacon list: Fusion's `visible`."""
+        idx = [self.index_of(a, None if buses is None else buses[k])
+               for k, a in enumerate(addresses)]
+        sees = self.sees
+        return lambda i, x, y: sees(idx[i], x, y)
+
+    def daemon_beacons(self, bus: str | None = None) -> list[dict[str, Any]]:
+        """The beacons (of one bus, or all) as the daemon's config lists them: address,
+        position, heading_rad, sigma_rad, bus, name (host/daemon/config.BeaconConfig fields)."""
+        return [{"address": b.address, "position": b.position, "heading_rad": b.heading_rad,
+                 "sigma_rad": b.sigma_rad, "bus": b.bus, "name": b.name}
+                for b in self.beacons if bus is None or b.bus == str(bus)]
 
     def _visible_flat(self, p: Array) -> NDArray[np.bool_]:
         d = p[:, None, :] - self._pos[None, :, :]  # (P, N, 2)

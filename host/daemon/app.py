@@ -93,6 +93,7 @@ class Daemon:
                 self.bus = BusMaster(cfg.bus, cfg.beacons, self.backend,
                                      on_bearing=self._bearing, hint=self.fusion.hint,
                                      sink=self.sinks, clock=self.clock)
+                self.bus.on_lost = self.fusion.lost
             if self.settings.serve:
                 self.server = PoseServer(cfg.server, release=release(),
                                          nodes_provider=self.nodes_info,

@@ -530,10 +530,16 @@ class BusMaster:
             if reply.t_rx - n.last_hint >= interval:
                 await self._hint(n)
 
+    #: Called with a node's index when it reports it lost the robot (TRACKING -> LOST or
+    #: SCANNING): the daemon points it at Fusion.lost, so that node's last bearing is void.
+    on_lost: Callable[[int], Any] | None = None
+
     def _bearing(self, n: NodeLink, reply: Reply) -> None:
         p = reply.frame.payload
         if isinstance(p, dict):
-            n.state = p.get(m.F_STATE)
+            prev, n.state = n.state, p.get(m.F_STATE)
+            if prev == m.ST_TRACKING and n.state != m.ST_TRACKING and self.on_lost is not None:
+                self.on_lost(n.index)
         b = self.core.bearing(reply)
         if isinstance(b, Bearing):
             self.on_bearing(b)

@@ -5,6 +5,12 @@ measurement time and the resulting estimate becomes a ``Pose`` for every sink. `
 gives the bus master the predicted bearing (and rate) for a beacon so it keeps tracking.
 ``Fusion.tick`` (called periodically) re-issues the last pose marked ``stale`` when bearings stop.
 The estimator never learns who listens; a replay source can call ``bearing`` the same way.
+
+Visibility (a site, host/site.py): given ``visible(index, x, y)``, ``hint`` gives no hint to a
+beacon that cannot see the predicted position (the bus master then sends none: the node keeps
+scanning) and voids that beacon's last bearing in the estimator, so a stale bearing from a beacon
+that lost sight is never fused again. ``Fusion.lost(index)`` does the same when the node itself
+reports it lost the robot (the bus master calls it on a TRACKING -> LOST/SCANNING change).
 """
 
 from __future__ import annotations
@@ -66,8 +72,10 @@ class Fusion:
     """Feeds bearings to one estimator (batch 1) and publishes poses."""
 
     def __init__(self, cfg: Config, sink: Sink, now: Callable[[], float],
-                 estimator: Any | None = None) -> None:
+                 estimator: Any | None = None,
+                 visible: Callable[[int, float, float], bool] | None = None) -> None:
         self.cfg = cfg
+        self.visible = visible
         self.sink = sink
         self.now = now
         self.est = estimator if estimator is not None else build_estimator(cfg)
@@ -86,6 +94,9 @@ class Fusion:
         self.rejected_old = 0
         self.rejected_future = 0
         self.resets = 0
+        self.out_of_sight = 0  # hints withheld: the site says the beacon cannot see the robot
+        self.lost_sight = 0  # bearings voided because their beacon lost sight
+        self._void = [False] * n  # the beacon's last bearing is voided (until its next one)
         self._theta = np.zeros(1)
 
     # ---------------------------------------------------------------- input
@@ -108,6 +119,7 @@ class Fusion:
             self.rejected_old += 1  # a repeat or a reordered older one: the estimator has it
             return None
         self.last_t[i] = b.t
+        self._void[i] = False
         self.bearings += 1
         self._theta[0] = b.theta
         self.est.observe(b.t, i, self._theta)
@@ -201,6 +213,10 @@ class Fusion:
         if not bool(e.valid[0]):
             return None
         x, y, vx, vy = (float(v) for v in e.x[0, :4])
+        if self.visible is not None and not self.visible(index, x, y):
+            self.out_of_sight += 1
+            self.lost(index)
+            return None
         bx, by = self.cfg.beacons[index].position
         dx, dy = x - bx, y - by
         r2 = dx * dx + dy * dy
@@ -211,6 +227,14 @@ class Fusion:
         if not (math.isfinite(a) and math.isfinite(r)):
             return None
         return a, r
+
+    def lost(self, index: int) -> None:
+        """Beacon ``index`` cannot see the robot (any more): its last bearing is not used again."""
+        if self._void[index]:
+            return
+        self._void[index] = True
+        self.lost_sight += 1
+        self.est.lost(index)
 
     def reset(self) -> None:
         """Forget the track (e.g. after a long outage)."""

@@ -21,7 +21,6 @@ from host.estimator.geometry import (
     validate_beacons,
     wrap_angle,
 )
-
 from host.estimator.pairsearch import subset_average
 
 __all__ = ["rc_from_fixes", "calibrate_rc", "default_calibration_locations", "pair_average_fix"]

@@ -4,7 +4,7 @@
                   [--speed U_PER_S] [--noise ADC_COUNTS] [--faults SPEC] [--seed N]
                   [--micropython] [--addresses 1,2,3] [--baud 115200] [--ppm 20] [--echo]
                   [--link PATH] [--monitor] [--duration S]
-                  [--rp2040] [--time-scale S] [--clock PATH] [--tick-ms MS]
+                  [--rp2040] [--time-scale S] [--clock PATH] [--tick-ms MS] [--site FILE]
 
 Prints the port (a stable symlink to the pty slave) on the first stdout line (and, on the
 emulated clock, the clock's path on the second), then serves until SIGINT/SIGTERM and prints
@@ -83,11 +83,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nodes", type=int, default=None, help="number of nodes (default 3)")
     p.add_argument("--beacons", type=_beacons, help='beacon positions "X,Y;X,Y;..." (grid units)')
     p.add_argument("--headings", type=_floats, help="heading offsets, degrees (default 0)")
-    p.add_argument("--path", default=DEFAULT_PATH,
+    p.add_argument("--site", default=None, metavar="FILE",
+                   help="a site file (TOML/JSON, host/site.py; 'warehouse' = the shipped "
+                        "32-beacon one): beacons, headings, addresses, what each beacon can "
+                        "see (range, field of view, obstacles) and the robot's route")
+    p.add_argument("--path", default=None,
                    help=f"robot path: circle:CX,CY,R | lissajous:CX,CY,AX,AY,FX,FY | static:X,Y "
-                        f"(default {DEFAULT_PATH})")
-    p.add_argument("--speed", type=float, default=DEFAULT_SPEED,
-                   help=f"robot speed, grid units/s (default {DEFAULT_SPEED})")
+                        f"| polyline:X1,Y1,X2,Y2,... (default {DEFAULT_PATH}, or the site's)")
+    p.add_argument("--speed", type=float, default=None,
+                   help=f"robot speed, grid units/s (default {DEFAULT_SPEED}, or the site's)")
     p.add_argument("--noise", type=float, default=None,
                    help="photodiode noise sigma, ADC counts (default: the simboard's)")
     p.add_argument("--faults", default="", help="fault spec, e.g. corrupt=0.001,silent=2@5s+3s")
@@ -121,12 +125,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_args(ns: argparse.Namespace) -> LoopbackConfig:
     nodes = ns.nodes
+    path, speed = ns.path, ns.speed
+    if ns.site is not None:
+        if ns.nodes is not None or ns.beacons is not None:
+            raise ValueError("--site lists the beacons: no --nodes or --beacons with it")
+        from host.loopback.config import site_route
+
+        route, site_speed = site_route(ns.site)
+        path = path or route
+        speed = speed if speed is not None else site_speed
     if nodes is None:
         given = ns.beacons or ns.headings or ns.addresses
         nodes = len(given) if given else 3
     return LoopbackConfig(
-        nodes=nodes, beacons=ns.beacons, headings_deg=ns.headings, path=ns.path,
-        speed=ns.speed, noise=ns.noise, faults=ns.faults, seed=ns.seed,
+        nodes=nodes, beacons=ns.beacons, headings_deg=ns.headings,
+        path=path or DEFAULT_PATH, speed=DEFAULT_SPEED if speed is None else speed,
+        site=ns.site, noise=ns.noise, faults=ns.faults, seed=ns.seed,
         micropython=ns.micropython, addresses=ns.addresses, baud=ns.baud, clock_ppm=ns.ppm,
         echo=ns.echo, link=ns.link, node_factory=ns.node_factory, rp2040=ns.rp2040,
         time_scale=ns.time_scale, clock=ns.clock, tick_ms=ns.tick_ms,

@@ -3,9 +3,10 @@
 ``config_from_url("sim://?nodes=3&path=circle:0,-2,1.5&seed=1&faults=corrupt=0.01")``;
 query keys: nodes, beacons (``X,Y;X,Y;...``), headings (degrees, ``H1,H2,...``), path, speed,
 noise, faults, seed, micropython, addresses (``1,2,3``), baud, ppm, echo, rp2040 (the nodes
-on the real MicroPython rp2 port in emulated Picos), time_scale, tick_ms. A bad key or value
-raises ``ValueError`` with one line that names it. ``+`` in a query value is a plus sign
-(fault specs use it), not a space.
+on the real MicroPython rp2 port in emulated Picos), time_scale, tick_ms, site (a site file,
+host/site.py, or ``warehouse``: beacons, headings, addresses, visibility and the route). A
+bad key or value raises ``ValueError`` with one line that names it. ``+`` in a query value is
+a plus sign (fault specs use it), not a space.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from urllib.parse import unquote, urlsplit
 from host.loopback.faults import parse_faults
 from host.scene import DEFAULT_PATH, DEFAULT_SPEED, PAPER_BEACONS, parse_path
 
-__all__ = ["LoopbackConfig", "config_from_url", "DEFAULT_BEACONS", "DEFAULT_PATH",
+__all__ = ["LoopbackConfig", "config_from_url", "site_route", "DEFAULT_BEACONS", "DEFAULT_PATH",
            "DEFAULT_SPEED", "parse_beacons"]
 
 DEFAULT_BEACONS = PAPER_BEACONS  # one default scene for the study and the loopback: host.scene
@@ -67,6 +68,10 @@ class LoopbackConfig:
     optics             extra SimBoard keyword arguments (beam width, amplitude, ...)
     node_factory       "module:function" building (board, node) for one address instead of the
                        firmware (tests use a stand-in node); see nodes.CPythonGroup
+    site               a site file (host/site.py; "warehouse" = the shipped one): the nodes,
+                       their positions, headings and addresses come from it (unless given), a
+                       beacon sees the robot only where the site says, and its robot route is
+                       the default path
     """
 
     nodes: int = 3
@@ -90,12 +95,15 @@ class LoopbackConfig:
     rp2040: bool = False
     time_scale: float | None = None
     clock: str | None = None
+    site: str | None = None
 
     def __post_init__(self) -> None:
         self.validate()
 
     def validate(self) -> None:
         """Fill defaults and check every field; raises ValueError naming the field."""
+        if self.site is not None:
+            self._from_site()
         if not isinstance(self.nodes, int) or not 1 <= self.nodes <= 254:
             raise ValueError(f"nodes={self.nodes!r}: expected an integer 1..254")
         n = self.nodes
@@ -143,6 +151,24 @@ class LoopbackConfig:
         unknown = plan.addresses - set(self.addresses)
         if unknown:
             raise ValueError(f"faults: no node at address {min(unknown)}")
+
+    def _from_site(self) -> None:
+        """Fill nodes, beacons, headings and addresses from the site file (SiteError is a
+        ValueError naming the file and key)."""
+        from host.site import WAREHOUSE, load_site
+
+        if self.site == "warehouse":
+            self.site = WAREHOUSE
+        assert self.site is not None
+        site = load_site(self.site)
+        # one emulated bus carries every beacon of every bus: addresses must differ (below)
+        self.nodes = site.n
+        if self.beacons is None:
+            self.beacons = [(float(x), float(y)) for x, y in site.positions]
+        if self.headings_deg is None:
+            self.headings_deg = [math.degrees(h) for h in site.headings_rad]
+        if self.addresses is None:
+            self.addresses = site.addresses
 
     @property
     def emulated_clock(self) -> bool:
@@ -219,6 +245,14 @@ def _float(key: str, text: str) -> float:
     return v
 
 
+def site_route(site: str) -> tuple[str, float | None]:
+    """The site's robot route (else the default path) and speed (None: not given)."""
+    from host.site import WAREHOUSE, load_site
+
+    s = load_site(WAREHOUSE if site == "warehouse" else site)
+    return s.path or DEFAULT_PATH, s.speed
+
+
 def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
     """Parse ``sim://?key=value&...`` into a LoopbackConfig (keys in the module docstring).
 
@@ -267,12 +301,19 @@ def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
             kw["time_scale"] = _float(key, value)
         elif key == "tick_ms":
             kw["tick_ms"] = _float(key, value)
+        elif key == "site":
+            kw["site"] = value
         else:
             raise ValueError(
                 f"sim:// URL: unknown key {key!r} (known: nodes, beacons, headings, path, "
                 "speed, noise, faults, seed, micropython, addresses, baud, ppm, echo, rp2040, "
-                "time_scale, tick_ms)"
+                "time_scale, tick_ms, site)"
             )
+    if "site" in kw:
+        path, speed = site_route(str(kw["site"]))
+        kw.setdefault("path", path)
+        if speed is not None:
+            kw.setdefault("speed", speed)
     if "nodes" not in kw:
         for k in ("beacons", "headings_deg", "addresses"):
             if k in kw:

@@ -272,6 +272,9 @@ class CPythonGroup(NodeGroup):
         return best
 
 
+_INF = math.inf
+
+
 def _target_fn(world: World, s: _Slot, rate: float) -> Callable:
     """SimBoard target of slot s: (stepper angle, range) of the robot at node µs t_node, None
     while it is hidden. The board asks on its TARGET_GRID_US grid: those views come in
@@ -282,6 +285,7 @@ def _target_fn(world: World, s: _Slot, rate: float) -> Callable:
     heading = world.headings[i]
     hidden = world.hidden
     position = world.position
+    site = world.site
     inv = 1e-6 / rate
     grid = TARGET_GRID_US
     first = 0  # node µs of the block's first point
@@ -298,13 +302,17 @@ def _target_fn(world: World, s: _Slot, rate: float) -> Callable:
             return None
         j, off = divmod(ticks_diff(t_node, first), grid)
         if off == 0 and 0 <= j < count:
-            return angles[j], ranges[j]
+            r = ranges[j]
+            return None if r == _INF else (angles[j], r)  # inf: the site hides the robot
         if t_node % grid == 0:  # a grid point past the block: the next block starts here
             ts = world_s(t_node) + np.arange(_VIEW_BLOCK) * (grid * 1e-6 / rate)
             angles, ranges = world.views(i, ts)
             first, count = t_node, _VIEW_BLOCK
-            return angles[0], ranges[0]
+            r = ranges[0]
+            return None if r == _INF else (angles[0], r)
         x, y = position(world_s(t_node))
+        if site is not None and not site.sees(i, x, y):
+            return None
         dx, dy = x - bx, y - by
         return math.atan2(dy, dx) - heading, math.hypot(dx, dy)  # the board wraps the angle
 

@@ -4,6 +4,9 @@ each beacon's photodiode can see of it (angle in the beacon's stepper frame and 
 Geometry per DESIGN.md: global bearing theta_i = atan2(y - B_iy, x - B_ix); the stepper frame of
 beacon i is the global frame rotated by heading h_i, so its stepper angle is theta_i - h_i.
 Paths come from host.scene (the study's grammar too); the world never re-implements them.
+With a site (`LoopbackConfig.site`, host/site.py) a beacon sees the robot only within its range
+and field of view and with no obstacle between them; where it cannot, its photodiode sees no
+lobe (the firmware then loses the track and scans, as it does for a hidden node).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import numpy as np
 
 from host.loopback.config import LoopbackConfig
 from host.scene import parse_path, wrap_pi
+from host.site import Site, load_site
 
 __all__ = ["World"]
 
@@ -33,6 +37,7 @@ class World:
         self.path = parse_path(cfg.path)
         self.speed = cfg.speed
         self.hidden: set[int] = set()  # beacon indices that cannot see the robot now
+        self.site: Site | None = load_site(cfg.site) if cfg.site else None
         self._block = None
         self._xs: list[float] = []
         self._ys: list[float] = []
@@ -70,17 +75,23 @@ class World:
         if i in self.hidden:
             return None
         x, y = self.position(t)
+        if self.site is not None and not self.site.sees(i, x, y):
+            return None
         bx, by = self.beacons[i]
         dx, dy = x - bx, y - by
         return wrap_pi(math.atan2(dy, dx) - self.headings[i]), math.hypot(dx, dy)
 
     def views(self, i: int, ts: np.ndarray) -> tuple[list[float], list[float]]:
         """Beacon i's stepper-frame angles (not wrapped) and ranges of the robot at world
-        times ts (s), exact and vectorised; hiding is the caller's business."""
+        times ts (s), exact and vectorised; where the site says beacon i cannot see the robot
+        the range is inf (no lobe); hiding is the caller's business."""
         pos, _ = self.path.state(ts, self.speed)
         bx, by = self.beacons[i]
         dx, dy = pos[:, 0] - bx, pos[:, 1] - by
-        return (np.arctan2(dy, dx) - self.headings[i]).tolist(), np.hypot(dx, dy).tolist()
+        rng = np.hypot(dx, dy)
+        if self.site is not None:
+            rng = np.where(self.site.visible_from(i, pos), rng, np.inf)
+        return (np.arctan2(dy, dx) - self.headings[i]).tolist(), rng.tolist()
 
     def target_fn(self, i: int, world_time: Callable[[int], float]) -> Callable:
         """A SimBoard target for beacon i: fn(t_us node clock) -> (angle, range) | None.

@@ -1,8 +1,8 @@
 """`host-sim`: the simulation study, sensitivity maps and the KF benchmark from the command line.
 
-    host-sim study [--beacons "X,Y;X,Y;..." | --site FILE] [--path SPEC] [--speed U_PER_S] [--rate HZ]
-                   [--laps N] [--sigma-deg LIST] [--trials N] [--seed N] [--methods LIST]
-                   [--async] [--json PATH] [--plots DIR]
+    host-sim study [--beacons "X,Y;X,Y;..." | --site FILE] [--path SPEC] [--speed U_PER_S]
+                   [--rate HZ] [--laps N] [--sigma-deg LIST] [--trials N] [--seed N]
+                   [--methods LIST] [--async] [--json PATH] [--plots DIR]
     host-sim sensitivity-map [--beacons ...] --out PNG
     host-sim bench [--trials N] [--steps N] [--cost-epochs N]
 

@@ -8,11 +8,12 @@ Errors are |estimate − truth| at each estimate time, pooled over trials and ti
 diverges when its second-half mean error exceeds 1 grid unit or is not finite.
 
 With a site (`StudyConfig.site`, host/site.py) the beacons and the default route come from
-the site file (σ is still the study's list, the same for every beacon), and a beacon measures only while it sees the robot (range, field of view,
-obstacles): at its first measurement time without sight the estimator is told it lost the robot
-(`Estimator.lost`), so its last bearing is never used again. The CRLB at each time is that of the
-beacons that see the robot then (inf where fewer than two do; the row's CRLB is the RMS over the
-times where it is finite, and `visible_rmse` the method's RMSE over those same times).
+the site file (σ is still the study's list, the same for every beacon), and a beacon measures
+only while it sees the robot (range, field of view, obstacles): at its first measurement time
+without sight the estimator is told it lost the robot (`Estimator.lost`), so its last bearing is
+never used again. The CRLB at each time is that of the beacons that see the robot then (inf
+where fewer than two do; the row's CRLB is the RMS over the times where it is finite, and
+`visible_rmse` the method's RMSE over those same times).
 """
 
 from __future__ import annotations
@@ -380,9 +381,16 @@ def to_json(res: StudyResult) -> dict[str, object]:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                 for k, v in row.items()}
 
+    rows = [clean(asdict(r)) for r in res.results]
+    if res.config.site is None:  # the paper study's document stays as it was
+        for r in rows:
+            r.pop("visible_rmse", None)
+    config = res.config.as_dict()
+    if res.config.site is None:
+        config.pop("site", None)
     return {
-        "config": res.config.as_dict(),
-        "results": [clean(asdict(r)) for r in res.results],
+        "config": config,
+        "results": rows,
         "summary": summary,
         "paper_ranking_holds": holds if count else None,
         "calibration_locations": np.asarray(res.calibration_locations).tolist(),
