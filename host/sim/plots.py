@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -10,7 +11,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from host.estimator import pair_indices, sensitivity_map, validate_beacons
-from host.scene import Path
+from host.scene import Path, parse_path
+from host.site import Site, load_site
 
 if TYPE_CHECKING:
     from host.sim.study import StudyResult
@@ -23,6 +25,9 @@ __all__ = [
     "plot_spacing_maps",
     "plot_pair_choice",
     "write_study_plots",
+    "static_fix_maps",
+    "plot_site_error_map",
+    "plot_route_errors",
 ]
 
 _COLORS = {
@@ -242,21 +247,164 @@ def plot_pair_choice(
 
 def write_study_plots(res: StudyResult, out_dir: str) -> list[str]:
     """All study figures into out_dir; returns the files written."""
-    from host.scene import parse_path
-
     os.makedirs(out_dir, exist_ok=True)
     path = parse_path(res.config.path)
     beacons = np.asarray(res.config.beacons, dtype=float)
-    files = {
-        "error_vs_sigma.png": lambda f: plot_error_vs_sigma(res, f),
-        "trajectories.png": lambda f: plot_trajectories(res, f),
-        "sensitivity_spacing.png": lambda f: plot_spacing_maps(f),
-        "pair_choice.png": lambda f: plot_pair_choice(beacons, f, path),
-        "sensitivity_map.png": lambda f: plot_sensitivity_map(beacons, f, path=path),
-    }
+    if res.config.site is not None:  # a site: its floor maps and the route, not the paper's
+        site = load_site(res.config.site)
+        sig = res.config.sigmas_deg[0]
+        files = {
+            "error_vs_sigma.png": lambda f: plot_error_vs_sigma(res, f),
+            "site_error_map.png": lambda f: plot_site_error_map(site, f, sig, path),
+            "site_route_errors.png": lambda f: plot_route_errors(res, site, f),
+        }
+    else:
+        files = {
+            "error_vs_sigma.png": lambda f: plot_error_vs_sigma(res, f),
+            "trajectories.png": lambda f: plot_trajectories(res, f),
+            "sensitivity_spacing.png": lambda f: plot_spacing_maps(f),
+            "pair_choice.png": lambda f: plot_pair_choice(beacons, f, path),
+            "sensitivity_map.png": lambda f: plot_sensitivity_map(beacons, f, path=path),
+        }
     written = []
     for name, draw in files.items():
         target = os.path.join(out_dir, name)
         draw(target)
         written.append(target)
     return written
+
+
+# ------------------------------------------------------------------------ a site's error maps
+def _draw_site(ax: Any, site: Site, route: Path | None = None) -> None:
+    for seg in site.segments:
+        ax.plot(seg[:, 0], seg[:, 1], "-", color="0.25", lw=2.0, solid_capstyle="butt")
+    b = site.positions
+    ax.plot(b[:, 0], b[:, 1], "k^", ms=5, mfc="w", zorder=5)
+    if route is not None and route.kind != "static":
+        p = route.sample(3000)
+        ax.plot(p[:, 0], p[:, 1], "-", color="tab:red", lw=0.6, alpha=0.6)
+    x0, x1, y0, y1 = site.floor_extent()
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (grid units)")
+    ax.set_ylabel("y (grid units)")
+
+
+def static_fix_maps(site: Site, sigma_rad: float, step: float = 0.625, draws: int = 16,
+                    seed: int = 0) -> dict[str, np.ndarray]:
+    """Over a grid of the floor: the CRLB of the beacons that see each point, and the RMSE of
+    the min-S pair fix and of the ML fix from `draws` noisy bearing sets there (NaN where
+    fewer than two beacons see). Returns xs, ys and (H, W) maps 'crlb', 'mins', 'ml', 'seen'."""
+    from host.estimator import bearings_to, crlb_rmse, min_s_fix, ml_fix
+
+    x0, x1, y0, y1 = site.floor_extent()
+    xs = np.arange(x0 + step / 2, x1, step)
+    ys = np.arange(y0 + step / 2, y1, step)
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.stack([gx, gy], axis=-1).reshape(-1, 2)
+    b = site.positions
+    vis = site.visible(pts)
+    seen = vis.sum(axis=1)
+    crlb = crlb_rmse(pts, b, np.where(vis, sigma_rad, np.inf))
+    rng = np.random.default_rng(seed)
+    mins = np.full(len(pts), np.nan)
+    ml = np.full(len(pts), np.nan)
+    todo = np.flatnonzero(seen >= 2)
+    chunk = max(1, 4096 // draws)
+    for k in range(0, len(todo), chunk):
+        idx = todo[k:k + chunk]
+        truth = np.repeat(pts[idx], draws, axis=0)
+        th = bearings_to(truth, b) + sigma_rad * rng.standard_normal((len(truth), len(b)))
+        th = np.where(np.repeat(vis[idx], draws, axis=0), th, np.nan)
+        f, _, _, _, ok = min_s_fix(th, b)
+        e = np.where(ok, np.sum((f - truth) ** 2, axis=-1), np.nan).reshape(-1, draws)
+        mins[idx] = np.sqrt(np.nanmean(e, axis=1))
+        p, _, ok = ml_fix(th, b, np.full(len(b), sigma_rad))
+        e = np.where(ok, np.sum((p - truth) ** 2, axis=-1), np.nan).reshape(-1, draws)
+        ml[idx] = np.sqrt(np.nanmean(e, axis=1))
+    shape = gx.shape
+    crlb = np.where(np.isfinite(crlb), crlb, np.nan)
+    return {"xs": xs, "ys": ys, "crlb": crlb.reshape(shape), "mins": mins.reshape(shape),
+            "ml": ml.reshape(shape), "seen": seen.reshape(shape).astype(float)}
+
+
+def plot_site_error_map(site: Site, out: str, sigma_deg: float, route: Path | None = None,
+                        maps: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """The floor: beacons that see each point, the CRLB there, and how far the min-S pair
+    fix and the ML fix are from it (static fixes, RMSE over repeated draws)."""
+    plt = _plt()
+    from matplotlib.colors import LogNorm
+
+    m = maps if maps is not None else static_fix_maps(site, math.radians(sigma_deg))
+    fig, grid = plt.subplots(2, 2, figsize=(14, 12.5))
+    axes = grid.reshape(-1)
+    xs, ys = m["xs"], m["ys"]
+    im = axes[0].pcolormesh(xs, ys, m["seen"], shading="auto", cmap="Blues", vmin=0)
+    fig.colorbar(im, ax=axes[0], label="beacons that see the point", shrink=0.85)
+    axes[0].set_title(f"{site.name}: how many beacons see each point")
+    finite = np.concatenate([v[np.isfinite(v)] for v in (m["crlb"], m["mins"], m["ml"])])
+    lo = max(float(np.percentile(finite, 1)), 1e-3)
+    hi = float(np.percentile(finite, 99))
+    norm = LogNorm(vmin=lo, vmax=hi)
+    for ax, key, title in ((axes[1], "crlb", "CRLB of the beacons that see (one fix)"),
+                           (axes[2], "mins", "min-S pair fix RMSE"),
+                           (axes[3], "ml", "ML fix (all that see) RMSE")):
+        im = ax.pcolormesh(xs, ys, m[key], shading="auto", cmap="magma_r", norm=norm)
+        ax.set_title(f"{title}, σ = {sigma_deg:g}°")
+        fig.colorbar(im, ax=ax, label="grid units", shrink=0.85)
+    for ax in axes:
+        _draw_site(ax, site, route)
+    both = np.isfinite(m["ml"]) & np.isfinite(m["crlb"])
+    ratio_ml = float(np.sqrt(np.mean(m["ml"][both] ** 2) / np.mean(m["crlb"][both] ** 2)))
+    ratio_mins = float(np.sqrt(np.nanmean(m["mins"][both] ** 2) / np.mean(m["crlb"][both] ** 2)))
+    fig.suptitle(f"static fixes over the floor (white: fewer than two beacons see)\nRMS over "
+                 f"the floor: ML ÷ CRLB = {ratio_ml:.3f}, min-S pair ÷ CRLB = {ratio_mins:.2f}")
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return m
+
+
+def plot_route_errors(res: StudyResult, site: Site, out: str, sigma_deg: float | None = None
+                      ) -> None:
+    """Every method's mean error (over trials) at each point of the route, beside the CRLB of
+    the beacons that see it there: where on the route which method is how good."""
+    plt = _plt()
+    from matplotlib.colors import LogNorm
+
+    cfg = res.config
+    sig = list(cfg.sigmas_deg)
+    s = sig[0] if sigma_deg is None else sigma_deg
+    si = sig.index(s)
+    assert res.crlb_t is not None
+    crlb = np.where(np.isfinite(res.crlb_t[si]), res.crlb_t[si], np.nan)
+    panels = [("CRLB (beacons that see)", crlb)]
+    for m in cfg.methods:
+        e = res.errors[m][si]
+        with np.errstate(invalid="ignore"):
+            panels.append((m, np.nanmean(np.where(np.isfinite(e), e, np.nan), axis=0)))
+    vals = np.concatenate([v[np.isfinite(v)] for _, v in panels])
+    norm = LogNorm(vmin=max(float(np.percentile(vals, 1)), 1e-3),
+                   vmax=float(np.percentile(vals, 99.5)))
+    cols = 3
+    rows = (len(panels) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 5.0 * rows), squeeze=False)
+    route = parse_path(cfg.path)
+    order = np.argsort(np.isfinite(panels[0][1]))  # draw in a fixed order
+    sc = None
+    for k, (name, v) in enumerate(panels):
+        ax = axes[k // cols][k % cols]
+        _draw_site(ax, site, None)
+        sc = ax.scatter(res.truth[order, 0], res.truth[order, 1], c=v[order], s=6,
+                        cmap="magma_r", norm=norm, zorder=4)
+        mean = float(np.nanmean(v))
+        ax.set_title(f"{name}: mean {mean:.3f}", fontsize=10)
+    for k in range(len(panels), rows * cols):
+        axes[k // cols][k % cols].axis("off")
+    if sc is not None:
+        fig.colorbar(sc, ax=axes, label="error (grid units), mean over trials", shrink=0.6)
+    fig.suptitle(f"{site.name}: mean error along the route {route.kind}, σ = {s:g}°, "
+                 f"{cfg.trials} trials, {cfg.rate:g} Hz, {cfg.speed:g} u/s")
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
