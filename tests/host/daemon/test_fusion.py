@@ -175,3 +175,26 @@ def test_a_bearing_from_the_future_cannot_freeze_the_poses():
     assert p is not None and p.status == "ok" and p.time <= clock.t
     clock.t += 1.0  # then nothing more arrives: the pose is no longer ok
     assert f.current().status == "stale"
+
+
+def test_a_beacon_that_cannot_see_gets_no_hint_and_its_bearing_is_void():
+    """With a site's visibility: beacon 3 (index 2) sees nothing; the others see everything.
+    Its hint is withheld (the bus master then sends none: the node keeps scanning), and its
+    last bearing is voided in the estimator, so the fix no longer uses it."""
+    cfg = load_config(None, {"estimator.method": "ml-static", "estimator.max_age_s": 5.0})
+    clock, sink = Clock(), Collect()
+    f = Fusion(cfg, sink, clock, visible=lambda i, x, y: i != 2)
+    feed(f, clock, 100.0, 101.0)
+    assert f.est.latest_t[0, 2] > 100.0
+    t = sink.poses[-1].time + 0.01
+    assert f.hint(0, t) is not None and f.hint(1, t) is not None
+    assert f.hint(2, t) is None
+    assert f.out_of_sight == 1 and f.lost_sight == 1
+    assert not math.isfinite(f.est.latest_t[0, 2])  # the estimator forgot it
+    f.hint(2, t)
+    assert f.lost_sight == 1  # once per loss, not per hint
+    # a later bearing from it counts again (until the next loss)
+    feed(f, clock, 101.0, 101.1)
+    assert math.isfinite(f.est.latest_t[0, 2])
+    f.lost(2)
+    assert f.lost_sight == 2 and not math.isfinite(f.est.latest_t[0, 2])

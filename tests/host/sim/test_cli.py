@@ -82,3 +82,13 @@ def test_bench_agrees_with_filterpy(capsys) -> None:  # noqa: ANN001
     assert main(["bench", "--trials", "4", "--steps", "30"]) == 0
     out = capsys.readouterr().out
     assert "agree to 1e-9" in out and "steps/s" in out
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["study", "--site", "/nonexistent/site.toml"], "cannot read"),
+    (["study", "--site", "warehouse", "--beacons", "0,0;1,1"], "--beacons and --site"),
+])
+def test_bad_site_arguments_exit_2(argv: list[str], words: str, capsys) -> None:  # noqa: ANN001
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("host-sim: error: ") and words in err and err.count("\n") == 1

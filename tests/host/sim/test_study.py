@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -95,3 +96,30 @@ def test_async_study_runs_and_pairs_latest_bearings() -> None:
     res = run_study(cfg)
     assert len(res.times) == 3 * int(0.3 * 2 * np.pi * 1.5 / 0.5 * 10)
     assert all(r.diverged_trials == 0 for r in res.results)
+
+
+def test_site_study_uses_only_the_beacons_that_see() -> None:
+    """The warehouse, 30 s of its route, 6 trials: no divergence; ml-static's RMSE over the
+    times two or more beacons see is within 5% of that visible set's CRLB; the CRLB is that of
+    the visible beacons (larger than all 32's would be), and the run is reproducible."""
+    from host.estimator import crlb_rmse
+    from host.site import WAREHOUSE, load_site
+
+    site = load_site(WAREHOUSE)
+    cfg = StudyConfig(beacons=tuple(map(tuple, site.positions)), path=site.path, speed=1.0,
+                      laps=30.0 / 271.0, sigmas_deg=(1.0,), trials=6, seed=1, site=WAREHOUSE,
+                      methods=("mins-fixed", "ml-static", "bearing-filter"))
+    res = run_study(cfg)
+    assert all(r.diverged_trials == 0 for r in res.results)
+    ml = res.row("ml-static", 1.0)
+    assert abs(ml.visible_rmse / ml.crlb_rmse - 1.0) <= 0.05
+    assert res.visible_t is not None and res.visible_t.sum(axis=1).max() < 32
+    vis = site.visible(res.truth)
+    assert (vis == res.visible_t).all()
+    own = crlb_rmse(res.truth, site.positions, np.where(vis, np.radians(1.0), np.inf))
+    assert np.isfinite(own).all()  # the route is seen by two or more everywhere
+    assert ml.crlb_rmse == pytest.approx(math.sqrt(float(np.mean(own**2))), rel=1e-12)
+    all32 = crlb_rmse(res.truth, site.positions, np.full(32, np.radians(1.0)))
+    assert ml.crlb_rmse > 1.2 * math.sqrt(float(np.mean(all32**2)))
+    assert [r.mean_error for r in run_study(cfg).results] == [r.mean_error for r in res.results]
+    assert "site" in format_table(res) and "visible_rmse" in json.dumps(to_json(res))
