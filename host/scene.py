@@ -11,11 +11,14 @@ Geometry per DESIGN.md: global bearing theta_i = atan2(y - B_iy, x - B_ix), CCW 
     polyline:X1,Y1,X2,Y2,...       straight legs through the points and back to the first
                                    (a closed route, e.g. through a warehouse's aisles); at
                                    least two distinct points, no zero-length leg
+    route:R,X1,Y1,X2,Y2,...        the same closed polyline with every corner rounded by an arc
+                                   of radius R (a robot that cannot turn on the spot: it drives
+                                   a coordinated turn at its constant speed); R = 0 is polyline
 
 Every moving path is travelled at constant speed along its arc (units: grid units and seconds),
-so `position(t, speed)` and `velocity(t, speed)` are exact for circles and polylines and
+so `position(t, speed)` and `velocity(t, speed)` are exact for circles, polylines and routes and
 accurate to ~1e-6 of the lap length for Lissajous curves (arc-length table). A polyline turns
-on the spot at its corners (the velocity jumps there). Times may be any array shape.
+on the spot at its corners (the velocity jumps there); a route turns along arcs. Times may be any array shape.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ def wrap_pi(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-_ARITY = {"circle": 3, "lissajous": 6, "static": 2, "polyline": -1}
+_ARITY = {"circle": 3, "lissajous": 6, "static": 2, "polyline": -1, "route": -1}
 _LISSAJOUS_SAMPLES = 1 << 14
 
 
@@ -76,6 +79,9 @@ class Path:
         if self.kind in ("lissajous", "polyline"):
             assert self._table is not None
             return float(self._table[1][-1])
+        if self.kind == "route":
+            assert self._table is not None
+            return float(self._table[0][-1])
         return 0.0
 
     def lap_time(self, speed: float) -> float:
@@ -102,6 +108,8 @@ class Path:
             return pos, vel
         if self.kind == "polyline":
             return self._polyline_state(t, speed)
+        if self.kind == "route":
+            return self._route_state(t, speed)
         return self._lissajous_state(t, speed)
 
     def position(self, t: ArrayLike, speed: float) -> NDArray[np.float64]:
@@ -158,6 +166,76 @@ class Path:
         return pos, speed * direction
 
 
+    def _route_state(
+        self, t: NDArray[np.float64], speed: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        assert self._table is not None
+        cum, piece = self._table  # (K + 1,) distance at each piece's start; (K, 7) pieces
+        total = cum[-1]
+        dist = speed * t
+        dist = dist - np.floor(dist / total) * total
+        k = np.clip(np.searchsorted(cum, dist, side="right") - 1, 0, len(cum) - 2)
+        u = dist - cum[k]  # distance into the piece
+        pc = piece[k]
+        # a line: start (0, 1), unit direction (2, 3); an arc: centre (0, 1), radius 4,
+        # start angle 5, turn sign 6 (+1 counter-clockwise); column 4 is 0 for a line
+        r = pc[..., 4]
+        arc = r > 0
+        ang = pc[..., 5] + pc[..., 6] * u / np.where(arc, r, 1.0)
+        lx = pc[..., 0] + pc[..., 2] * u
+        ly = pc[..., 1] + pc[..., 3] * u
+        ax = pc[..., 0] + r * np.cos(ang)
+        ay = pc[..., 1] + r * np.sin(ang)
+        pos = np.stack([np.where(arc, ax, lx), np.where(arc, ay, ly)], axis=-1)
+        vx = np.where(arc, -pc[..., 6] * np.sin(ang), pc[..., 2])
+        vy = np.where(arc, pc[..., 6] * np.cos(ang), pc[..., 3])
+        return pos, speed * np.stack([vx, vy], axis=-1)
+
+
+def _route_table(radius: float, vals: tuple[float, ...]
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Lines and corner arcs of a closed polyline rounded with `radius` (see the module doc).
+
+    Raises PathError when two corners' arcs would overlap on a leg.
+    """
+    pts = np.array(vals, dtype=float).reshape(-1, 2)
+    n = len(pts)
+    pieces: list[list[float]] = []
+    cut = np.zeros(n)  # how far each corner's arc reaches along its two legs
+    turn = np.zeros(n)
+    for k in range(n):
+        a, b, c = pts[k - 1], pts[k], pts[(k + 1) % n]
+        d1, d2 = b - a, c - b
+        d1, d2 = d1 / np.hypot(*d1), d2 / np.hypot(*d2)
+        turn[k] = math.atan2(d1[0] * d2[1] - d1[1] * d2[0], float(d1 @ d2))
+        cut[k] = radius * math.tan(abs(turn[k]) / 2.0)
+    for k in range(n):  # leg k runs from corner k to corner k + 1
+        a, b = pts[k], pts[(k + 1) % n]
+        leg = float(np.hypot(*(b - a)))
+        if cut[k] + cut[(k + 1) % n] > leg + 1e-9:
+            raise PathError(f"path route: radius {radius:g} is too large for the leg from "
+                            f"({a[0]:g}, {a[1]:g}) to ({b[0]:g}, {b[1]:g})")
+    for k in range(n):
+        a, b = pts[k], pts[(k + 1) % n]
+        d = (b - a) / np.hypot(*(b - a))
+        start = a + d * cut[k]
+        length = float(np.hypot(*(b - a))) - cut[k] - cut[(k + 1) % n]
+        if length > 1e-12:
+            pieces.append([start[0], start[1], d[0], d[1], 0.0, 0.0, 0.0, length])
+        j = (k + 1) % n  # the arc round corner j
+        if abs(turn[j]) > 1e-12 and radius > 0:
+            sign = 1.0 if turn[j] > 0 else -1.0
+            normal = np.array([-d[1], d[0]]) * sign  # towards the centre
+            entry = b - d * cut[j]
+            centre = entry + normal * radius
+            a0 = math.atan2(entry[1] - centre[1], entry[0] - centre[0])
+            pieces.append([centre[0], centre[1], 0.0, 0.0, radius, a0, sign,
+                           radius * abs(turn[j])])
+    tab = np.array(pieces)
+    cum = np.concatenate([[0.0], np.cumsum(tab[:, 7])])
+    return cum, tab[:, :7]
+
+
 def _polyline_table(vals: tuple[float, ...]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Corners closed back to the first, and the cumulative distance at each corner."""
     pts = np.array(vals, dtype=float).reshape(-1, 2)
@@ -196,7 +274,11 @@ def parse_path(spec: str) -> Path:
     if kind not in _ARITY:
         raise PathError(f"unknown path kind {kind!r} (circle, lissajous, static or polyline)")
     parts = [p.strip() for p in rest.split(",")]
-    if kind == "polyline":
+    if kind == "route":
+        if len(parts) < 7 or len(parts) % 2 == 0:
+            raise PathError(f"path route takes R then X,Y pairs of at least three points, got "
+                            f"{len(parts)} numbers in {spec!r}")
+    elif kind == "polyline":
         if len(parts) < 4 or len(parts) % 2:
             raise PathError(f"path polyline takes X,Y pairs of at least two points, got "
                             f"{len(parts)} numbers in {spec!r}")
@@ -219,6 +301,13 @@ def parse_path(spec: str) -> Path:
         if fx <= 0 or fy <= 0 or fx != int(fx) or fy != int(fy):
             raise PathError(f"path {spec!r}: frequencies FX, FY must be positive integers")
         return Path(kind, vals, _lissajous_table(ax, ay, fx, fy))
+    if kind == "route":
+        if vals[0] < 0:
+            raise PathError(f"path {spec!r}: the corner radius R must be >= 0")
+        if np.min(np.diff(_polyline_table(vals[1:])[1])) <= 1e-9:
+            raise PathError(f"path {spec!r}: two consecutive points are the same (a leg of "
+                            "length 0)")
+        return Path(kind, vals, _route_table(vals[0], vals[1:]))
     if kind == "polyline":
         table = _polyline_table(vals)
         if np.min(np.diff(table[1])) <= 1e-9:

@@ -154,3 +154,22 @@ def test_polyline_route_is_travelled_at_constant_speed() -> None:
     for bad in ("polyline:0,0", "polyline:0,0,1", "polyline:0,0,0,0,1,1"):
         with pytest.raises(ValueError):
             parse_path(bad)
+
+
+def test_route_rounds_the_polyline_corners_at_constant_speed() -> None:
+    p = parse_path("route:1,0,0,6,0,6,4,0,4")  # a 6 x 4 rectangle, corners of radius 1
+    assert p.length == pytest.approx(2 * (4 + 2) + 2 * math.pi)
+    t = np.linspace(0.0, p.length, 4001)
+    pos, vel = p.state(t, 1.0)
+    step = np.hypot(*np.diff(pos, axis=0).T)
+    assert np.allclose(step, p.length / 4000, rtol=1e-6)  # continuous, constant speed
+    assert np.allclose(np.linalg.norm(vel, axis=-1), 1.0)
+    fd = np.diff(pos, axis=0) / (p.length / 4000)
+    # velocity is the derivative (to the midpoint rule's error where a line meets an arc)
+    assert np.abs(fd - (vel[1:] + vel[:-1]) / 2).max() < 1e-3
+    # R = 0 is the polyline
+    q, r = parse_path("route:0,0,0,6,0,6,4"), parse_path("polyline:0,0,6,0,6,4")
+    assert np.allclose(q.position(t, 1.0), r.position(t, 1.0))
+    for bad in ("route:1,0,0,1,0", "route:-1,0,0,6,0,6,4", "route:5,0,0,6,0,6,4"):
+        with pytest.raises(ValueError):
+            parse_path(bad)

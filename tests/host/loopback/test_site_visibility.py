@@ -47,6 +47,6 @@ def test_hidden_beacon_never_reports_and_keeps_scanning(tmp_path) -> None:  # no
 def test_sim_url_takes_the_site_and_its_route() -> None:
     cfg = config_from_url("sim://?site=warehouse", virtual_time=True)
     assert cfg.site == WAREHOUSE and cfg.nodes == 32 and cfg.speed == 1.0
-    assert cfg.path.startswith("polyline:")
+    assert cfg.path.startswith("route:")
     cfg = config_from_url("sim://?site=warehouse&path=static:20,3.5&speed=0.3")
     assert cfg.path == "static:20,3.5" and cfg.speed == 0.3
