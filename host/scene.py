@@ -18,7 +18,8 @@ Geometry per DESIGN.md: global bearing theta_i = atan2(y - B_iy, x - B_ix), CCW 
 Every moving path is travelled at constant speed along its arc (units: grid units and seconds),
 so `position(t, speed)` and `velocity(t, speed)` are exact for circles, polylines and routes and
 accurate to ~1e-6 of the lap length for Lissajous curves (arc-length table). A polyline turns
-on the spot at its corners (the velocity jumps there); a route turns along arcs. Times may be any array shape.
+on the spot at its corners (the velocity jumps there); a route turns along arcs. Times may be
+any array shape.
 """
 
 from __future__ import annotations
