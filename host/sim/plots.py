@@ -291,7 +291,11 @@ def _draw_site(ax: Any, site: Site, route: Path | None = None) -> None:
     ax.set_ylabel("y (grid units)")
 
 
-def static_fix_maps(site: Site, sigma_rad: float, step: float = 0.625, draws: int = 16,
+STATIC_DRAWS = 16  # noisy bearing sets per floor cell in the static fix maps
+
+
+def static_fix_maps(site: Site, sigma_rad: float, step: float = 0.625,
+                    draws: int = STATIC_DRAWS,
                     seed: int = 0) -> dict[str, np.ndarray]:
     """Over a grid of the floor: the CRLB of the beacons that see each point, and the RMSE of
     the min-S pair fix and of the ML fix from `draws` noisy bearing sets there (NaN where
@@ -355,11 +359,12 @@ def plot_site_error_map(site: Site, out: str, sigma_deg: float, route: Path | No
         fig.colorbar(im, ax=ax, label="grid units", shrink=0.85)
     for ax in axes:
         _draw_site(ax, site, route)
-    both = np.isfinite(m["ml"]) & np.isfinite(m["crlb"])
-    ratio_ml = float(np.sqrt(np.mean(m["ml"][both] ** 2) / np.mean(m["crlb"][both] ** 2)))
-    ratio_mins = float(np.sqrt(np.nanmean(m["mins"][both] ** 2) / np.mean(m["crlb"][both] ** 2)))
-    fig.suptitle(f"static fixes over the floor (white: fewer than two beacons see)\nRMS over "
-                 f"the floor: ML ÷ CRLB = {ratio_ml:.3f}, min-S pair ÷ CRLB = {ratio_mins:.2f}")
+    both = np.isfinite(m["ml"]) & np.isfinite(m["crlb"]) & np.isfinite(m["mins"])
+    ratio_ml = float(np.median(m["ml"][both] / m["crlb"][both]))
+    ratio_mins = float(np.median(m["mins"][both] / m["crlb"][both]))
+    fig.suptitle(f"static fixes over the floor (white: fewer than two beacons see), RMSE of "
+                 f"{STATIC_DRAWS} draws per cell\nmedian over the floor of RMSE ÷ CRLB: ML "
+                 f"{ratio_ml:.3f}, min-S pair {ratio_mins:.2f}")
     fig.tight_layout()
     fig.savefig(out, dpi=90)
     plt.close(fig)
@@ -389,15 +394,15 @@ def plot_route_errors(res: StudyResult, site: Site, out: str, sigma_deg: float |
                    vmax=float(np.percentile(vals, 99.5)))
     cols = 3
     rows = (len(panels) + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 5.0 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols + 1.5, 5.0 * rows), squeeze=False,
+                             layout="constrained")
     route = parse_path(cfg.path)
-    order = np.argsort(np.isfinite(panels[0][1]))  # draw in a fixed order
     sc = None
     for k, (name, v) in enumerate(panels):
         ax = axes[k // cols][k % cols]
         _draw_site(ax, site, None)
-        sc = ax.scatter(res.truth[order, 0], res.truth[order, 1], c=v[order], s=6,
-                        cmap="magma_r", norm=norm, zorder=4)
+        sc = ax.scatter(res.truth[:, 0], res.truth[:, 1], c=v, s=6, cmap="magma_r", norm=norm,
+                        zorder=4)
         mean = float(np.nanmean(v))
         ax.set_title(f"{name}: mean {mean:.3f}", fontsize=10)
     for k in range(len(panels), rows * cols):
