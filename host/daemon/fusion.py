@@ -11,6 +11,7 @@ beacon that cannot see the predicted position (the bus master then sends none: t
 scanning) and voids that beacon's last bearing in the estimator, so a stale bearing from a beacon
 that lost sight is never fused again. ``Fusion.lost(index)`` does the same when the node itself
 reports it lost the robot (the bus master calls it on a TRACKING -> LOST/SCANNING change).
+With a site a pose is ``ok`` when every beacon that sees the robot is live (not all N).
 """
 
 from __future__ import annotations
@@ -135,7 +136,7 @@ class Fusion:
             return None  # one bearing cannot fix a position; tick() reports the pose stale
         if not e.valid[0]:
             return None
-        status = STATUS_OK if len(live) == len(self.addresses) else STATUS_DEGRADED
+        status = STATUS_OK if self._all_seeing_live(live) else STATUS_DEGRADED
         pair = None
         i1, i2 = e.pair[0].tolist()
         if i1 >= 0 and i2 >= 0:
@@ -160,6 +161,16 @@ class Fusion:
         return tuple(a for a, t in zip(self.addresses, self.last_t, strict=True)
                      if now - t <= max_age)
 
+    def _all_seeing_live(self, live: tuple[int, ...]) -> bool:
+        """ok: every beacon is live; with a site, every beacon that sees the robot (as the
+        last hint to it found) is live."""
+        if len(live) == len(self.addresses):
+            return True
+        if self.visible is None:
+            return False
+        seeing = [a for a, v in zip(self.addresses, self._void, strict=True) if not v]
+        return set(seeing) <= set(live)
+
     # ---------------------------------------------------------------- output helpers
     def status(self, now: float) -> str:
         """ok: every beacon live; degraded: fewer, but at least two; stale: no fix possible
@@ -175,7 +186,7 @@ class Fusion:
         live = self._live(now)
         if len(live) < MIN_BEACONS:
             return STATUS_STALE
-        return STATUS_OK if len(live) == len(self.addresses) else STATUS_DEGRADED
+        return STATUS_OK if self._all_seeing_live(live) else STATUS_DEGRADED
 
     def current(self) -> Pose | None:
         """The latest pose with its status and age brought up to now (for ?POLL)."""

@@ -198,3 +198,14 @@ def test_a_beacon_that_cannot_see_gets_no_hint_and_its_bearing_is_void():
     assert math.isfinite(f.est.latest_t[0, 2])
     f.lost(2)
     assert f.lost_sight == 2 and not math.isfinite(f.est.latest_t[0, 2])
+
+
+def test_with_a_site_ok_means_every_beacon_that_sees_is_live():
+    cfg = load_config(None, {"estimator.max_age_s": 0.3})
+    clock, sink = Clock(), Collect()
+    f = Fusion(cfg, sink, clock, visible=lambda i, x, y: i != 2)
+    feed(f, clock, 100.0, 101.0, beacons=(0, 1))
+    assert sink.poses[-1].status == "degraded"  # beacon 3 was never found out of sight yet
+    f.hint(2, clock.t)  # the hint finds it cannot see: it is not expected to be live
+    feed(f, clock, 101.0, 101.5, beacons=(0, 1))
+    assert sink.poses[-1].status == "ok" and f.status(clock.t) == "ok"
