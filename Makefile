@@ -8,7 +8,7 @@ PORT    ?= /dev/ttyACM0
 ADDR    ?= 1
 BUS     ?= sim://
 
-.PHONY: demo test lint firmware flash study bench venv clean
+.PHONY: demo test lint firmware flash study warehouse bench venv clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -39,6 +39,10 @@ flash: firmware
 
 study: $(STAMP)
 	$(BIN)/host-sim study --plots out/study --json out/study/study.json
+
+warehouse: $(STAMP)
+	$(BIN)/host-sim study --site warehouse --trials 30 --sigma-deg 0.5,1,2 \
+		--plots out/warehouse --json out/warehouse/study.json
 
 bench: $(STAMP) $(NODE_STAMP)
 	$(BIN)/host-sim bench
