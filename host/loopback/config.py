@@ -194,6 +194,12 @@ class LoopbackConfig:
             self.headings_deg = [math.degrees(h) for h in site.headings_rad]
         if self.addresses is None:
             self.addresses = site.addresses
+        # the route: the site's, unless another path was given (the default circle lies
+        # outside most sites' floors)
+        if self.path == DEFAULT_PATH and site.path:
+            self.path = site.path
+            if self.speed == DEFAULT_SPEED and site.speed:
+                self.speed = site.speed
 
     @property
     def emulated_clock(self) -> bool:

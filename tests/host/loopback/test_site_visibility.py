@@ -50,3 +50,24 @@ def test_sim_url_takes_the_site_and_its_route() -> None:
     assert cfg.path.startswith("route:")
     cfg = config_from_url("sim://?site=warehouse&path=static:20,3.5&speed=0.3")
     assert cfg.path == "static:20,3.5" and cfg.speed == 0.3
+
+
+def test_warehouse_32_nodes_only_the_seeing_ones_report() -> None:
+    """All 32 warehouse beacons as firmware nodes on one emulated bus (1 Mbaud), the robot on
+    the site's route: every bearing comes from a beacon the site says sees the robot at that
+    bearing's time (to within the 2 ms it takes to cross a lobe), at least three report, and
+    the bearings are right."""
+    cfg = LoopbackConfig(virtual_time=True, site="warehouse", seed=1, baud=1_000_000)
+    assert cfg.nodes == 32 and cfg.path.startswith("route:") and cfg.speed == 1.0
+    with Loopback(cfg) as lb:
+        probe = BusProbe(lb.transact)
+        bring_up(probe, cfg.addresses, lb.advance, timeout=60)
+        lb.advance(1.0)
+        recs = track_virtual(lb, 3.0, poll_hz=10, probe=probe)
+        site = lb.engine.world.site
+        ok = [r for r in recs if r["q"] == m.Q_OK]
+        assert len({r["addr"] for r in ok}) >= 3
+        for r in ok:
+            i = cfg.addresses.index(r["addr"])
+            assert site.sees(i, r["x"], r["y"]), r
+            assert abs(math.degrees(r["err"])) < 0.3
