@@ -467,6 +467,12 @@ class FusedEstimator:
         self._version += 1
         self._try_start()
 
+    def lost(self, i: int, mask: ArrayLike | None = None) -> None:
+        """Beacon i lost sight of the robot: the wrapped estimator forgets its last bearing
+        (the pose filter takes each bearing once, at its own time, and keeps none to reuse)."""
+        self.base.lost(i, mask)
+        self._version += 1
+
     def odom(self, t: float, v: ArrayLike, w: ArrayLike, r: ArrayLike) -> bool:
         ok = self.pf.odom(t, v, w, r)
         if ok and (self._odom_last is None or t >= self._odom_last[0]):
