@@ -1,10 +1,28 @@
-"""Integer peak detection over one sweep of LED-on minus LED-off photodiode samples.
+"""Integer peak detection over one sweep of off-on-off photodiode samples.
 
-Per sample (``add``, allocation-free, a few integer operations): store the sample and its
-time, and track runs of samples above a noise-derived threshold (a run may dip below it for
-up to GAP samples; a run shorter than MIN_RUN is a spike, not a lobe). At the end of the
-sweep (``finish``): pick the strongest run, estimate its centre, timestamp it, and update the
-noise estimate from the samples outside the lobe.
+Per step (``add3``, allocation-free, a few integer operations) the sweep takes three
+readings, LED off, on, off, equally spaced in time, and stores
+
+    d = on - (off1 + off2) / 2          (rounded; counts)
+
+which cancels any ambient light that changes linearly over the triplet: a mains lamp's
+100/120 Hz flicker is linear to 0.2 count over the ~60 µs of a triplet (1000-count flicker),
+where a single off-on pair 50 µs apart keeps 3 % of its slope (up to 31 counts). The noise is
+lower too: var(d) = 1.5 sigma^2 against 2 sigma^2 for on - off.
+
+A square edge (PWM-dimmed lighting) between two readings is not linear: it leaves +-J/2 in d.
+It also shows in j = off2 - off1, which a smooth light changes only slowly from step to step:
+a triplet whose j differs from the last accepted one's by more than ``jthr`` (3 sigma of that
+difference, from the noise estimate, or 3.75 x its mean absolute value over past sweeps when
+a strong flicker's curvature makes it larger) is DISTURBED: it starts no lobe, and its value
+is interpolated between its good neighbours. An edge too small to trip it leaves at most
+jthr / 2 (about 2.5 sigma of d), half the detection threshold. After two disturbed triplets in
+a row the reference j is taken afresh (the light changed for good).
+
+Lobes: runs of samples above a noise-derived threshold (a run may dip below it for up to GAP
+samples; a run shorter than MIN_RUN is a spike, not a lobe). At the end of the sweep
+(``finish``): pick the strongest run, estimate its centre, timestamp it, and update the noise
+estimate from the samples outside the lobe.
 
 Centre estimate: an iterated, windowed centroid of the baseline-subtracted samples. The
 window has a fixed half-width (from the run's width) and is re-centred on the previous
@@ -16,14 +34,25 @@ for any symmetric beam profile (a parabola is exact only for a parabolic or, on 
 the samples, a Gaussian top, and a log needs floats); a flat, saturated top does not
 disturb it; and it needs only integer sums and one division.
 
-Noise: the baseline (mean) and noise (mean absolute deviation, MAD) of the samples outside
-the lobe window, subsampled to at most NOISE_SAMPLES per sweep, are smoothed over sweeps.
-The detection threshold is baseline + K_THR * MAD (5 sigma for Gaussian noise, MAD = 0.80
-sigma) unless CONFIG sets a fixed height ("thr"), and never below FLOOR counts.
+Baseline: local, the mean of the two flanks' means (up to FLANK good samples either side of
+the lobe's exclusion zone), so a background that varies around the turn does not bias it;
+one flank if the other is cut off, else the smoothed sweep baseline.
 
-Quality flags (protocol.messages Q_*): WEAK if the peak is below 8 sigma, SATURATED if an
-LED-on reading in the lobe hit the ADC's top, MULTIPLE if another lobe (not the same target
-seen again where a full sweep overlaps itself) reaches half the chosen peak.
+Noise: the mean absolute deviation (MAD, 0.80 sigma for Gaussian noise) from the first
+differences of the samples outside the lobe (|d[i+1] - d[i]| / sqrt 2: blind to a baseline
+that drifts over the turn), subsampled to at most NOISE_SAMPLES per sweep, smoothed over
+sweeps. A sweep with no lobe excludes the same zone around its largest sample, so a weak
+lobe missed below the threshold does not inflate the noise (which would raise the threshold
+and hide it for good). The detection threshold is baseline + K_THR * MAD (5 sigma) unless
+CONFIG sets a fixed height ("thr"), and never below FLOOR counts.
+
+Quality flags (protocol.messages Q_*), over the centroid's window: WEAK if the peak is below
+8 sigma, SATURATED if an LED-on reading hit ``sat_level`` (the amplifier's rail, a setting:
+it may be below the ADC's top), AMBIENT if an LED-off reading did (ambient light saturates:
+the lobe is compressed or blind there), DISTURBED if two or more samples were interpolated
+(one is the noise's 0.3 % false alarm rate of the 3-sigma test), MULTIPLE if
+another lobe (not the same target seen again where a full sweep overlaps itself) reaches
+half the chosen peak.
 
 Integer ranges are kept inside MicroPython's small ints (|x| < 2**30) for samples up to
 12 bits, lobes up to MAX_WINDOW samples wide. Positions here are sample indices; the caller
@@ -35,7 +64,7 @@ try:
 except ImportError:  # pragma: no cover
     array = None
 
-from protocol.messages import Q_MULTIPLE, Q_NONE, Q_SATURATED, Q_WEAK
+from protocol.messages import Q_AMBIENT, Q_DISTURBED, Q_MULTIPLE, Q_NONE, Q_SATURATED, Q_WEAK
 from protocol.ticks import TICKS_MASK, const, ticks_diff
 
 GAP = const(2)            # samples a lobe may dip below the threshold without ending
@@ -44,9 +73,17 @@ MAX_RUNS = const(8)       # runs remembered per sweep (the weakest is forgotten 
 MAX_WINDOW = const(60)    # largest centroid half-width, samples
 EDGE_EXTRA = const(2)     # window half-width = half the run width + this
 FLOOR = const(6)          # lowest threshold height above the baseline, counts
+JFLOOR = const(8)         # lowest disturbance threshold (change of off2 - off1), counts
+FLANK = const(8)          # samples per flank for the local baseline
+XHALF = const(16)         # exclusion half-width around a sweep's maximum before any lobe
 NOISE_SAMPLES = const(64)  # samples used for the noise estimate per sweep
 PRIME = const(32)         # first sweep: samples that set the noise before detection starts
 ITERATIONS = const(4)
+
+# per-sample flags (PeakDetector.flg)
+F_SAT = const(1)    # the LED-on reading was at the rail
+F_AMB = const(2)    # an LED-off reading was at the rail
+F_DIST = const(4)   # disturbed: the ambient light jumped within the triplet (interpolated)
 
 
 def _zeros(code, n):
@@ -58,31 +95,42 @@ def _zeros(code, n):
 class PeakDetector:
     """Detector state for sweeps of up to ``capacity`` samples; all buffers made here.
 
-    After finish(): ``found`` (a usable bearing), ``centre_q8`` (sample index * 256),
-    ``t`` (ticks at the centre), ``amp`` (counts), ``width`` (FWHM, samples), ``flags``
-    (Q_*), ``steer_q8`` (centre of the strongest lobe even if it was cut by the sweep's end,
-    -1 if none), ``clipped`` (the strongest lobe touched the sweep's end).
+    Feed ``add3(off1, on, off2, t)`` per step (or ``add(d, t, flags)`` with a ready
+    difference). After finish(): ``found`` (a usable bearing), ``centre_q8`` (sample index
+    * 256), ``t`` (ticks at the centre), ``amp`` (counts), ``width`` (FWHM, samples),
+    ``flags`` (Q_*), ``steer_q8`` (centre of the strongest lobe even if it was cut by the
+    sweep's end, -1 if none), ``clipped`` (the strongest lobe touched the sweep's end).
+    Per sweep: ``saturated_samples``, ``amb_samples``, ``disturbed`` (counts of flagged
+    samples). ``sat_level``: a reading at or above it is at the rail (counts).
     """
 
     def __init__(self, capacity):
         self.capacity = capacity
         self.val = _zeros("h", capacity)
         self.tim = _zeros("i", capacity)
+        self.flg = bytearray(capacity)
         self._rs = _zeros("h", MAX_RUNS)   # run start index
         self._re = _zeros("h", MAX_RUNS)   # run end index (last sample above threshold)
         self._rp = _zeros("h", MAX_RUNS)   # run peak value
-        self._rsat = bytearray(MAX_RUNS)
         self._rmul = bytearray(MAX_RUNS)  # the run has two maxima (merged lobes)
         self.base16 = 0     # baseline, counts * 16
         self.mad16 = -1     # noise MAD, counts * 16 (-1: not measured yet)
+        self.jmad16 = -1    # mean |change of off2 - off1| of accepted steps, counts * 16
         self.fixed_thr = 0  # CONFIG "thr": fixed threshold height (0 = from the noise)
+        self.sat_level = 4087
         self.thr = FLOOR
+        self.jthr = 32767
         self.n = 0
         self.overflow = False
         self.spikes = 0
         self.saturated_samples = 0
+        self.amb_samples = 0
+        self.disturbed = 0
+        self._xhalf = XHALF
         self._osum = 0  # results of _outside_sum (attributes, not a tuple: no allocation)
         self._ocnt = 0
+        self._wkf = 0   # the centroid window's first and last sample
+        self._wkl = -1
         self._reset_result()
         self.begin()
 
@@ -107,6 +155,20 @@ class PeakDetector:
                     h = k
         return (self.base16 >> 4) + h
 
+    def jump_threshold(self):
+        """Largest accepted change of off2 - off1 from one step to the next (counts)."""
+        if self.mad16 < 0:
+            return 32767  # not primed: nothing is rejected yet
+        h = JFLOOR
+        k = (self.mad16 * 25) >> 6  # 5 sigma of d = 3 sigma of the change
+        if k > h:
+            h = k
+        if self.jmad16 > 0:
+            k = (self.jmad16 * 15) >> 6  # 3.75 mean |change| = 3 sigma (Gaussian)
+            if k > h:
+                h = k
+        return h
+
     def begin(self):
         """Start a sweep."""
         self.n = 0
@@ -118,12 +180,22 @@ class PeakDetector:
         self._cs = 0
         self._ce = 0
         self._cp = 0
-        self._csat = 0
         self._cdip = 0
         self._cmul = 0
         self._base = self.base16 >> 4
         self.saturated_samples = 0
+        self.amb_samples = 0
+        self.disturbed = 0
+        self._good = -1   # index of the last good (not disturbed) sample
+        self._imax = -1   # index of the largest good sample
+        self._vmax = -32768
+        self._jvalid = 0
+        self._jlast = 0
+        self._jrun = 0
+        self._jsum = 0
+        self._jcnt = 0
         self.thr = self.threshold() if self.mad16 >= 0 else 32767
+        self.jthr = self.jump_threshold()
 
     def _prime(self):
         # first sweep ever: baseline and MAD from the samples so far, then again without the
@@ -132,18 +204,70 @@ class PeakDetector:
         self.thr = (self.base16 >> 4) + ((self.mad16 * 25) >> 5) + FLOOR
         self._update_noise(-1, -1, self.thr, True)
         self.thr = self.threshold()
+        if self._jcnt >= 8:
+            self.jmad16 = (self._jsum << 4) // self._jcnt
+        self.jthr = self.jump_threshold()
 
-    def add(self, d, t, sat):
-        """One sample: d = LED-on minus LED-off (counts), t = ticks, sat = 1 if clipped."""
+    def add3(self, off1, on, off2, t):
+        """One step's triplet of readings (counts): LED off, on, off; t = the on reading's
+        ticks. Flags the rail and a jump of the ambient light (see the module docstring)."""
+        f = 0
+        sl = self.sat_level
+        if on >= sl:
+            f = F_SAT
+        if off1 >= sl or off2 >= sl:
+            f |= F_AMB
+        j = off2 - off1
+        if self._jvalid:
+            e = j - self._jlast
+            if e < 0:
+                e = -e
+            if e > self.jthr:
+                f |= F_DIST
+                self._jrun += 1
+                if self._jrun >= 2:
+                    self._jlast = j  # the light changed for good: a new reference
+                    self._jrun = 0
+            else:
+                self._jlast = j
+                self._jrun = 0
+                self._jsum += e
+                self._jcnt += 1
+        else:
+            self._jlast = j
+            self._jvalid = 1
+        self.add((on + on - off1 - off2 + 1) >> 1, t, f)
+
+    def add(self, d, t, f=0):
+        """One sample: d = LED-on minus LED-off (counts), t = ticks, f = F_* flags (1: the
+        LED-on reading was at the rail)."""
         i = self.n
         if i >= self.capacity:
             self.overflow = True
             return
-        self.val[i] = d
+        val = self.val
         self.tim[i] = t
+        self.flg[i] = f
         self.n = i + 1
-        if sat:
-            self.saturated_samples += 1
+        if f:
+            if f & F_SAT:
+                self.saturated_samples += 1
+            if f & F_AMB:
+                self.amb_samples += 1
+            if f & F_DIST:
+                self.disturbed += 1
+                val[i] = self._base  # a placeholder until the next good sample
+                if i == PRIME - 1 and self.mad16 < 0:
+                    self._prime()
+                return
+        val[i] = d
+        g = self._good
+        if g < i - 1:
+            self._fill(g, i, d)
+        self._good = i
+        if d > self._vmax:
+            self._vmax = d
+            self._imax = i
         if i == PRIME - 1 and self.mad16 < 0:
             self._prime()
         if d > self.thr:
@@ -152,8 +276,6 @@ class PeakDetector:
                 self._ce = i
                 if d > self._cp:
                     self._cp = d
-                if sat:
-                    self._csat = 1
                 self._valley(d)
             else:
                 self._open = True
@@ -161,7 +283,6 @@ class PeakDetector:
                 self._cs = i
                 self._ce = i
                 self._cp = d
-                self._csat = sat
                 self._cdip = 0
                 self._cmul = 0
         elif self._open:
@@ -169,6 +290,20 @@ class PeakDetector:
             self._below += 1
             if self._below > GAP:
                 self._close()
+
+    def _fill(self, g, i, d):
+        """Disturbed samples g+1 .. i-1: linear between the good samples g and i (value d);
+        before the first good sample, d itself."""
+        val = self.val
+        if g < 0:
+            for k in range(i):
+                val[k] = d
+            return
+        v0 = val[g]
+        span = i - g
+        dv = d - v0
+        for k in range(1, span):
+            val[g + k] = v0 + (dv * k) // span
 
     def _valley(self, d):
         # a fall below 30 % of the run's peak, then a rise above 70 % of it: two lobes
@@ -202,8 +337,18 @@ class PeakDetector:
         self._rs[k] = self._cs
         self._re[k] = self._ce
         self._rp[k] = self._cp
-        self._rsat[k] = self._csat
         self._rmul[k] = self._cmul
+
+    def _update_jumps(self):
+        """Smooth this sweep's mean |change of off2 - off1| into jmad16."""
+        c = self._jcnt
+        if c < 8:
+            return
+        m16 = (self._jsum << 4) // c
+        if self.jmad16 < 0:
+            self.jmad16 = m16
+        else:
+            self.jmad16 += (m16 - self.jmad16) >> 2
 
     def finish(self, period=0):
         """End the sweep: fill the result attributes; returns found.
@@ -215,6 +360,12 @@ class PeakDetector:
             self._close()
         self._reset_result()
         n = self.n
+        g = self._good
+        if 0 <= g < n - 1:  # disturbed samples at the end: hold the last good one
+            v = self.val[g]
+            for k in range(g + 1, n):
+                self.val[k] = v
+        self._update_jumps()
         nr = self._nruns
         best = -1
         best_clipped = True
@@ -225,7 +376,13 @@ class PeakDetector:
                 best = j
                 best_clipped = cl
         if best < 0:
-            self._update_noise(-1, -1)
+            # no lobe: leave out the zone around the largest sample all the same (a weak
+            # lobe below the threshold must not count as noise)
+            m = self._imax
+            if m >= 0:
+                self._update_noise(m - self._xhalf, m + self._xhalf)
+            else:
+                self._update_noise(-1, -1)
             return False
         rs = self._rs[best]
         re = self._re[best]
@@ -241,19 +398,33 @@ class PeakDetector:
             elif re >= n - 1 - GAP and rs > GAP:
                 self.steer_q8 = re << 8
         self.clipped = best_clipped
-        base = self._outside_base(rs - half - GAP, re + half + GAP)
+        lo = rs - half - GAP
+        hi = re + half + GAP
+        self._xhalf = ((re - rs + 1) >> 1) + half + GAP
+        base = self._flank_base(lo, hi)
         ok = False
         if not best_clipped:
             ok = self._centroid(c, half, base)
-        self._update_noise(rs - half - GAP, re + half + GAP)
+        self._update_noise(lo, hi)
         if not ok:
             return False
         self.steer_q8 = self.centre_q8
         flags = 0
-        if self._rsat[best]:
-            flags |= Q_SATURATED
         if self._rmul[best]:
             flags |= Q_MULTIPLE
+        flg = self.flg
+        nd = 0
+        for k in range(self._wkf, self._wkl + 1):
+            f = flg[k]
+            if f:
+                if f & F_SAT:
+                    flags |= Q_SATURATED
+                if f & F_AMB:
+                    flags |= Q_AMBIENT
+                if f & F_DIST:
+                    nd += 1
+        if nd >= 2:  # one is the noise's 0.3 % false alarm, interpolated at no cost
+            flags |= Q_DISTURBED
         if self.mad16 > 0 and (self.amp << 4) < 10 * self.mad16:  # < 8 sigma
             flags |= Q_WEAK
         bp = self._rp[best]
@@ -274,8 +445,46 @@ class PeakDetector:
         self.found = True
         return True
 
+    def _flank_base(self, lo, hi):
+        """The local baseline: mean of the two flanks' means (up to FLANK good samples at
+        most thr just outside [lo, hi]); one flank if the other is cut; else the smoothed."""
+        val = self.val
+        flg = self.flg
+        thr = self.thr
+        sl = 0
+        cl = 0
+        k = lo - 1
+        stop = lo - FLANK
+        if stop < 0:
+            stop = 0
+        while k >= stop:
+            v = val[k]
+            if v <= thr and not flg[k] & F_DIST:
+                sl += v
+                cl += 1
+            k -= 1
+        sr = 0
+        cr = 0
+        k = hi + 1
+        stop = hi + FLANK
+        if stop > self.n - 1:
+            stop = self.n - 1
+        while k <= stop:
+            v = val[k]
+            if v <= thr and not flg[k] & F_DIST:
+                sr += v
+                cr += 1
+            k += 1
+        if cl >= 3 and cr >= 3:
+            return (sl * cr + sr * cl) // (2 * cl * cr)
+        if cl >= 3:
+            return sl // cl
+        if cr >= 3:
+            return sr // cr
+        return self.base16 >> 4
+
     def _outside_sum(self, lo, hi, thr):
-        """Sum and count (self._osum, self._ocnt) of up to NOISE_SAMPLES samples outside
+        """Sum and count (self._osum, self._ocnt) of up to NOISE_SAMPLES good samples outside
         [lo, hi] and at most thr; returns the sampling step used."""
         n = self.n
         outside = n - (hi - lo + 1) if lo >= 0 and hi < n else n
@@ -283,13 +492,14 @@ class PeakDetector:
         s = 0
         cnt = 0
         val = self.val
+        flg = self.flg
         i = 0
         while i < n:
             if lo <= i <= hi:
                 i = hi + 1
                 continue
             v = val[i]
-            if v <= thr:
+            if v <= thr and not flg[i] & F_DIST:
                 s += v
                 cnt += 1
             i += step
@@ -297,15 +507,9 @@ class PeakDetector:
         self._ocnt = cnt
         return step
 
-    def _outside_base(self, lo, hi):
-        """Mean of up to NOISE_SAMPLES samples outside [lo, hi] and below the threshold."""
-        self._outside_sum(lo, hi, self.thr)
-        if self._ocnt < 8:
-            return self.base16 >> 4
-        return self._osum // self._ocnt
-
     def _update_noise(self, lo, hi, thr=None, replace=False):
-        """Baseline and MAD of up to NOISE_SAMPLES samples outside [lo, hi], at most thr."""
+        """Baseline (mean) and MAD (from first differences) of up to NOISE_SAMPLES good
+        samples outside [lo, hi], at most thr."""
         n = self.n
         if n < 8:
             return
@@ -317,18 +521,25 @@ class PeakDetector:
             return
         b16 = (self._osum << 4) // cnt
         val = self.val
+        flg = self.flg
         a = 0
+        na = 0
         i = 0
-        while i < n:
-            if lo <= i <= hi:
+        last = n - 1
+        while i < last:
+            if lo - 1 <= i <= hi:
                 i = hi + 1
                 continue
             v = val[i]
-            if v <= thr:
-                dv = (v << 4) - b16
+            w = val[i + 1]
+            if v <= thr and w <= thr and not (flg[i] | flg[i + 1]) & F_DIST:
+                dv = w - v
                 a += dv if dv >= 0 else -dv
+                na += 1
             i += step
-        m16 = a // cnt
+        if na < 8:
+            return
+        m16 = ((a << 4) // na * 181) >> 8  # |difference| / sqrt(2): one sample's MAD
         if replace or self.mad16 < 0:
             self.base16 = b16
             self.mad16 = m16
@@ -393,6 +604,8 @@ class PeakDetector:
         kl = ((hi + 383) >> 8) - 1
         if kl >= n:
             kl = n - 1
+        if kf < 0:
+            kf = 0
         amp = 0
         for k in range(kf, kl + 1):
             s = val[k] - base
@@ -412,4 +625,6 @@ class PeakDetector:
         self.t = t0
         self.amp = amp
         self.width = width
+        self._wkf = kf
+        self._wkl = kl
         return True

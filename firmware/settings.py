@@ -28,7 +28,8 @@ DEFAULTS = {
     "auto_scan": False,     # start SCANNING by itself after homing
     "hint_max_age_ms": 1000,  # a HINT's rate is used for this long
     "dir_invert": False,    # DIR sense: increasing steps must turn counter-clockwise
-    "sat_margin": 8,        # an LED-on reading within this of the ADC top is saturated
+    "sat_level": 4087,      # counts: a reading at or above this is at the amplifier's rail
+                            # (set it below the ADC's 4095 when the op-amp saturates lower)
 }
 
 # CONFIG limits (inclusive).

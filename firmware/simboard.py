@@ -8,6 +8,13 @@ bits. Its clock is virtual: the loopback (or a test) sets ``board.now_us`` befor
 
     photodiode counts = ambient(t) + LED * amplitude / range**2 * exp(-d**2 / (2 beam**2))
                         + N(0, noise**2),     d = motor angle - target angle (wrapped)
+    ambient(t) = ambient + ambient_drift sin(2 pi t / ambient_period_s)
+                 + flicker sin(2 pi flicker_hz t)              (mains lamps: 100 or 120 Hz)
+                 + pwm * [frac(pwm_hz t) < pwm_duty]           (PWM-dimmed LED lighting)
+
+Each ADC reading takes ``adc_us`` of the board's clock and each LED change ``settle_us``
+(both 0 by default), so readings of one step are apart in time as on a real board and a
+changing ambient light differs between them.
 
 ``target(t_us) -> (angle_rad_in_stepper_frame, range_grid_units) | None`` says where the
 target is (None: not visible; a list of such pairs: several reflectors); it is evaluated at
@@ -142,13 +149,21 @@ class _DirPin(SimPin):
 
 
 class _HomePin(SimPin):
-    """Home switch to ground with a pull-up: value() 0 while the switch is pressed."""
+    """Home switch to ground with a pull-up: value() 0 while the switch is pressed.
 
-    def __init__(self, board, width, stuck):
+    ``bounce_us``: for this long after the contact changes (first seen at a read) the
+    reading is a coin toss; ``glitch``: the probability that any reading is inverted (EMI on
+    a long switch cable). Both 0 by default; draws from the board's seeded source."""
+
+    def __init__(self, board, width, stuck, bounce_us=0, glitch=0.0):
         SimPin.__init__(self, 1)
         self._b = board
         self._w = width
         self._stuck = stuck  # None, "pressed" or "open"
+        self.bounce_us = bounce_us
+        self.glitch = glitch
+        self._last = -1
+        self._changed = 0
 
     def value(self, v=None):
         if self._stuck == "pressed":
@@ -156,7 +171,20 @@ class _HomePin(SimPin):
         if self._stuck == "open":
             return 1
         b = self._b
-        return 0 if (b.rotor % b.spt) < self._w else 1
+        r = 0 if (b.rotor % b.spt) < self._w else 1
+        if not self.bounce_us and not self.glitch:
+            return r
+        rnd = b._coin
+        if r != self._last:
+            if self._last >= 0:
+                self._changed = b.now_us
+            self._last = r
+        if self.bounce_us and 0 <= ticks_diff(b.now_us, self._changed) < self.bounce_us \
+                and self._changed:
+            return 1 if rnd() < 0.5 else 0
+        if self.glitch and rnd() < self.glitch:
+            return 1 - r
+        return r
 
 
 class DEPin(SimPin):
@@ -371,7 +399,7 @@ class _BoardBase:
     """Pins, UART and the virtual rotor shared by SimBoard and ReplayBoard."""
 
     def __init__(self, full_steps, microsteps, baud, home, home_width, home_stuck, start_steps,
-                 boot_id, settle_us=0):
+                 boot_id, settle_us=0, home_bounce_us=0, home_glitch=0.0):
         self.spt = full_steps * microsteps
         self.full_steps = full_steps
         self.microsteps = microsteps
@@ -391,11 +419,15 @@ class _BoardBase:
         self.byte_us = (10000000 + baud - 1) // baud  # the board knows its baud rate
         self.settle_us = settle_us
         self.rx_guard_us = 0  # reads take no virtual time: never put after a step
-        self.home = _HomePin(self, home_width, home_stuck) if home else None
+        self.home = _HomePin(self, home_width, home_stuck, home_bounce_us, home_glitch) \
+            if home else None
         self.home_active = 0
         self.adc = _ADC(self)
         self.wdt = None
         self._boot_id = boot_id
+
+    def _coin(self):
+        return 0.5  # ReplayBoard: no random source (SimBoard draws from its seed)
 
     def settle(self):
         """Wait for the photodiode amplifier to settle after an LED change: ``settle_us`` of
@@ -436,6 +468,13 @@ class SimBoard(_BoardBase):
     amplitude     peak LED-on minus LED-off signal at range 1, ADC counts
     ambient       ambient light, ADC counts; ambient_drift / ambient_period_s: a sinusoidal
                   drift on top of it (lamps, sun), cancelled by the LED on/off difference
+    flicker       mains flicker of the room's lamps: peak amplitude (counts) of a sinusoid
+                  at flicker_hz (100 Hz for 50 Hz mains, 120 Hz for 60 Hz)
+    pwm           PWM-dimmed lighting: counts added while the PWM is on, pwm_duty (0..1) of
+                  each period of pwm_hz (square edges: the hard case for on/off sampling)
+    adc_us        the time one ADC reading takes (conversion and the code around it), µs
+    home_bounce_us, home_glitch   contact bounce after each change of the home switch, and
+                  a probability of an inverted reading (see _HomePin)
     noise         sigma of the noise of one ADC reading, counts (the difference of an
                   on/off pair has sqrt(2) times that)
     adc_bits      ADC resolution (read_u16 scales to 16 bits like machine.ADC)
@@ -451,7 +490,8 @@ class SimBoard(_BoardBase):
                  ambient_period_s=1.0, noise=2.0, adc_bits=12, saturation=None,
                  min_range=0.2, baud=115200, home=True, home_width=None, home_stuck=None,
                  start_steps=None, target_dt_us=250, target_lerp=False, boot_id=None,
-                 settle_us=0):
+                 settle_us=0, flicker=0.0, flicker_hz=100.0, pwm=0.0, pwm_duty=0.2,
+                 pwm_hz=1000.0, adc_us=0, home_bounce_us=0, home_glitch=0.0):
         rng = _NoiseSource(seed)
         spt = full_steps * microsteps
         if start_steps is None:
@@ -460,9 +500,9 @@ class SimBoard(_BoardBase):
             boot_id = int(rng.random() * 65536)
         if home_width is None:
             home_width = max(2, spt // 72)  # a 5 degree cam
-        _BoardBase.__init__(self, full_steps, microsteps, baud, home, home_width, home_stuck,
-                            start_steps, boot_id, settle_us)
         self._rng = rng
+        _BoardBase.__init__(self, full_steps, microsteps, baud, home, home_width, home_stuck,
+                            start_steps, boot_id, settle_us, home_bounce_us, home_glitch)
         self._normals = rng.normals
         # CPython: the draws of a noise block as readings without the LED return, floats
         # (ambient + noise) and, when the ambient is steady, the LED-off readings themselves
@@ -483,6 +523,13 @@ class SimBoard(_BoardBase):
             [(c << self._shift) | (c >> self._low_shift) for c in range(self.full_scale + 1)]
         self._ambient = float(ambient)
         self._drift = float(ambient_drift)
+        self._flicker = float(flicker)
+        self._pwm = float(pwm)
+        self.flicker_hz = float(flicker_hz)
+        self.pwm_duty = float(pwm_duty)
+        self.pwm_hz = float(pwm_hz)
+        self.adc_us = int(adc_us)
+        self._varying = bool(self._drift or self._flicker or self._pwm)
         self._noise = float(noise)
         self._sat = float(self.full_scale if saturation is None else saturation)
         self.ambient_period_s = float(ambient_period_s)
@@ -532,6 +579,46 @@ class SimBoard(_BoardBase):
         self._fill()
 
     @property
+    def flicker(self):
+        return self._flicker
+
+    @property
+    def pwm(self):
+        return self._pwm
+
+    def set_light(self, flicker=None, flicker_hz=None, pwm=None, pwm_duty=None, pwm_hz=None):
+        """Change the room's lighting at run time (the loopback's ``--faults``): mains
+        flicker (peak counts, Hz) and PWM lighting (counts while on, duty 0..1, Hz)."""
+        if flicker is not None:
+            self._flicker = float(flicker)
+        if flicker_hz is not None:
+            self.flicker_hz = float(flicker_hz)
+        if pwm is not None:
+            self._pwm = float(pwm)
+        if pwm_duty is not None:
+            self.pwm_duty = float(pwm_duty)
+        if pwm_hz is not None:
+            self.pwm_hz = float(pwm_hz)
+        self._fill()
+
+    def _light(self):
+        """The changing part of the ambient light now (counts): drift, flicker, PWM."""
+        t = self.now_us * 1e-6
+        x = 0.0
+        if self._drift:
+            x += self._drift * math.sin(TWO_PI * t / self.ambient_period_s)
+        if self._flicker:
+            x += self._flicker * math.sin(TWO_PI * self.flicker_hz * t)
+        if self._pwm:
+            ph = t * self.pwm_hz
+            if ph - math.floor(ph) < self.pwm_duty:
+                x += self._pwm
+        return x
+
+    def _coin(self):
+        return self._rng.random()
+
+    @property
     def noise(self):
         return self._noise
 
@@ -556,6 +643,7 @@ class SimBoard(_BoardBase):
         return 0
 
     def _fill(self):
+        self._varying = bool(self._drift or self._flicker or self._pwm)
         z = self._draws
         if z is None:
             return
@@ -563,7 +651,7 @@ class SimBoard(_BoardBase):
         x = self._ambient + self._noise * z
         self._onx = x.tolist()
         self._nblk = len(self._onx)
-        if self._drift:
+        if self._varying:
             self._offq = None  # the LED-off reading depends on the time
             return
         c = np.clip(np.floor(np.minimum(x, self._sat) + 0.5), 0, self.full_scale)
@@ -683,10 +771,12 @@ class SimBoard(_BoardBase):
         """read_u16 on MicroPython: one noise draw at a time."""
         self._nread += 1
         x = self._ambient + self._noise * next(self._normals)
-        if self._drift:
-            x += self._drift * math.sin(TWO_PI * self.now_us * 1e-6 / self.ambient_period_s)
+        if self._varying:
+            x += self._light()
         if self.led.v:
             x += self._signal()
+        if self.adc_us:
+            self.now_us = (self.now_us + self.adc_us) & TICKS_MASK
         return self._counts(x)
 
     def _read_np(self):
@@ -698,12 +788,14 @@ class SimBoard(_BoardBase):
         self._ni = i + 1
         if self.led.v:
             x = self._onx[i] + self._signal()
-        elif self._offq is not None:
+        elif self._offq is not None and not self.adc_us:
             return self._offq[i]
         else:
             x = self._onx[i]
-        if self._drift:
-            x += self._drift * math.sin(TWO_PI * self.now_us * 1e-6 / self.ambient_period_s)
+        if self._varying:
+            x += self._light()
+        if self.adc_us:
+            self.now_us = (self.now_us + self.adc_us) & TICKS_MASK
         if x > self._sat:  # _counts(x), inlined: this runs on every LED-on reading
             x = self._sat
         c = int(x + 0.5)

@@ -1,8 +1,9 @@
-"""Sweeps and tracking for firmware.node.Node: one photodiode sample pair per step, the
-sweep's end (peak detection, publish or miss), and the choice of the next sweep.
+"""Sweeps and tracking for firmware.node.Node: one off-on-off photodiode triplet per step
+(firmware/peak.py says why three readings), the sweep's end (peak detection, publish or
+miss), and the choice of the next sweep.
 
     Sweeper(node)
-    tick(now)             one step of a sweep: sample LED off, LED on, step; µs to the next
+    tick(now)             one step of a sweep: sample LED off, on, off, step; µs to the next
     done(now)             the sweep is over: finish the peak detector, publish or count a miss
     plan(now)             at rest: start the next sweep (full in SCANNING, a sector around the
                           prediction in TRACKING or an aided acquisition), or stop
@@ -38,6 +39,7 @@ class Sweeper:
         self.scan_hi = spt // 2 + s["scan_margin"]
         self.peak = PeakDetector(self.scan_hi - self.scan_lo + 8)
         self.peak.fixed_thr = s["thr"]
+        self.peak.sat_level = s["sat_level"]
         self._stepper = node.stepper
         self._hint_max_us = s["hint_max_age_ms"] * 1000
         # board access, bound once (each is used on every step)
@@ -46,7 +48,6 @@ class Sweeper:
         self._ticks = board.ticks_us
         self._led_on = board.led.on
         self._led_off = board.led.off
-        self._sat = 4095 - s["sat_margin"]
         self._half_sweep_us = 0
         self.start_pos = 0
         self.direction = 1
@@ -66,21 +67,20 @@ class Sweeper:
 
     # ------------------------------------------------------------------ one step
     def tick(self, now):
-        """Sample the photodiode (LED off, then on), then step. Returns µs to the next."""
+        """Sample the photodiode (LED off, on, off: equal waits between, so a linearly
+        changing ambient light cancels), then step. Returns µs to the next."""
         adc = self._adc
-        off = adc() >> 4
+        settle = self._settle
+        off1 = adc() >> 4
         self._led_on()
-        self._settle()
+        settle()
         t = self._ticks() & TICKS_MASK  # the LED-on reading's time: after the settle wait
         on = adc() >> 4
         self._led_off()
-        sat = 0
-        if on >= self._sat:
-            sat = 1
-            if off >= self._sat:
-                self.node.err["amb_sat"] += 1
+        settle()
+        off2 = adc() >> 4
         pk = self.peak
-        pk.add(on - off, t, sat)
+        pk.add3(off1, on, off2, t)
         st = self._stepper
         if self.full and pk.last_end >= 0 and pk.n - pk.last_end > _EARLY \
                 and not self.braking:
@@ -108,6 +108,8 @@ class Sweeper:
             found = pk.finish(node.spt if full else 0)
             if pk.saturated_samples:
                 node.err["saturated"] += 1
+            if pk.amb_samples:
+                node.err["amb_sat"] += 1
             if found:
                 self._publish(pk)
             else:
