@@ -1,0 +1,190 @@
+"""Benchmark: detection that ambient light cannot fool (issue 13). Prints figures; asserts nothing.
+
+    python -m tests.bench.detect_bench              (also run by `make bench`)
+    python -m tests.bench.detect_bench --quick      fewer bearings and sweeps
+    python tests/bench/detect_bench.py --root DIR --json   the same on another firmware tree
+
+Figures, on SimBoard (CPython) with a board's timing (each ADC reading 20 µs, the LED settle
+wait 30 µs, so an LED-on reading comes 50 µs after the LED-off one as on the Pico):
+- bearing sigma and bias (steps, one static target at range 3, 20 dB SNR: lobe amplitude /
+  sigma of an on-off difference = 10) without flicker and under 1000-count mains flicker at
+  100 and 120 Hz (ambient 1500 counts, so the flicker never drives the photodiode to 0);
+  target: sigma under 100 Hz flicker <= 1.2x the flicker-free sigma;
+- false bearings with the robot hidden under 20 %-duty 1 kHz PWM lighting over N full sweeps
+  (target: none in 1000), for PWM amplitudes from the noise's level up to 1000 counts.
+Each figure for the firmware as it is and for today's detector before issue 13 (the tree at
+BEFORE_REF, with this tree's SimBoard put in it so that it sees the same light): "before".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+BEFORE_REF = "f274895"  # main before issue 13's detector (one off/on pair per step)
+
+SPT = 1600
+STEP_RAD = 2 * math.pi / SPT
+BAU_RAD = 2 * math.pi / (1 << 24)
+TIMING = {"settle_us": 30, "adc_us": 20}
+
+
+def _node(board_kw: dict, seed: int):
+    from firmware.node import Node
+    from firmware.simboard import SimBoard
+
+    board = SimBoard(seed=seed, **board_kw)
+    return board, Node(board, 5, {"auto_scan": True})
+
+
+def _run(board, node, us: int, clock: list, until=None) -> bool:
+    end = clock[0] + us
+    while clock[0] < end:
+        clock[0] += max(node.due_in_us(), 1)
+        board.now_us = clock[0] & ((1 << 30) - 1)
+        node.poll(board.now_us)
+        if until is not None and until():
+            return True
+    return False
+
+
+def sigma(flicker: float, hz: float, n: int, seed: int = 21) -> dict:
+    """Bias and sigma (steps) of n bearings of a static target at 20 dB SNR."""
+    from firmware.simboard import SimBoard
+
+    rng = 3.0
+    amp = 3000.0 / (rng * rng)
+    ang = 0.4321
+    kw = dict(TIMING, target=lambda t: (ang, rng), noise=SimBoard.noise_for_snr(20.0, amp),
+              ambient=1500.0)
+    if flicker:
+        kw.update(flicker=flicker, flicker_hz=hz)
+    board, node = _node(kw, seed)
+    clock = [0]
+    _run(board, node, 6_000_000, clock, lambda: node.state == 4 and node.bearings >= 3)
+    errs = []
+    last = node.bearings
+    lost0 = node.err["lost"]
+    t0 = clock[0]
+    while len(errs) < n and clock[0] - t0 < 60_000_000:
+        if _run(board, node, 1_000_000, clock, lambda last=last: node.bearings != last):
+            last = node.bearings
+            e = (node.b_angle * BAU_RAD - ang + math.pi) % (2 * math.pi) - math.pi
+            errs.append(e / STEP_RAD)
+    if len(errs) < 2:
+        return {"n": len(errs), "bias": math.nan, "sd": math.nan, "lost": node.err["lost"]}
+    m = sum(errs) / len(errs)
+    sd = math.sqrt(sum((e - m) ** 2 for e in errs) / len(errs))
+    return {"n": len(errs), "bias": m, "sd": sd, "lost": node.err["lost"] - lost0,
+            "worst": max(abs(e) for e in errs)}
+
+
+def hidden(pwm: float, sweeps: int, noise: float = 2.0, seed: int = 5) -> dict:
+    """Bearings published with no target in view under 20 % 1 kHz PWM light."""
+    kw = dict(TIMING, target=None, noise=noise, ambient=400.0, pwm=pwm, pwm_duty=0.2,
+              pwm_hz=1000.0)
+    board, node = _node(kw, seed)
+    clock = [0]
+    _run(board, node, 6_000_000, clock, lambda: node.state == 3)  # homed, SCANNING
+    s0, b0 = node.sweeps, node.bearings
+    t0 = time.perf_counter()
+    while node.sweeps - s0 < sweeps:
+        _run(board, node, 1_000_000, clock)
+    return {"sweeps": node.sweeps - s0, "false": node.bearings - b0,
+            "wall_s": time.perf_counter() - t0}
+
+
+def figures(quick: bool, sweeps: int) -> dict:
+    n = 60 if quick else 210
+    out = {"sigma": {}, "hidden": {}}
+    for name, fl, hz in (("none", 0.0, 100.0), ("100Hz", 1000.0, 100.0),
+                         ("120Hz", 1000.0, 120.0)):
+        out["sigma"][name] = sigma(fl, hz, n)
+    # 20 counts: an edge about the size of the disturbance threshold at this noise (2 counts
+    # a reading), the hardest case for the jump test; 1000: bright PWM lighting
+    for pwm in (20.0, 1000.0):
+        out["hidden"][str(int(pwm))] = hidden(pwm, sweeps)
+    return out
+
+
+def _before_tree(tmp: str) -> str | None:
+    """BEFORE_REF's firmware and protocol, with this tree's SimBoard (its light models)."""
+    try:
+        data = subprocess.run(["git", "-C", str(REPO), "archive", BEFORE_REF, "firmware",
+                               "protocol"], check=True, capture_output=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    subprocess.run(["tar", "-x", "-C", tmp], input=data, check=True)
+    sim = (REPO / "firmware" / "simboard.py").read_text()
+    (Path(tmp) / "firmware" / "simboard.py").write_text(sim)
+    return tmp
+
+
+def _print(label: str, f: dict) -> None:
+    s = f["sigma"]
+    base = s["none"]["sd"]
+    for name, r in s.items():
+        ratio = r["sd"] / base if base else math.nan
+        print(f"  {label:6s} flicker {name:5s}: {r['n']:3d} bearings, bias {r['bias']:+.3f} step,"
+              f" sigma {r['sd']:.3f} step ({ratio:.2f}x flicker-free), lost {r['lost']}")
+    for pwm, r in f["hidden"].items():
+        print(f"  {label:6s} hidden robot, PWM {pwm:>4s} counts 20% 1 kHz: {r['false']} false "
+              f"bearings in {r['sweeps']} sweeps ({r['wall_s']:.0f} s)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--root", help="firmware tree to measure (default: this one)")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON only")
+    ap.add_argument("--no-before", action="store_true", help="skip today's-detector figures")
+    ap.add_argument("--sweeps", type=int, default=0, help="hidden-robot sweeps (1000)")
+    ns = ap.parse_args(argv if argv is not None else [])
+    quick = ns.quick or os.environ.get("OPTILOC_BENCH_QUICK") == "1"
+    sweeps = ns.sweeps or (100 if quick else 1000)
+    if ns.json:
+        print(json.dumps(figures(quick, sweeps)))
+        return 0
+    print("detection under flicker and PWM light (SimBoard, CPython; ADC 20 µs, settle 30 µs)")
+    after = figures(quick, sweeps)
+    _print("after", after)
+    s = after["sigma"]
+    ratio = s["100Hz"]["sd"] / s["none"]["sd"]
+    false = sum(r["false"] for r in after["hidden"].values())
+    print(f"  target sigma(100 Hz, 1000 counts) <= 1.2x flicker-free: {ratio:.2f}x "
+          f"({'met' if ratio <= 1.2 else 'MISSED'}); no false bearing with PWM: {false} "
+          f"({'met' if false == 0 else 'MISSED'})")
+    if ns.no_before:
+        return 0
+    with tempfile.TemporaryDirectory() as tmp:
+        root = _before_tree(tmp)
+        if root is None:
+            print(f"  before: {BEFORE_REF} not in this repository's history: skipped")
+            return 0
+        # today's detector fails fast: a fifth of the sweeps shows it
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--root", root, "--json",
+               "--sweeps", str(max(sweeps // 5, 20))]
+        if quick:
+            cmd.append("--quick")
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=root)
+        if r.returncode:
+            print(f"  before: failed: {r.stderr.strip()[-300:]}")
+            return 1
+        _print("before", json.loads(r.stdout))
+    return 0
+
+
+if __name__ == "__main__":
+    if "--root" in sys.argv:
+        sys.path.insert(0, sys.argv[sys.argv.index("--root") + 1])
+    else:
+        sys.path.insert(0, str(REPO))
+    sys.exit(main(sys.argv[1:]))
