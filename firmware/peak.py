@@ -109,6 +109,8 @@ class PeakDetector:
         self.val = _zeros("h", capacity)
         self.tim = _zeros("i", capacity)
         self.flg = bytearray(capacity)
+        self._pe = _zeros("h", PRIME)  # first sweep: |change of off2 - off1| per sample
+        self._ps = _zeros("h", PRIME)  # and a copy to sort (its median)
         self._rs = _zeros("h", MAX_RUNS)   # run start index
         self._re = _zeros("h", MAX_RUNS)   # run end index (last sample above threshold)
         self._rp = _zeros("h", MAX_RUNS)   # run peak value
@@ -198,15 +200,60 @@ class PeakDetector:
         self.jthr = self.jump_threshold()
 
     def _prime(self):
-        # first sweep ever: baseline and MAD from the samples so far, then again without the
-        # samples above 10 sigma (a lobe among them would inflate the noise)
+        # first sweep ever: the disturbance threshold from the median change of off2 - off1
+        # (PWM edges among the first samples must not set it), those samples over it marked
+        # disturbed; then baseline and MAD from the rest, then again without the samples
+        # above 10 sigma (a lobe among them would inflate the noise)
+        k = self.n
+        pe = self._pe
+        ps = self._ps
+        for i in range(k):  # insertion sort of PRIME values, once per boot
+            v = pe[i]
+            j = i
+            while j > 0 and ps[j - 1] > v:
+                ps[j] = ps[j - 1]
+                j -= 1
+            ps[j] = v
+        self.jmad16 = (ps[k >> 1] * 16 * 303) >> 8  # median |x| * 1.18 = mean |x| (Gaussian)
+        h = (self.jmad16 * 15) >> 6
+        if h < JFLOOR:
+            h = JFLOOR
+        self._jsum = 0
+        self._jcnt = 0
+        flg = self.flg
+        for i in range(k):
+            if pe[i] > h:
+                flg[i] |= F_DIST
+                self.disturbed += 1
+            elif i:
+                self._jsum += pe[i]
+                self._jcnt += 1
+        self._refill()
         self._update_noise(-1, -1, 32767, True)
         self.thr = (self.base16 >> 4) + ((self.mad16 * 25) >> 5) + FLOOR
         self._update_noise(-1, -1, self.thr, True)
         self.thr = self.threshold()
-        if self._jcnt >= 8:
-            self.jmad16 = (self._jsum << 4) // self._jcnt
         self.jthr = self.jump_threshold()
+
+    def _refill(self):
+        """Interpolate every disturbed sample so far between its good neighbours (priming:
+        they were marked afterwards); the largest good sample found again."""
+        val = self.val
+        flg = self.flg
+        g = -1
+        self._vmax = -32768
+        self._imax = -1
+        for i in range(self.n):
+            if flg[i] & F_DIST:
+                continue
+            d = val[i]
+            if g < i - 1:
+                self._fill(g, i, d)
+            g = i
+            if d > self._vmax:
+                self._vmax = d
+                self._imax = i
+        self._good = g
 
     def add3(self, off1, on, off2, t):
         """One step's triplet of readings (counts): LED off, on, off; t = the on reading's
@@ -218,7 +265,14 @@ class PeakDetector:
         if off1 >= sl or off2 >= sl:
             f |= F_AMB
         j = off2 - off1
-        if self._jvalid:
+        if self.mad16 < 0:  # priming: every change kept for the median (see _prime)
+            e = j - self._jlast if self._jvalid else 0
+            i = self.n
+            if i < PRIME:
+                self._pe[i] = e if e >= 0 else -e
+            self._jlast = j
+            self._jvalid = 1
+        elif self._jvalid:
             e = j - self._jlast
             if e < 0:
                 e = -e

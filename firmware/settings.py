@@ -23,6 +23,7 @@ DEFAULTS = {
     "home_index": 0,        # position (steps) assigned at the home switch's edge
     "home_backoff": 0,      # steps to back off a pressed switch (0: a quarter turn)
     "home_travel": 0,       # steps to look for the switch (0: 1.25 turns)
+    "home_settle_ms": 5,    # wait after each step of the fine approach (> the switch's bounce)
     "boot_ms": 200,         # BOOT state (status blink) before homing
     "auto_home": True,      # home by itself after BOOT (the host also sends HOME)
     "auto_scan": False,     # start SCANNING by itself after homing

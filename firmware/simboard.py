@@ -94,6 +94,9 @@ class _StepPin(SimPin):
             if b.driving:
                 b.rotor += b.dir_sign
                 b.steps_taken += 1
+                h = b.home
+                if h is not None and h.bounce_us:
+                    h.moved()
         self.v = 1
 
     def value(self, v=None):
@@ -151,9 +154,9 @@ class _DirPin(SimPin):
 class _HomePin(SimPin):
     """Home switch to ground with a pull-up: value() 0 while the switch is pressed.
 
-    ``bounce_us``: for this long after the contact changes (first seen at a read) the
-    reading is a coin toss; ``glitch``: the probability that any reading is inverted (EMI on
-    a long switch cable). Both 0 by default; draws from the board's seeded source."""
+    ``bounce_us``: for this long after a step that opens or closes the contact the reading
+    is a coin toss (contact bounce); ``glitch``: the probability that any reading is
+    inverted (EMI on a long switch cable). Both 0 by default; draws from the board's seed."""
 
     def __init__(self, board, width, stuck, bounce_us=0, glitch=0.0):
         SimPin.__init__(self, 1)
@@ -162,27 +165,32 @@ class _HomePin(SimPin):
         self._stuck = stuck  # None, "pressed" or "open"
         self.bounce_us = bounce_us
         self.glitch = glitch
-        self._last = -1
-        self._changed = 0
+        self._last = self._true()
+        self._changed = -1  # board µs of the last change of the contact (-1: none yet)
+
+    def _true(self):
+        b = self._b
+        return 0 if (b.rotor % b.spt) < self._w else 1
+
+    def moved(self):
+        """The rotor stepped: note the time if that opened or closed the contact."""
+        r = self._true()
+        if r != self._last:
+            self._last = r
+            self._changed = self._b.now_us
 
     def value(self, v=None):
         if self._stuck == "pressed":
             return 0
         if self._stuck == "open":
             return 1
-        b = self._b
-        r = 0 if (b.rotor % b.spt) < self._w else 1
+        r = self._true()
         if not self.bounce_us and not self.glitch:
             return r
-        rnd = b._coin
-        if r != self._last:
-            if self._last >= 0:
-                self._changed = b.now_us
-            self._last = r
-        if self.bounce_us and 0 <= ticks_diff(b.now_us, self._changed) < self.bounce_us \
-                and self._changed:
-            return 1 if rnd() < 0.5 else 0
-        if self.glitch and rnd() < self.glitch:
+        b = self._b
+        if self._changed >= 0 and 0 <= ticks_diff(b.now_us, self._changed) < self.bounce_us:
+            return 1 if b._coin() < 0.5 else 0
+        if self.glitch and b._coin() < self.glitch:
             return 1 - r
         return r
 

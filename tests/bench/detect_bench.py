@@ -10,8 +10,11 @@ wait 30 µs, so an LED-on reading comes 50 µs after the LED-off one as on the P
   sigma of an on-off difference = 10) without flicker and under 1000-count mains flicker at
   100 and 120 Hz (ambient 1500 counts, so the flicker never drives the photodiode to 0);
   target: sigma under 100 Hz flicker <= 1.2x the flicker-free sigma;
+- the same under 1000-count 20 %-duty 1 kHz PWM lighting ("PWM");
 - false bearings with the robot hidden under 20 %-duty 1 kHz PWM lighting over N full sweeps
-  (target: none in 1000), for PWM amplitudes from the noise's level up to 1000 counts.
+  (target: none in 1000), for PWM amplitudes of 20 and 1000 counts (noise 2 counts), and the
+  detection threshold the detector ends with (a threshold inflated by the PWM edges is blind:
+  the 20 dB lobe is 333 counts).
 Each figure for the firmware as it is and for today's detector before issue 13 (the tree at
 BEFORE_REF, with this tree's SimBoard put in it so that it sees the same light): "before".
 """
@@ -56,7 +59,7 @@ def _run(board, node, us: int, clock: list, until=None) -> bool:
     return False
 
 
-def sigma(flicker: float, hz: float, n: int, seed: int = 21) -> dict:
+def sigma(flicker: float, hz: float, n: int, seed: int = 21, pwm: float = 0.0) -> dict:
     """Bias and sigma (steps) of n bearings of a static target at 20 dB SNR."""
     from firmware.simboard import SimBoard
 
@@ -67,6 +70,8 @@ def sigma(flicker: float, hz: float, n: int, seed: int = 21) -> dict:
               ambient=1500.0)
     if flicker:
         kw.update(flicker=flicker, flicker_hz=hz)
+    if pwm:
+        kw.update(pwm=pwm, pwm_duty=0.2, pwm_hz=1000.0)
     board, node = _node(kw, seed)
     clock = [0]
     _run(board, node, 6_000_000, clock, lambda: node.state == 4 and node.bearings >= 3)
@@ -98,8 +103,9 @@ def hidden(pwm: float, sweeps: int, noise: float = 2.0, seed: int = 5) -> dict:
     t0 = time.perf_counter()
     while node.sweeps - s0 < sweeps:
         _run(board, node, 1_000_000, clock)
+    pk = node.sweeper.peak
     return {"sweeps": node.sweeps - s0, "false": node.bearings - b0,
-            "wall_s": time.perf_counter() - t0}
+            "thr": pk.threshold() - (pk.base16 >> 4), "wall_s": time.perf_counter() - t0}
 
 
 def figures(quick: bool, sweeps: int) -> dict:
@@ -108,6 +114,7 @@ def figures(quick: bool, sweeps: int) -> dict:
     for name, fl, hz in (("none", 0.0, 100.0), ("100Hz", 1000.0, 100.0),
                          ("120Hz", 1000.0, 120.0)):
         out["sigma"][name] = sigma(fl, hz, n)
+    out["sigma"]["PWM"] = sigma(0.0, 0.0, n, pwm=1000.0)  # 1000 counts, 20 %, 1 kHz
     # 20 counts: an edge about the size of the disturbance threshold at this noise (2 counts
     # a reading), the hardest case for the jump test; 1000: bright PWM lighting
     for pwm in (20.0, 1000.0):
@@ -133,11 +140,12 @@ def _print(label: str, f: dict) -> None:
     base = s["none"]["sd"]
     for name, r in s.items():
         ratio = r["sd"] / base if base else math.nan
-        print(f"  {label:6s} flicker {name:5s}: {r['n']:3d} bearings, bias {r['bias']:+.3f} step,"
+        print(f"  {label:6s} light {name:5s}: {r['n']:3d} bearings, bias {r['bias']:+.3f} step,"
               f" sigma {r['sd']:.3f} step ({ratio:.2f}x flicker-free), lost {r['lost']}")
     for pwm, r in f["hidden"].items():
         print(f"  {label:6s} hidden robot, PWM {pwm:>4s} counts 20% 1 kHz: {r['false']} false "
-              f"bearings in {r['sweeps']} sweeps ({r['wall_s']:.0f} s)")
+              f"bearings in {r['sweeps']} sweeps, detection threshold {r['thr']} counts above "
+              f"the baseline ({r['wall_s']:.0f} s)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -165,3 +165,122 @@ def test_integers_stay_small_for_the_widest_lobe() -> None:
     det._centroid = watch
     assert sweep(det, 200, lobes=((100.0, 8000.0),), sat_at=4095.0)
     assert big and max(big) < (1 << 30)
+
+
+# ---------------------------------------------------------------- off-on-off triplets
+
+def sweep3(det: PeakDetector, n: int, lobe=(40.3, 300.0), noise: float = 0.0, seed: int = 0,
+           ambient=lambda t: 400.0, dt: int = 417, gap: int = 50, background=lambda i: 0.0,
+           rail: float = 4095.0) -> bool:
+    """A sweep of off-on-off triplets: readings ``gap`` µs apart, ambient(t_us) light."""
+    rng = random.Random(seed)
+    det.begin()
+
+    def reading(x: float) -> int:
+        return max(0, min(int(round(min(x, rail) + rng.gauss(0.0, noise))), 4095))
+
+    for i in range(n):
+        t = 1000 + i * dt
+        s = background(i)
+        if lobe is not None:
+            s += lobe[1] * math.exp(-((i - lobe[0]) ** 2) / (2 * SIGMA * SIGMA))
+        off1 = reading(ambient(t))
+        on = reading(ambient(t + gap) + s)
+        off2 = reading(ambient(t + 2 * gap))
+        det.add3(off1, on, off2, (t + gap) & M.TICKS_MASK)
+    return det.finish()
+
+
+def primed3(noise: float = 2.0, **kw) -> PeakDetector:
+    det = PeakDetector(2000)
+    for k in range(3):
+        sweep3(det, 80, lobe=None, noise=noise, seed=100 + k, **kw)
+    return det
+
+
+def test_a_linear_ambient_ramp_cancels_exactly() -> None:
+    # 2 counts/µs (a 1000-count 100 Hz flicker at its steepest is 0.63): an on-off pair 50 µs
+    # apart would be 100 counts off; the triplet's mean of the two offs is exact
+    def ramp(t: float) -> float:  # rising through each step's triplet, back down between
+        return 1000.0 + 2.0 * ((t - 1000) % 417)
+
+    det = primed3(noise=0.0, ambient=ramp)
+    assert sweep3(det, 80, ambient=ramp)
+    assert abs(det.centre_q8 / 256 - 40.3) < 0.02
+    assert 295 <= det.amp <= 302 and det.flags == M.Q_OK
+
+
+def test_a_light_edge_between_readings_is_dropped_and_interpolated() -> None:
+    # a PWM edge in one triplet: j = off2 - off1 jumps by 500; that sample is disturbed,
+    # interpolated, and the lobe is still centred
+    edge_t = 1000 + 39 * 417 + 70  # between the on and the second off of sample 39
+
+    def light(t: float) -> float:
+        return 400.0 + (500.0 if t >= edge_t and t < edge_t + 300 else 0.0)
+
+    det = primed3(noise=1.0)
+    assert sweep3(det, 80, noise=1.0, ambient=light, seed=7)
+    assert det.flg[39] & 4 and det.disturbed >= 1
+    assert abs(det.centre_q8 / 256 - 40.3) < 0.1
+    # the same edge with the test switched off (an on-off-like error of -250 counts) would
+    # split the lobe: the interpolated value sits between its neighbours
+    assert min(det.val[38], det.val[40]) - 5 <= det.val[39] <= max(det.val[38], det.val[40]) + 5
+
+
+def test_pwm_edges_while_priming_do_not_blind_the_detector() -> None:
+    # 20 % 1 kHz PWM of 1000 counts from the first sample on: the noise estimate must stay at
+    # the 2-count noise, or the threshold would rise above any lobe
+    def pwm(t: float) -> float:
+        return 400.0 + (1000.0 if (t % 1000.0) < 200.0 else 0.0)
+
+    det = PeakDetector(2000)
+    for k in range(4):
+        sweep3(det, 200, lobe=None, noise=2.0, ambient=pwm, seed=k, dt=417)
+    sigma_d = math.sqrt(1.5) * 2.0
+    assert det.mad16 / 16 * 1.2533 < 1.5 * sigma_d, det.mad16
+    assert det.jthr < 100, det.jthr
+    assert sweep3(det, 80, noise=2.0, ambient=pwm, seed=9)
+    assert abs(det.centre_q8 / 256 - 40.3) < 0.15
+
+
+def test_a_missed_weak_lobe_does_not_inflate_the_noise() -> None:
+    # a lobe at 4 sigma of d (below the 5-sigma threshold) in every 36-sample sector: the
+    # noise estimate must not count it as noise (which would raise the threshold for good)
+    noise = 10.0
+    sigma_d = math.sqrt(1.5) * noise
+    det = primed3(noise=noise)
+    hits = 0
+    for k in range(30):
+        hits += sweep3(det, 36, lobe=(18.0, 4.0 * sigma_d), noise=noise, seed=200 + k)
+    est = det.mad16 / 16 * 1.2533
+    assert est < 1.15 * sigma_d, (est, sigma_d, hits)
+
+
+def test_the_baseline_is_local_to_the_lobe() -> None:
+    # a background that steps up by 30 counts half way round (the LED lighting a wall),
+    # below the threshold: the lobe's baseline is its flanks' mean, so its amplitude is
+    # right; the mean of the sweep outside the lobe would be 15 counts off
+    det = primed3(noise=10.0)
+    for k in range(3):
+        assert sweep3(det, 200, lobe=(150.3, 300.0), noise=10.0, seed=k,
+                      background=lambda i: 30.0 if i >= 100 else 0.0)
+        assert abs(det.amp - 300) <= 8 + 10, det.amp  # the highest sample: noise on top
+        assert abs(det.centre_q8 / 256 - 150.3) < 0.3
+    det._outside_sum(140, 160, det.thr)
+    assert 10 <= det._osum / det._ocnt <= 20  # the sweep's mean: the old baseline
+    assert abs(det._flank_base(130, 170) - 30) <= 6
+
+
+def test_the_rail_is_a_setting_and_ambient_saturation_is_flagged() -> None:
+    det = primed3(noise=1.0)
+    det.sat_level = 2990  # the amplifier saturates at 3000, below the ADC's top
+    assert sweep3(det, 80, lobe=(40.3, 5000.0), noise=1.0, rail=3000.0)
+    assert det.flags & M.Q_SATURATED and not det.flags & M.Q_AMBIENT
+    assert abs(det.centre_q8 / 256 - 40.3) < 0.1
+    # ambient light at the rail: the LED-off readings too
+    det = primed3(noise=1.0, ambient=lambda t: 2700.0)
+    det.sat_level = 2990
+    assert sweep3(det, 80, lobe=(40.3, 600.0), noise=1.0, rail=3000.0,
+                  ambient=lambda t: 2700.0 + (400.0 if 1000 + 38 * 417 < t < 1000 + 43 * 417
+                                              else 0.0))
+    assert det.flags & M.Q_AMBIENT and det.amb_samples > 0

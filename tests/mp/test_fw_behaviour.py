@@ -207,6 +207,26 @@ def test_missing_home_switch_times_out_into_fault_and_home_retries():
     assert b.homed() and b.state() == M.ST_IDLE and b.board.rotor % SPT == 0
 
 
+def test_a_bouncing_home_switch_is_debounced_to_its_edge():
+    # contact bounce for 3 ms after each change (coin tosses), from several start positions
+    for k in range(4):
+        b = Bench(seed=40 + k, target=None, start_steps=300 + 377 * k, home_bounce_us=3000)
+        assert b.homed()
+        assert b.state() == M.ST_IDLE, k
+        assert b.board.rotor % SPT == 0, (k, b.board.rotor % SPT)
+
+
+def test_a_glitching_home_switch_still_homes_at_its_edge():
+    # 2 % of the readings inverted (EMI), bouncing too: never a FAULT, the edge within a step
+    for k in range(3):
+        b = Bench(seed=50 + k, target=None, start_steps=200 + 500 * k, home_bounce_us=2000,
+                  home_glitch=0.02)
+        assert b.homed()
+        assert b.state() == M.ST_IDLE, k
+        e = (b.board.rotor + SPT // 2) % SPT - SPT // 2
+        assert -1 <= e <= 1, (k, e)
+
+
 def test_no_home_switch_uses_the_configured_index():
     b = Bench(seed=2, home=False, config={"home_index": 400})
     b.homed()
@@ -455,6 +475,85 @@ def test_ambient_drift_cancels():
     assert b.tracking()
     errs = _collect(b, ang, 30)
     assert max(abs(e) for e in errs) <= 0.1
+
+
+def test_mains_flicker_cancels_with_a_boards_sample_timing():
+    # 1000-count 100 Hz flicker, readings 50 us apart (ADC 20 us, settle 30 us): an on-off
+    # pair would keep up to 31 counts of it (a 10 % error on this lobe); off-on-off keeps 0.2
+    ang = 0.7
+    for hz in (100.0, 120.0):
+        b = Bench(seed=15, target=_static(ang), noise=0.0, ambient=1500.0, flicker=1000.0,
+                  flicker_hz=hz, settle_us=30, adc_us=20)
+        assert b.tracking()
+        errs = _collect(b, ang, 30)
+        worst = max(abs(e) for e in errs)
+        print("flicker %d Hz, noise-free: worst %.4f step" % (hz, worst))
+        assert worst <= 0.1, (hz, worst)
+        assert b.node.b_q == M.Q_OK, b.node.b_q
+
+
+def test_pwm_light_gives_no_bearing_with_the_robot_hidden():
+    # 20 % duty 1 kHz PWM lighting: square edges between the readings of a step
+    for amp in (20.0, 1000.0):
+        b = Bench(seed=16, target=None, pwm=amp, pwm_duty=0.2, pwm_hz=1000.0, settle_us=30,
+                  adc_us=20)
+        b.homed()
+        b.ask(M.SCAN, expect=M.SCAN_ACK)
+        s0 = b.node.sweeps
+        b.run(6000000)  # about 8 full sweeps
+        assert b.node.sweeps - s0 >= 6
+        assert b.node.bearings == 0, (amp, b.node.bearings)
+        assert b.node.state == M.ST_SCANNING
+        # and not blind: the edges did not get into the noise estimate (the detection
+        # threshold stays at 5 sigma of the 2-count noise, ~12 counts, not hundreds)
+        pk = b.node.sweeper.peak
+        height = pk.threshold() - (pk.base16 >> 4)
+        assert height <= 20, (amp, height)
+
+
+def test_pwm_light_with_the_robot_in_view_tracks_it():
+    ang = -0.6
+    b = Bench(seed=17, target=_static(ang), noise=2.0, pwm=1000.0, pwm_duty=0.2,
+              pwm_hz=1000.0, settle_us=30, adc_us=20)
+    assert b.tracking()
+    errs = _collect(b, ang, 30)
+    m, sd = _stats(errs)
+    print("PWM 1000 counts, 1 kHz: bias %.3f sd %.3f worst %.3f step"
+          % (m, sd, max(abs(e) for e in errs)))
+    assert max(abs(e) for e in errs) < 0.3
+    assert b.node.err["lost"] == 0
+
+
+def test_an_amplifier_rail_below_the_adc_top_is_saturation():
+    # the op-amp saturates at 3000 counts: sat_level says where its rail is
+    ang = 0.9
+    b = Bench(seed=18, target=_static(ang, 0.5), noise=1.0, saturation=3000.0,
+              config={"sat_level": 2990})
+    assert b.tracking()
+    errs = _collect(b, ang, 10)
+    assert max(abs(e) for e in errs) < 0.5
+    f = b.ask(M.GET_BEARING, expect=M.BEARING).payload
+    assert f[M.F_QUAL] & M.Q_SATURATED and not f[M.F_QUAL] & M.Q_AMBIENT
+    # with the default (the ADC's top) the same flat top goes unflagged
+    c = Bench(seed=18, target=_static(ang, 0.5), noise=1.0, saturation=3000.0)
+    assert c.tracking()
+    _collect(c, ang, 3)
+    assert not c.node.b_q & M.Q_SATURATED
+
+
+def test_ambient_light_near_the_rail_is_flagged_ambient():
+    # flicker peaks drive the LED-off readings into the rail now and then
+    ang = 0.9
+    b = Bench(seed=19, target=_static(ang), noise=1.0, ambient=3700.0, flicker=400.0,
+              flicker_hz=100.0, settle_us=30, adc_us=20)
+    assert b.tracking()
+    flags = 0
+    for _ in range(40):
+        _collect(b, ang, 1)
+        flags |= b.node.b_q
+    assert flags & M.Q_AMBIENT
+    st = b.ask(M.STATUS, expect=M.STATUS_REPLY).payload
+    assert st[M.F_ERRORS]["amb_sat"] > 0
 
 
 def test_timestamps_wrap_safely():
