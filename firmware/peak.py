@@ -48,8 +48,9 @@ CONFIG sets a fixed height ("thr"), and never below FLOOR counts.
 
 Quality flags (protocol.messages Q_*), over the centroid's window: WEAK if the peak is below
 8 sigma, SATURATED if an LED-on reading hit ``sat_level`` (the amplifier's rail, a setting:
-it may be below the ADC's top), AMBIENT if an LED-off reading did (ambient light saturates:
-the lobe is compressed or blind there), DISTURBED if two or more samples were interpolated
+it may be below the ADC's top), AMBIENT if an LED-off reading did, or read 0 (ambient light
+saturates, or a flicker deeper than the light's mean: the difference is clipped there),
+DISTURBED if two or more samples were interpolated
 (one is the noise's 0.3 % false alarm rate of the 3-sigma test), MULTIPLE if
 another lobe (not the same target seen again where a full sweep overlaps itself) reaches
 half the chosen peak.
@@ -82,7 +83,7 @@ ITERATIONS = const(4)
 
 # per-sample flags (PeakDetector.flg)
 F_SAT = const(1)    # the LED-on reading was at the rail
-F_AMB = const(2)    # an LED-off reading was at the rail
+F_AMB = const(2)    # an LED-off reading was at a rail (sat_level or 0)
 F_DIST = const(4)   # disturbed: the ambient light jumped within the triplet (interpolated)
 
 
@@ -262,8 +263,8 @@ class PeakDetector:
         sl = self.sat_level
         if on >= sl:
             f = F_SAT
-        if off1 >= sl or off2 >= sl:
-            f |= F_AMB
+        if off1 >= sl or off2 >= sl or off1 <= 0 or off2 <= 0:
+            f |= F_AMB  # at either rail: the difference is clipped
         j = off2 - off1
         if self.mad16 < 0:  # priming: every change kept for the median (see _prime)
             e = j - self._jlast if self._jvalid else 0

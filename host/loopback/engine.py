@@ -59,6 +59,7 @@ class Engine:
         self.off: set[int] = set()
         self._silent: Counter[int] = Counter()
         self._hidden: Counter[int] = Counter()
+        self._lit: list = []  # the current plan's LightFaults
         self.port_gone = 0
         self.monitor = BusMonitor()
         self._gen = 0
@@ -126,6 +127,15 @@ class Engine:
                 self._at(start, self.reboot_node, (f.addr,), plan=True)
             elif f.kind == "vanish":
                 self._at(start, self._vanish, (f.duration or 1.0,), plan=True)
+        if self._lit:  # the last plan's lights go out
+            self._set_light([lf.board_kw(on=False) for lf in self._lit])
+        self._lit = list(plan.light)
+        for lf in plan.light:
+            start = now + int(lf.start * 1e6)
+            self._at(start, self._set_light, ([lf.board_kw()], lf.kind), plan=True)
+            if lf.duration is not None:
+                end = start + int(lf.duration * 1e6)
+                self._at(end, self._set_light, ([lf.board_kw(on=False)],), plan=True)
         gap = self.injector.next_noise_gap()
         if gap is not None:
             self._at(now + int(gap * 1e6), self._noise, (), plan=True)
@@ -147,6 +157,12 @@ class Engine:
             self.world.hidden.add(i)
         else:
             self.world.hidden.discard(i)
+
+    def _set_light(self, changes: list[dict], kind: str | None = None) -> None:
+        if kind is not None:
+            self.injector.count(kind)
+        for kw in changes:
+            self.group.set_light(kw)
 
     def _vanish(self, seconds: float) -> None:
         self.injector.count("vanish")

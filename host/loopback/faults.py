@@ -13,8 +13,16 @@ long, forever when omitted)::
     hide=A[@T][+D]     the robot is invisible to node A (occluded) from T for D
     vanish=T[+D]       the port vanishes at T: pty closed, reopened under the same link D later
                        (1s when omitted; in virtual time bytes are lost for D)
+    flicker=C[/HZ][@T][+D]
+                       the room's lamps flicker on every node's photodiode: a sinusoid of C
+                       ADC counts peak at HZ (100; 120 for 60 Hz mains) from T for D (a lamp
+                       flickers by at most its mean light: keep C below the optics' ambient)
+    pwm=C[/DUTY[/HZ]][@T][+D]
+                       PWM-dimmed lighting on every node's photodiode: C counts while on, for
+                       DUTY (0..1, default 0.2) of each period at HZ (default 1000)
 
-Example: ``corrupt=0.001,split=0.2/10ms,silent=2@5s+3s,reboot=3@20s,vanish=30s+2s``.
+Example: ``corrupt=0.001,split=0.2/10ms,silent=2@5s+3s,reboot=3@20s,vanish=30s+2s``,
+``flicker=1000/100,pwm=300/0.2/1000@10s+5s``.
 ``parse_faults`` raises ``ValueError`` with one line naming the bad item.
 """
 
@@ -24,7 +32,8 @@ import random
 import re
 from dataclasses import dataclass, field
 
-__all__ = ["FaultPlan", "FaultInjector", "TimedFault", "parse_faults", "parse_duration"]
+__all__ = ["FaultPlan", "FaultInjector", "LightFault", "TimedFault", "parse_faults",
+           "parse_duration"]
 
 _DUR = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(us|ms|s|min)?\s*$")
 _SCALE = {None: 1.0, "s": 1.0, "ms": 1e-3, "us": 1e-6, "min": 60.0}
@@ -49,6 +58,26 @@ class TimedFault:
     duration: float | None
 
 
+@dataclass(frozen=True)
+class LightFault:
+    """Lighting on every node's photodiode from ``start`` for ``duration`` seconds (None: for
+    good): ``kind`` "flicker" (``level`` counts peak at ``hz``) or "pwm" (``level`` counts
+    while on, ``duty`` of each period at ``hz``)."""
+
+    kind: str
+    level: float
+    hz: float
+    duty: float
+    start: float
+    duration: float | None
+
+    def board_kw(self, on: bool = True) -> dict[str, float]:
+        """SimBoard.set_light keyword arguments that switch this light on (or off)."""
+        if self.kind == "flicker":
+            return {"flicker": self.level if on else 0.0, "flicker_hz": self.hz}
+        return {"pwm": self.level if on else 0.0, "pwm_duty": self.duty, "pwm_hz": self.hz}
+
+
 @dataclass
 class FaultPlan:
     """Everything a fault spec asks for. Rates are per byte (corrupt, drop), per reply (split)
@@ -60,6 +89,7 @@ class FaultPlan:
     split_delay: float = 0.005
     noise: float = 0.0
     timed: list[TimedFault] = field(default_factory=list)
+    light: list[LightFault] = field(default_factory=list)
     spec: str = ""
 
     @property
@@ -108,6 +138,38 @@ def _when(key: str, value: str, need_addr: bool, need_start: bool) -> TimedFault
     return TimedFault(key, addr, start, duration)
 
 
+def _number(key: str, text: str, what: str, lo: float, hi: float) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise ValueError(f"fault {key}: expected a number for {what}, got {text!r}") from None
+    if not (lo <= v <= hi):
+        raise ValueError(f"fault {key}: {what} {text} must be within {lo:g}..{hi:g}")
+    return v
+
+
+def _light(key: str, value: str) -> LightFault:
+    """``C[/HZ][@T][+D]`` (flicker) or ``C[/DUTY[/HZ]][@T][+D]`` (pwm)."""
+    body, plus, dur_text = value.partition("+")
+    body, at, start_text = body.partition("@")
+    duration = parse_duration(dur_text, f"duration in {key}={value}") if plus else None
+    start = parse_duration(start_text, f"time in {key}={value}") if at else 0.0
+    parts = body.split("/")
+    item = f"{key}={value}"
+    level = _number(item, parts[0], "counts", 0.0, 4095.0)
+    if key == "flicker":
+        if len(parts) > 2:
+            raise ValueError(f"fault {item}: expected flicker=COUNTS[/HZ]")
+        hz = _number(item, parts[1], "frequency (Hz)", 1.0, 10000.0) if len(parts) > 1 \
+            else 100.0
+        return LightFault(key, level, hz, 0.0, start, duration)
+    if len(parts) > 3:
+        raise ValueError(f"fault {item}: expected pwm=COUNTS[/DUTY[/HZ]]")
+    duty = _number(item, parts[1], "duty", 0.0, 1.0) if len(parts) > 1 else 0.2
+    hz = _number(item, parts[2], "frequency (Hz)", 1.0, 1e6) if len(parts) > 2 else 1000.0
+    return LightFault(key, level, hz, duty, start, duration)
+
+
 def parse_faults(spec: str | None) -> FaultPlan:
     """Parse a fault spec (grammar in the module docstring); ``""``/None means no faults."""
     plan = FaultPlan(spec=(spec or "").strip())
@@ -139,10 +201,12 @@ def parse_faults(spec: str | None) -> FaultPlan:
             plan.timed.append(_when(key, value, need_addr=True, need_start=True))
         elif key == "vanish":
             plan.timed.append(_when(key, value, need_addr=False, need_start=True))
+        elif key in ("flicker", "pwm"):
+            plan.light.append(_light(key, value))
         else:
             raise ValueError(
                 f"unknown fault {key!r} (known: corrupt, drop, split, noise, silent, reboot, "
-                "hide, vanish)"
+                "hide, vanish, flicker, pwm)"
             )
     return plan
 

@@ -13,6 +13,7 @@ return value (a JSON line) goes back. Requests:
         values at N0 and N1 (VIS: visible at both); answers
         {"tx": [[A, T, HEX], ...], "due": {A: DELAY_AFTER_N1_US or null}}
     {"op": "motor", "addr": A}              {"angle": rad}
+    {"op": "light", "kw": {...}}            every board's set_light(**kw) (flicker, PWM)
     {"op": "stats"}                         {"polls": n, "mem_alloc": bytes}
 
 MicroPython-compatible (no typing, no f-strings needing newer features); CPython can import it
@@ -143,6 +144,13 @@ def handle(line):
             res = _boot(req)
         elif op == "off":
             _slots.pop(req["addr"], None)
+            res = {"ok": True}
+        elif op == "light":
+            kw = req["kw"]
+            for slot in _slots.values():
+                fn = getattr(slot.board, "set_light", None)
+                if fn is not None:
+                    fn(**kw)
             res = {"ok": True}
         elif op == "motor":
             res = {"angle": _slots[req["addr"]].board.motor_angle_rad()}

@@ -161,6 +161,10 @@ class MicroPythonGroup(NodeGroup):
                     "now": s.now, "factory": self.factory, "kw": self.board_kw})
         s.on = True
 
+    def set_light(self, kw: dict[str, float]) -> None:
+        self.board_kw.update(kw)
+        self._call({"op": "light", "kw": kw})
+
     def power(self, addr: int, on: bool, t_us: int) -> None:
         s = self.slots[addr]
         if on and not s.on:

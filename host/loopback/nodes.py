@@ -102,6 +102,11 @@ class NodeGroup(ABC):
     def close(self) -> None:  # noqa: B027 - optional: groups without processes hold nothing
         """Release what the group holds (child processes)."""
 
+    def set_light(self, kw: dict[str, float]) -> None:
+        """Change the lighting every node's photodiode sees (SimBoard.set_light keywords),
+        now and after any reboot."""
+        raise ValueError("faults: flicker/pwm need nodes on SimBoard")
+
 
 class _Slot:
     __slots__ = ("addr", "index", "node", "board", "uart", "clock", "t", "now", "boots", "on",
@@ -165,6 +170,13 @@ class CPythonGroup(NodeGroup):
         s.due_in = getattr(s.node, "due_in_us", None)  # µs after the last poll
         s.on = True
         self._update_due(s)
+
+    def set_light(self, kw: dict[str, float]) -> None:
+        self.board_kw.update(kw)
+        for s in self.slots.values():
+            fn = getattr(s.board, "set_light", None)
+            if fn is not None:
+                fn(**kw)
 
     def power(self, addr: int, on: bool, t_us: int) -> None:
         s = self.slots[addr]

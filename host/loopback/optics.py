@@ -2,14 +2,16 @@
 
 The simboard's photodiode (firmware/simboard.py) returns ``ambient + A exp(-d^2 / 2 beam^2)``
 with ``A = amplitude / range^2``, Gaussian noise of ``noise`` counts per reading, quantised to
-integers and clipped at saturation. The firmware (firmware/peak.py) takes one LED-on minus
-LED-off difference per step and estimates the lobe centre with an iterated windowed centroid:
+integers and clipped at saturation. The firmware (firmware/peak.py) takes one off-on-off
+triplet per step, ``d = on - (off1 + off2) / 2`` rounded to a count (its rounding: 1/16
+count^2), and estimates the lobe centre with an iterated windowed centroid:
 window half-width ``w = (run length >> 1) + EDGE_EXTRA + 1/2`` samples, where the run is the
 samples above ``max(FLOOR, 5 sigma_d)``, with fractional weights at the window's edges.
 
 Linearised about the truth, the centroid's error is ``sum u_k x_k n_k / sum u_k s_k`` (u the
 window weights, x the sample offsets, s the noise-free signal, n the noise, whose variance is
-two readings' ``noise^2 + 1/12``, or one reading's where the LED-on reading saturates), and
+1.5 readings' ``noise^2 + 1/12`` (the on reading and half of each off), or 0.5 readings' where
+the LED-on reading saturates), and
 re-centring the window on the estimate divides it by ``1 - G'`` (G' = how much the centroid
 follows a shift of its window). This is averaged over the sampling phase. Everything it does
 not model (the robot moving during a sweep, the sweep's speed ramp, the baseline estimate,
@@ -77,7 +79,8 @@ class OpticsModel:
         beam = self.beam_rad / self.step_rad  # beam sigma in steps
         amp = self.amplitude / max(rng, 0.2) ** 2
         var_q = self.noise ** 2 + 1.0 / 12.0  # one reading: noise + quantisation
-        sd = math.sqrt(2.0 * var_q)
+        var_d = 1.5 * var_q + 1.0 / 16.0  # on - (off1 + off2) / 2, rounded to a count
+        sd = math.sqrt(var_d)
         thr = max(self.floor, self.k_sigma * sd)
         span = int(8 * beam) + 64
         total = 0.0
@@ -98,7 +101,8 @@ class OpticsModel:
             xs = [k - phi for k in range(-int(w) - 2, int(w) + 3)]
             mean_on = [self.ambient + amp * math.exp(-x * x / (2 * beam * beam)) for x in xs]
             s = [min(mo, self.saturation) - self.ambient for mo in mean_on]
-            var = [var_q + (0.0 if mo >= self.saturation else var_q) for mo in mean_on]
+            var = [(0.5 * var_q + 1.0 / 16.0 if mo >= self.saturation else var_d)
+                   for mo in mean_on]
 
             def g(c0: float, xs: list[float] = xs, s: list[float] = s, w: float = w) -> float:
                 m0 = m1 = 0.0

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import pytest
 
-from host.loopback.faults import FaultInjector, TimedFault, parse_duration, parse_faults
+from host.loopback.faults import (
+    FaultInjector,
+    LightFault,
+    TimedFault,
+    parse_duration,
+    parse_faults,
+)
 
 
 def test_full_spec_parses():
@@ -24,6 +30,19 @@ def test_full_spec_parses():
         TimedFault("vanish", 0, 40.0, 1.0),
     ]
     assert plan.addresses == {1, 2, 3}
+
+
+def test_light_faults_parse_with_defaults():
+    plan = parse_faults("flicker=1000, flicker=500/120@2s+1s, pwm=300, pwm=40/0.5/250@1s")
+    assert plan.light == [
+        LightFault("flicker", 1000.0, 100.0, 0.0, 0.0, None),
+        LightFault("flicker", 500.0, 120.0, 0.0, 2.0, 1.0),
+        LightFault("pwm", 300.0, 1000.0, 0.2, 0.0, None),
+        LightFault("pwm", 40.0, 250.0, 0.5, 1.0, None),
+    ]
+    assert plan.timed == [] and plan.addresses == set()
+    assert plan.light[3].board_kw() == {"pwm": 40.0, "pwm_duty": 0.5, "pwm_hz": 250.0}
+    assert plan.light[0].board_kw(on=False) == {"flicker": 0.0, "flicker_hz": 100.0}
 
 
 def test_empty_spec_is_no_faults():
@@ -47,6 +66,14 @@ def test_empty_spec_is_no_faults():
         ("split=0.1/forever", "bad delay"),
         ("noise=-1", ">= 0"),
         ("vanish=x", "bad time"),
+        ("flicker=loud", "expected a number for counts"),
+        ("flicker=5000", "within 0..4095"),
+        ("flicker=100/1/2", "flicker=COUNTS[/HZ]"),
+        ("pwm=100/1.5", "duty 1.5 must be within 0..1"),
+        ("pwm=100/0.2/0", "frequency (Hz) 0 must be within"),
+        ("pwm=100/0.2/1000/3", "pwm=COUNTS[/DUTY[/HZ]]"),
+        ("pwm=100@later", "bad time"),
+        ("flicker=100+-1s", "bad duration"),
     ],
 )
 def test_bad_specs_say_what_is_wrong(spec, words):

@@ -89,6 +89,29 @@ def test_hidden_robot_is_lost_then_reacquired():
         assert any(r["addr"] == 2 and r["q"] == m.Q_OK for r in recs)
 
 
+def test_flicker_and_pwm_light_faults_reach_every_board_and_go_out():
+    # ambient 1500: a lamp's flicker is never deeper than its mean light
+    with virtual(seed=7, faults="flicker=1000/120,pwm=300/0.25/2000@1s+1s",
+                 optics={"ambient": 1500.0}) as lb:
+        group = lb.engine.group
+        boards = [group.board(a) for a in (1, 2, 3)]
+        probe = BusProbe(lb.transact)
+        bring_up(probe, [1, 2, 3], lb.advance)
+        assert all(b.flicker == 1000.0 and b.flicker_hz == 120.0 for b in boards)
+        lb.run_until(1.5)
+        assert all(b.pwm == 300.0 and b.pwm_duty == 0.25 and b.pwm_hz == 2000.0 for b in boards)
+        recs = track_virtual(lb, 1.0, probe=probe)
+        assert all(b.pwm == 0.0 for b in boards)  # its second is over; the flicker stays
+        assert all(b.flicker == 1000.0 for b in boards)
+        for a in (1, 2, 3):
+            assert len([r for r in recs if r["addr"] == a]) >= 20
+        assert max(abs(math.degrees(r["err"])) for r in recs if r["q"] == m.Q_OK) < 0.2
+        f = lb.stats["faults"]
+        assert f["flicker"] == 1 and f["pwm"] == 1
+        lb.set_faults("")  # a new plan: the old plan's lights go out
+        assert all(b.flicker == 0.0 for b in boards)
+
+
 #: How long the pty probe waits for a reply. A fault-free node always answers, so a long wait
 #: costs nothing; a short one (the probe's 50 ms) let a slow MicroPython node on a loaded
 #: machine answer after the probe had given up and sent the next request: two talkers, a
