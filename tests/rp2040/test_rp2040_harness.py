@@ -162,3 +162,25 @@ def test_adc_reads_the_lobe_with_the_led_on(eng):
     expect = 400 + eng.pico.call("signal", board=0, t=eng.t, rotor=want_rotor)["v"]
     assert abs((on >> 4) - expect) <= 2
     assert (on >> 4) - 400 > 0.5 * 3000 / world.stepper_view(0, eng.t / 1e6)[1] ** 2
+
+
+def test_ambient_light_is_simboards_flicker_and_pwm(eng):
+    # the emulated Pico's photodiode sees the same room light as SimBoard's (one model)
+    from firmware.simboard import SimBoard
+
+    light = {"flicker": 700.0, "flicker_hz": 120.0, "pwm": 250.0, "pwm_duty": 0.3,
+             "pwm_hz": 1000.0}
+    board = SimBoard(seed=0, noise=0.0, ambient=400.0, **light)
+    eng.pico.call("light", optics=light)
+    try:
+        on = 0
+        for t in range(0, 20000, 37):
+            board.now_us = t
+            want = 400.0 + board._light()
+            got = eng.pico.call("ambient", t=t)["v"]
+            assert got == pytest.approx(want, abs=1e-6), t
+            on += (t * 1e-3) % 1.0 < 0.3
+        assert on > 100  # the PWM's on phases were among the times compared
+    finally:
+        eng.pico.call("light", optics={"flicker": 0.0, "pwm": 0.0})
+    assert eng.pico.call("ambient", t=12345)["v"] == 400.0

@@ -76,7 +76,9 @@ def _optics(cfg: LoopbackConfig) -> dict[str, float]:
         kw["noise"] = cfg.noise
     b = SimBoard(seed=0, **kw)
     return {"beam_rad": b.beam_rad, "amplitude": b.amplitude, "ambient": b.ambient,
-            "noise": b.noise, "saturation": b.saturation, "min_range": b.min_range}
+            "noise": b.noise, "saturation": b.saturation, "min_range": b.min_range,
+            "flicker": b.flicker, "flicker_hz": b.flicker_hz, "pwm": b.pwm,
+            "pwm_duty": b.pwm_duty, "pwm_hz": b.pwm_hz}
 
 
 class Rp2040Engine:

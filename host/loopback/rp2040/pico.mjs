@@ -5,7 +5,8 @@
 //
 // Protocol: one JSON object per stdin line, one JSON answer per stdout line (in order).
 //   {"op":"init", "boards":[{"flash":PATH|null, "rotor":N, "seed":N}], "spt":1600,
-//    "home_width":22, "optics":{beam_rad, ambient, noise, saturation}, "quantum_us":20,
+//    "home_width":22, "optics":{beam_rad, ambient, noise, saturation, flicker, flicker_hz,
+//    pwm, pwm_duty, pwm_hz}, "quantum_us":20,
 //    "record":false, "echo":false}                        -> {"ok":true, "baud_us":...}
 //   {"op":"target", "board":i, "pts":[[t_us, angle_rad, amp_counts], ...]}   (amp 0: hidden)
 //   {"op":"host", "data":HEX}   the host's bytes enter the bus now (after its earlier ones)
@@ -16,6 +17,8 @@
 //   {"op":"reset", "board":i}   press reset (a fresh emulator that keeps the flash)
 //   {"op":"state", "board":i}   rotor steps, pins, DE, boot time, UART baud
 //   {"op":"signal", "board":i, "t":T, "rotor":R}   the noise-free LED return there (tests)
+//   {"op":"light", "optics":{flicker, flicker_hz, pwm, pwm_duty, pwm_hz}}   the room's light
+//   {"op":"ambient", "t":T}     the ambient light at world µs T, noise-free (tests)
 //
 // What the harness adds to rp2040js 1.4.3 (see shared/rp2040/README.md for the defects):
 // - a PL011 model (PacedUart): 32-byte FIFOs, bytes shifted out at the programmed baud rate in
@@ -31,7 +34,8 @@
 //   high; bytes from two drivers overlapping in time collide (garbled, counted);
 // - the world at the pins: STEP rising edges (while /EN low) move a rotor by DIR, the home
 //   switch input follows the rotor, the photodiode ADC channel is evaluated per conversion
-//   from the rotor angle, the LED pin and the target line Python sends (angle, amplitude).
+//   from the rotor angle, the LED pin and the target line Python sends (angle, amplitude),
+//   on an ambient light with SimBoard's mains flicker and PWM lighting (firmware/simboard.py).
 // Events (record:true): [t_us, board, kind, value]; kinds: "S" step edge (value: rotor),
 // "D" DE level, "T" UART byte start (value byte) and "E" its stop bit's end, "H" host byte
 // start, "h" its end, "R" byte delivered to the board's RX, "X" boot/reset.
@@ -222,7 +226,8 @@ class PacedUart extends BasePeripheral {
 // ---------------------------------------------------------------- world
 const S = {
   boards: [], t: 0, quantumUs: 20, spt: 1600, homeWidth: 22, record: false, echo: false,
-  optics: { beam_rad: 0.0105, ambient: 400, noise: 2, saturation: 4095 },
+  optics: { beam_rad: 0.0105, ambient: 400, noise: 2, saturation: 4095, flicker: 0,
+    flicker_hz: 100, pwm: 0, pwm_duty: 0.2, pwm_hz: 1000 },
   ev: [], hostRx: [], counters: {}, drivers: [], hostFree: 0, hostQueue: [],
 };
 
@@ -251,6 +256,19 @@ function rng(seed) {
 
 const TWO_PI = 2 * Math.PI;
 function wrapPi(a) { return ((a + Math.PI) % TWO_PI + TWO_PI) % TWO_PI - Math.PI; }
+
+// The ambient light at world µs t (counts, noise-free): SimBoard._light's flicker and PWM.
+function ambientAt(t) {
+  const o = S.optics;
+  let x = o.ambient;
+  const s = t * 1e-6;
+  if (o.flicker) x += o.flicker * Math.sin(TWO_PI * o.flicker_hz * s);
+  if (o.pwm) {
+    const ph = s * o.pwm_hz;
+    if (ph - Math.floor(ph) < o.pwm_duty) x += o.pwm;
+  }
+  return x;
+}
 
 // Transmissions on the line: {src, start, end, byte, clean} (src -1: host). A node drives the
 // line from its DE rise to its DE fall ({src, start, end: Infinity while high}).
@@ -405,8 +423,9 @@ class Board {
   }
   sample() {
     const o = S.optics;
-    let x = o.ambient + o.noise * this.noise.normal();
-    if (this.led) x += this.signal(this.now);
+    const t = this.now;
+    let x = ambientAt(t) + o.noise * this.noise.normal();
+    if (this.led) x += this.signal(t);
     if (x > o.saturation) x = o.saturation;
     let c = Math.floor(x + 0.5);
     if (c < 0) c = 0; else if (c > 4095) c = 4095;
@@ -600,6 +619,8 @@ function handle(cmd) {
       b.rotor = keep;
       return { v };
     }
+    case "light": Object.assign(S.optics, cmd.optics || {}); return { ok: true };
+    case "ambient": return { v: ambientAt(cmd.t) };
     case "quit": process.exit(0);
   }
   return { error: `unknown op ${cmd.op}` };
