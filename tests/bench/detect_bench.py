@@ -122,6 +122,66 @@ def figures(quick: bool, sweeps: int) -> dict:
     return out
 
 
+def pico_sigma(flicker: float, n: int, pwm: float = 0.0) -> dict:
+    """The same on the emulated Pico (the firmware on MicroPython's rp2 port in rp2040js):
+    one node, a static robot, its photodiode under the room light; n bearings' errors
+    against the world's truth."""
+    from firmware.simboard import SimBoard
+    from host.loopback.config import LoopbackConfig
+    from host.loopback.probe import BusProbe
+    from host.loopback.rp2040.engine import Rp2040Engine
+    from host.loopback.rp2040.flashing import flash_image
+    from host.loopback.rp2040.link import EmuLink, boot_nodes, bring_up
+    from host.loopback.world import World
+    from protocol import messages as m
+
+    probe_cfg = LoopbackConfig(nodes=1, virtual_time=True, speed=0.0)
+    ang, rng = World(probe_cfg).stepper_view(0, 0.0)
+    noise = SimBoard.noise_for_snr(20.0, 3000.0 / (rng * rng))
+    optics = {"ambient": 1500.0, "flicker": flicker, "flicker_hz": 100.0, "pwm": pwm,
+              "pwm_duty": 0.2, "pwm_hz": 1000.0}
+    cfg = LoopbackConfig(nodes=1, virtual_time=True, speed=0.0, noise=noise, optics=optics)
+    eng = Rp2040Engine(cfg, images={1: str(flash_image(1))}, record=False, rotor0=[1560])
+    t0 = time.perf_counter()
+    try:
+        link = EmuLink(eng, step_us=200)
+        probe = BusProbe(link.transact)
+        boot_nodes(eng)
+        bring_up(eng, probe, link)
+        errs: list[float] = []
+        seen: set[int] = set()
+        end = eng.t + 60_000_000
+        while len(errs) < n and eng.t < end:
+            f = probe.get_bearing(1)
+            link.wait(0.01)
+            if f is None or f.kind != m.BEARING:
+                continue
+            p = f.payload
+            if p[m.F_QUAL] & m.Q_NONE or p[m.F_MSEQ] in seen:
+                continue
+            seen.add(p[m.F_MSEQ])
+            e = (p[m.F_ANGLE] * BAU_RAD - ang + math.pi) % (2 * math.pi) - math.pi
+            errs.append(e / STEP_RAD)
+        emu_s = eng.t / 1e6
+    finally:
+        eng.close()
+    if len(errs) < 2:
+        return {"n": len(errs), "bias": math.nan, "sd": math.nan, "lost": -1}
+    mean = sum(errs) / len(errs)
+    sd = math.sqrt(sum((e - mean) ** 2 for e in errs) / len(errs))
+    return {"n": len(errs), "bias": mean, "sd": sd, "lost": -1, "emu_s": emu_s,
+            "wall_s": time.perf_counter() - t0}
+
+
+def pico_figures(n: int) -> dict | None:
+    from host.loopback.rp2040.images import missing
+
+    if missing():
+        return None
+    return {"sigma": {"none": pico_sigma(0.0, n), "100Hz": pico_sigma(1000.0, n),
+                      "PWM": pico_sigma(0.0, n, pwm=1000.0)}, "hidden": {}}
+
+
 def _before_tree(tmp: str) -> str | None:
     """BEFORE_REF's firmware and protocol, with this tree's SimBoard (its light models)."""
     try:
@@ -155,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print the figures as JSON only")
     ap.add_argument("--no-before", action="store_true", help="skip today's-detector figures")
     ap.add_argument("--sweeps", type=int, default=0, help="hidden-robot sweeps (1000)")
+    ap.add_argument("--no-pico", action="store_true", help="skip the emulated-Pico figures")
     ns = ap.parse_args(argv if argv is not None else [])
     quick = ns.quick or os.environ.get("OPTILOC_BENCH_QUICK") == "1"
     sweeps = ns.sweeps or (100 if quick else 1000)
@@ -170,6 +231,18 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  target sigma(100 Hz, 1000 counts) <= 1.2x flicker-free: {ratio:.2f}x "
           f"({'met' if ratio <= 1.2 else 'MISSED'}); no false bearing with PWM: {false} "
           f"({'met' if false == 0 else 'MISSED'})")
+    if not ns.no_pico:
+        t0 = time.perf_counter()
+        pico = pico_figures(30 if quick else 100)
+        if pico is None:
+            print("  emulated Pico: skipped (no rp2 UF2 / boot ROM / rp2040js here)")
+        else:
+            print(f"emulated Pico (MicroPython v1.27.0 rp2 in rp2040js; its own ADC and settle "
+                  f"timing; {time.perf_counter() - t0:.0f} s wall):")
+            _print("pico", pico)
+            ps = pico["sigma"]
+            print(f"  pico target sigma(100 Hz) <= 1.2x flicker-free: "
+                  f"{ps['100Hz']['sd'] / ps['none']['sd']:.2f}x")
     if ns.no_before:
         return 0
     with tempfile.TemporaryDirectory() as tmp:
