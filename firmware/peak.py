@@ -5,19 +5,24 @@ readings, LED off, on, off, equally spaced in time, and stores
 
     d = on - (off1 + off2) / 2          (rounded; counts)
 
-which cancels any ambient light that changes linearly over the triplet: a mains lamp's
-100/120 Hz flicker is linear to 0.2 count over the ~60 µs of a triplet (1000-count flicker),
-where a single off-on pair 50 µs apart keeps 3 % of its slope (up to 31 counts). The noise is
-lower too: var(d) = 1.5 sigma^2 against 2 sigma^2 for on - off.
+which cancels any ambient light that changes linearly over the triplet. A mains lamp's
+flicker A sin(wt), readings D apart, leaves A (1 - cos wD) <= A (wD)^2 / 2 in d: 0.5 count
+(100 Hz) or 0.7 count (120 Hz) for A = 1000 counts and D = 50 µs, where a single off-on
+pair D apart keeps A w D, up to 31 (100 Hz) or 38 (120 Hz) counts. The noise is lower too:
+var(d) = 1.5 sigma^2 against 2 sigma^2 for on - off.
 
 A square edge (PWM-dimmed lighting) between two readings is not linear: it leaves +-J/2 in d.
 It also shows in j = off2 - off1, which a smooth light changes only slowly from step to step:
-a triplet whose j differs from the last accepted one's by more than ``jthr`` (3 sigma of that
-difference, from the noise estimate, or 3.75 x its mean absolute value over past sweeps when
-a strong flicker's curvature makes it larger) is DISTURBED: it starts no lobe, and its value
-is interpolated between its good neighbours. An edge too small to trip it leaves at most
-jthr / 2 (about 2.5 sigma of d), half the detection threshold. After two disturbed triplets in
-a row the reference j is taken afresh (the light changed for good).
+a triplet whose j differs from the reference (an exponential average, weight 1/2, of the
+accepted triplets' j: one noisy reference does not reject the next two) by more than
+``jthr`` (3.2 sigma of that difference: 4 x its mean absolute value over past sweeps,
+counted up to 2 jthr so the estimate is not cut short, which also follows a strong
+flicker's curvature; at least 5 sigma of d from the noise estimate) is DISTURBED: it starts
+no lobe, and its value is interpolated between its good neighbours. An edge too small to
+trip it leaves at most jthr / 2 (about 2.3 sigma of d), under half the detection threshold.
+After two disturbed triplets in a row the reference is taken afresh (the light changed for
+good). False alarms on Gaussian noise: under 0.01 % of the triplets (SimBoard, noise 2 and
+23.6 counts).
 
 Lobes: runs of samples above a noise-derived threshold (a run may dip below it for up to GAP
 samples; a run shorter than MIN_RUN is a spike, not a lobe). At the end of the sweep
@@ -51,7 +56,7 @@ Quality flags (protocol.messages Q_*), over the centroid's window: WEAK if the p
 it may be below the ADC's top), AMBIENT if an LED-off reading did, or read 0 (ambient light
 saturates, or a flicker deeper than the light's mean: the difference is clipped there),
 DISTURBED if two or more samples were interpolated
-(one is the noise's 0.3 % false alarm rate of the 3-sigma test), MULTIPLE if
+(one may be the noise's ~0.15 % false alarm rate of the 3.2-sigma test), MULTIPLE if
 another lobe (not the same target seen again where a full sweep overlaps itself) reaches
 half the chosen peak.
 
@@ -123,12 +128,14 @@ class PeakDetector:
         self.sat_level = 4087
         self.thr = FLOOR
         self.jthr = 32767
+        self._jcut = 65534
         self.n = 0
         self.overflow = False
         self.spikes = 0
         self.saturated_samples = 0
         self.amb_samples = 0
         self.disturbed = 0
+        self.disturbed_total = 0  # since boot
         self._xhalf = XHALF
         self._osum = 0  # results of _outside_sum (attributes, not a tuple: no allocation)
         self._ocnt = 0
@@ -167,7 +174,7 @@ class PeakDetector:
         if k > h:
             h = k
         if self.jmad16 > 0:
-            k = (self.jmad16 * 15) >> 6  # 3.75 mean |change| = 3 sigma (Gaussian)
+            k = self.jmad16 >> 2  # 4 mean |change| = 3.2 sigma (Gaussian)
             if k > h:
                 h = k
         return h
@@ -193,12 +200,13 @@ class PeakDetector:
         self._imax = -1   # index of the largest good sample
         self._vmax = -32768
         self._jvalid = 0
-        self._jlast = 0
+        self._jref4 = 0   # the reference off2 - off1 (an average of accepted ones), * 4
         self._jrun = 0
         self._jsum = 0
         self._jcnt = 0
         self.thr = self.threshold() if self.mad16 >= 0 else 32767
         self.jthr = self.jump_threshold()
+        self._jcut = self.jthr << 1
 
     def _prime(self):
         # first sweep ever: the disturbance threshold from the median change of off2 - off1
@@ -215,8 +223,10 @@ class PeakDetector:
                 ps[j] = ps[j - 1]
                 j -= 1
             ps[j] = v
-        self.jmad16 = (ps[k >> 1] * 16 * 303) >> 8  # median |x| * 1.18 = mean |x| (Gaussian)
-        h = (self.jmad16 * 15) >> 6
+        # median |x| * 1.18 = mean |x| (Gaussian), * 0.82: against the average reference
+        # (sqrt(1 + 1/3) / sqrt(2) of the spread against the last triplet)
+        self.jmad16 = (ps[k >> 1] * 16 * 247) >> 8
+        h = self.jmad16 >> 2
         if h < JFLOOR:
             h = JFLOOR
         self._jsum = 0
@@ -226,7 +236,8 @@ class PeakDetector:
             if pe[i] > h:
                 flg[i] |= F_DIST
                 self.disturbed += 1
-            elif i:
+                self.disturbed_total += 1
+            if i and pe[i] <= h << 1:
                 self._jsum += pe[i]
                 self._jcnt += 1
         self._refill()
@@ -235,6 +246,7 @@ class PeakDetector:
         self._update_noise(-1, -1, self.thr, True)
         self.thr = self.threshold()
         self.jthr = self.jump_threshold()
+        self._jcut = self.jthr << 1
 
     def _refill(self):
         """Interpolate every disturbed sample so far between its good neighbours (priming:
@@ -266,31 +278,30 @@ class PeakDetector:
         if off1 >= sl or off2 >= sl or off1 <= 0 or off2 <= 0:
             f |= F_AMB  # at either rail: the difference is clipped
         j = off2 - off1
-        if self.mad16 < 0:  # priming: every change kept for the median (see _prime)
-            e = j - self._jlast if self._jvalid else 0
-            i = self.n
-            if i < PRIME:
-                self._pe[i] = e if e >= 0 else -e
-            self._jlast = j
+        if not self._jvalid:
+            self._jref4 = j << 2
             self._jvalid = 1
-        elif self._jvalid:
-            e = j - self._jlast
-            if e < 0:
-                e = -e
+        e = j - (self._jref4 >> 2)
+        if e < 0:
+            e = -e
+        if self.mad16 < 0:  # priming: every change kept for the median (see _prime),
+            i = self.n      # against the last triplet only (an edge spoils two, not more)
+            if i < PRIME:
+                self._pe[i] = e
+            self._jref4 = j << 2
+        else:
+            if e <= self._jcut:  # the statistics: cut at 2 jthr (~6 sigma), not biased
+                self._jsum += e
+                self._jcnt += 1
             if e > self.jthr:
                 f |= F_DIST
                 self._jrun += 1
                 if self._jrun >= 2:
-                    self._jlast = j  # the light changed for good: a new reference
+                    self._jref4 = j << 2  # the light changed for good: a new reference
                     self._jrun = 0
             else:
-                self._jlast = j
+                self._jref4 += ((j << 2) - self._jref4) >> 1
                 self._jrun = 0
-                self._jsum += e
-                self._jcnt += 1
-        else:
-            self._jlast = j
-            self._jvalid = 1
         self.add((on + on - off1 - off2 + 1) >> 1, t, f)
 
     def add(self, d, t, f=0):
@@ -311,6 +322,7 @@ class PeakDetector:
                 self.amb_samples += 1
             if f & F_DIST:
                 self.disturbed += 1
+                self.disturbed_total += 1
                 val[i] = self._base  # a placeholder until the next good sample
                 if i == PRIME - 1 and self.mad16 < 0:
                     self._prime()
@@ -478,7 +490,7 @@ class PeakDetector:
                     flags |= Q_AMBIENT
                 if f & F_DIST:
                     nd += 1
-        if nd >= 2:  # one is the noise's 0.3 % false alarm, interpolated at no cost
+        if nd >= 2:  # one is the noise's ~0.15 % false alarm, interpolated at no cost
             flags |= Q_DISTURBED
         if self.mad16 > 0 and (self.amp << 4) < 10 * self.mad16:  # < 8 sigma
             flags |= Q_WEAK

@@ -5,7 +5,10 @@ ReplayBoard: the photodiode returns precomputed integer samples from preallocate
 and the UART reads preloaded request frames, so only firmware code is measured. Inside the
 locked loop the node steps, samples with the LED on and off, detects peaks at every sweep's
 end, plans the next sweep, and answers GET_BEARING (and HINT) requests into its
-preallocated frame buffer; any allocation raises MemoryError and fails the test.
+preallocated frame buffer; any allocation raises MemoryError and fails the test. The
+ambient light jumps by 300 counts twice per cycle of the replayed noise (a light switched on
+and off between two readings), so the detector's disturbed-sample path (rejection and
+interpolation) runs inside the locked loop too.
 """
 
 import gc
@@ -39,7 +42,8 @@ def _profile():
     return prof
 
 
-def _noise(n, sigma, seed):
+def _noise(n, sigma, seed, jump=300, lit=600):
+    """n readings' noise; the first ``lit`` of them with ``jump`` counts more light."""
     import random
 
     random.seed(seed)
@@ -48,6 +52,8 @@ def _noise(n, sigma, seed):
         u1 = random.random() or 1e-9
         u2 = random.random()
         out[i] = int(round(sigma * math.sqrt(-2 * math.log(u1)) * math.cos(2 * math.pi * u2)))
+        if i < lit:
+            out[i] += jump
     return out
 
 
@@ -115,6 +121,7 @@ def test_tracking_loop_allocates_nothing():
     assert node.state == M.ST_TRACKING, node.state
     b0 = node.bearings
     sweeps0 = node.sweeps
+    dist0 = node.sweeper.peak.disturbed_total
     gc.collect()
     before = gc.mem_alloc()
     err, t, polls, nreq = _locked_loop(node, board, uart, lens, t, ITERATIONS)
@@ -122,6 +129,8 @@ def test_tracking_loop_allocates_nothing():
     print("heap_lock loop: %d polls, %d sweeps, %d bearings, %d requests, mem_alloc %d -> %d"
           % (polls, node.sweeps - sweeps0, node.bearings - b0, nreq, before, after))
     assert err == 0, "the TRACKING loop allocated (MemoryError under heap_lock)"
+    # the light's jumps were seen (and dropped) inside the locked loop
+    assert node.sweeper.peak.disturbed_total - dist0 >= 5
     assert polls >= 1000  # (mem_alloc moves by the result tuple, made after heap_unlock)
     assert node.sweeps - sweeps0 >= 50 and node.bearings - b0 >= 50
     assert node.err["late"] == 0 and node.err["lost"] == 0
@@ -137,7 +146,7 @@ def test_tracking_loop_allocates_nothing():
         if i % 5 == 4:
             assert f.kind == M.HINT_ACK
         else:
-            assert f.kind == M.BEARING and f.payload[M.F_QUAL] == M.Q_OK
+            assert f.kind == M.BEARING and f.payload[M.F_QUAL] == M.Q_OK, (i, f.payload)
             err_steps = f.payload[M.F_ANGLE] * SPT / (1 << 24) - CENTRE
             assert abs(err_steps) < 0.5, err_steps
     assert board.de.value() == 0 or not uart.txdone()
