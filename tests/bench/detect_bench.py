@@ -182,6 +182,43 @@ def pico_figures(n: int) -> dict | None:
                       "PWM": pico_sigma(0.0, n, pwm=1000.0)}, "hidden": {}}
 
 
+# sampling schemes per step: (name, reading offsets in units of the reading spacing, LED on
+# at each reading, weight of each reading in d); every scheme cancels a constant light and
+# the last two also a linear one
+SCHEMES = (
+    ("pair off-on (before)", (0, 1), (0, 1), (-1.0, 1.0)),
+    ("triplet off-on-off", (0, 1, 2), (0, 1, 0), (-0.5, 1.0, -0.5)),
+    ("chopped 2 pairs", (0, 1, 2, 3, 4), (0, 1, 0, 1, 0), (-0.25, 0.5, -0.5, 0.5, -0.25)),
+)
+
+
+def schemes(steps: int = 200_000, spacing_us: float = 50.0, seed: int = 3) -> list[dict]:
+    """Per-step errors of d for each scheme, from its weights (numpy, no detector): the
+    noise (sigma of one reading = 1), the residual of a 1000-count 100/120 Hz flicker, and
+    the share of steps a 1000-count 20 % 1 kHz PWM edge falls inside (each leaves up to half
+    its height in d unless rejected)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    t0 = rng.uniform(0.0, 1.0, steps)  # each step's start, s (random phase against the light)
+    out = []
+    for name, offs, _leds, w in SCHEMES:
+        wv = np.asarray(w)
+        ts = t0[:, None] + np.asarray(offs)[None, :] * spacing_us * 1e-6
+        row = {"scheme": name, "reads": len(offs),
+               "noise": float(np.sqrt(np.sum(wv * wv)))}
+        for hz in (100.0, 120.0):
+            res = (1000.0 * np.sin(2 * np.pi * hz * ts)) @ wv
+            row[f"flicker{int(hz)}"] = float(np.sqrt(np.mean(res * res)))
+        lit = ((ts * 1000.0) % 1.0 < 0.2).astype(float)
+        hit = np.any(lit != lit[:, :1], axis=1)
+        row["pwm_hit"] = float(np.mean(hit))
+        res = (1000.0 * lit) @ wv
+        row["pwm_rms"] = float(np.sqrt(np.mean(res * res)))
+        out.append(row)
+    return out
+
+
 def _before_tree(tmp: str) -> str | None:
     """BEFORE_REF's firmware and protocol, with this tree's SimBoard (its light models)."""
     try:
@@ -222,6 +259,13 @@ def main(argv: list[str] | None = None) -> int:
     if ns.json:
         print(json.dumps(figures(quick, sweeps)))
         return 0
+    print("sampling schemes, per step (readings 50 µs apart; sigma of one reading = 1):")
+    print("  scheme                reads  noise of d  flicker residual rms 100/120 Hz (1000 "
+          "counts)  PWM 1000 counts 20% 1 kHz: steps hit, rms in d")
+    for r in schemes(50_000 if quick else 200_000):
+        print(f"  {r['scheme']:21s} {r['reads']:5d}  {r['noise']:10.3f}  "
+              f"{r['flicker100']:8.2f} / {r['flicker120']:.2f}{'':27s}"
+              f"{100 * r['pwm_hit']:5.1f} %, {r['pwm_rms']:.0f} counts")
     print("detection under flicker and PWM light (SimBoard, CPython; ADC 20 µs, settle 30 µs)")
     after = figures(quick, sweeps)
     _print("after", after)
