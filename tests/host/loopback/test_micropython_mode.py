@@ -68,3 +68,25 @@ def test_driver_reports_errors_instead_of_raising():
     assert "error" in handle('{"op": "nope"}')
     assert "error" in handle("not json")
     assert "KeyError" in handle('{"op": "motor", "addr": 99}')
+
+
+def test_driver_changes_every_boards_light():
+    # the light faults reach the MicroPython nodes through the driver's "light" op (this runs
+    # the driver on CPython: the same module the port loads)
+    import json
+
+    from host.loopback import mp_driver
+
+    for a in (201, 202):
+        assert json.loads(handle(json.dumps({"op": "boot", "addr": a, "seed": a, "now": 0,
+                                             "kw": {"ambient": 1500.0}}))) == {"ok": True}
+    try:
+        kw = {"flicker": 800.0, "flicker_hz": 120.0, "pwm": 50.0, "pwm_duty": 0.3}
+        assert json.loads(handle(json.dumps({"op": "light", "kw": kw}))) == {"ok": True}
+        for a in (201, 202):
+            b = mp_driver._slots[a].board
+            assert (b.flicker, b.flicker_hz, b.pwm, b.pwm_duty) == (800.0, 120.0, 50.0, 0.3)
+        assert "error" in handle(json.dumps({"op": "light", "kw": {"colour": 1}}))
+    finally:
+        for a in (201, 202):
+            handle(json.dumps({"op": "off", "addr": a}))
