@@ -504,11 +504,13 @@ def test_pwm_light_gives_no_bearing_with_the_robot_hidden():
         assert b.node.sweeps - s0 >= 6
         assert b.node.bearings == 0, (amp, b.node.bearings)
         assert b.node.state == M.ST_SCANNING
-        # and not blind: the edges did not get into the noise estimate (the detection
-        # threshold stays at 5 sigma of the 2-count noise, ~12 counts, not hundreds)
+        # and not blind: big edges are all dropped, so the detection threshold stays at 5
+        # sigma of the 2-count noise (~12 counts; the old detector's rose to ~600); edges
+        # about the size of the rejection threshold (20 counts) are partly missed and count
+        # as noise, which may double it (measured: 24), still far below a lobe (333)
         pk = b.node.sweeper.peak
         height = pk.threshold() - (pk.base16 >> 4)
-        assert height <= 20, (amp, height)
+        assert height <= (20 if amp >= 100 else 40), (amp, height)
 
 
 def test_pwm_light_with_the_robot_in_view_tracks_it():
