@@ -20,9 +20,12 @@ counted up to 2 jthr so the estimate is not cut short, which also follows a stro
 flicker's curvature; at least 5 sigma of d from the noise estimate) is DISTURBED: it starts
 no lobe, and its value is interpolated between its good neighbours. An edge too small to
 trip it leaves at most jthr / 2 (about 2.3 sigma of d), under half the detection threshold.
-After two disturbed triplets in a row the reference is taken afresh (the light changed for
-good). False alarms on Gaussian noise: under 0.01 % of the triplets (SimBoard, noise 2 and
-23.6 counts).
+A disturbed j never becomes the reference (the reference carries over from sweep to sweep;
+after a sweep that was mostly disturbed it restarts at 0, a steady light's j): PWM locked to
+the step rate, an edge in every triplet, leaves every sample disturbed (no bearing, never a
+false one). A flicker that starts suddenly is followed as the threshold adapts to it (its
+changes up to 2 jthr enter the statistics). False alarms on Gaussian noise: under 0.01 % of
+the triplets (SimBoard, noise 2 and 23.6 counts).
 
 Lobes: runs of samples above a noise-derived threshold (a run may dip below it for up to GAP
 samples; a run shorter than MIN_RUN is a spike, not a lobe). At the end of the sweep
@@ -129,6 +132,8 @@ class PeakDetector:
         self.thr = FLOOR
         self.jthr = 32767
         self._jcut = 65534
+        self._jvalid = 0  # the reference is set (by the first triplet ever)
+        self._jref4 = 0   # the reference off2 - off1 (an average of accepted ones), * 4
         self.n = 0
         self.overflow = False
         self.spikes = 0
@@ -181,6 +186,11 @@ class PeakDetector:
 
     def begin(self):
         """Start a sweep."""
+        if self.n > 16 and self.disturbed * 2 > self.n:
+            # most of the last sweep was disturbed: start the reference again from a steady
+            # light's j (0), never from a measured one (PWM locked to the step rate would
+            # put an edge in every triplet, and that j must not become the reference)
+            self._jref4 = 0
         self.n = 0
         self.overflow = False
         self.last_end = -1  # end index of the last lobe closed in this sweep
@@ -199,9 +209,6 @@ class PeakDetector:
         self._good = -1   # index of the last good (not disturbed) sample
         self._imax = -1   # index of the largest good sample
         self._vmax = -32768
-        self._jvalid = 0
-        self._jref4 = 0   # the reference off2 - off1 (an average of accepted ones), * 4
-        self._jrun = 0
         self._jsum = 0
         self._jcnt = 0
         self.thr = self.threshold() if self.mad16 >= 0 else 32767
@@ -294,14 +301,9 @@ class PeakDetector:
                 self._jsum += e
                 self._jcnt += 1
             if e > self.jthr:
-                f |= F_DIST
-                self._jrun += 1
-                if self._jrun >= 2:
-                    self._jref4 = j << 2  # the light changed for good: a new reference
-                    self._jrun = 0
+                f |= F_DIST  # the reference stays: a disturbed j never becomes it
             else:
                 self._jref4 += ((j << 2) - self._jref4) >> 1
-                self._jrun = 0
         self.add((on + on - off1 - off2 + 1) >> 1, t, f)
 
     def add(self, d, t, f=0):

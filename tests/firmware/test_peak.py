@@ -284,3 +284,18 @@ def test_the_rail_is_a_setting_and_ambient_saturation_is_flagged() -> None:
                   ambient=lambda t: 2700.0 + (400.0 if 1000 + 38 * 417 < t < 1000 + 43 * 417
                                               else 0.0))
     assert det.flags & M.Q_AMBIENT and det.amb_samples > 0
+
+
+def test_pwm_locked_to_the_step_rate_is_never_a_lobe() -> None:
+    # 1 kHz PWM and a step every 1000 µs: the rising edge falls inside every triplet (between
+    # the on and the second off reading); each j is the same, but it must not become the
+    # reference: every sample is disturbed, none is a +-500-count "signal"
+    def pwm(t: float) -> float:
+        return 400.0 + (1000.0 if 75.0 <= (t % 1000.0) < 275.0 else 0.0)
+
+    det = primed3(noise=2.0)
+    for k in range(4):
+        assert not sweep3(det, 120, lobe=None, noise=2.0, ambient=pwm, dt=1000, seed=k)
+        assert det.disturbed >= 110
+        assert max(abs(det.val[i]) for i in range(det.n)) < 20
+    assert det.mad16 / 16 * 1.2533 < 4.0 and det.threshold() - (det.base16 >> 4) < 20
