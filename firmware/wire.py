@@ -19,7 +19,7 @@ answers with E_BAD_FIELD. The payload shapes are those of protocol.messages.SHAP
 
 from protocol import cobs
 from protocol.crc16 import crc16_fast
-from protocol.messages import ADDR_BROADCAST, PROTOCOL_VERSION
+from protocol.messages import ADDR_BROADCAST, PROTOCOL_MAX, PROTOCOL_VERSION
 from protocol.ticks import const
 
 MAX_BODY = const(250)
@@ -66,7 +66,8 @@ class RequestReader:
     def _foreign(self):
         """True if the window's first three bytes are a header for another node."""
         win = self.win
-        if win[1] != PROTOCOL_VERSION:
+        v = win[1]
+        if v < PROTOCOL_VERSION or v > PROTOCOL_MAX:
             return False
         c = win[0]
         if c == 2:
@@ -144,7 +145,9 @@ class RequestReader:
         win = self.win
         k = 1
         while k < n - MIN_BODY:
-            if win[k] >= 2 and win[k + 1] == PROTOCOL_VERSION and cobs.check(win, k, n):
+            v = win[k + 1]
+            if (win[k] >= 2 and PROTOCOL_VERSION <= v <= PROTOCOL_MAX
+                    and cobs.check(win, k, n)):
                 if self._try(k, n) == 0:
                     self._count(r)
                     self.discarded += k

@@ -29,7 +29,14 @@ from protocol.errors import (
     UnknownKind,
     VersionError,
 )
-from protocol.messages import PROTOCOL_VERSION, is_known, kind_name, validate
+from protocol.messages import (
+    PROTOCOL_MAX,
+    PROTOCOL_VERSION,
+    is_known,
+    kind_name,
+    kind_version,
+    validate,
+)
 
 try:
     import msgpack as _msgpack
@@ -136,13 +143,17 @@ def wrap_body(body):
     return cobs.encode(raw) + b"\x00"
 
 
-def encode_frame(dst, src, seq, kind, payload, version=PROTOCOL_VERSION, check=True):
+def encode_frame(dst, src, seq, kind, payload, version=None, check=True):
     """Full wire bytes (including the trailing 0x00) of one frame.
+
+    version: the header's protocol version; None = the kind's (2 for POLL and BEARING2, else 1).
 
     payload: a dict (every known kind) or list of MessagePack-able values. With check=True
     a payload of a known kind is validated (ShapeError); unknown kinds are encoded as given.
     Raises FrameTooLong if the body would exceed 250 bytes.
     """
+    if version is None:
+        version = kind_version(kind) if isinstance(kind, int) else PROTOCOL_VERSION
     _check_byte("version", version)
     _check_byte("dst", dst)
     _check_byte("src", src)
@@ -170,9 +181,10 @@ def _parse_body(body, m):
     version = body[0]
     kind = body[4]
     f = Frame(version, body[1], body[2], body[3], kind, None)
-    if version != PROTOCOL_VERSION:
+    if not PROTOCOL_VERSION <= version <= PROTOCOL_MAX:
         f.problem = VersionError.reason
-        f.detail = "protocol version %d, this side speaks %d" % (version, PROTOCOL_VERSION)
+        f.detail = "protocol version %d, this side speaks %d..%d" % (
+            version, PROTOCOL_VERSION, PROTOCOL_MAX)
         return f
     try:
         f.payload = unpackb(body, HEADER_LEN, m - CRC_LEN)
@@ -362,7 +374,8 @@ class FrameDecoder:
         skipped = 0
         for k in range(1, n - MIN_BODY):
             # a body starts with the version byte, so its first COBS code is >= 2
-            if win[k + 1] != PROTOCOL_VERSION or win[k] < 2:
+            v = win[k + 1]
+            if v < PROTOCOL_VERSION or v > PROTOCOL_MAX or win[k] < 2:
                 continue
             if not cobs.check(win, k, n):
                 continue
@@ -419,12 +432,12 @@ class FrameWriter:
         self._views = [mv[:i] for i in range(len(self._wire) + 1)]
         self._n = -1
 
-    def begin(self, dst, src, seq, kind):
+    def begin(self, dst, src, seq, kind, version=PROTOCOL_VERSION):
         """Start a frame: writes the 5-byte header (seq is taken modulo 256)."""
         if not (0 <= dst <= 255 and 0 <= src <= 255 and 0 <= kind <= 255):
             raise FrameError("dst, src and kind must be 0..255")
         b = self._body
-        b[0] = PROTOCOL_VERSION
+        b[0] = version
         b[1] = dst
         b[2] = src
         b[3] = seq & 0xFF

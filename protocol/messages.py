@@ -7,7 +7,10 @@ field. Names may be added, never renamed. MicroPython-compatible (no typing, no 
 from protocol.errors import ShapeError, UnknownKind
 from protocol.ticks import TICKS_MASK, TICKS_PERIOD, const  # noqa: F401 (re-exported)
 
-PROTOCOL_VERSION = const(1)
+PROTOCOL_VERSION = const(1)  # the discovery version: every node answers a v1 PING
+PROTOCOL_V2 = const(2)        # POLL / BEARING2: slot polling, a positional BEARING
+PROTOCOL_MAX = const(2)       # the newest version this side speaks
+VERSIONS = (1, 2)
 
 # Addresses
 ADDR_HOST = const(0x00)
@@ -29,6 +32,7 @@ SCAN = const(0x05)
 HINT = const(0x06)
 GET_BEARING = const(0x07)
 SYNC = const(0x08)  # broadcast only
+POLL = const(0x09)  # v2, broadcast: the nodes it names answer in assigned slots
 
 # Replies (node -> host): request kind | 0x80.
 REPLY_BIT = const(0x80)
@@ -39,15 +43,18 @@ HOME_ACK = const(0x84)
 SCAN_ACK = const(0x85)
 HINT_ACK = const(0x86)
 BEARING = const(0x87)
+BEARING2 = const(0x89)  # v2: the compact BEARING, a reply to POLL in the node's slot
 ERROR = const(0x7F)
 
 KIND_NAMES = {
     PING: "PING", STATUS: "STATUS", CONFIG: "CONFIG", HOME: "HOME", SCAN: "SCAN",
-    HINT: "HINT", GET_BEARING: "GET_BEARING", SYNC: "SYNC",
+    HINT: "HINT", GET_BEARING: "GET_BEARING", SYNC: "SYNC", POLL: "POLL",
     PONG: "PONG", STATUS_REPLY: "STATUS_REPLY", CONFIG_ACK: "CONFIG_ACK",
     HOME_ACK: "HOME_ACK", SCAN_ACK: "SCAN_ACK", HINT_ACK: "HINT_ACK",
-    BEARING: "BEARING", ERROR: "ERROR",
+    BEARING: "BEARING", BEARING2: "BEARING2", ERROR: "ERROR",
 }
+#: The header version a kind is sent with (the v2 kinds need a v2 header; the others v1).
+KIND_VERSION = {POLL: 2, BEARING2: 2}
 
 # Node states (STATUS "st", BEARING "st").
 ST_BOOT = const(0)
@@ -82,6 +89,7 @@ F_PROTO = "proto"    # int, protocol version
 F_SPT = "spt"        # int, (micro)steps per turn
 F_ADDR = "addr"      # int, node address
 F_BOOT = "boot"      # int, boot id (changes at every reset: the host detects reboots)
+F_PMAX = "pmax"      # int, optional: the newest protocol version the node speaks (absent: 1)
 # STATUS_REPLY
 F_STATE = "st"       # int, ST_*
 F_UPTIME = "up"      # int, ms since boot
@@ -114,8 +122,28 @@ F_REQ_KIND = "k"     # int, optional: kind of the request that caused the error
 # so they stay small ints (no heap allocation on the node). TICKS_MASK and TICKS_PERIOD are
 # protocol.ticks' (imported above); its ticks_diff/ticks_add do the wrapped arithmetic.
 
-REQUESTS = (PING, STATUS, CONFIG, HOME, SCAN, HINT, GET_BEARING, SYNC)
-REPLIES = (PONG, STATUS_REPLY, CONFIG_ACK, HOME_ACK, SCAN_ACK, HINT_ACK, BEARING, ERROR)
+REQUESTS = (PING, STATUS, CONFIG, HOME, SCAN, HINT, GET_BEARING, SYNC, POLL)
+REPLIES = (PONG, STATUS_REPLY, CONFIG_ACK, HOME_ACK, SCAN_ACK, HINT_ACK, BEARING, BEARING2,
+           ERROR)
+
+# v2 positional payloads (arrays of ints; SPEC 4.10, 4.11): the index of each element.
+# POLL = [slot_us, first_us, late_us, rounds, addr_0, addr_1, ...]
+P_SLOT = const(0)    # µs from one slot's start to the next's
+P_FIRST = const(1)   # µs from the POLL's last byte to slot 0's start
+P_LATE = const(2)    # µs a node may start after its slot's start; later, it skips the slot
+P_ROUNDS = const(3)  # rounds: the list is answered this many times over
+P_ADDRS = const(4)   # the first address; slot k of round r is addrs[k], at (r*N + k)*slot_us
+POLL_MAX_NODES = const(200)
+# BEARING2 = [a, now, age, amp, qs, n]
+B2_ANGLE = const(0)  # BAU, node stepper frame
+B2_NOW = const(1)    # node µs mod 2**30 when the reply was built
+B2_AGE = const(2)    # µs from the lobe centre to now (t = now - age); 0 with Q_NONE
+B2_AMP = const(3)    # ADC counts
+B2_QS = const(4)     # q | st << 4 (quality flags in bits 0-3, node state above)
+B2_MSEQ = const(5)   # measurement sequence mod 256
+B2_LEN = const(6)
+#: kind -> (least elements, most elements): the payload is an array of non-negative ints.
+ARRAY_SHAPES = {POLL: (P_ADDRS + 1, P_ADDRS + POLL_MAX_NODES), BEARING2: (B2_LEN, B2_LEN)}
 
 # Payload shapes, checked by validate(). A field is (name, type). Every payload is a map.
 T_INT = const(1)    # int (not bool)
@@ -143,7 +171,7 @@ SHAPES = {
     GET_BEARING: ((), (), False),
     SYNC: (((F_HOST_TIME, T_INT),), (), False),
     PONG: (((F_FW, T_STR), (F_PROTO, T_INT), (F_SPT, T_INT), (F_ADDR, T_INT), (F_BOOT, T_INT)),
-           (), False),
+           ((F_PMAX, T_INT),), False),
     STATUS_REPLY: (((F_STATE, T_INT), (F_UPTIME, T_INT), (F_ERRORS, T_MAP),
                     (F_LAST_ERROR, T_INT)), (), False),
     CONFIG_ACK: (CONFIG_FIELDS, (), False),
@@ -163,7 +191,12 @@ def kind_name(kind):
 
 
 def is_known(kind):
-    return kind in SHAPES
+    return kind in SHAPES or kind in ARRAY_SHAPES
+
+
+def kind_version(kind):
+    """The header version ``kind`` is sent with (1 for the v1 kinds and unknown ones)."""
+    return KIND_VERSION.get(kind, PROTOCOL_VERSION)
 
 
 def _type_ok(v, t):
@@ -192,6 +225,17 @@ def validate(kind, payload):
     Types only: value ranges (e.g. an angle outside 0 .. 2**24-1) are the receiver's business
     (a node answers E_OUT_OF_RANGE).
     """
+    arr = ARRAY_SHAPES.get(kind)
+    if arr is not None:
+        if not isinstance(payload, list):
+            raise ShapeError("%s payload must be an array" % kind_name(kind))
+        if not arr[0] <= len(payload) <= arr[1]:
+            raise ShapeError("%s: %d elements, must be %d..%d" % (
+                kind_name(kind), len(payload), arr[0], arr[1]))
+        for v in payload:
+            if not _type_ok(v, T_INT) or v < 0:
+                raise ShapeError("%s: elements must be non-negative ints" % kind_name(kind))
+        return
     shape = SHAPES.get(kind)
     if shape is None:
         raise UnknownKind("unknown kind 0x%02x" % kind)

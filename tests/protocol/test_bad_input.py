@@ -180,7 +180,7 @@ def test_payload_that_is_not_one_messagepack_value(payload):
     assert f.problem == "payload" and f.seq == 3 and f.payload is None
 
 
-@pytest.mark.parametrize("version", [0, 2, 255])
+@pytest.mark.parametrize("version", [0, 3, 255])
 def test_unsupported_protocol_version(version):
     wire = encode_frame(1, 0, 1, M.PING, {}, version=version)
     host = FrameDecoder()

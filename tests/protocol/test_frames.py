@@ -52,12 +52,14 @@ EXAMPLES = {
     M.BEARING: {M.F_ANGLE: 8388608, M.F_TIME: 1000000, M.F_NOW: 1002500, M.F_AMP: 812,
                 M.F_WIDTH: 93206, M.F_QUAL: M.Q_OK, M.F_MSEQ: 17, M.F_STATE: M.ST_TRACKING},
     M.ERROR: {M.F_CODE: M.E_UNKNOWN_KIND, M.F_TEXT: "unknown kind", M.F_REQ_KIND: 0x42},
+    M.POLL: [3300, 174, 0, 1, 1, 2, 3],
+    M.BEARING2: [8388608, 1002500, 2500, 812, M.Q_OK | M.ST_TRACKING << 4, 17],
 }
 
 
 def test_examples_cover_every_kind():
-    assert set(EXAMPLES) == set(M.SHAPES) == set(M.KIND_NAMES)
-    assert set(M.REQUESTS) | set(M.REPLIES) == set(M.SHAPES)
+    assert set(EXAMPLES) == set(M.SHAPES) | set(M.ARRAY_SHAPES) == set(M.KIND_NAMES)
+    assert set(M.REQUESTS) | set(M.REPLIES) == set(EXAMPLES)
 
 
 def test_sizes():
@@ -70,12 +72,13 @@ def test_wire_layout_by_hand(kind):
     wire = encode_frame(0x05, 0x00, 200, kind, EXAMPLES[kind])
     assert wire.endswith(b"\x00") and b"\x00" not in wire[:-1]
     body = ref_cobs.decode(wire[:-1])
-    assert body[:5] == bytes([M.PROTOCOL_VERSION, 0x05, 0x00, 200, kind])
+    v = M.kind_version(kind)
+    assert body[:5] == bytes([v, 0x05, 0x00, 200, kind])
     assert msgpack.unpackb(body[5:-2]) == EXAMPLES[kind]
     assert int.from_bytes(body[-2:], "big") == CCITT_FALSE.checksum(body[:-2])
     f = decode_frame(wire)
     assert (f.version, f.dst, f.src, f.seq, f.kind, f.payload, f.problem) == (
-        1, 5, 0, 200, kind, EXAMPLES[kind], None)
+        v, 5, 0, 200, kind, EXAMPLES[kind], None)
     assert f.name == M.KIND_NAMES[kind]
 
 
@@ -146,7 +149,7 @@ def test_encode_checks_shape_of_known_kinds():
 
 def test_decode_frame_raises_the_specific_error():
     with pytest.raises(VersionError):
-        decode_frame(encode_frame(1, 0, 0, M.PING, {}, version=2))
+        decode_frame(encode_frame(1, 0, 0, M.PING, {}, version=3))
     with pytest.raises(UnknownKind):
         decode_frame(encode_frame(1, 0, 0, 0x55, {}))
     with pytest.raises(FrameTooShort):
@@ -185,7 +188,12 @@ def test_validate_rejects_wrong_shapes(kind, payload):
 # --- FrameWriter -------------------------------------------------------------------------
 
 def _write(w: FrameWriter, dst, src, seq, kind, payload: dict) -> bytes:
-    w.begin(dst, src, seq, kind)
+    w.begin(dst, src, seq, kind, M.kind_version(kind))
+    if isinstance(payload, list):
+        w.array_header(len(payload))
+        for v in payload:
+            w.put_int(v)
+        return bytes(w.finish())
     w.map_header(len(payload))
     for k, v in payload.items():
         w.put_key(k)

@@ -39,9 +39,10 @@ def test_example_frame_is_what_encode_frame_sends(kind):
     assert ref_cobs.decode(wire[:-1]) == bytes.fromhex(ex["body"])
     f = decode_frame(wire)
     assert (f.dst, f.src, f.seq, f.kind, f.payload) == (dst, src, seq, kind, payload)
-    if kind in M.REQUESTS and kind != M.SYNC:
+    assert wire[1] == M.kind_version(kind)  # the header's version (the body's first byte)
+    if kind in M.REQUESTS and kind not in (M.SYNC, M.POLL):
         assert dst != M.ADDR_BROADCAST and src == M.ADDR_HOST
-    if kind == M.SYNC:
+    if kind in (M.SYNC, M.POLL):
         assert dst == M.ADDR_BROADCAST
     if kind in M.REPLIES:
         assert dst == M.ADDR_HOST and src != M.ADDR_HOST
@@ -52,13 +53,28 @@ def test_requests_and_replies_pair_in_the_examples():
         if req == M.SYNC:
             continue
         a, b = EXAMPLES[M.KIND_NAMES[req]], EXAMPLES[M.KIND_NAMES[req | M.REPLY_BIT]]
-        assert a["seq"] == b["seq"] and a["dst"] == b["src"]
+        if req == M.POLL:  # a broadcast answered by the nodes it names
+            assert a["dst"] == "ff" and int(b["src"], 16) in json.loads(a["payload"])[M.P_ADDRS:]
+        else:
+            assert a["dst"] == b["src"]
+        assert a["seq"] == b["seq"]
 
 
 def test_every_field_of_every_kind_is_documented():
     for kind, (required, optional, _closed) in M.SHAPES.items():
         for name, _t in required + optional:
             assert f"| `{name}`" in SPEC, (M.kind_name(kind), name)
+    # the positional payloads: every index named in its table, in the code's order
+    for names, first in ((("slot_us", "first_us", "late_us", "rounds", "addr"), M.P_SLOT),
+                         (("a", "now", "age", "amp", "qs", "n"), M.B2_ANGLE)):
+        for i, name in enumerate(names):
+            assert re.search(rf"^\| {first + i}(\.\.)? \| `{name}` ", SPEC, re.M), name
+
+
+def test_bearing2_is_at_most_the_documented_31_bytes():
+    big = [M.BAU_MASK, M.TICKS_MASK, M.TICKS_MASK, 65535, 0x7F, 255]
+    assert len(encode_frame(0, 254, 255, M.BEARING2, big)) == 31
+    assert "at most 31 bytes" in SPEC
 
 
 def _constants(prefix: str) -> dict[str, int]:
