@@ -7,7 +7,13 @@ addressed to this node, run the command (SPEC section 4) and write its one reply
     discard()     read what the UART holds and answer nothing (at start: requests that came
                   while the node was not running yet, which the host has long given up on)
 
-A request is dispatched by a table indexed by its kind (request kinds are 1..8): a list of
+POLL (protocol version 2, SPEC 4.10) is answered later, in the node's slots: it sets
+``slot_due`` (ticks, -1: none), and Node.poll calls ``slot(now)`` once that time has come,
+which sends a BEARING2 if the node is at most the POLL's ``late_us`` late and otherwise skips
+the slot (counted ``slot_late``), so a late node never overlaps a neighbour's slot. A node
+with the setting ``proto_max`` = 1 is a version-1 node: no POLL, version-2 headers refused.
+
+A request is dispatched by a table indexed by its kind (request kinds are 1..9): a list of
 bound methods made once, so a lookup and a call allocate nothing under heap_lock (proved
 by tests/mp/test_fw_alloc.py). Broadcasts are acted on and never answered; a frame from
 another node or to another node is checked (COBS, length, CRC) but not decoded. Times are
@@ -19,13 +25,14 @@ from firmware.wire import INT_HUGE, INT_OK, MapReader, RequestReader, encode_key
 from protocol import messages as M
 from protocol.frames import FrameWriter
 from protocol.minipack import packb
-from protocol.ticks import TICKS_MASK, const
+from protocol.ticks import TICKS_HALF, TICKS_MASK, const
 
 FW_VERSION = "optiloc-fw 0.1.0"
 
 RATE_LIMIT = const(8388608)  # HINT rate limit, BAU/s (half a turn per second)
 _CHUNK = const(64)           # bytes read per readinto
 _CHUNKS = const(8)           # chunks per poll at most (512 bytes); the rest waits a poll
+_SLOT_MAX = const(1 << 22)   # µs: a POLL's slot_us, first_us, late_us are below (4.2 s)
 
 _K_HINT = encode_keys((M.F_ANGLE, M.F_RATE))
 _K_SYNC = encode_keys((M.F_HOST_TIME,))
@@ -44,12 +51,13 @@ _B_WIDTH = packb(M.F_WIDTH)
 _B_QUAL = packb(M.F_QUAL)
 _B_MSEQ = packb(M.F_MSEQ)
 _B_STATE = packb(M.F_STATE)
+_B2_HEAD = bytes((0x90 | M.B2_LEN,))  # BEARING2: a fixarray of B2_LEN ints
 
 # STATUS "err" counters: the decoder's reasons (protocol/SPEC.md section 6; "shape" counts
 # every request with a bad field), then the node's own. Only nonzero ones are sent.
 ERROR_NAMES = ("cobs", "short", "long", "crc", "version", "kind", "shape", "discarded",
                "bad_state", "range", "missed", "lost", "saturated", "amb_sat", "homing",
-               "late", "spikes", "overflow")
+               "late", "spikes", "overflow", "slot_late")
 
 
 class Commands:
@@ -68,8 +76,18 @@ class Commands:
         # kind -> handler(bcast, seq, p0, p1, t); None: unknown kind. The three queries
         # (no fields, a reply that reports) share one handler and a table of replies.
         q = self._query
+        self._pmax = node.settings["proto_max"]
         self._table = [None, q, q, self._config, self._home, self._scan, self._hint, q,
                        self._sync]
+        if self._pmax >= M.PROTOCOL_V2:
+            self._table.append(self._poll)
+        # the slots of the last POLL (SPEC 1.1): next slot's start, the step to the one after,
+        # how many are left, how late a reply may start, the POLL's seq
+        self.slot_due = -1
+        self._s_step = 0
+        self._s_left = 0
+        self._s_late = 0
+        self._s_seq = 0
         self._replies = [None, self._reply_pong, self._reply_status, None, None, None, None,
                          self._reply_bearing]
         self._kind = 0  # the request being handled
@@ -134,7 +152,9 @@ class Commands:
             return  # not for this node, or not from the master: never answered
         seq = body[3]
         kind = body[4]
-        if body[0] != M.PROTOCOL_VERSION:
+        self.slot_due = -1  # a new request from the host: the slots not used yet are void
+        v = body[0]
+        if v < M.PROTOCOL_VERSION or v > self._pmax:
             self._error(bcast, seq, kind, M.E_VERSION, "protocol version", "version")
             return
         t = self._ticks() & TICKS_MASK  # the request's time: now, not the poll's start
@@ -164,6 +184,63 @@ class Commands:
             self._bad_field(bcast, seq, kind)
         elif not bcast:
             self._replies[kind](seq)
+
+    def _poll(self, bcast, seq, p0, p1, t):
+        """POLL (v2): find this node in the address list and schedule its slots. Never
+        answered with ERROR (there is no slot for one): a bad POLL is only counted."""
+        mp = self._map
+        n = mp.array_begin(self.reader.body, p0, p1)
+        if n < M.P_ADDRS + 1:
+            self._error(True, seq, M.POLL, M.E_BAD_FIELD, "bad field", "shape")
+            return
+        slot = first = late = rounds = 0
+        k = -1
+        count = n - M.P_ADDRS
+        for i in range(n):
+            if mp.read_int() != INT_OK or mp.value < 0:
+                self._error(True, seq, M.POLL, M.E_BAD_FIELD, "bad field", "shape")
+                return
+            v = mp.value
+            if i == M.P_SLOT:
+                slot = v
+            elif i == M.P_FIRST:
+                first = v
+            elif i == M.P_LATE:
+                late = v
+            elif i == M.P_ROUNDS:
+                rounds = v
+            elif v == self._address and k < 0:
+                k = i - M.P_ADDRS
+        if not mp.done() or not 1 <= rounds <= 255 or slot <= 0:
+            self._error(True, seq, M.POLL, M.E_BAD_FIELD, "bad field", "shape")
+            return
+        if k < 0:
+            return  # not asked
+        # (bounded before multiplying: a product beyond 2**30 would allocate a big int)
+        if slot >= _SLOT_MAX or first >= _SLOT_MAX or late >= _SLOT_MAX:
+            self._error(True, seq, M.POLL, M.E_OUT_OF_RANGE, "poll out of range", "range")
+            return
+        step = count * slot
+        self._s_step = step
+        self._s_left = rounds
+        self._s_late = late
+        self._s_seq = seq
+        self.slot_due = (t + first + k * slot) & TICKS_MASK
+
+    def slot(self, now):
+        """A slot of the last POLL has come (Node.poll calls this): reply in it, or skip it
+        if ``now`` is more than ``late_us`` past its start."""
+        due = self.slot_due
+        late = ((now - due + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
+        if late <= self._s_late:
+            self._reply_bearing2(self._s_seq)
+        else:
+            self.node.err["slot_late"] += 1
+        self._s_left -= 1
+        if self._s_left > 0:
+            self.slot_due = (due + self._s_step) & TICKS_MASK
+        else:
+            self.slot_due = -1
 
     def _home(self, bcast, seq, p0, p1, t):
         if not self._plain_map(p0, p1):
@@ -339,6 +416,28 @@ class Commands:
         w.put_int(node.state)
         self._put()
 
+    def _reply_bearing2(self, seq):
+        node = self.node
+        w = self._writer
+        w.begin(M.ADDR_HOST, self._address, seq, M.BEARING2, M.PROTOCOL_V2)
+        w.put_raw(_B2_HEAD)
+        w.put_int(node.b_angle)
+        now = self._ticks() & TICKS_MASK  # read as the reply is made
+        w.put_int(now)
+        q = node.b_q
+        age = 0
+        if not q & M.Q_NONE:
+            age = ((now - node.b_t + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
+            if age < 0:
+                age = 0
+        w.put_int(age)
+        amp = node.b_amp
+        w.put_int(amp if amp > 0 else 0)
+        w.put_int(q)
+        w.put_int(node.state)
+        w.put_int(node.b_n & 0xFF)
+        self._put()
+
     def _reply_state(self, seq, kind):
         w = self._writer
         w.begin(M.ADDR_HOST, self._address, seq, kind)
@@ -351,7 +450,7 @@ class Commands:
         node = self.node
         w = self._writer
         w.begin(M.ADDR_HOST, self._address, seq, M.PONG)
-        w.map_header(5)
+        w.map_header(6 if self._pmax > M.PROTOCOL_VERSION else 5)
         w.put_key(M.F_FW)
         w.put_str(FW_VERSION)
         w.put_key(M.F_PROTO)
@@ -362,6 +461,9 @@ class Commands:
         w.put_int(self._address)
         w.put_key(M.F_BOOT)
         w.put_int(node.boot_id)
+        if self._pmax > M.PROTOCOL_VERSION:
+            w.put_key(M.F_PMAX)
+            w.put_int(self._pmax)
         self._put()
 
     def _reply_status(self, seq):

@@ -111,6 +111,7 @@ class Node:
         self._ticks = board.ticks_us
         self._rx_guard = getattr(board, "rx_guard_us", 0)
         self._rx_since = -1     # when bytes began to wait for a read (ticks) or -1
+        self._cmd = self.commands
         self._de = board.de
         self._now = 0
         self._now_raw = getattr(board, "now_us", 0)
@@ -137,6 +138,11 @@ class Node:
         d = ((self._slow_due - now + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
         if self._due >= 0:
             e = ((self._due - now + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
+            if e < d:
+                d = e
+        sd = self._cmd.slot_due  # a POLL's reply slot (protocol v2)
+        if sd >= 0:
+            e = ((sd - now + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
             if e < d:
                 d = e
         return d if d > 0 else 0
@@ -166,8 +172,12 @@ class Node:
                 if self._rx_since < 0:
                     self._rx_since = now
                 later = n >= RX_BATCH or ticks_diff(now, self._rx_since) >= RX_WAIT_US
-        # the two due checks are ticks_diff(now, due) >= 0 written out: this runs on every
-        # poll, and on the hot path a call per check is the one cost the loop can save
+        # the due checks are ticks_diff(now, due) >= 0 written out: this runs on every
+        # poll, and on the hot path a call per check is the one cost the loop can save.
+        # A reply slot goes before the step: the slot's start is the bus's, not ours.
+        sd = self._cmd.slot_due
+        if sd >= 0 and ((now - sd + TICKS_HALF) & TICKS_MASK) >= TICKS_HALF:
+            self._cmd.slot(now)
         if d >= 0 and ((now - d + TICKS_HALF) & TICKS_MASK) >= TICKS_HALF:
             self._tick(now, d)
             if later:

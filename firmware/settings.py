@@ -29,6 +29,7 @@ DEFAULTS = {
     "hint_max_age_ms": 1000,  # a HINT's rate is used for this long
     "dir_invert": False,    # DIR sense: increasing steps must turn counter-clockwise
     "sat_margin": 8,        # an LED-on reading within this of the ADC top is saturated
+    "proto_max": 2,         # newest protocol version answered (1: a version-1 node, no POLL)
 }
 
 # CONFIG limits (inclusive).

@@ -225,6 +225,7 @@ class MapReader:
     """Walks one MessagePack map in buf[pos:end]; state in attributes, nothing allocated.
 
         r.begin(buf, pos, end)  -> number of entries, or -1 if not exactly one map
+        r.array_begin(buf, pos, end) -> number of elements, or -1 if not an array
         r.key(keys)             -> index in keys, -1 unknown key, -2 malformed
         r.read_int()            -> INT_OK (value in r.value), INT_WRONG_TYPE, INT_HUGE
         r.skip()                -> True if a scalar value was skipped
@@ -247,6 +248,21 @@ class MapReader:
             self.pos = pos + 1
             return b & 0x0F
         if b == 0xDE and pos + 3 <= end:
+            self.pos = pos + 3
+            return (buf[pos + 1] << 8) | buf[pos + 2]
+        return -1
+
+    def array_begin(self, buf, pos, end):
+        """Like begin() for an array: its number of elements, or -1."""
+        self.buf = buf
+        self.end = end
+        if pos >= end:
+            return -1
+        b = buf[pos]
+        if 0x90 <= b <= 0x9F:
+            self.pos = pos + 1
+            return b & 0x0F
+        if b == 0xDC and pos + 3 <= end:
             self.pos = pos + 3
             return (buf[pos + 1] << 8) | buf[pos + 2]
         return -1

@@ -134,14 +134,15 @@ P_LATE = const(2)    # µs a node may start after its slot's start; later, it sk
 P_ROUNDS = const(3)  # rounds: the list is answered this many times over
 P_ADDRS = const(4)   # the first address; slot k of round r is addrs[k], at (r*N + k)*slot_us
 POLL_MAX_NODES = const(200)
-# BEARING2 = [a, now, age, amp, qs, n]
+# BEARING2 = [a, now, age, amp, q, st, n]
 B2_ANGLE = const(0)  # BAU, node stepper frame
 B2_NOW = const(1)    # node µs mod 2**30 when the reply was built
 B2_AGE = const(2)    # µs from the lobe centre to now (t = now - age); 0 with Q_NONE
 B2_AMP = const(3)    # ADC counts
-B2_QS = const(4)     # q | st << 4 (quality flags in bits 0-3, node state above)
-B2_MSEQ = const(5)   # measurement sequence mod 256
-B2_LEN = const(6)
+B2_QUAL = const(4)   # Q_* flags
+B2_STATE = const(5)  # ST_*
+B2_MSEQ = const(6)   # measurement sequence mod 256
+B2_LEN = const(7)
 #: kind -> (least elements, most elements): the payload is an array of non-negative ints.
 ARRAY_SHAPES = {POLL: (P_ADDRS + 1, P_ADDRS + POLL_MAX_NODES), BEARING2: (B2_LEN, B2_LEN)}
 

@@ -71,6 +71,24 @@ def _requests(n):
     return rx, lens
 
 
+def _poll_requests(n):
+    """n POLL broadcasts (protocol v2) naming nodes 4, 5, 6 for two rounds; before each, the
+    BEARING2 replies of nodes 4 and 6 to the previous one, and every fifth a HINT."""
+    rx = bytearray()
+    lens = array("h", [0] * n)
+    hint = int(CENTRE / SPT * (1 << 24))
+    others = encode_frame(0, 4, 1, M.BEARING2, [1, 2, 3, 4, 0, M.ST_TRACKING, 6]) + \
+        encode_frame(0, 6, 1, M.BEARING2, [1, 2, 3, 4, 0, M.ST_TRACKING, 6])
+    for i in range(n):
+        f = encode_frame(M.ADDR_BROADCAST, 0, i & 0xFF, M.POLL, [1500, 200, 0, 2, 4, 5, 6])
+        if i % 5 == 4:
+            f = encode_frame(5, 0, i & 0xFF, M.HINT, {M.F_ANGLE: hint, M.F_RATE: 0}) + f
+        rx.extend(others)
+        rx.extend(f)
+        lens[i] = len(others) + len(f)
+    return rx, lens
+
+
 def _locked_loop(node, board, uart, lens, t, iterations):
     """The measured loop; returns (error, t, polls, requests released)."""
     nreq = 0
@@ -96,6 +114,46 @@ def _locked_loop(node, board, uart, lens, t, iterations):
         err = 1
     micropython.heap_unlock()
     return err, t, polls, nreq
+
+
+def _tracking_node(rx):
+    board = ReplayBoard(_profile(), rx, ambient=400, noise=_noise(1021, 2, 3))
+    node = Node(board, 5, {"auto_scan": True})
+    t = MASK - 500000  # the clock wraps during the locked loop
+    board.now_us = t
+    for _ in range(40000):  # boot, home (no switch: index), scan, acquire
+        d = node.due_in_us()
+        t = (t + (d if d > 0 else 1)) & MASK
+        board.now_us = t
+        node.poll(t)
+        if node.state == M.ST_TRACKING and node.bearings >= 3:
+            break
+    assert node.state == M.ST_TRACKING, node.state
+    return board, node, t
+
+
+def test_v2_poll_loop_allocates_nothing():
+    """Protocol v2's steady state: POLLs taken, two reply slots each, BEARING2 in them."""
+    rx, lens = _poll_requests(60)  # (what the node sends fits the board's 4 KB tx record)
+    board, node, t = _tracking_node(rx)
+    uart = board.uart
+    b0 = node.bearings
+    gc.collect()
+    err, t, polls, nreq = _locked_loop(node, board, uart, lens, t, ITERATIONS)
+    print("heap_lock v2 loop: %d polls, %d bearings, %d requests" % (polls, node.bearings - b0,
+                                                                     nreq))
+    assert err == 0, "the v2 POLL loop allocated (MemoryError under heap_lock)"
+    assert polls >= 1000 and node.bearings - b0 >= 50
+    assert node.err["slot_late"] == 0 and node.err["shape"] == 0
+    assert uart.tx_n <= len(uart.tx)
+    frames = FrameDecoder().feed(bytes(uart.tx[:uart.tx_n]))
+    b2 = [f for f in frames if f.kind == M.BEARING2]
+    assert len(b2) == 2 * nreq and nreq == 60, (len(b2), nreq)
+    for f in b2:
+        assert f.version == M.PROTOCOL_V2 and f.payload[M.B2_STATE] == M.ST_TRACKING
+        assert f.payload[M.B2_QUAL] == M.Q_OK
+        assert abs(f.payload[M.B2_ANGLE] * SPT / (1 << 24) - CENTRE) < 0.5
+    assert len([f for f in frames if f.kind == M.HINT_ACK]) == nreq // 5
 
 
 def test_tracking_loop_allocates_nothing():

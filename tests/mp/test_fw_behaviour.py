@@ -541,7 +541,7 @@ def test_bad_fields_get_error():
     assert b.send(M.SYNC, {}) == [] and b.send(M.SYNC, {M.F_HOST_TIME: "x"}) == []
     assert b.send(M.SYNC, {M.F_HOST_TIME: 5}) == [] and b.node.syncs == 1
     # a frame with another protocol version: E_VERSION
-    body = bytes((M.PROTOCOL_VERSION + 1, 5, M.ADDR_HOST, 77, M.PING, 0x80))
+    body = bytes((M.PROTOCOL_MAX + 1, 5, M.ADDR_HOST, 77, M.PING, 0x80))
     out = b.raw(wrap_body(body))
     assert len(out) == 1 and out[0].kind == M.ERROR and out[0].payload[M.F_CODE] == M.E_VERSION
 
@@ -706,3 +706,95 @@ def test_status_reports_uptime_and_counters():
     b.send(0x55, {})
     st = b.ask(M.STATUS, expect=M.STATUS_REPLY).payload
     assert st[M.F_ERRORS]["kind"] == 1 and st[M.F_LAST_ERROR] == M.E_UNKNOWN_KIND
+
+
+# ---------------------------------------------------------------- protocol version 2: POLL
+def _slot_replies(b, us):
+    """Run us of virtual time; (time, frame) of every frame the node sent meanwhile."""
+    out = []
+    end = b.t + us
+    while True:
+        n0 = len(b.heard)
+        if not b.run(end - b.t, lambda: len(b.heard) > n0):
+            return out
+        for f in b.heard[n0:]:
+            out.append((b.t, f))
+
+
+def test_pong_says_which_versions_the_node_speaks():
+    assert Bench(seed=40).ask(M.PING, expect=M.PONG).payload[M.F_PMAX] == M.PROTOCOL_V2
+    p = Bench(seed=40, config={"proto_max": 1}).ask(M.PING, expect=M.PONG).payload
+    assert M.F_PMAX not in p and p[M.F_PROTO] == M.PROTOCOL_VERSION
+
+
+def test_poll_is_answered_in_the_nodes_slots_only():
+    b = Bench(addr=5, seed=41, target=_static(1.0))
+    assert b.tracking()
+    b.run(200000)
+    slot, first = 3000, 200
+    t0 = b.t
+    assert b.send(M.POLL, [slot, first, 0, 2, 3, 5, 9], dst=M.ADDR_BROADCAST) == []
+    seq = b.seq
+    got = _slot_replies(b, 20000)
+    # node 5 is second of three: slots 1 and 4 (round 2), each exactly at its start
+    assert [t for t, _ in got] == [t0 + first + slot, t0 + first + 4 * slot], got
+    for t, f in got:
+        assert f.kind == M.BEARING2 and f.version == M.PROTOCOL_V2 and f.seq == seq
+        p = f.payload
+        assert len(p) == M.B2_LEN and p[M.B2_STATE] == M.ST_TRACKING
+        assert p[M.B2_NOW] == (b.offset + t) & MASK
+        assert p[M.B2_MSEQ] == b.node.b_n & 0xFF or p[M.B2_MSEQ] == (b.node.b_n - 1) & 0xFF
+        assert 0 < p[M.B2_AGE] < 100000 and p[M.B2_QUAL] == M.Q_OK
+        assert abs(_err_steps(p[M.B2_ANGLE], 1.0)) < 1.0
+    # a POLL that does not name the node: silence
+    b.send(M.POLL, [slot, first, 0, 1, 3, 9], dst=M.ADDR_BROADCAST)
+    assert _slot_replies(b, 20000) == []
+
+
+def test_a_late_node_skips_its_slot_and_counts_it():
+    b = Bench(addr=5, seed=42, target=_static(1.0))
+    assert b.tracking()
+    t0 = b.t
+    b.send(M.POLL, [2000, 100, 50, 1, 5], dst=M.ADDR_BROADCAST)
+    b.t = t0 + 100 + 51  # the node's loop was held up past late_us
+    b._poll()
+    assert [f for f in b.heard if f.kind == M.BEARING2] == []
+    assert b.node.err["slot_late"] == 1
+    t0 = b.t
+    b.send(M.POLL, [2000, 100, 50, 1, 5], dst=M.ADDR_BROADCAST)
+    b.t = t0 + 100 + 50  # within late_us: still in its slot
+    b._poll()
+    assert [f.kind for f in b.heard[-1:]] == [M.BEARING2]
+
+
+def test_a_new_request_cancels_the_slots_left():
+    b = Bench(addr=5, seed=43, target=_static(1.0))
+    assert b.tracking()
+    b.send(M.POLL, [2000, 100, 0, 3, 5], dst=M.ADDR_BROADCAST)
+    assert b.node.commands.slot_due >= 0
+    b.ask(M.STATUS, expect=M.STATUS_REPLY)
+    assert b.node.commands.slot_due == -1
+    assert _slot_replies(b, 10000) == []
+
+
+def test_bad_polls_are_counted_never_answered():
+    b = Bench(addr=5, seed=44)
+    b.homed()
+    bad = ([2000, 100, 0, 1], [2000, 100, 0, 0, 5], [0, 100, 0, 1, 5], [2000, -1, 0, 1, 5],
+           [2000, "x", 0, 1, 5], {"a": 1}, [1 << 23, 100, 0, 1, 5])
+    for payload in bad:
+        assert b.send(M.POLL, payload, dst=M.ADDR_BROADCAST) == []
+        assert b.send(M.POLL, payload) == []  # addressed to it: still no ERROR (no slot)
+    assert b.node.err["shape"] == 2 * (len(bad) - 1) and b.node.err["range"] == 2
+    assert _slot_replies(b, 50000) == []
+
+
+def test_a_version_1_node_ignores_poll():
+    b = Bench(addr=5, seed=45, config={"proto_max": 1}, target=_static(1.0))
+    assert b.tracking()
+    assert b.send(M.POLL, [2000, 100, 0, 1, 5], dst=M.ADDR_BROADCAST) == []
+    assert _slot_replies(b, 10000) == [] and b.node.err["version"] == 1
+    # addressed to it: E_VERSION, as any version it does not speak
+    f = b.ask(M.POLL, [2000, 100, 0, 1, 5], expect=M.ERROR)
+    assert f.payload[M.F_CODE] == M.E_VERSION
+    assert b.ask(M.GET_BEARING, expect=M.BEARING).payload[M.F_STATE] == M.ST_TRACKING

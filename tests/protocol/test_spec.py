@@ -66,15 +66,15 @@ def test_every_field_of_every_kind_is_documented():
             assert f"| `{name}`" in SPEC, (M.kind_name(kind), name)
     # the positional payloads: every index named in its table, in the code's order
     for names, first in ((("slot_us", "first_us", "late_us", "rounds", "addr"), M.P_SLOT),
-                         (("a", "now", "age", "amp", "qs", "n"), M.B2_ANGLE)):
+                         (("a", "now", "age", "amp", "q", "st", "n"), M.B2_ANGLE)):
         for i, name in enumerate(names):
             assert re.search(rf"^\| {first + i}(\.\.)? \| `{name}` ", SPEC, re.M), name
 
 
-def test_bearing2_is_at_most_the_documented_31_bytes():
-    big = [M.BAU_MASK, M.TICKS_MASK, M.TICKS_MASK, 65535, 0x7F, 255]
-    assert len(encode_frame(0, 254, 255, M.BEARING2, big)) == 31
-    assert "at most 31 bytes" in SPEC
+def test_bearing2_is_at_most_the_documented_32_bytes():
+    big = [M.BAU_MASK, M.TICKS_MASK, M.TICKS_MASK, 65535, 0x7F, M.ST_FAULT, 255]
+    assert len(encode_frame(0, 254, 255, M.BEARING2, big)) == 32
+    assert "at most 32 bytes" in SPEC
 
 
 def _constants(prefix: str) -> dict[str, int]:
