@@ -715,7 +715,7 @@ def _slot_replies(b, us):
     end = b.t + us
     while True:
         n0 = len(b.heard)
-        if not b.run(end - b.t, lambda: len(b.heard) > n0):
+        if not b.run(end - b.t, lambda n0=n0: len(b.heard) > n0):
             return out
         for f in b.heard[n0:]:
             out.append((b.t, f))
