@@ -187,7 +187,11 @@ class Commands:
 
     def _poll(self, bcast, seq, p0, p1, t):
         """POLL (v2): find this node in the address list and schedule its slots. Never
-        answered with ERROR (there is no slot for one): a bad POLL is only counted."""
+        answered with ERROR (there is no slot for one): a bad POLL is only counted. A POLL
+        addressed to this node alone is a bad field, answered at once (SPEC 4.10)."""
+        if not bcast:
+            self._bad_field(False, seq, M.POLL)
+            return
         mp = self._map
         n = mp.array_begin(self.reader.body, p0, p1)
         if n < M.P_ADDRS + 1:

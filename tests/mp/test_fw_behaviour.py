@@ -784,8 +784,10 @@ def test_bad_polls_are_counted_never_answered():
            [2000, "x", 0, 1, 5], {"a": 1}, [1 << 23, 100, 0, 1, 5])
     for payload in bad:
         assert b.send(M.POLL, payload, dst=M.ADDR_BROADCAST) == []
-        assert b.send(M.POLL, payload) == []  # addressed to it: still no ERROR (no slot)
-    assert b.node.err["shape"] == 2 * (len(bad) - 1) and b.node.err["range"] == 2
+    assert b.node.err["shape"] == len(bad) - 1 and b.node.err["range"] == 1
+    # POLL is a broadcast: addressed to the node, even a good one is a bad field, at once
+    f = b.ask(M.POLL, [2000, 100, 0, 1, 5], expect=M.ERROR)
+    assert f.payload[M.F_CODE] == M.E_BAD_FIELD
     assert _slot_replies(b, 50000) == []
 
 
