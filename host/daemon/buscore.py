@@ -5,7 +5,8 @@ or a task, and the live bus master (``host.daemon.busmaster``) and the replay
 (``host.record.replay``) drive them through the same public methods::
 
     request sent ──▶ ReplyMatcher.expect(addr, seq, kind, t_tx, tx_len)
-    bytes read   ──▶ ReplyMatcher.feed(data, t_rx) ──▶ Reply | None     (echo, late,
+    POLL sent    ──▶ ReplyMatcher.expect_poll(addrs, seq, t_tx, tx_len, first_s, slot_s, rounds)
+    bytes read   ──▶ ReplyMatcher.feed_all(data, t_rx) ──▶ [Reply]      (echo, late,
                      ReplyMatcher.settle() ──▶ bad frames while waiting   unsolicited counted)
     Reply        ──▶ BusCore.bearing(reply) ──▶ Bearing | the reason it is not one
     PONG         ──▶ BusCore.pong(addr, payload) ──▶ rebooted?           (the reboot rule)
@@ -88,6 +89,9 @@ class Reply:
     tx_len: int  # the request's wire length, bytes
     t_rx: float  # when the chunk ending the reply arrived (monotonic s)
     rx_len: int  # wire length of the newest complete frame in that chunk, bytes
+    #: POLL: seconds from the POLL's last byte to the start of this reply's slot (the node
+    #: built it no earlier: a tighter lower bound for its clock map); 0 for other requests
+    offset_s: float = 0.0
 
 
 @dataclass
@@ -99,6 +103,23 @@ class _Expected:
     tx_len: int
     bad_before: int
     answered: bool = False
+    # a POLL: its addresses in slot order, slot timing, and replies matched per address
+    addrs: tuple[int, ...] = ()
+    first_s: float = 0.0
+    slot_s: float = 0.0
+    rounds: int = 0
+    got: Counter[int] | None = None
+
+    def poll_match(self, src: int) -> float | None:
+        """The slot offset of ``src``'s next reply to this POLL, None if none is owed."""
+        got = self.got
+        if got is None or src not in self.addrs:
+            return None
+        r = got[src]
+        if r >= self.rounds:
+            return None
+        got[src] = r + 1
+        return self.first_s + (r * len(self.addrs) + self.addrs.index(src)) * self.slot_s
 
 
 class ReplyMatcher:
@@ -131,13 +152,33 @@ class ReplyMatcher:
         """A request (``kind``, ``tx_len`` bytes) went to ``addr`` with ``seq`` at ``t_tx``."""
         self._expected = _Expected(addr, seq, kind, t_tx, tx_len, self.bad_frames())
 
+    def expect_poll(self, addrs: Iterable[int], seq: int, t_tx: float, tx_len: int,
+                    first_s: float, slot_s: float, rounds: int) -> None:
+        """A POLL (``tx_len`` bytes, sent at ``t_tx``) asks ``addrs`` for ``rounds`` replies
+        each, in slots ``slot_s`` apart from ``first_s`` after its last byte."""
+        a = tuple(addrs)
+        self._expected = _Expected(m.ADDR_BROADCAST, seq, m.POLL, t_tx, tx_len,
+                                   self.bad_frames(), addrs=a, first_s=first_s,
+                                   slot_s=slot_s, rounds=rounds, got=Counter())
+
+    def poll_counts(self) -> Counter[int]:
+        """Replies matched so far to the POLL in flight, per address."""
+        e = self._expected
+        return Counter() if e is None or e.got is None else Counter(e.got)
+
     def settle(self) -> int:
         """Stop waiting for the request in flight; returns the frames rejected meanwhile."""
         e, self._expected = self._expected, None
         return 0 if e is None else self.bad_frames() - e.bad_before
 
     def feed(self, data: bytes, t_rx: float) -> Reply | None:
-        """Take one received chunk; the reply to the request in flight if it completed it."""
+        """Take one received chunk; the (newest) reply to the request in flight in it."""
+        replies = self.feed_all(data, t_rx)
+        return replies[-1] if replies else None
+
+    def feed_all(self, data: bytes, t_rx: float) -> list[Reply]:
+        """Take one received chunk; every reply to the request in flight it completed (one,
+        or for a POLL as many as the slots whose frames ended in it)."""
         # wire length of the newest complete frame (the clock's bound subtracts its duration)
         rx_len = 0
         start = 0
@@ -149,33 +190,40 @@ class ReplyMatcher:
             self._since_delim = 0
             start = z + 1
         self._since_delim += len(data) - start
-        matched: Frame | None = None
+        out: list[Reply] = []
         for f in self.decoder.feed(data):
-            if self._match(f):
-                matched = f
-        if matched is None:
-            return None
-        e = self._expected
-        assert e is not None
-        return Reply(frame=matched, kind=e.kind, t_tx=e.t_tx, tx_len=e.tx_len, t_rx=t_rx,
-                     rx_len=rx_len)
+            off = self._match(f)
+            if off is not None:
+                e = self._expected
+                assert e is not None
+                out.append(Reply(frame=f, kind=e.kind, t_tx=e.t_tx, tx_len=e.tx_len, t_rx=t_rx,
+                                 rx_len=rx_len, offset_s=off))
+        return out
 
-    def _match(self, f: Frame) -> bool:
+    def _match(self, f: Frame) -> float | None:
+        """The reply's slot offset (0.0 for a plain reply) if ``f`` answers what is in
+        flight, else None (and the frame is counted as what it is)."""
         if f.src == m.ADDR_HOST:
             self.echoes += 1  # our own frame heard back on a half-duplex line
-            return False
+            return None
         if f.dst != m.ADDR_HOST:
             self.unsolicited += 1
-            return False
+            return None
         e = self._expected
-        if e is not None and not e.answered and f.src == e.addr and f.seq == e.seq:
-            e.answered = True
-            return True
+        if e is not None and f.seq == e.seq:
+            if e.got is not None:
+                if f.kind == m.BEARING2:
+                    off = e.poll_match(f.src)
+                    if off is not None:
+                        return off
+            elif not e.answered and f.src == e.addr:
+                e.answered = True
+                return 0.0
         if f.src in self.known:
             self.late[f.src] += 1
         else:
             self.unsolicited += 1
-        return False
+        return None
 
     def new_link(self) -> None:
         """A fresh decoder for a fresh link; its counters carry over into the totals."""
@@ -271,9 +319,12 @@ class BusCore:
         return rebooted
 
     def bearing(self, reply: Reply) -> Bearing | str:
-        """The Bearing in a BEARING reply, or why there is none (LOST_SCAN, MALFORMED, ...)."""
+        """The Bearing in a BEARING (or BEARING2) reply, or why there is none (LOST_SCAN,
+        MALFORMED, ...)."""
         tr = self.tracks[reply.frame.src]
         p = reply.frame.payload
+        if reply.frame.kind == m.BEARING2:
+            p = bearing2_fields(p)
         if not isinstance(p, dict):
             return MALFORMED
         if p.get(m.F_STATE) in LOST_SCAN_STATES:
@@ -283,7 +334,7 @@ class BusCore:
         if not isinstance(now_ticks, int):
             return MALFORMED
         bt = self.byte_time_s
-        lo = self.clock.from_mono(reply.t_tx) + reply.tx_len * bt
+        lo = self.clock.from_mono(reply.t_tx) + reply.tx_len * bt + reply.offset_s
         hi = self.clock.from_mono(reply.t_rx) - reply.rx_len * bt
         resets = tr.clock.resets
         h_now = tr.clock.observe(now_ticks, lo, hi)
@@ -316,6 +367,17 @@ class BusCore:
 
     def nodes_info(self, now_mono: float) -> list[dict[str, Any]]:
         return [tr.info(now_mono) for tr in self.tracks.values()]
+
+
+def bearing2_fields(p: Any) -> dict[str, Any] | None:
+    """A BEARING2 payload (SPEC 4.11) as BEARING's fields (``t`` from ``now`` - ``age``;
+    ``n`` modulo 256), or None if it is not one."""
+    if not isinstance(p, list) or len(p) != m.B2_LEN:
+        return None
+    now = p[m.B2_NOW]
+    return {m.F_ANGLE: p[m.B2_ANGLE], m.F_NOW: now,
+            m.F_TIME: (now - p[m.B2_AGE]) & m.TICKS_MASK, m.F_AMP: p[m.B2_AMP],
+            m.F_QUAL: p[m.B2_QUAL], m.F_STATE: p[m.B2_STATE], m.F_MSEQ: p[m.B2_MSEQ]}
 
 
 def wrap_pi(a: float) -> float:

@@ -1,9 +1,13 @@
 """The bus master: the only talker on the half-duplex bus, one request in flight at a time.
 
 It opens the link (``host.daemon.link``), then for every configured node: PING (protocol
-version, boot id), HOME, wait for homing, SCAN; then polls the online nodes round-robin at the
-configured rate with GET_BEARING, and every ``hint_interval_s`` sends HINT with the estimator's
-predicted bearing so the beacon keeps tracking. Each request has a timeout and bounded
+version, boot id), HOME, wait for homing, SCAN; then polls the online nodes at the configured
+rate, and every ``hint_interval_s`` sends HINT with the estimator's predicted bearing so the
+beacon keeps tracking. Nodes whose PONG says they speak protocol version 2 (``pmax``) are
+polled together: one POLL broadcast, each node answering with BEARING2 in its own reply slot
+(``host.daemon.wirelimit.poll_schedule`` sizes the slots from the baud rate; a slot with no
+reply is counted per node as ``slot_misses``); version-1 nodes on the same bus are polled one
+by one with GET_BEARING, between the POLLs. Each request has a timeout and bounded
 retries; a node that misses ``offline_after`` polls in a row is marked offline and re-probed
 with exponential backoff; a node whose boot id changed (or that reports BOOT/IDLE while it
 should be scanning) is re-initialised. SYNC is broadcast periodically; every reply's ``now``
@@ -54,6 +58,7 @@ from host.daemon.clock import DEFAULT_WRAP_BITS, HostClock
 from host.daemon.config import BeaconConfig, BusConfig
 from host.daemon.link import Backend
 from host.daemon.sinks import RX, TX, Sink
+from host.daemon.wirelimit import PollSchedule, poll_schedule
 from host.errors import LinkError, NodeError, NodeTimeout
 from protocol import messages as m
 from protocol.frames import encode_frame
@@ -103,6 +108,8 @@ class NodeStats:
     errors: int = 0  # ERROR replies
     offline_count: int = 0
     hints: int = 0
+    slot_misses: int = 0  # v2: POLL reply slots this node left empty
+    reports: int = 0  # bearing replies (BEARING or BEARING2; new or repeated measurements)
 
 
 @dataclass
@@ -115,6 +122,7 @@ class NodeLink:
     state: int | None = None  # last state the node reported
     fw: str | None = None
     proto: int | None = None
+    use_proto: int = 1  # the version it is polled with (min of its pmax and bus.protocol)
     spt: int | None = None
     missed: int = 0
     next_due: float = 0.0  # loop time: next poll / probe / homing check
@@ -141,6 +149,7 @@ class NodeLink:
             "frames": s.frames, "bad_frames": s.bad_frames, "timeouts": s.timeouts,
             "retries": s.retries, "late": late, "errors": s.errors,
             "offline_count": s.offline_count, "hints": s.hints,
+            "protocol": self.use_proto, "slot_misses": s.slot_misses, "reports": s.reports,
         }
         d.update(self.track.info(now_mono))
         d["last_error"] = self.last_error
@@ -213,6 +222,15 @@ class BusMaster:
         self._previous_handler: Any = None
         self.transport_errors = 0  # error reports from the port's transport
         self.guard_waits = 0  # requests that waited for the guard time
+        # protocol v2: the POLL in flight (its future, nodes by address, replies still owed)
+        self._cycle_due = 0.0
+        self._cycle_fut: asyncio.Future[None] | None = None
+        self._cycle_left = 0
+        self.polls = 0  # POLLs sent
+        self.poll_bad_frames = 0  # frames rejected while a POLL's slots ran
+        bt = backend.byte_time_s
+        #: the line's baud rate for slot timing (an unpaced link: the configured one)
+        self.line_baud = int(round(10.0 / bt)) if bt > 0 else bus.baud
 
     @staticmethod
     def _mono() -> float:
@@ -367,6 +385,7 @@ class BusMaster:
             n.next_due = now
             n.backoff = 0.0
         self._next_sync = now
+        self._cycle_due = now
         period = 1.0 / self.cfg.rate_hz
         while not self._stopping:
             if self.protocol.lost.done():
@@ -375,13 +394,21 @@ class BusMaster:
             if self.cfg.sync_interval_s > 0 and now >= self._next_sync:
                 self._sync()
                 self._next_sync = now + self.cfg.sync_interval_s
-            node = min(self.nodes, key=lambda n: n.next_due)
-            if node.next_due > now:
-                wake = node.next_due
+            cycle = [n for n in self.nodes if n.phase == ONLINE and n.use_proto >= 2]
+            node = min((n for n in self.nodes if n.phase != ONLINE or n.use_proto < 2),
+                       key=lambda n: n.next_due, default=None)
+            t_node = node.next_due if node is not None else math.inf
+            t_cycle = self._cycle_due if cycle else math.inf
+            if min(t_node, t_cycle) > now:
+                wake = min(t_node, t_cycle)
                 if self.cfg.sync_interval_s > 0:
                     wake = min(wake, self._next_sync)
                 await self._sleep(wake - now)
                 continue
+            if t_cycle <= t_node:
+                await self._poll_cycle(cycle)
+                continue
+            assert node is not None
             if node.phase == ONLINE:
                 await self._poll(node, period)
             elif node.phase == HOMING:
@@ -439,6 +466,10 @@ class BusMaster:
                       wire_text(proto), m.PROTOCOL_VERSION)
             return
         n.proto = proto
+        pmax = p.get(m.F_PMAX, m.PROTOCOL_VERSION)
+        if not isinstance(pmax, int) or pmax < m.PROTOCOL_VERSION:
+            pmax = m.PROTOCOL_VERSION
+        n.use_proto = min(pmax, self.cfg.protocol, m.PROTOCOL_MAX)
         old_boot = n.track.boot
         if self.core.pong(n.address, p):
             log.warning("node %d rebooted (boot id %s -> %s)", n.address, wire_text(old_boot),
@@ -521,6 +552,7 @@ class BusMaster:
                 n.next_due = self._mono()
             return
         n.missed = 0
+        n.stats.reports += 1
         self._bearing(n, reply)
         if self.hint_source is not None and n.state in TRACKING_STATES:
             # tracking: the hint only refreshes the node's rate; searching: it shows where
@@ -530,10 +562,82 @@ class BusMaster:
             if reply.t_rx - n.last_hint >= interval:
                 await self._hint(n)
 
+    # ------------------------------------------------------------------ protocol v2
+    def schedule(self, nodes: list[NodeLink]) -> PollSchedule:
+        """The POLL for ``nodes`` (slots from the line's baud rate and bus.slot_margin_us)."""
+        return poll_schedule(self.line_baud, [n.address for n in nodes], self.cfg.poll_rounds,
+                             self.cfg.slot_margin_s)
+
+    async def _poll_cycle(self, nodes: list[NodeLink]) -> None:
+        """One POLL for every online v2 node; each reply is taken as it arrives (_on_bytes),
+        the empty slots are counted when the schedule (+ bus.timeout_ms) is over, then the
+        HINTs that are due go out one by one."""
+        loop = asyncio.get_running_loop()
+        period = self.cfg.poll_rounds / self.cfg.rate_hz
+        now = self._mono()
+        self._cycle_due = max(self._cycle_due + period, now - period)
+        sched = self.schedule(nodes)
+        seq = self._next_seq()
+        data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, seq, m.POLL, sched.payload)
+        await self._guard()
+        fut: asyncio.Future[None] = loop.create_future()
+        self._cycle_fut = fut
+        self._cycle_left = sched.replies
+        timer = loop.call_later(sched.cycle_s + self.cfg.timeout_s, _expire, fut)
+        matcher = self.core.matcher
+        matcher.expect_poll(sched.addresses, seq, loop.time(), len(data),
+                            sched.first_us * 1e-6, sched.slot_us * 1e-6, sched.rounds)
+        try:
+            self._send(data)
+            self.polls += 1
+            await fut
+        except TimeoutError:
+            self._quiet_until = loop.time() + self.guard_s
+        finally:
+            timer.cancel()
+            self._cycle_fut = None
+            counts = matcher.poll_counts()
+            self.poll_bad_frames += matcher.settle()
+        for n in nodes:
+            got = counts[n.address]
+            n.stats.frames += got
+            n.stats.reports += got
+            n.stats.slot_misses += sched.rounds - got
+            if got:
+                n.missed = 0
+            elif n.phase == ONLINE:
+                n.missed += 1
+                if n.missed >= self.cfg.offline_after:
+                    self._offline(n, f"missed {n.missed} POLLs")
+        if self.hint_source is None:
+            return
+        for n in nodes:
+            if n.phase != ONLINE or n.state not in TRACKING_STATES:
+                continue
+            interval = self.cfg.hint_interval_s
+            if n.state != m.ST_TRACKING:
+                interval = min(interval, SEARCH_HINT_S)
+            if self._mono() - n.last_hint >= interval:
+                await self._hint(n)
+
+    def _cycle_reply(self, reply: Reply) -> None:
+        """A BEARING2 in its slot: to the estimator now, not at the POLL's end."""
+        n = self.by_addr.get(reply.frame.src)
+        if n is not None:
+            self._bearing(n, reply)
+        self._cycle_left -= 1
+        if self._cycle_left <= 0:
+            self._quiet_until = reply.t_rx + self.guard_s
+            fut = self._cycle_fut
+            if fut is not None and not fut.done():
+                fut.set_result(None)
+
     def _bearing(self, n: NodeLink, reply: Reply) -> None:
         p = reply.frame.payload
         if isinstance(p, dict):
             n.state = p.get(m.F_STATE)
+        elif isinstance(p, list) and len(p) == m.B2_LEN:
+            n.state = p[m.B2_STATE]
         b = self.core.bearing(reply)
         if isinstance(b, Bearing):
             self.on_bearing(b)
@@ -630,8 +734,10 @@ class BusMaster:
     # ------------------------------------------------------------------ input path
     def _on_bytes(self, data: bytes, t_rx: float) -> None:
         self.sink.wire(self.clock.from_mono(t_rx), RX, data)
-        reply = self.core.matcher.feed(data, t_rx)
-        if reply is not None:
+        for reply in self.core.matcher.feed_all(data, t_rx):
+            if reply.kind == m.POLL:
+                self._cycle_reply(reply)
+                continue
             self._quiet_until = t_rx + self.guard_s
             fut = self._reply
             if fut is not None and not fut.done():
@@ -646,9 +752,9 @@ class BusMaster:
     def _on_lost(self, proto: _BusProtocol, exc: Exception | None) -> None:
         if proto is not self.protocol or not self.link_up:
             return  # an earlier link's late callback: it must not cut the backoff short
-        fut = self._reply
-        if fut is not None and not fut.done():
-            fut.set_exception(LinkError(f"port lost: {exc}" if exc else "port closed"))
+        for fut in (self._reply, self._cycle_fut):
+            if fut is not None and not fut.done():
+                fut.set_exception(LinkError(f"port lost: {exc}" if exc else "port closed"))
         self._wake_now()
 
     def _event(self, name: str, info: dict[str, Any]) -> None:
@@ -669,7 +775,8 @@ class BusMaster:
                              "rejected": st["rejected"],
                              "rx_flood_discarded": self.rx_flood_discarded,
                              "transport_errors": self.transport_errors,
-                             "guard_waits": self.guard_waits}
+                             "guard_waits": self.guard_waits, "polls": self.polls,
+                             "poll_bad_frames": self.poll_bad_frames}
         d.update(self.backend.describe())
         return d
 

@@ -79,6 +79,10 @@ class BusConfig:
     sync_interval_s: float = 1.0  # SYNC broadcast period (0 = never)
     reopen_min_s: float = 0.2  # port reopen backoff after it vanished
     reopen_max_s: float = 5.0
+    protocol: int = 2  # newest protocol version used (1: GET_BEARING only, even to v2 nodes)
+    poll_rounds: int = 1  # v2: each POLL asks every node for this many bearings
+    #: v2: how late a node may start in its slot (its loop's jitter); widens every slot
+    slot_margin_s: float = 500e-6
 
 
 @dataclass(frozen=True)
@@ -269,6 +273,10 @@ def _bus(raw: dict[str, Any]) -> BusConfig:
         sync_interval_s=_sync(raw, p, d.sync_interval_s),
         reopen_min_s=_num(raw, "reopen_min_s", p, d.reopen_min_s, lo=0.01, hi=3600.0),
         reopen_max_s=_num(raw, "reopen_max_s", p, d.reopen_max_s, lo=0.01, hi=3600.0),
+        protocol=_int(raw, "protocol", p, d.protocol, lo=1, hi=2),
+        poll_rounds=_int(raw, "poll_rounds", p, d.poll_rounds, lo=1, hi=255),
+        slot_margin_s=_num(raw, "slot_margin_us", p, d.slot_margin_s * 1e6, lo=0.0,
+                           hi=100_000.0) / 1e6,
     )
     _no_extra(raw, p)
     if cfg.reprobe_max_s < cfg.reprobe_min_s:

@@ -11,6 +11,7 @@ from collections import Counter
 from collections.abc import Callable, Collection
 
 from host.loopback.nodes import Tx
+from protocol import messages as M
 from protocol.frames import FrameDecoder
 
 __all__ = ["BusMonitor", "frames_in"]
@@ -70,8 +71,17 @@ class BusMonitor:
         for f in self._host_feed(data):
             if self.log:
                 self.log(_line(t_us, "host", f))
-            if f.src == _ADDR_HOST and f.dst != _ADDR_BROADCAST and f.dst in listeners:
-                self.owed[f.dst] = 1  # a node answers the latest request addressed to it
+            if f.src != _ADDR_HOST:
+                continue
+            if f.dst != _ADDR_BROADCAST:
+                if f.dst in listeners:
+                    self.owed[f.dst] = 1  # a node answers the latest request addressed to it
+                continue
+            if f.kind == M.POLL and isinstance(f.payload, list):  # v2: its named nodes' slots
+                rounds = f.payload[M.P_ROUNDS]
+                for a in f.payload[M.P_ADDRS:]:
+                    if a in listeners:
+                        self.owed[a] = rounds
 
     def node_frames(self, tx: Tx, counters: Counter) -> None:
         dec = self.node.get(tx.addr)
