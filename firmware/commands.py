@@ -10,7 +10,8 @@ addressed to this node, run the command (SPEC section 4) and write its one reply
 POLL (protocol version 2, SPEC 4.10) is answered later, in the node's slots: it sets
 ``slot_due`` (ticks, -1: none), and Node.poll calls ``slot(now)`` once that time has come,
 which sends a BEARING2 if the node is at most the POLL's ``late_us`` late and otherwise skips
-the slot (counted ``slot_late``), so a late node never overlaps a neighbour's slot. A node
+the slot (counted ``slot_late``), so a late node never overlaps a neighbour's slot. Any
+request, and any damaged frame (it may have been one), voids the slots not used yet. A node
 with the setting ``proto_max`` = 1 is a version-1 node: no POLL, version-2 headers refused.
 
 A request is dispatched by a table indexed by its kind (request kinds are 1..9): a list of
@@ -84,6 +85,7 @@ class Commands:
         # the slots of the last POLL (SPEC 1.1): next slot's start, the step to the one after,
         # how many are left, how late a reply may start, the POLL's seq
         self.slot_due = -1
+        self._bad_seen = 0
         self._s_step = 0
         self._s_left = 0
         self._s_late = 0
@@ -112,6 +114,11 @@ class Commands:
                 if rd.ready:
                     rd.ready = False
                     self._frame()
+            if rd.bad != self._bad_seen:
+                # a damaged frame may have been the host's next request (a POLL garbled by a
+                # late neighbour): the slots of the last POLL are void, as on any request
+                self._bad_seen = rd.bad
+                self.slot_due = -1
 
     def discard(self):
         """Read what the UART holds without answering it; returns the frames dropped.

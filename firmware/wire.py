@@ -62,7 +62,7 @@ class RequestReader:
         self.skipped = 0
         self.discarded = 0
         self.errors = {"cobs": 0, "short": 0, "long": 0, "crc": 0}
-
+        self.bad = 0  # damaged runs, all reasons together
     def _foreign(self):
         """True if the window's first three bytes are a header for another node."""
         win = self.win
@@ -116,6 +116,7 @@ class RequestReader:
                 self.skipping = False
                 self.n = 0
                 if w > MAX_ENCODED:
+                    self.bad += 1
                     self.errors["long"] += 1
                     self.discarded += w
                 else:
@@ -158,6 +159,7 @@ class RequestReader:
         return False
 
     def _count(self, r):
+        self.bad += 1
         e = self.errors
         if r == 1:
             e["cobs"] += 1

@@ -67,6 +67,8 @@ class LoopbackConfig:
     optics             extra SimBoard keyword arguments (beam width, amplitude, ...)
     node_factory       "module:function" building (board, node) for one address instead of the
                        firmware (tests use a stand-in node); see nodes.CPythonGroup
+    v1                 addresses whose firmware speaks protocol version 1 only (setting
+                       proto_max = 1: no POLL), for a mixed bus (CPython nodes)
     """
 
     nodes: int = 3
@@ -90,6 +92,7 @@ class LoopbackConfig:
     rp2040: bool = False
     time_scale: float | None = None
     clock: str | None = None
+    v1: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -118,6 +121,11 @@ class LoopbackConfig:
             raise ValueError(f"addresses: need {n} distinct addresses")
         if any(not 1 <= a <= 254 for a in self.addresses):
             raise ValueError("addresses: each must be within 1..254")
+        self.v1 = [int(a) for a in self.v1]
+        if any(a not in self.addresses for a in self.v1):
+            raise ValueError(f"v1: {self.v1} names an address that is not a node")
+        if self.v1 and (self.micropython or self.rp2040):
+            raise ValueError("v1: only with the CPython nodes")
         if not (math.isfinite(self.speed) and self.speed >= 0):
             raise ValueError(f"speed={self.speed}: expected a finite number >= 0")
         if self.noise is not None and not (math.isfinite(self.noise) and self.noise >= 0):
@@ -267,11 +275,13 @@ def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
             kw["time_scale"] = _float(key, value)
         elif key == "tick_ms":
             kw["tick_ms"] = _float(key, value)
+        elif key == "v1":
+            kw["v1"] = [_int(key, v) for v in value.split(",") if v.strip()]
         else:
             raise ValueError(
                 f"sim:// URL: unknown key {key!r} (known: nodes, beacons, headings, path, "
                 "speed, noise, faults, seed, micropython, addresses, baud, ppm, echo, rp2040, "
-                "time_scale, tick_ms)"
+                "time_scale, tick_ms, v1)"
             )
     if "nodes" not in kw:
         for k in ("beacons", "headings_deg", "addresses"):

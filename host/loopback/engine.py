@@ -82,7 +82,8 @@ class Engine:
             mod, _, fn = cfg.node_factory.partition(":")
             factory = getattr(importlib.import_module(mod), fn)
         return CPythonGroup(self.world, cfg.seed, cfg.clock_ppm, cfg.noise, optics,
-                            node_factory=factory, byte_us=self.byte_us)
+                            node_factory=factory, byte_us=self.byte_us,
+                            node_config={a: {"proto_max": 1} for a in cfg.v1})
 
     # ----- who is on the bus
     def muted(self, addr: int) -> bool:

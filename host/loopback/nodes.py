@@ -129,8 +129,9 @@ class CPythonGroup(NodeGroup):
     def __init__(self, world: World, seed: int, max_ppm: float, noise: float | None = None,
                  optics: dict | None = None,
                  node_factory: Callable[..., tuple[object, object]] | None = None,
-                 byte_us: float = 0.0) -> None:
+                 byte_us: float = 0.0, node_config: dict[int, dict] | None = None) -> None:
         self.world = world
+        self.node_config = node_config or {}  # address -> firmware settings (e.g. v1 nodes)
         self.byte_us = byte_us
         self.seed = seed
         self.max_ppm = max_ppm
@@ -158,9 +159,12 @@ class CPythonGroup(NodeGroup):
         s.now = clock.node_us(t_us)
         target = _target_fn(self.world, s, clock.rate)
 
+        kw = dict(self.board_kw)
+        if s.addr in self.node_config:
+            kw["node_config"] = self.node_config[s.addr]
         s.board, s.node = self.factory(
             addr=s.addr, seed=node_seed(self.seed, s.addr, s.boots), target=target,
-            now_us=s.now, **self.board_kw)
+            now_us=s.now, **kw)
         s.uart = s.board.uart
         s.due_in = getattr(s.node, "due_in_us", None)  # µs after the last poll
         s.on = True
@@ -311,8 +315,10 @@ def _target_fn(world: World, s: _Slot, rate: float) -> Callable:
     return target
 
 
-def _firmware_node(*, addr: int, seed: int, target: Callable, now_us: int, **board_kw):
-    """The real thing: firmware.node.Node on firmware.simboard.SimBoard."""
+def _firmware_node(*, addr: int, seed: int, target: Callable, now_us: int,
+                   node_config: dict | None = None, **board_kw):
+    """The real thing: firmware.node.Node on firmware.simboard.SimBoard (``node_config``: its
+    settings, firmware.settings names)."""
     from firmware.node import Node
     from firmware.simboard import SimBoard
 
@@ -324,4 +330,4 @@ def _firmware_node(*, addr: int, seed: int, target: Callable, now_us: int, **boa
     kw.setdefault("target_dt_us", TARGET_GRID_US)
     board = SimBoard(seed=seed, target=target, **kw)
     board.now_us = now_us
-    return board, Node(board, addr)
+    return board, Node(board, addr, node_config)

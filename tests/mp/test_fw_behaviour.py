@@ -800,3 +800,13 @@ def test_a_version_1_node_ignores_poll():
     f = b.ask(M.POLL, [2000, 100, 0, 1, 5], expect=M.ERROR)
     assert f.payload[M.F_CODE] == M.E_VERSION
     assert b.ask(M.GET_BEARING, expect=M.BEARING).payload[M.F_STATE] == M.ST_TRACKING
+
+
+def test_a_damaged_frame_cancels_the_slots_too():
+    b = Bench(addr=5, seed=46, target=_static(1.0))
+    assert b.tracking()
+    b.send(M.POLL, [2000, 100, 0, 3, 5], dst=M.ADDR_BROADCAST)
+    bad = bytearray(encode_frame(M.ADDR_BROADCAST, 0, 9, M.POLL, [2000, 100, 0, 1, 5]))
+    bad[6] ^= 0x10  # a POLL hit by a collision: CRC error
+    assert b.raw(bytes(bad)) == [] and b.node.commands.slot_due == -1
+    assert _slot_replies(b, 10000) == []

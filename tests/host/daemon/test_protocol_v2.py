@@ -1,0 +1,216 @@
+"""Protocol version 2 on the host: the wire limit's arithmetic, POLL replies matched to their
+slots (BEARING2 into Bearings through the same clock map), and, through the loopback's pty, a
+bus of v2 nodes and a mixed bus with a version-1 node: every node polled with the version it
+speaks, no collision, no reply out of turn, empty slots counted per node."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+
+from host.daemon.app import Daemon, DaemonSettings
+from host.daemon.buscore import Bearing, BusCore, ReplyMatcher, bearing2_fields
+from host.daemon.config import BeaconConfig, load_config
+from host.daemon.wirelimit import (
+    BEARING2_MAX_BYTES,
+    byte_s,
+    guard_s,
+    poll_bytes,
+    poll_schedule,
+    v1_limit,
+    v2_limit,
+)
+from host.errors import ConfigError
+from protocol import messages as m
+from protocol.frames import encode_frame
+
+pytestmark = pytest.mark.timeout(180)
+
+
+# ------------------------------------------------------------------ the wire limit
+def test_guard_time_is_two_bytes_or_100_us():
+    assert guard_s(115200) == pytest.approx(20 / 115200)
+    assert guard_s(1_000_000) == pytest.approx(100e-6)  # 2 bytes would be 20 µs
+
+
+def test_limits_by_hand_at_115200():
+    b = 10 / 115200
+    # v1: 10-byte GET_BEARING + 57-byte BEARING + the guard, per bearing
+    assert v1_limit(115200) == pytest.approx(1 / (67 * b + 2 * b))
+    # v2, 3 nodes, 1 round: the POLL (20 bytes) + first_us (a guard) + 3 x (32 bytes + guard)
+    s = poll_schedule(115200, [1, 2, 3], 1)
+    assert s.request_bytes == poll_bytes([1, 2, 3], s.slot_us, s.first_us, s.late_us, 1) == 20
+    assert v2_limit(115200, 3, 1) == pytest.approx(3 / (20 * b + 2 * b + 3 * (32 * b + 2 * b)))
+    assert s.slot_us == math.ceil((32 * b + 2 * b) * 1e6) and s.first_us == math.ceil(2e6 * b)
+    assert s.cycle_s == pytest.approx(20 * b + (s.first_us + 3 * s.slot_us) * 1e-6)
+    # the figures the README quotes: 3 nodes at 115200 get ~93/s each with one round
+    assert 90 < v2_limit(115200, 3, 1) / 3 < 95 and v2_limit(115200, 3, 4) / 3 > 100
+    assert v1_limit(115200) / 3 == pytest.approx(55.7, abs=0.1)
+
+
+def test_more_rounds_and_nodes_share_the_poll_and_approach_the_reply_bound():
+    asymptote = 1 / (BEARING2_MAX_BYTES * byte_s(1_000_000) + guard_s(1_000_000))
+    lims = [v2_limit(1_000_000, 3, r) for r in (1, 2, 4, 8)]
+    assert lims == sorted(lims) and lims[-1] < asymptote and lims[-1] > 0.9 * asymptote
+    assert v2_limit(115200, 32, 1) > 1.9 * v1_limit(115200)
+
+
+def test_the_slot_margin_widens_every_slot_and_is_the_late_allowance():
+    a = poll_schedule(230400, [1, 2], 1)
+    b = poll_schedule(230400, [1, 2], 1, margin_s=300e-6)
+    assert b.slot_us - a.slot_us == 300 and b.late_us == 300 and a.late_us == 0
+    assert b.payload == [b.slot_us, b.first_us, 300, 1, 1, 2]
+    assert b.slot_offset_s(3) == pytest.approx((b.first_us + 3 * b.slot_us) * 1e-6)
+
+
+# ------------------------------------------------------------------ matching POLL replies
+class Clock:
+    def now(self) -> float:
+        return 100.0
+
+    def from_mono(self, mono: float) -> float:
+        return mono
+
+
+def b2(src: int, seq: int, a: int = 1 << 22, now: int = 5_000_000, age: int = 3000,
+       n: int = 7, st: int = m.ST_TRACKING) -> bytes:
+    return encode_frame(m.ADDR_HOST, src, seq, m.BEARING2, [a, now, age, 800, 0, st, n])
+
+
+def test_poll_replies_are_matched_to_their_slots_once_each():
+    rm = ReplyMatcher([1, 2, 3])
+    rm.expect_poll([1, 2, 3], 9, 10.0, 20, 1e-4, 3e-3, 2)
+    got = rm.feed_all(b2(2, 9) + b2(1, 9), 10.01)  # two frames in one chunk
+    assert [(r.frame.src, r.offset_s) for r in got] == [(2, pytest.approx(1e-4 + 3e-3)),
+                                                      (1, pytest.approx(1e-4))]
+    assert all(r.kind == m.POLL and r.t_tx == 10.0 and r.tx_len == 20 for r in got)
+    assert [r.offset_s for r in rm.feed_all(b2(1, 9), 10.02)] == [pytest.approx(1e-4 + 9e-3)]
+    assert rm.feed_all(b2(1, 9), 10.03) == []  # a third reply from node 1: late
+    assert rm.feed_all(b2(3, 8), 10.03) == []  # another POLL's seq: late
+    assert rm.poll_counts() == {1: 2, 2: 1}
+    assert rm.late[1] == 1 and rm.late[3] == 1
+    # a BEARING (v1 kind) from a polled node is not a slot's reply
+    assert rm.feed_all(encode_frame(0, 3, 9, m.HOME_ACK, {m.F_STATE: 4}), 10.04) == []
+    rm.settle()
+    assert rm.feed_all(b2(3, 9), 10.05) == [] and rm.late[3] == 3
+
+
+def test_bearing2_becomes_the_same_bearing_as_bearing():
+    beacons = [BeaconConfig(1, (0.0, 0.0), heading_rad=0.5)]
+    core = BusCore(beacons, Clock(), byte_time_s=10 / 115200)
+    rm = core.matcher
+    rm.expect_poll([1], 3, 50.0, 20, 2e-4, 3e-3, 1)
+    (r,) = rm.feed_all(b2(1, 3, a=1 << 21, now=7_000_000, age=12_000, n=200), 50.006)
+    bear = core.bearing(r)
+    assert isinstance(bear, Bearing)
+    assert bear.theta == pytest.approx((1 << 21) * 2 * math.pi / (1 << 24) + 0.5)
+    assert bear.amplitude == 800
+    # the lobe centre 12 ms before the reply was built; the reply's slot started >= 50.0 +
+    # 20 bytes + 0.2 ms, its last byte by 50.006
+    lo = 50.0 + 20 * 10 / 115200 + 2e-4 - 0.012
+    assert lo - 1e-6 <= bear.t <= 50.006 - 0.012
+    p = bearing2_fields([1, 100, 200, 3, 0, 4, 9])
+    assert p[m.F_TIME] == (100 - 200) & m.TICKS_MASK and p[m.F_MSEQ] == 9
+    assert bearing2_fields([1, 2]) is None and bearing2_fields({"a": 1}) is None
+
+
+def test_config_protocol_keys_are_checked():
+    cfg = load_config(None, {"bus.protocol": 1, "bus.poll_rounds": 4,
+                             "bus.slot_margin_us": 0})
+    assert (cfg.bus.protocol, cfg.bus.poll_rounds, cfg.bus.slot_margin_s) == (1, 4, 0.0)
+    for key, bad in (("bus.protocol", 3), ("bus.protocol", 0), ("bus.poll_rounds", 0),
+                     ("bus.poll_rounds", 256), ("bus.slot_margin_us", -1)):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            load_config(None, {key: bad})
+
+
+# ------------------------------------------------------------------ through the loopback
+# The daemon runs on the loopback's emulated clock (time_scale): the bus timing, slots and
+# timeouts are then the emulation's, whatever else loads the machine (a wall-clock loopback
+# that falls behind would have the daemon time out POLLs the nodes are still answering).
+
+def _emulated(tmp_path, url, body, **over):
+    """Run ``await body(daemon)`` with the daemon on ``url``'s emulated clock."""
+    from host.daemon import emuloop
+    from host.daemon.link import open_backend
+
+    ov = {"bus.url": url + "&time_scale=0.5&tick_ms=0.2", "server.listen": "",
+          "server.unix": str(tmp_path / "d.sock"), "bus.reprobe_min_s": 0.1,
+          "bus.reprobe_max_s": 0.5, "estimator.max_age_s": 0.4, "log_level": "warning"}
+    ov.update(over)
+    cfg = load_config(None, ov)
+    backend = open_backend(cfg.bus.url, cfg.bus.baud, cfg.bus.rs485)
+    backend.start_now()
+
+    async def main():
+        d = Daemon(DaemonSettings(config=cfg, backend=backend))
+        await d.start()
+        task = asyncio.create_task(d.serve_forever())
+        try:
+            return await body(d)
+        finally:
+            d.shutdown()
+            await asyncio.wait_for(task, 30)
+
+    loop = emuloop.EmulatedClockLoop(emuloop.EmulatedClock(backend.clock_path))
+    with asyncio.Runner(loop_factory=lambda: loop) as runner:
+        return runner.run(main())
+
+
+async def _wait(cond, timeout=30.0):
+    """Wait up to ``timeout`` emulated seconds for ``cond()``."""
+    for _ in range(int(timeout / 0.05)):
+        if cond():
+            return True
+        await asyncio.sleep(0.05)
+    return cond()
+
+
+def _tracking(d):
+    return all(n.phase == "online" and n.state == m.ST_TRACKING for n in d.bus.nodes)
+
+
+def test_a_mixed_bus_polls_each_node_with_its_version(tmp_path):
+    async def body(d):
+        assert await _wait(lambda: _tracking(d)), d.nodes_info()
+        assert await _wait(lambda: all(n.track.stats.bearings > 60 for n in d.bus.nodes))
+        info = {n["address"]: n for n in d.nodes_info()}
+        assert [info[a]["protocol"] for a in (1, 2, 3)] == [2, 1, 2]
+        assert all(info[a]["reports"] > 60 for a in (1, 2, 3))
+        assert info[1]["slot_misses"] == info[3]["slot_misses"] == 0
+        assert d.bus.polls > 30
+        st = d.backend.loopback.stats
+        assert st["collisions"] == 0 and st["host_collisions"] == 0, st
+        assert st["out_of_turn"] == 0 and d.bus.core.matcher.stats()["late"] == 0
+        assert d.fusion.current() is not None
+    _emulated(tmp_path, "sim://?nodes=3&seed=5&v1=2", body)
+
+
+def test_protocol_1_polls_v2_nodes_with_get_bearing(tmp_path):
+    async def body(d):
+        assert await _wait(lambda: _tracking(d))
+        assert await _wait(lambda: all(n.stats.reports > 20 for n in d.bus.nodes))
+        assert [n["protocol"] for n in d.nodes_info()] == [1, 1, 1]
+        assert d.bus.polls == 0
+    _emulated(tmp_path, "sim://?nodes=3&seed=6", body, **{"bus.protocol": 1})
+
+
+def test_a_silent_v2_node_leaves_its_slots_empty_and_goes_offline(tmp_path):
+    async def body(d):
+        assert await _wait(lambda: _tracking(d))
+        lb = d.backend.loopback
+        lb.kill_node(3)
+        n3 = d.bus.by_addr[3]
+        assert await _wait(lambda: n3.phase == "offline")
+        assert n3.stats.slot_misses >= d.cfg.bus.offline_after
+        before = [d.bus.by_addr[a].track.stats.bearings for a in (1, 2)]
+        assert await _wait(lambda: all(d.bus.by_addr[a].track.stats.bearings > b + 30
+                                       for a, b in zip((1, 2), before, strict=True)))
+        lb.restore_node(3)
+        assert await _wait(lambda: n3.phase == "online")
+        assert await _wait(lambda: n3.track.stats.bearings > 0)
+        st = lb.stats
+        assert st["collisions"] == 0 and st["host_collisions"] == 0, st
+    _emulated(tmp_path, "sim://?nodes=3&seed=7", body)
