@@ -4,8 +4,10 @@
     await daemon.serve_forever()        # until shutdown() (SIGINT/SIGTERM in the CLI)
 
 ``start()`` does everything that can fail on a user's mistake before anything runs: builds the
-estimator (ConfigError), resolves the bus URL and opens the port once (LinkError), binds the
-pose server (OSError). Then the bus master, the stale heartbeat and the sinks run until
+estimator (ConfigError), resolves every bus URL and opens each port once (LinkError), binds the
+pose server (OSError). Each bus (``Config.buses``) gets its own bus master with the beacons on
+it; all of them feed the one estimator (a beacon's index is its place in ``Config.beacons``,
+its name ``BUS:ADDRESS``). Then the bus master, the stale heartbeat and the sinks run until
 ``shutdown()``, which closes the port, the sockets (the unix socket file is removed) and the
 loopback, and leaves no task behind.
 """
@@ -65,8 +67,10 @@ class Daemon:
         self.clock: Any = settings.replay.clock if settings.replay is not None else HostClock()
         self.sinks = SinkSet(settings.sinks)
         self.server: PoseServer | None = None
-        self.backend: Backend | None = None
-        self.bus: BusMaster | None = None
+        self.backend: Backend | None = None  # bus 0's
+        self.bus: BusMaster | None = None  # bus 0's master
+        self.backends: list[Backend] = []
+        self.masters: list[BusMaster] = []
         self.fusion: Fusion | None = None
         self._tasks: list[asyncio.Task[Any]] = []
         self._stop = asyncio.Event()
@@ -88,11 +92,19 @@ class Daemon:
             if replay is not None:
                 replay.bind(cfg.beacons, on_bearing=self._bearing, sink=self.sinks)
             else:
-                self.backend = self.settings.backend or open_backend(cfg.bus.url, cfg.bus.baud,
-                                                                     cfg.bus.rs485)
-                self.bus = BusMaster(cfg.bus, cfg.beacons, self.backend,
-                                     on_bearing=self._bearing, hint=self.fusion.hint,
-                                     sink=self.sinks, clock=self.clock)
+                for i, bcfg in enumerate(cfg.buses):
+                    given = self.settings.backend if i == 0 else None
+                    backend = given or open_backend(bcfg.url, bcfg.baud, bcfg.rs485)
+                    self.backends.append(backend)
+                    on = [(k, b) for k, b in enumerate(cfg.beacons) if b.bus == i]
+                    self.masters.append(BusMaster(
+                        bcfg, tuple(b for _, b in on), backend, on_bearing=self._bearing,
+                        hint=self.fusion.hint, sink=self.sinks, clock=self.clock,
+                        bus_index=i, indices=tuple(k for k, _ in on)))
+                for mb in self.masters:
+                    mb.tag_bus = len(self.masters) > 1
+                self.backend = self.backends[0]
+                self.bus = self.masters[0]
             if self.settings.serve:
                 self.server = PoseServer(cfg.server, release=release(),
                                          nodes_provider=self.nodes_info,
@@ -100,9 +112,9 @@ class Daemon:
                                          bus_provider=self.bus_info,
                                          unix_clock=self.clock.now)
                 self.sinks.sinks.insert(0, self.server)
-            if self.backend is not None and self.bus is not None:
-                await self.backend.start()
-                await self.bus.open()
+            for backend, master in zip(self.backends, self.masters, strict=True):
+                await backend.start()
+                await master.open()
             # the server goes first in the fan-out (clients get a pose first) but starts last:
             # a recorder that cannot create its file stops the start before any socket exists
             for sink in self.sinks.sinks:
@@ -113,13 +125,14 @@ class Daemon:
         except BaseException:
             await self._close()
             raise
-        feed = self._replay(replay) if replay is not None else self.bus.run(opened=True)
-        self._tasks = [
-            asyncio.create_task(feed, name="optiloc-bus"),
-            asyncio.create_task(self._heartbeat(), name="optiloc-heartbeat"),
-        ]
-        log.info("host-daemon %s: bus %s, %d beacons, method %s", release(), cfg.bus.url,
-                 len(cfg.beacons), cfg.estimator.method)
+        if replay is not None:
+            self._tasks = [asyncio.create_task(self._replay(replay), name="optiloc-bus")]
+        else:
+            self._tasks = [asyncio.create_task(mb.run(opened=True), name=f"optiloc-bus{i}")
+                           for i, mb in enumerate(self.masters)]
+        self._tasks.append(asyncio.create_task(self._heartbeat(), name="optiloc-heartbeat"))
+        log.info("host-daemon %s: bus %s, %d beacons, method %s", release(),
+                 ", ".join(b.url for b in cfg.buses), len(cfg.beacons), cfg.estimator.method)
 
     async def serve_forever(self) -> None:
         """Start (if needed) and run until shutdown(); a crashed task ends it with its error.
@@ -143,8 +156,8 @@ class Daemon:
     def shutdown(self) -> None:
         """Ask serve_forever() to return (safe from a signal handler)."""
         self._stop.set()
-        if self.bus is not None:
-            self.bus.stop()
+        for mb in self.masters:
+            mb.stop()
 
     async def aclose(self) -> None:
         """Shut down and wait until everything is released."""
@@ -156,8 +169,8 @@ class Daemon:
             return
         self._closed = True
         ran = bool(self._tasks)
-        if self.bus is not None:
-            self.bus.stop()
+        for mb in self.masters:
+            mb.stop()
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
@@ -165,11 +178,11 @@ class Daemon:
                 await t
         self._tasks = []
         await self.sinks.close()
-        if self.bus is not None:
-            self.bus.close_link()
-            await self.bus.wait_closed()
-        if self.backend is not None:
-            await self.backend.stop()
+        for mb in self.masters:
+            mb.close_link()
+            await mb.wait_closed()
+        for backend in self.backends:
+            await backend.stop()
         # let transports' connection_lost callbacks run before the loop goes away
         await asyncio.sleep(0)
         if ran:
@@ -195,15 +208,19 @@ class Daemon:
 
     # ------------------------------------------------------------------ health
     def nodes_info(self) -> list[dict[str, Any]]:
-        if self.bus is not None:
-            return self.bus.nodes_info()
+        if self.masters:
+            return [d for mb in self.masters for d in mb.nodes_info()]
         if self.settings.replay is not None:
             return self.settings.replay.nodes_info()
         return []
 
     def bus_info(self) -> dict[str, Any]:
-        if self.bus is not None:
-            return self.bus.bus_info()
+        """Bus 0's health; with several buses, every bus's under ``buses`` as well."""
+        if self.masters:
+            d = self.masters[0].bus_info()
+            if len(self.masters) > 1:
+                d["buses"] = [mb.bus_info() for mb in self.masters]
+            return d
         if self.settings.replay is not None:
             return self.settings.replay.bus_info()
         return {}

@@ -295,10 +295,14 @@ class BusCore:
     """Reply matching plus the per-node mapping of replies to bearings, for one bus."""
 
     def __init__(self, beacons: Iterable[Any], clock: MonoClock, byte_time_s: float = 0.0,
-                 wrap_bits: int = DEFAULT_WRAP_BITS) -> None:
-        """``beacons``: objects with ``address`` and ``heading_rad`` (the config's beacons)."""
+                 wrap_bits: int = DEFAULT_WRAP_BITS,
+                 indices: Iterable[int] | None = None) -> None:
+        """``beacons``: objects with ``address`` and ``heading_rad`` (this bus's beacons);
+        ``indices``: their indices in the estimator (default 0, 1, ...: one bus)."""
+        beacons = list(beacons)
+        idx = list(indices) if indices is not None else list(range(len(beacons)))
         self.tracks = {b.address: NodeTrack(b.address, i, b.heading_rad, wrap_bits)
-                       for i, b in enumerate(beacons)}
+                       for i, b in zip(idx, beacons, strict=True)}
         self.matcher = ReplyMatcher(self.tracks)
         self.clock = clock
         self.byte_time_s = byte_time_s

@@ -143,7 +143,8 @@ class NodeLink:
     def info(self, now_mono: float, late: int = 0) -> dict[str, Any]:
         s = self.stats
         d: dict[str, Any] = {
-            "address": self.address, "online": self.phase == ONLINE, "phase": self.phase,
+            "address": self.address, "bus": self.beacon.bus, "name": self.beacon.name,
+            "beacon": self.track.index, "online": self.phase == ONLINE, "phase": self.phase,
             "state": state_name(self.state) if self.state is not None else None,
             "fw": None if self.fw is None else wire_text(self.fw),
             "frames": s.frames, "bad_frames": s.bad_frames, "timeouts": s.timeouts,
@@ -192,15 +193,20 @@ class BusMaster:
                  on_bearing: Callable[[Bearing], Any],
                  hint: Callable[[int, float], tuple[float, float] | None] | None = None,
                  sink: Sink | None = None, clock: HostClock | None = None,
-                 wrap_bits: int | None = None) -> None:
+                 wrap_bits: int | None = None, bus_index: int = 0,
+                 indices: tuple[int, ...] | None = None) -> None:
+        """``beacons``: the ones on this bus; ``indices``: their estimator indices (default
+        0, 1, ...); ``bus_index``: this bus's place in Config.buses (in ?NODES and events)."""
         self.cfg = bus
+        self.bus_index = bus_index
+        self.tag_bus = False
         self.backend = backend
         self.on_bearing = on_bearing
         self.hint_source = hint
         self.sink = sink or Sink()
         self.clock = clock or HostClock()
         self.core = BusCore(beacons, self.clock, backend.byte_time_s,
-                            wrap_bits or DEFAULT_WRAP_BITS)
+                            wrap_bits or DEFAULT_WRAP_BITS, indices)
         self.nodes = [NodeLink(b, self.core.tracks[b.address]) for b in beacons]
         self.by_addr = {n.address: n for n in self.nodes}
         self.transport: asyncio.Transport | None = None
@@ -758,6 +764,8 @@ class BusMaster:
         self._wake_now()
 
     def _event(self, name: str, info: dict[str, Any]) -> None:
+        if self.tag_bus:  # a daemon with several buses says which each event is from
+            info = {**info, "bus": self.bus_index}
         self.sink.event(self.clock.now(), name, info)
 
     # ------------------------------------------------------------------ health
@@ -768,7 +776,8 @@ class BusMaster:
 
     def bus_info(self) -> dict[str, Any]:
         st = self.core.matcher.stats()
-        d: dict[str, Any] = {"link_up": self.link_up, "opens": self.link_opens,
+        d: dict[str, Any] = {"bus": self.bus_index, "link_up": self.link_up,
+                             "opens": self.link_opens,
                              "losses": self.link_losses, "echoes": st["echoes"],
                              "unsolicited": st["unsolicited"], "frames": st["frames"],
                              "discarded_bytes": st["discarded_bytes"],

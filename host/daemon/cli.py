@@ -52,8 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
                "period, retry and pose time is then emulated time (pose Unix time = the "
                "loopback's start + emulated seconds). sim:// starts that clock itself; for a "
                "separate `host-loopback --rp2040` give --clock PATH (it prints the path).")
-    ap.add_argument("--bus", metavar="URL",
-                    help="serial device (/dev/ttyAMA0), socket://HOST:PORT or sim://...")
+    ap.add_argument("--bus", metavar="URL", action="append",
+                    help="serial device (/dev/ttyAMA0), socket://HOST:PORT or sim://...; "
+                         "repeat it for more buses (bus 0, 1, ...: each beacon's `bus` in the "
+                         "config says which it is on)")
     ap.add_argument("--baud", type=int, metavar="N", help="bit rate (default 115200)")
     ap.add_argument("--config", metavar="FILE.toml", help="configuration file")
     ap.add_argument("--listen", metavar="HOST:PORT",
@@ -76,8 +78,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
+    urls = args.bus or []
     overrides: dict[str, Any] = {
-        "bus.url": args.bus, "bus.baud": args.baud, "server.listen": args.listen,
+        "bus.url": urls[0] if urls else None, "bus.baud": args.baud,
+        "buses": [{"url": u} for u in urls] if len(urls) > 1 else None,
+        "server.listen": args.listen,
         "server.unix": args.unix, "estimator.method": args.method, "bus.rate_hz": args.rate,
         "log_level": args.log_level,
     }
@@ -96,6 +101,9 @@ def _record_replay(args: argparse.Namespace, cfg: Config) -> tuple[Config, Any, 
         return cfg, None, lambda _daemon: []
     from host.record import daemon_options
 
+    if getattr(args, "record", None) and len(cfg.buses) > 1:  # /bus/frames is one bus's bytes
+        raise ValueError(f"--record {args.record}: recording more than one bus is not "
+                         "supported yet (record one bus at a time)")
     cfg, replay = daemon_options.prepare(args, cfg)
     return cfg, replay, lambda daemon: daemon_options.recorder_sinks(args, cfg, lambda: daemon)
 

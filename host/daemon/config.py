@@ -59,6 +59,12 @@ class BeaconConfig:
     position: tuple[float, float]
     heading_rad: float = 0.0  # global azimuth of the stepper frame's zero, CCW from +x
     sigma_rad: float = math.radians(1.0)
+    bus: int = 0  # which bus it is on (an index into Config.buses); addresses are per bus
+
+    @property
+    def name(self) -> str:
+        """How the daemon names the beacon: ``BUS:ADDRESS`` (``0:3``: address 3 on bus 0)."""
+        return f"{self.bus}:{self.address}"
 
 
 @dataclass(frozen=True)
@@ -137,9 +143,17 @@ class Config:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     server: ServerConfig = field(default_factory=ServerConfig)
 
-    def beacon_index(self, address: int) -> int:
+    #: further buses ([[buses]] in the file, or --bus given more than once); ``bus`` is the first
+    extra_buses: tuple[BusConfig, ...] = ()
+
+    @property
+    def buses(self) -> tuple[BusConfig, ...]:
+        """Every bus, in index order (a beacon's ``bus`` indexes this)."""
+        return (self.bus, *self.extra_buses)
+
+    def beacon_index(self, address: int, bus: int = 0) -> int:
         for i, b in enumerate(self.beacons):
-            if b.address == address:
+            if b.address == address and b.bus == bus:
                 return i
         raise KeyError(address)
 
@@ -218,20 +232,21 @@ def parse_hostport(text: str, key: str) -> tuple[str, int]:
     return host, p
 
 
-def _beacons(items: Any) -> tuple[BeaconConfig, ...]:
+def _beacons(items: Any, n_buses: int = 1) -> tuple[BeaconConfig, ...]:
     if not isinstance(items, list) or not items:
         raise ConfigError("beacons", "must be a non-empty array of tables ([[beacons]])")
     out: list[BeaconConfig] = []
-    seen: set[int] = set()
+    seen: set[tuple[int, int]] = set()
     for n, item in enumerate(items):
         path = f"beacons[{n}]."
         if not isinstance(item, dict):
             raise ConfigError(f"beacons[{n}]", "must be a table")
         raw = dict(item)
+        bus = _int(raw, "bus", path, 0, lo=0, hi=max(n_buses - 1, 0))
         addr = _int(raw, "address", path, n + 1, lo=1, hi=254)
-        if addr in seen:
-            raise ConfigError(f"{path}address", f"duplicate address {addr}")
-        seen.add(addr)
+        if (bus, addr) in seen:
+            raise ConfigError(f"{path}address", f"duplicate address {addr} on bus {bus}")
+        seen.add((bus, addr))
         pos = raw.pop("position", None)
         if (not isinstance(pos, list) or len(pos) != 2
                 or not all(isinstance(c, int | float) and not isinstance(c, bool)
@@ -242,7 +257,7 @@ def _beacons(items: Any) -> tuple[BeaconConfig, ...]:
         sigma = _num(raw, "sigma_deg", path, 1.0, lo=1e-4, hi=45.0)
         _no_extra(raw, path)
         out.append(BeaconConfig(addr, (float(pos[0]), float(pos[1])),
-                                math.radians(heading), math.radians(sigma)))
+                                math.radians(heading), math.radians(sigma), bus))
     if len(out) < 2:
         raise ConfigError("beacons", "at least two beacons are needed to triangulate")
     pts = {b.position for b in out}
@@ -251,12 +266,12 @@ def _beacons(items: Any) -> tuple[BeaconConfig, ...]:
     return tuple(out)
 
 
-def _bus(raw: dict[str, Any]) -> BusConfig:
-    p = "bus."
-    d = BusConfig()
+def _bus(raw: dict[str, Any], p: str = "bus.", d: BusConfig | None = None) -> BusConfig:
+    """One bus's table (``p`` names it in errors); missing keys take ``d``'s values."""
+    d = d or BusConfig()
     url = _str(raw, "url", p, d.url).strip()
     if not url:
-        raise ConfigError("bus.url", "must not be empty")
+        raise ConfigError(f"{p}url", "must not be empty")
     cfg = BusConfig(
         url=url,
         baud=_int(raw, "baud", p, d.baud, lo=300, hi=20_000_000),
@@ -280,10 +295,30 @@ def _bus(raw: dict[str, Any]) -> BusConfig:
     )
     _no_extra(raw, p)
     if cfg.reprobe_max_s < cfg.reprobe_min_s:
-        raise ConfigError("bus.reprobe_max_s", "must be >= bus.reprobe_min_s")
+        raise ConfigError(f"{p}reprobe_max_s", f"must be >= {p}reprobe_min_s")
     if cfg.reopen_max_s < cfg.reopen_min_s:
-        raise ConfigError("bus.reopen_max_s", "must be >= bus.reopen_min_s")
+        raise ConfigError(f"{p}reopen_max_s", f"must be >= {p}reopen_min_s")
     return cfg
+
+
+def _buses(raw: dict[str, Any], first: BusConfig) -> tuple[BusConfig, ...]:
+    """``[[buses]]``: each table overrides [bus]'s values; absent: the one [bus]."""
+    items = raw.pop("buses", None)
+    if items is None:
+        return (first,)
+    if not isinstance(items, list) or not items or len(items) > 16:
+        raise ConfigError("buses", "must be an array of 1..16 tables ([[buses]])")
+    out = []
+    urls: set[str] = set()
+    for k, item in enumerate(items):
+        if not isinstance(item, dict):
+            raise ConfigError(f"buses[{k}]", "must be a table")
+        b = _bus(dict(item), f"buses[{k}].", first)
+        if b.url in urls and not b.url.startswith("sim://"):
+            raise ConfigError(f"buses[{k}].url", f"{b.url} is already bus {sorted(urls)}")
+        urls.add(b.url)
+        out.append(b)
+    return tuple(out)
 
 
 def _sync(raw: dict[str, Any], p: str, default: float) -> float:
@@ -414,18 +449,23 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     level = _str(raw, "log_level", "", "info").lower()
     if level not in LOG_LEVELS:
         raise ConfigError("log_level", f"must be one of {', '.join(LOG_LEVELS)}, got {level!r}")
+    buses = _buses(raw, _bus(_table(raw, "bus", "")))
+    bus = buses[0]
     beacons_raw = raw.pop("beacons", None)
     if beacons_raw is None:
         beacons = Config().beacons
     else:
-        beacons = _beacons(beacons_raw)
-    bus = _bus(_table(raw, "bus", ""))
-    check_bus_capacity(bus, len(beacons))
+        beacons = _beacons(beacons_raw, len(buses))
+    for i, b in enumerate(buses):
+        on = sum(1 for x in beacons if x.bus == i)
+        if on == 0:
+            raise ConfigError(f"buses[{i}]", "no beacon is on this bus (beacons[].bus)")
+        check_bus_capacity(b, on)
     est = _estimator(_table(raw, "estimator", ""), bus.rate_hz)
     server = _server(_table(raw, "server", ""))
     _no_extra(raw, "")
     return Config(grid_unit_m=grid, log_level=level, beacons=beacons, bus=bus,
-                  estimator=est, server=server)
+                  estimator=est, server=server, extra_buses=buses[1:])
 
 
 def set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:

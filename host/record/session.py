@@ -48,7 +48,7 @@ def config_from_session(session: dict[str, Any]) -> Config:
         est_raw["R"] = _tuples(est_raw["R"])
     return Config(
         **{k: v for k, v in _pick(Config, raw).items()
-           if k not in ("beacons", "bus", "estimator", "server")},
+           if k not in ("beacons", "bus", "estimator", "server", "extra_buses")},
         beacons=beacons,
         bus=BusConfig(**_pick(BusConfig, raw.get("bus"))),
         estimator=EstimatorConfig(**est_raw),
