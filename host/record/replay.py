@@ -3,8 +3,9 @@
 No serial port: a ``ReplaySource`` walks a recording's ``/bus/frames`` in file order through a
 ``host.daemon.buscore.BusCore`` it builds itself, the same object the live bus master drives,
 through the same public methods: each recorded request (tx) is ``matcher.expect``-ed as the one
-in flight; each recorded rx chunk goes to ``matcher.feed`` (decoder, echo and address
-filtering, reply matching); a BEARING reply to GET_BEARING goes to ``core.bearing`` (clock map,
+in flight (a POLL, protocol v2: ``expect_poll`` with the slots it names); each recorded rx
+chunk goes to ``matcher.feed_all`` (decoder, echo and address filtering, reply matching); a
+BEARING reply to GET_BEARING (or BEARING2 in a POLL's slot) goes to ``core.bearing`` (clock map,
 timestamp checks, repeat and quality filtering, heading offset) and the Bearing to the daemon's
 glue (fusion -> sinks -> pose server) exactly as live; a PONG to ``core.pong`` (the reboot rule).
 Time comes from the recording: ``ReplayClock`` maps the recorded host times to themselves, so
@@ -114,6 +115,13 @@ class ReplaySource:
     def _tx(self, t: float, data: bytes) -> None:
         assert self.core is not None
         for f in self._tx_decoder.feed(data):
+            if f.kind == m.POLL and isinstance(f.payload, list):  # protocol v2: its slots
+                p = f.payload
+                self.core.matcher.settle()
+                self.core.matcher.expect_poll(p[m.P_ADDRS:], f.seq, t, len(data),
+                                              p[m.P_FIRST] * 1e-6, p[m.P_SLOT] * 1e-6,
+                                              p[m.P_ROUNDS])
+                continue
             if f.dst == m.ADDR_BROADCAST or f.dst not in self.core.tracks:
                 continue
             self.core.matcher.settle()  # a new request: the one before is over
@@ -122,8 +130,7 @@ class ReplaySource:
 
     def _rx(self, t: float, data: bytes) -> None:
         assert self.core is not None
-        reply = self.core.matcher.feed(data, t)
-        if reply is not None:
+        for reply in self.core.matcher.feed_all(data, t):
             self._reply(reply)
 
     def _reply(self, reply: Reply) -> None:
@@ -131,7 +138,8 @@ class ReplaySource:
         assert self.core is not None
         self.stats.replies += 1
         frame = reply.frame
-        if frame.kind == m.BEARING and reply.kind == m.GET_BEARING:
+        if (frame.kind == m.BEARING and reply.kind == m.GET_BEARING) or (
+                frame.kind == m.BEARING2 and reply.kind == m.POLL):
             b = self.core.bearing(reply)
             if isinstance(b, Bearing):
                 self.stats.bearings += 1

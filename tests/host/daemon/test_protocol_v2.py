@@ -13,6 +13,7 @@ import pytest
 from host.daemon.app import Daemon, DaemonSettings
 from host.daemon.buscore import Bearing, BusCore, ReplyMatcher, bearing2_fields
 from host.daemon.config import BeaconConfig, load_config
+from host.daemon.sinks import Sink
 from host.daemon.wirelimit import (
     BEARING2_MAX_BYTES,
     byte_s,
@@ -131,8 +132,9 @@ def test_config_protocol_keys_are_checked():
 # timeouts are then the emulation's, whatever else loads the machine (a wall-clock loopback
 # that falls behind would have the daemon time out POLLs the nodes are still answering).
 
-def _emulated(tmp_path, url, body, **over):
-    """Run ``await body(daemon)`` with the daemon on ``url``'s emulated clock."""
+def _emulated(tmp_path, url, body, sinks=None, **over):
+    """Run ``await body(daemon)`` with the daemon on ``url``'s emulated clock (``sinks(cfg)``:
+    extra sinks)."""
     from host.daemon import emuloop
     from host.daemon.link import open_backend
 
@@ -145,7 +147,8 @@ def _emulated(tmp_path, url, body, **over):
     backend.start_now()
 
     async def main():
-        d = Daemon(DaemonSettings(config=cfg, backend=backend))
+        d = Daemon(DaemonSettings(config=cfg, backend=backend,
+                                  sinks=sinks(cfg) if sinks else []))
         await d.start()
         task = asyncio.create_task(d.serve_forever())
         try:
@@ -214,3 +217,48 @@ def test_a_silent_v2_node_leaves_its_slots_empty_and_goes_offline(tmp_path):
         st = lb.stats
         assert st["collisions"] == 0 and st["host_collisions"] == 0, st
     _emulated(tmp_path, "sim://?nodes=3&seed=7", body)
+
+
+def test_a_v2_session_records_and_replays_from_its_bus_bytes(tmp_path):
+    """POLL and BEARING2 on the recording's /bus/frames replay through the same core: the
+    replay's bearings and poses are the live ones (v1 recordings replay as before:
+    tests/host/record/test_golden.py)."""
+    from host.record import schemas as S
+    from host.record.reader import read_recording
+    from host.record.replay import replay_poses
+    from host.record.session import session_from_config
+    from host.record.writer import Recorder
+
+    path = tmp_path / "v2.mcap"
+
+    async def body(d):
+        assert await _wait(lambda: _tracking(d))
+        assert await _wait(lambda: d.fusion.bearings > 150)
+        return d.fusion.bearings
+
+    def add_recorder(cfg):
+        return [Recorder(str(path), session_from_config(cfg, byte_time_s=10 / 115200),
+                         chunk_size=4096)]
+
+    live = _emulated(tmp_path, "sim://?nodes=3&seed=8", body, sinks=add_recorder)
+    rec = read_recording(str(path))
+    frames = [f.data for f in rec.topic(S.T_FRAMES)]
+    assert any(f["dir"] == "tx" for f in frames)
+    class Keep(Sink):
+        def __init__(self):
+            self.got = []
+
+        def bearing(self, b):
+            self.got.append(b)
+
+    keep = Keep()
+    poses, stats = asyncio.run(replay_poses(rec, sinks=[keep]))
+    recorded = [m.data for m in rec.topic(S.T_BEARINGS)]
+    assert stats.bearings == len(recorded) == len(keep.got) >= live > 150
+    for b, r in zip(keep.got, recorded, strict=True):
+        # the angle is the payload's, to the bit; the time goes through the clock map, whose
+        # request times the recording has as Unix time read at the send (live: the loop's
+        # monotonic time mapped), so the clock maps settle alike but not to the bit
+        assert (b.address, b.index, b.theta) == (r["node"], r["beacon"], r["theta"])
+        assert abs(b.t - r["t"]) < 5e-3
+    assert len(poses) > 100
