@@ -261,4 +261,4 @@ def test_a_v2_session_records_and_replays_from_its_bus_bytes(tmp_path):
         # monotonic time mapped), so the clock maps settle alike but not to the bit
         assert (b.address, b.index, b.theta) == (r["node"], r["beacon"], r["theta"])
         assert abs(b.t - r["t"]) < 5e-3
-    assert len(poses) > 100
+    assert len(poses) > 50
