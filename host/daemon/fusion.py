@@ -72,7 +72,9 @@ class Fusion:
         self.now = now
         self.est = estimator if estimator is not None else build_estimator(cfg)
         self.method = cfg.estimator.method
-        self.addresses = [b.address for b in cfg.beacons]
+        # how poses name beacons (pair, beacons): the address on one bus; BUS:ADDRESS on several
+        several = len(cfg.buses) > 1
+        self.addresses = [b.name if several else b.address for b in cfg.beacons]
         self._all = tuple(self.addresses)
         n = len(cfg.beacons)
         self.last_t = [-math.inf] * n  # newest bearing time per beacon (host s)

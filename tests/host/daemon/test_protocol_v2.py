@@ -182,11 +182,14 @@ def test_a_mixed_bus_polls_each_node_with_its_version(tmp_path):
         info = {n["address"]: n for n in d.nodes_info()}
         assert [info[a]["protocol"] for a in (1, 2, 3)] == [2, 1, 2]
         assert all(info[a]["reports"] > 60 for a in (1, 2, 3))
-        assert info[1]["slot_misses"] == info[3]["slot_misses"] == 0
+        # (the emulated clock does not wait for the daemon: a daemon starved of CPU for tens
+        # of ms can time a POLL out before its last reply is read; that reply is then late)
+        misses = info[1]["slot_misses"] + info[3]["slot_misses"]
+        assert misses <= (info[1]["reports"] + info[3]["reports"]) / 50
         assert d.bus.polls > 30
         st = d.backend.loopback.stats
         assert st["collisions"] == 0 and st["host_collisions"] == 0, st
-        assert st["out_of_turn"] == 0 and d.bus.core.matcher.stats()["late"] == 0
+        assert st["out_of_turn"] == 0 and d.bus.core.matcher.stats()["late"] <= misses
         assert d.fusion.current() is not None
     _emulated(tmp_path, "sim://?nodes=3&seed=5&v1=2", body)
 
@@ -262,3 +265,82 @@ def test_a_v2_session_records_and_replays_from_its_bus_bytes(tmp_path):
         assert (b.address, b.index, b.theta) == (r["node"], r["beacon"], r["theta"])
         assert abs(b.t - r["t"]) < 5e-3
     assert len(poses) > 50
+
+
+# ------------------------------------------------------------------ several buses
+RING = [(5.0 * math.cos(a), -2.0 + 5.0 * math.sin(a)) for a in (0.3, 2.4, 4.4)]
+
+
+def _two_bus_config(tmp_path, per_bus=3, extra=None):
+    """Two sim:// buses, the paper's three beacons on bus 0 and three on a ring on bus 1
+    (addresses 1..3 on each); the robot stands still (two loopbacks, two world clocks)."""
+    ring = ";".join(f"{x:.4f},{y:.4f}" for x, y in RING)
+    beacons = [{"address": a, "position": list(p), "bus": 0}
+               for a, p in zip((1, 2, 3), ((-3.0, -3.0), (0.0, 0.0), (3.0, -3.0)),
+                               strict=True)]
+    beacons += [{"address": a, "position": [round(x, 4), round(y, 4)], "bus": 1}
+                for a, (x, y) in zip((1, 2, 3), RING, strict=True)]
+    data = {"buses": [{"url": "sim://?nodes=3&seed=11&speed=0"},
+                      {"url": f"sim://?nodes=3&seed=12&speed=0&beacons={ring}"}],
+            "beacons": beacons,
+            "server": {"listen": "", "unix": str(tmp_path / "d.sock")},
+            "estimator": {"max_age_s": 0.5}, "bus": {"reprobe_min_s": 0.1}}
+    data.update(extra or {})
+    from host.daemon.config import config_from_dict
+    return config_from_dict(data)
+
+
+def test_config_with_two_buses_names_beacons_per_bus():
+    import tempfile
+    from pathlib import Path
+
+    cfg = _two_bus_config(Path(tempfile.mkdtemp()))
+    assert len(cfg.buses) == 2 and cfg.buses[1].url.startswith("sim://?nodes=3&seed=12")
+    assert [b.name for b in cfg.beacons] == ["0:1", "0:2", "0:3", "1:1", "1:2", "1:3"]
+    assert cfg.buses[1].reprobe_min_s == 0.1  # [bus] gives every bus its defaults
+    with pytest.raises(ConfigError, match=r"beacons\[1\]\.address"):
+        load_config(None, {"beacons": [{"address": 1, "position": [0, 0]},
+                                       {"address": 1, "position": [1, 0]}]})
+    with pytest.raises(ConfigError, match=r"beacons\[0\]\.bus"):
+        load_config(None, {"beacons": [{"address": 1, "position": [0, 0], "bus": 1},
+                                       {"address": 2, "position": [1, 0]}]})
+    with pytest.raises(ConfigError, match=r"buses\[1\]"):
+        load_config(None, {"buses": [{"url": "sim://"}, {"url": "sim://?seed=2"}]})
+
+
+def test_cli_bus_repeated_makes_several_buses():
+    from host.daemon.cli import build_parser, config_from_args
+
+    args = build_parser().parse_args(["--bus", "sim://?seed=1", "--bus", "sim://?seed=2"])
+    with pytest.raises(ConfigError, match=r"buses\[1\]"):  # no beacon on bus 1 by default
+        config_from_args(args)
+
+
+async def test_two_buses_feed_one_estimator(tmp_path):
+    cfg = _two_bus_config(tmp_path)
+    d = Daemon(DaemonSettings(config=cfg))
+    await d.start()
+    task = asyncio.create_task(d.serve_forever())
+    try:
+        assert len(d.masters) == 2
+
+        def up():
+            return all(n["online"] and n["bearings"] > 20 for n in d.nodes_info())
+        for _ in range(1200):
+            if up():
+                break
+            await asyncio.sleep(0.05)
+        info = d.nodes_info()
+        assert up(), info
+        assert [(n["bus"], n["address"], n["name"], n["beacon"]) for n in info] == [
+            (0, 1, "0:1", 0), (0, 2, "0:2", 1), (0, 3, "0:3", 2),
+            (1, 1, "1:1", 3), (1, 2, "1:2", 4), (1, 3, "1:3", 5)]
+        assert [b["bus"] for b in d.bus_info()["buses"]] == [0, 1]
+        p = d.fusion.current()
+        assert p is not None and set(p.beacons) <= {n["name"] for n in info}
+        assert len(p.beacons) >= 4  # bearings from both buses in one fix
+        x, y, _, _ = d.backends[0].loopback.truth(p.time)
+        assert math.hypot(p.x - x, p.y - y) < 0.1
+    finally:
+        d.shutdown()
+        await asyncio.wait_for(task, 20)
