@@ -591,10 +591,11 @@ class BusMaster:
         self._cycle_left = sched.replies
         timer = loop.call_later(sched.cycle_s + self.cfg.timeout_s, _expire, fut)
         matcher = self.core.matcher
-        matcher.expect_poll(sched.addresses, seq, loop.time(), len(data),
+        t_tx = loop.time()
+        matcher.expect_poll(sched.addresses, seq, t_tx, len(data),
                             sched.first_us * 1e-6, sched.slot_us * 1e-6, sched.rounds)
         try:
-            self._send(data)
+            self._send(data, t_tx)
             self.polls += 1
             await fut
         except TimeoutError:
@@ -679,11 +680,14 @@ class BusMaster:
         self._seq = (self._seq + 1) & 0xFF
         return self._seq
 
-    def _send(self, data: bytes) -> None:
+    def _send(self, data: bytes, t_mono: float | None = None) -> None:
+        """Write a frame; the recorder gets it stamped ``t_mono`` (the time the matcher was
+        told), so a replay feeds the clock maps the very times the live core had."""
         if self.transport is None or self.transport.is_closing():
             raise LinkError("port closed")
         self.transport.write(data)
-        self.sink.wire(self.clock.now(), TX, data)
+        t = self.clock.now() if t_mono is None else self.clock.from_mono(t_mono)
+        self.sink.wire(t, TX, data)
 
     async def _guard(self) -> None:
         """Keep the line quiet for the guard time after the last reply or timeout."""
@@ -711,9 +715,10 @@ class BusMaster:
             self._reply = fut
             timeout = self.cfg.timeout_s + (len(data) + REPLY_ALLOWANCE) * self.backend.byte_time_s
             timer = loop.call_later(timeout, _expire, fut)
-            matcher.expect(n.address, seq, kind, loop.time(), len(data))
+            t_tx = loop.time()
+            matcher.expect(n.address, seq, kind, t_tx, len(data))
             try:
-                self._send(data)
+                self._send(data, t_tx)
                 reply = await fut
             except TimeoutError:
                 n.stats.timeouts += 1

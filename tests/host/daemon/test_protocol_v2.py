@@ -259,11 +259,10 @@ def test_a_v2_session_records_and_replays_from_its_bus_bytes(tmp_path):
     recorded = [m.data for m in rec.topic(S.T_BEARINGS)]
     assert stats.bearings == len(recorded) == len(keep.got) >= live > 150
     for b, r in zip(keep.got, recorded, strict=True):
-        # the angle is the payload's, to the bit; the time goes through the clock map, whose
-        # request times the recording has as Unix time read at the send (live: the loop's
-        # monotonic time mapped), so the clock maps settle alike but not to the bit
-        assert (b.address, b.index, b.theta) == (r["node"], r["beacon"], r["theta"])
-        assert abs(b.t - r["t"]) < 5e-3
+        # the recording stamps each request with the time the live matcher was given, so the
+        # replay's clock maps see the same numbers: the same bearings, to the bit
+        assert (b.address, b.index, b.theta, b.t) == (r["node"], r["beacon"], r["theta"],
+                                                       r["t"])
     assert len(poses) > 50
 
 

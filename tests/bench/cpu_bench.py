@@ -1,0 +1,133 @@
+"""Daemon CPU benchmark: 3 beacons and 32 beacons on two buses, each with 50 watching clients.
+
+    python -m tests.bench.cpu_bench [--seconds 20] [--clients 50] [--cases 3,32x2]
+
+The daemon runs in this process on the wall clock; each bus is a CPython loopback
+(``sim://``, its own child process, the real firmware) at 230400 baud with protocol v2; the
+clients are one child process (tests.bench.daemon_bench's). Figures: the daemon's process CPU
+time over the window / wall time (one core = 100%), the bearings and poses it handled per
+second, and the CPU per 1000 bearings (so a run whose loopbacks could not keep real time on a
+loaded machine, and hence delivered fewer bearings, can be read for what it is: the loopbacks'
+lag is printed too). The 32-beacon site: 16 beacons per bus on a ring of radius 5 around the
+robot's circle, alternately on bus 0 and bus 1, addresses 1..16 on each.
+
+Targets (issue 14): <= 15% of a core with 3 nodes and 50 clients, <= 40% with 32 beacons on
+two buses. Printed, not asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from host.daemon.app import Daemon, DaemonSettings
+from host.daemon.config import config_from_dict
+
+REPO = Path(__file__).resolve().parents[2]
+BAUD = 230400
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def site_32x2() -> tuple[list[dict], list[dict]]:
+    """(buses, beacons) of the 32-beacon site on two buses."""
+    ring = [(5.0 * math.cos(2 * math.pi * k / 32), -2.0 + 5.0 * math.sin(2 * math.pi * k / 32))
+            for k in range(32)]
+    buses, beacons = [], []
+    for bus in (0, 1):
+        mine = [(round(x, 4), round(y, 4)) for k, (x, y) in enumerate(ring) if k % 2 == bus]
+        text = ";".join(f"{x},{y}" for x, y in mine)
+        buses.append({"url": f"sim://?seed={21 + bus}&baud={BAUD}&beacons={text}"})
+        beacons += [{"address": a + 1, "position": list(p), "bus": bus}
+                    for a, p in enumerate(mine)]
+    return buses, beacons
+
+
+def config_for(case: str, tmp: str, port: int) -> dict:
+    data: dict = {"server": {"listen": f"127.0.0.1:{port}", "unix": os.path.join(tmp, "s")},
+                  "log_level": "warning", "bus": {"rate_hz": 50.0}}
+    if case == "3":
+        data["bus"]["url"] = f"sim://?nodes=3&seed=1&baud={BAUD}"
+    else:
+        data["buses"], data["beacons"] = site_32x2()
+    return data
+
+
+async def run(case: str, seconds: float, clients: int) -> dict:
+    tmp = tempfile.mkdtemp(prefix="optiloc-cpu-")
+    port = _free_port()
+    cfg = config_from_dict(config_for(case, tmp, port))
+    d = Daemon(DaemonSettings(config=cfg))
+    poses = [0]
+    d.bearing_hooks.append(lambda b, p: p is not None and poses.__setitem__(0, poses[0] + 1))
+    await d.start()
+    task = asyncio.create_task(d.serve_forever())
+    try:
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end:  # every node tracking (or a minute gone)
+            if all(n.phase == "online" and n.state == 4 for mb in d.masters for n in mb.nodes):
+                break
+            await asyncio.sleep(0.2)
+        tracking = sum(1 for mb in d.masters for n in mb.nodes
+                       if n.phase == "online" and n.state == 4)
+        proc = subprocess.Popen([sys.executable, "-m", "tests.bench.daemon_bench", "--client",
+                                 str(port), str(clients), str(seconds + 2),
+                                 os.path.join(tmp, "c.npz")], cwd=REPO,
+                                stdout=subprocess.PIPE, text=True)
+        assert proc.stdout is not None
+        await asyncio.get_running_loop().run_in_executor(None, proc.stdout.readline)
+        await asyncio.sleep(1.0)
+        b0 = d.fusion.bearings
+        p0 = poses[0]
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        await asyncio.sleep(seconds)
+        cpu1, wall1 = time.process_time(), time.monotonic()
+        b1, p1 = d.fusion.bearings, poses[0]
+        watchers = d.server.stats()["watchers"] if d.server else 0
+        lag = [be.loopback.stats.get("max_lag_ms") for be in d.backends
+               if getattr(be, "loopback", None) is not None]
+        await asyncio.get_running_loop().run_in_executor(None, proc.wait)
+    finally:
+        d.shutdown()
+        await asyncio.wait_for(task, 30)
+    wall = wall1 - wall0
+    return {"case": case, "cpu": (cpu1 - cpu0) / wall, "bearings": (b1 - b0) / wall,
+            "poses": (p1 - p0) / wall, "tracking": tracking, "beacons": len(cfg.beacons),
+            "watchers": watchers, "lag": lag, "wall": wall}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--clients", type=int, default=50)
+    ap.add_argument("--cases", default="3,32x2")
+    args = ap.parse_args(argv)
+    targets = {"3": 15.0, "32x2": 40.0}
+    for case in args.cases.split(","):
+        r = asyncio.run(run(case, args.seconds, args.clients))
+        cpu = 100 * r["cpu"]
+        per_k = cpu / (r["bearings"] / 1000) if r["bearings"] else float("nan")
+        print(f"{case}: {r['beacons']} beacons ({r['tracking']} tracking) on "
+              f"{'two buses' if case != '3' else 'one bus'} at {BAUD} baud, {r['watchers']} "
+              f"watching clients, {r['wall']:.0f} s: daemon CPU {cpu:.1f}% of a core "
+              f"(target <= {targets.get(case, float('nan')):g}%); {r['bearings']:.0f} "
+              f"bearings/s, {r['poses']:.0f} poses/s; {per_k:.1f}% per 1000 bearings/s; "
+              f"loopback max lag {r['lag']} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
