@@ -82,6 +82,7 @@ class Commands:
                        self._sync]
         if self._pmax >= M.PROTOCOL_V2:
             self._table.append(self._poll)
+            self._table.append(self._hints)
         # the slots of the last POLL (SPEC 1.1): next slot's start, the step to the one after,
         # how many are left, how late a reply may start, the POLL's seq
         self.slot_due = -1
@@ -237,6 +238,44 @@ class Commands:
         self._s_late = late
         self._s_seq = seq
         self.slot_due = (t + first + k * slot) & TICKS_MASK
+
+    def _hints(self, bcast, seq, p0, p1, t):
+        """HINTS (v2): this node's (a, r) if it is named; never answered (SPEC 4.12)."""
+        mp = self._map
+        n = mp.array_begin(self.reader.body, p0, p1)
+        if n < 3 or n % 3:
+            self._error(True, seq, M.HINTS, M.E_BAD_FIELD, "bad field", "shape")
+            return
+        a = r = 0
+        mine = False
+        for i in range(n):
+            res = mp.read_int()
+            if res == INT_HUGE:
+                v = -1 << 30
+            elif res != INT_OK:
+                self._error(True, seq, M.HINTS, M.E_BAD_FIELD, "bad field", "shape")
+                return
+            else:
+                v = mp.value
+            j = i % 3
+            if j == 0:
+                if mine:
+                    break  # ours were the three before
+                mine = v == self._address
+            elif mine and j == 1:
+                a = v
+            elif mine:
+                r = v
+        if not mine:
+            return
+        if not 0 <= a <= M.BAU_MASK or not -RATE_LIMIT <= r <= RATE_LIMIT:
+            self._error(True, seq, M.HINTS, M.E_OUT_OF_RANGE, "hint out of range", "range")
+            return
+        node = self.node
+        if not node.sweeper.hint(a, r, t):
+            self._error(True, seq, M.HINTS, M.E_BAD_STATE, "not scanning", "bad_state")
+            return
+        node.hints += 1
 
     def slot(self, now):
         """A slot of the last POLL has come (Node.poll calls this): reply in it, or skip it

@@ -33,6 +33,7 @@ HINT = const(0x06)
 GET_BEARING = const(0x07)
 SYNC = const(0x08)  # broadcast only
 POLL = const(0x09)  # v2, broadcast: the nodes it names answer in assigned slots
+HINTS = const(0x0A)  # v2, broadcast, never answered: HINT for several nodes in one frame
 
 # Replies (node -> host): request kind | 0x80.
 REPLY_BIT = const(0x80)
@@ -48,13 +49,13 @@ ERROR = const(0x7F)
 
 KIND_NAMES = {
     PING: "PING", STATUS: "STATUS", CONFIG: "CONFIG", HOME: "HOME", SCAN: "SCAN",
-    HINT: "HINT", GET_BEARING: "GET_BEARING", SYNC: "SYNC", POLL: "POLL",
+    HINT: "HINT", GET_BEARING: "GET_BEARING", SYNC: "SYNC", POLL: "POLL", HINTS: "HINTS",
     PONG: "PONG", STATUS_REPLY: "STATUS_REPLY", CONFIG_ACK: "CONFIG_ACK",
     HOME_ACK: "HOME_ACK", SCAN_ACK: "SCAN_ACK", HINT_ACK: "HINT_ACK",
     BEARING: "BEARING", BEARING2: "BEARING2", ERROR: "ERROR",
 }
 #: The header version a kind is sent with (the v2 kinds need a v2 header; the others v1).
-KIND_VERSION = {POLL: 2, BEARING2: 2}
+KIND_VERSION = {POLL: 2, BEARING2: 2, HINTS: 2}
 
 # Node states (STATUS "st", BEARING "st").
 ST_BOOT = const(0)
@@ -122,7 +123,7 @@ F_REQ_KIND = "k"     # int, optional: kind of the request that caused the error
 # so they stay small ints (no heap allocation on the node). TICKS_MASK and TICKS_PERIOD are
 # protocol.ticks' (imported above); its ticks_diff/ticks_add do the wrapped arithmetic.
 
-REQUESTS = (PING, STATUS, CONFIG, HOME, SCAN, HINT, GET_BEARING, SYNC, POLL)
+REQUESTS = (PING, STATUS, CONFIG, HOME, SCAN, HINT, GET_BEARING, SYNC, POLL, HINTS)
 REPLIES = (PONG, STATUS_REPLY, CONFIG_ACK, HOME_ACK, SCAN_ACK, HINT_ACK, BEARING, BEARING2,
            ERROR)
 
@@ -143,8 +144,14 @@ B2_QUAL = const(4)   # Q_* flags
 B2_STATE = const(5)  # ST_*
 B2_MSEQ = const(6)   # measurement sequence mod 256
 B2_LEN = const(7)
-#: kind -> (least elements, most elements): the payload is an array of non-negative ints.
-ARRAY_SHAPES = {POLL: (P_ADDRS + 1, P_ADDRS + POLL_MAX_NODES), BEARING2: (B2_LEN, B2_LEN)}
+# HINTS = [addr, a, r, addr, a, r, ...]: HINT's fields (4.6) for each node named
+H_STRIDE = const(3)
+HINTS_MAX_NODES = const(40)
+#: kind -> (least elements, most elements, signed): the payload is an array of ints
+#: (non-negative unless signed).
+ARRAY_SHAPES = {POLL: (P_ADDRS + 1, P_ADDRS + POLL_MAX_NODES, False),
+                BEARING2: (B2_LEN, B2_LEN, False),
+                HINTS: (H_STRIDE, H_STRIDE * HINTS_MAX_NODES, True)}
 
 # Payload shapes, checked by validate(). A field is (name, type). Every payload is a map.
 T_INT = const(1)    # int (not bool)
@@ -234,8 +241,10 @@ def validate(kind, payload):
             raise ShapeError("%s: %d elements, must be %d..%d" % (
                 kind_name(kind), len(payload), arr[0], arr[1]))
         for v in payload:
-            if not _type_ok(v, T_INT) or v < 0:
+            if not _type_ok(v, T_INT) or (v < 0 and not arr[2]):
                 raise ShapeError("%s: elements must be non-negative ints" % kind_name(kind))
+        if kind == HINTS and len(payload) % H_STRIDE:
+            raise ShapeError("HINTS: elements must come in threes (addr, a, r)")
         return
     shape = SHAPES.get(kind)
     if shape is None:

@@ -6,8 +6,9 @@ rate, and every ``hint_interval_s`` sends HINT with the estimator's predicted be
 beacon keeps tracking. Nodes whose PONG says they speak protocol version 2 (``pmax``) are
 polled together: one POLL broadcast, each node answering with BEARING2 in its own reply slot
 (``host.daemon.wirelimit.poll_schedule`` sizes the slots from the baud rate; a slot with no
-reply is counted per node as ``slot_misses``); version-1 nodes on the same bus are polled one
-by one with GET_BEARING, between the POLLs. Each request has a timeout and bounded
+reply is counted per node as ``slot_misses``), and their HINTs go out together in one HINTS
+broadcast after a POLL (not acknowledged); version-1 nodes on the same bus are polled one by
+one with GET_BEARING (and HINT), between the POLLs. Each request has a timeout and bounded
 retries; a node that misses ``offline_after`` polls in a row is marked offline and re-probed
 with exponential backoff; a node whose boot id changed (or that reports BOOT/IDLE while it
 should be scanning) is re-initialised. SYNC is broadcast periodically; every reply's ``now``
@@ -233,6 +234,7 @@ class BusMaster:
         self._cycle_fut: asyncio.Future[None] | None = None
         self._cycle_left = 0
         self.polls = 0  # POLLs sent
+        self.hints_sent = 0  # HINTS broadcasts sent
         self.poll_bad_frames = 0  # frames rejected while a POLL's slots ran
         bt = backend.byte_time_s
         #: the line's baud rate for slot timing (an unpaced link: the configured one)
@@ -618,6 +620,7 @@ class BusMaster:
                     self._offline(n, f"missed {n.missed} POLLs")
         if self.hint_source is None:
             return
+        due = []
         for n in nodes:
             if n.phase != ONLINE or n.state not in TRACKING_STATES:
                 continue
@@ -625,7 +628,35 @@ class BusMaster:
             if n.state != m.ST_TRACKING:
                 interval = min(interval, SEARCH_HINT_S)
             if self._mono() - n.last_hint >= interval:
-                await self._hint(n)
+                due.append(n)
+        for k in range(0, len(due), m.HINTS_MAX_NODES):
+            await self._hints(due[k:k + m.HINTS_MAX_NODES])
+
+    async def _hints(self, nodes: list[NodeLink]) -> None:
+        """One HINTS broadcast (v2, never answered) for ``nodes``: the line is then quiet
+        for the frame's own time plus the guard."""
+        assert self.hint_source is not None
+        await self._guard()
+        now_mono = self._mono()
+        bt = self.backend.byte_time_s
+        # each node takes its hint when the frame's last byte arrives (~10 bytes per node)
+        t = self.clock.from_mono(now_mono) + (8 + 10 * len(nodes)) * bt
+        payload: list[int] = []
+        for n in nodes:
+            n.last_hint = now_mono
+            h = self.hint_source(n.index, t)
+            if h is None:
+                continue
+            theta, rate = h
+            payload += [n.address, rad_to_bau(theta - n.beacon.heading_rad),
+                        int(round(rate / BAU_TO_RAD))]
+            n.stats.hints += 1
+        if not payload:
+            return
+        data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, self._next_seq(), m.HINTS, payload)
+        self._send(data)
+        self.hints_sent += 1
+        self._quiet_until = now_mono + len(data) * bt + self.guard_s
 
     def _cycle_reply(self, reply: Reply) -> None:
         """A BEARING2 in its slot: to the estimator now, not at the POLL's end."""
@@ -790,6 +821,7 @@ class BusMaster:
                              "rx_flood_discarded": self.rx_flood_discarded,
                              "transport_errors": self.transport_errors,
                              "guard_waits": self.guard_waits, "polls": self.polls,
+                             "hints_broadcast": self.hints_sent,
                              "poll_bad_frames": self.poll_bad_frames}
         d.update(self.backend.describe())
         return d

@@ -38,9 +38,12 @@ from host.daemon.wirelimit import BEARING2_MAX_BYTES, v1_limit, v2_limit
 # (baud, nodes, rounds, time_scale): 32 nodes are emulated slower than real time
 CASES = {
     "115200x3": (115200, 3, 2, 0.25),
-    "1000000x3": (1_000_000, 3, 8, 1.0),
-    "115200x32": (115200, 32, 1, 1.0),
-    "1000000x32": (1_000_000, 32, 2, 1.0),
+    "1000000x3": (1_000_000, 3, 8, 0.25),
+    "115200x32": (115200, 32, 1, 0.25),
+    "1000000x32": (1_000_000, 32, 2, 0.25),
+    # the same at time_scale 1: the daemon's own time counts in full
+    "115200x3@1": (115200, 3, 2, 1.0),
+    "1000000x3@1": (1_000_000, 3, 8, 1.0),
 }
 
 
@@ -154,7 +157,8 @@ def report(name: str, baud: int, nodes: int, rounds: int, ts: float | None, r: d
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=6.0)
-    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--cases", default="115200x3,1000000x3,115200x32,1000000x32,115200x3@1,"
+                                       "1000000x3@1")
     ap.add_argument("--rounds", type=int, default=None, help="override POLL rounds")
     ap.add_argument("--margin-us", type=float, default=0.0,
                     help="bus.slot_margin_us (0: the loopback's nodes start on the µs)")

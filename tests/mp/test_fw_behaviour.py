@@ -810,3 +810,18 @@ def test_a_damaged_frame_cancels_the_slots_too():
     bad[6] ^= 0x10  # a POLL hit by a collision: CRC error
     assert b.raw(bytes(bad)) == [] and b.node.commands.slot_due == -1
     assert _slot_replies(b, 10000) == []
+
+
+def test_hints_broadcast_takes_the_nodes_own_three_unanswered():
+    b = Bench(addr=5, seed=47, target=_static(1.0))
+    assert b.tracking()
+    h0 = b.node.hints
+    a = int(1.0 / BAU_RAD)
+    assert b.send(M.HINTS, [3, 7, 0, 5, a, 1000, 9, 8, 0], dst=M.ADDR_BROADCAST) == []
+    assert b.node.hints == h0 + 1
+    assert b.send(M.HINTS, [3, 7, 0, 9, a, 0], dst=M.ADDR_BROADCAST) == []  # not named
+    assert b.node.hints == h0 + 1
+    assert b.send(M.HINTS, [5, 1 << 24, 0], dst=M.ADDR_BROADCAST) == []  # out of range
+    assert b.send(M.HINTS, [5, a], dst=M.ADDR_BROADCAST) == []  # not threes
+    assert b.node.err["range"] == 1 and b.node.err["shape"] == 1 and b.node.hints == h0 + 1
+    assert b.run(300000, lambda: b.node.state != M.ST_TRACKING) is False

@@ -40,9 +40,9 @@ def test_example_frame_is_what_encode_frame_sends(kind):
     f = decode_frame(wire)
     assert (f.dst, f.src, f.seq, f.kind, f.payload) == (dst, src, seq, kind, payload)
     assert wire[1] == M.kind_version(kind)  # the header's version (the body's first byte)
-    if kind in M.REQUESTS and kind not in (M.SYNC, M.POLL):
+    if kind in M.REQUESTS and kind not in (M.SYNC, M.POLL, M.HINTS):
         assert dst != M.ADDR_BROADCAST and src == M.ADDR_HOST
-    if kind in (M.SYNC, M.POLL):
+    if kind in (M.SYNC, M.POLL, M.HINTS):
         assert dst == M.ADDR_BROADCAST
     if kind in M.REPLIES:
         assert dst == M.ADDR_HOST and src != M.ADDR_HOST
@@ -50,7 +50,7 @@ def test_example_frame_is_what_encode_frame_sends(kind):
 
 def test_requests_and_replies_pair_in_the_examples():
     for req in M.REQUESTS:
-        if req == M.SYNC:
+        if req in (M.SYNC, M.HINTS):  # broadcasts never answered
             continue
         a, b = EXAMPLES[M.KIND_NAMES[req]], EXAMPLES[M.KIND_NAMES[req | M.REPLY_BIT]]
         if req == M.POLL:  # a broadcast answered by the nodes it names

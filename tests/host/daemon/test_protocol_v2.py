@@ -186,7 +186,8 @@ def test_a_mixed_bus_polls_each_node_with_its_version(tmp_path):
         # of ms can time a POLL out before its last reply is read; that reply is then late)
         misses = info[1]["slot_misses"] + info[3]["slot_misses"]
         assert misses <= (info[1]["reports"] + info[3]["reports"]) / 50
-        assert d.bus.polls > 30
+        assert d.bus.polls > 30 and d.bus.hints_sent > 0  # v2 nodes' HINTs go out together
+        assert info[1]["hints"] > 0 and info[2]["hints"] > 0  # (node 2: HINT, acknowledged)
         st = d.backend.loopback.stats
         assert st["collisions"] == 0 and st["host_collisions"] == 0, st
         assert st["out_of_turn"] == 0 and d.bus.core.matcher.stats()["late"] <= misses
