@@ -97,8 +97,13 @@ async def run(case: str, seconds: float, clients: int) -> dict:
         cpu1, wall1 = time.process_time(), time.monotonic()
         b1, p1 = d.fusion.bearings, poses[0]
         watchers = d.server.stats()["watchers"] if d.server else 0
-        lag = [be.loopback.stats.get("max_lag_ms") for be in d.backends
-               if getattr(be, "loopback", None) is not None]
+        lag = []
+        for be in d.backends:
+            try:
+                lag.append(be.loopback.stats.get("max_lag_ms"))
+            except Exception as err:  # an overloaded loopback may not answer its control line
+                lag.append(f"unknown ({type(err).__name__})")
+        online = sum(1 for mb in d.masters for n in mb.nodes if n.phase == "online")
         await asyncio.get_running_loop().run_in_executor(None, proc.wait)
     finally:
         d.shutdown()
@@ -106,7 +111,7 @@ async def run(case: str, seconds: float, clients: int) -> dict:
     wall = wall1 - wall0
     return {"case": case, "cpu": (cpu1 - cpu0) / wall, "bearings": (b1 - b0) / wall,
             "poses": (p1 - p0) / wall, "tracking": tracking, "beacons": len(cfg.beacons),
-            "watchers": watchers, "lag": lag, "wall": wall}
+            "watchers": watchers, "lag": lag, "wall": wall, "online": online}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
               f"watching clients, {r['wall']:.0f} s: daemon CPU {cpu:.1f}% of a core "
               f"(target <= {targets.get(case, float('nan')):g}%); {r['bearings']:.0f} "
               f"bearings/s, {r['poses']:.0f} poses/s; {per_k:.1f}% per 1000 bearings/s; "
-              f"loopback max lag {r['lag']} ms")
+              f"{r['online']} online at the end; loopback max lag {r['lag']} ms")
     return 0
 
 
