@@ -240,7 +240,11 @@ class Commands:
         self.slot_due = (t + first + k * slot) & TICKS_MASK
 
     def _hints(self, bcast, seq, p0, p1, t):
-        """HINTS (v2): this node's (a, r) if it is named; never answered (SPEC 4.12)."""
+        """HINTS (v2): this node's (a, r) if it is named; never answered (SPEC 4.12). Addressed
+        to this node alone it is a bad field, answered at once, like POLL."""
+        if not bcast:
+            self._bad_field(False, seq, M.HINTS)
+            return
         mp = self._map
         n = mp.array_begin(self.reader.body, p0, p1)
         if n < 3 or n % 3:
