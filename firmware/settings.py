@@ -31,6 +31,7 @@ DEFAULTS = {
     "dir_invert": False,    # DIR sense: increasing steps must turn counter-clockwise
     "sat_level": 4087,      # counts: a reading at or above this is at the amplifier's rail
                             # (set it below the ADC's 4095 when the op-amp saturates lower)
+    "proto_max": 2,         # newest protocol version answered (1: a version-1 node, no POLL)
 }
 
 # CONFIG limits (inclusive).

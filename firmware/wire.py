@@ -19,7 +19,7 @@ answers with E_BAD_FIELD. The payload shapes are those of protocol.messages.SHAP
 
 from protocol import cobs
 from protocol.crc16 import crc16_fast
-from protocol.messages import ADDR_BROADCAST, PROTOCOL_VERSION
+from protocol.messages import ADDR_BROADCAST, PROTOCOL_MAX, PROTOCOL_VERSION
 from protocol.ticks import const
 
 MAX_BODY = const(250)
@@ -62,11 +62,12 @@ class RequestReader:
         self.skipped = 0
         self.discarded = 0
         self.errors = {"cobs": 0, "short": 0, "long": 0, "crc": 0}
-
+        self.bad = 0  # damaged runs, all reasons together
     def _foreign(self):
         """True if the window's first three bytes are a header for another node."""
         win = self.win
-        if win[1] != PROTOCOL_VERSION:
+        v = win[1]
+        if v < PROTOCOL_VERSION or v > PROTOCOL_MAX:
             return False
         c = win[0]
         if c == 2:
@@ -115,6 +116,7 @@ class RequestReader:
                 self.skipping = False
                 self.n = 0
                 if w > MAX_ENCODED:
+                    self.bad += 1
                     self.errors["long"] += 1
                     self.discarded += w
                 else:
@@ -144,7 +146,9 @@ class RequestReader:
         win = self.win
         k = 1
         while k < n - MIN_BODY:
-            if win[k] >= 2 and win[k + 1] == PROTOCOL_VERSION and cobs.check(win, k, n):
+            v = win[k + 1]
+            if (win[k] >= 2 and PROTOCOL_VERSION <= v <= PROTOCOL_MAX
+                    and cobs.check(win, k, n)):
                 if self._try(k, n) == 0:
                     self._count(r)
                     self.discarded += k
@@ -155,6 +159,7 @@ class RequestReader:
         return False
 
     def _count(self, r):
+        self.bad += 1
         e = self.errors
         if r == 1:
             e["cobs"] += 1
@@ -222,6 +227,7 @@ class MapReader:
     """Walks one MessagePack map in buf[pos:end]; state in attributes, nothing allocated.
 
         r.begin(buf, pos, end)  -> number of entries, or -1 if not exactly one map
+        r.array_begin(buf, pos, end) -> number of elements, or -1 if not an array
         r.key(keys)             -> index in keys, -1 unknown key, -2 malformed
         r.read_int()            -> INT_OK (value in r.value), INT_WRONG_TYPE, INT_HUGE
         r.skip()                -> True if a scalar value was skipped
@@ -244,6 +250,21 @@ class MapReader:
             self.pos = pos + 1
             return b & 0x0F
         if b == 0xDE and pos + 3 <= end:
+            self.pos = pos + 3
+            return (buf[pos + 1] << 8) | buf[pos + 2]
+        return -1
+
+    def array_begin(self, buf, pos, end):
+        """Like begin() for an array: its number of elements, or -1."""
+        self.buf = buf
+        self.end = end
+        if pos >= end:
+            return -1
+        b = buf[pos]
+        if 0x90 <= b <= 0x9F:
+            self.pos = pos + 1
+            return b & 0x0F
+        if b == 0xDC and pos + 3 <= end:
             self.pos = pos + 3
             return (buf[pos + 1] << 8) | buf[pos + 2]
         return -1

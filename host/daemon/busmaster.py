@@ -1,9 +1,14 @@
 """The bus master: the only talker on the half-duplex bus, one request in flight at a time.
 
 It opens the link (``host.daemon.link``), then for every configured node: PING (protocol
-version, boot id), HOME, wait for homing, SCAN; then polls the online nodes round-robin at the
-configured rate with GET_BEARING, and every ``hint_interval_s`` sends HINT with the estimator's
-predicted bearing so the beacon keeps tracking. Each request has a timeout and bounded
+version, boot id), HOME, wait for homing, SCAN; then polls the online nodes at the configured
+rate, and every ``hint_interval_s`` sends HINT with the estimator's predicted bearing so the
+beacon keeps tracking. Nodes whose PONG says they speak protocol version 2 (``pmax``) are
+polled together: one POLL broadcast, each node answering with BEARING2 in its own reply slot
+(``host.daemon.wirelimit.poll_schedule`` sizes the slots from the baud rate; a slot with no
+reply is counted per node as ``slot_misses``), and their HINTs go out together in one HINTS
+broadcast after a POLL (not acknowledged); version-1 nodes on the same bus are polled one by
+one with GET_BEARING (and HINT), between the POLLs. Each request has a timeout and bounded
 retries; a node that misses ``offline_after`` polls in a row is marked offline and re-probed
 with exponential backoff; a node whose boot id changed (or that reports BOOT/IDLE while it
 should be scanning) is re-initialised. SYNC is broadcast periodically; every reply's ``now``
@@ -54,6 +59,7 @@ from host.daemon.clock import DEFAULT_WRAP_BITS, HostClock
 from host.daemon.config import BeaconConfig, BusConfig
 from host.daemon.link import Backend
 from host.daemon.sinks import RX, TX, Sink
+from host.daemon.wirelimit import PollSchedule, poll_schedule
 from host.errors import LinkError, NodeError, NodeTimeout
 from protocol import messages as m
 from protocol.frames import encode_frame
@@ -103,6 +109,8 @@ class NodeStats:
     errors: int = 0  # ERROR replies
     offline_count: int = 0
     hints: int = 0
+    slot_misses: int = 0  # v2: POLL reply slots this node left empty
+    reports: int = 0  # bearing replies (BEARING or BEARING2; new or repeated measurements)
 
 
 @dataclass
@@ -115,6 +123,7 @@ class NodeLink:
     state: int | None = None  # last state the node reported
     fw: str | None = None
     proto: int | None = None
+    use_proto: int = 1  # the version it is polled with (min of its pmax and bus.protocol)
     spt: int | None = None
     missed: int = 0
     next_due: float = 0.0  # loop time: next poll / probe / homing check
@@ -135,12 +144,14 @@ class NodeLink:
     def info(self, now_mono: float, late: int = 0) -> dict[str, Any]:
         s = self.stats
         d: dict[str, Any] = {
-            "address": self.address, "online": self.phase == ONLINE, "phase": self.phase,
+            "address": self.address, "bus": self.beacon.bus, "name": self.beacon.name,
+            "beacon": self.track.index, "online": self.phase == ONLINE, "phase": self.phase,
             "state": state_name(self.state) if self.state is not None else None,
             "fw": None if self.fw is None else wire_text(self.fw),
             "frames": s.frames, "bad_frames": s.bad_frames, "timeouts": s.timeouts,
             "retries": s.retries, "late": late, "errors": s.errors,
             "offline_count": s.offline_count, "hints": s.hints,
+            "protocol": self.use_proto, "slot_misses": s.slot_misses, "reports": s.reports,
         }
         d.update(self.track.info(now_mono))
         d["last_error"] = self.last_error
@@ -183,15 +194,20 @@ class BusMaster:
                  on_bearing: Callable[[Bearing], Any],
                  hint: Callable[[int, float], tuple[float, float] | None] | None = None,
                  sink: Sink | None = None, clock: HostClock | None = None,
-                 wrap_bits: int | None = None) -> None:
+                 wrap_bits: int | None = None, bus_index: int = 0,
+                 indices: tuple[int, ...] | None = None) -> None:
+        """``beacons``: the ones on this bus; ``indices``: their estimator indices (default
+        0, 1, ...); ``bus_index``: this bus's place in Config.buses (in ?NODES and events)."""
         self.cfg = bus
+        self.bus_index = bus_index
+        self.tag_bus = False
         self.backend = backend
         self.on_bearing = on_bearing
         self.hint_source = hint
         self.sink = sink or Sink()
         self.clock = clock or HostClock()
         self.core = BusCore(beacons, self.clock, backend.byte_time_s,
-                            wrap_bits or DEFAULT_WRAP_BITS)
+                            wrap_bits or DEFAULT_WRAP_BITS, indices)
         self.nodes = [NodeLink(b, self.core.tracks[b.address]) for b in beacons]
         self.by_addr = {n.address: n for n in self.nodes}
         self.transport: asyncio.Transport | None = None
@@ -213,6 +229,16 @@ class BusMaster:
         self._previous_handler: Any = None
         self.transport_errors = 0  # error reports from the port's transport
         self.guard_waits = 0  # requests that waited for the guard time
+        # protocol v2: the POLL in flight (its future, nodes by address, replies still owed)
+        self._cycle_due = 0.0
+        self._cycle_fut: asyncio.Future[None] | None = None
+        self._cycle_left = 0
+        self.polls = 0  # POLLs sent
+        self.hints_sent = 0  # HINTS broadcasts sent
+        self.poll_bad_frames = 0  # frames rejected while a POLL's slots ran
+        bt = backend.byte_time_s
+        #: the line's baud rate for slot timing (an unpaced link: the configured one)
+        self.line_baud = int(round(10.0 / bt)) if bt > 0 else bus.baud
 
     @staticmethod
     def _mono() -> float:
@@ -367,6 +393,7 @@ class BusMaster:
             n.next_due = now
             n.backoff = 0.0
         self._next_sync = now
+        self._cycle_due = now
         period = 1.0 / self.cfg.rate_hz
         while not self._stopping:
             if self.protocol.lost.done():
@@ -375,13 +402,21 @@ class BusMaster:
             if self.cfg.sync_interval_s > 0 and now >= self._next_sync:
                 self._sync()
                 self._next_sync = now + self.cfg.sync_interval_s
-            node = min(self.nodes, key=lambda n: n.next_due)
-            if node.next_due > now:
-                wake = node.next_due
+            cycle = [n for n in self.nodes if n.phase == ONLINE and n.use_proto >= 2]
+            node = min((n for n in self.nodes if n.phase != ONLINE or n.use_proto < 2),
+                       key=lambda n: n.next_due, default=None)
+            t_node = node.next_due if node is not None else math.inf
+            t_cycle = self._cycle_due if cycle else math.inf
+            if min(t_node, t_cycle) > now:
+                wake = min(t_node, t_cycle)
                 if self.cfg.sync_interval_s > 0:
                     wake = min(wake, self._next_sync)
                 await self._sleep(wake - now)
                 continue
+            if t_cycle <= t_node:
+                await self._poll_cycle(cycle)
+                continue
+            assert node is not None
             if node.phase == ONLINE:
                 await self._poll(node, period)
             elif node.phase == HOMING:
@@ -439,6 +474,10 @@ class BusMaster:
                       wire_text(proto), m.PROTOCOL_VERSION)
             return
         n.proto = proto
+        pmax = p.get(m.F_PMAX, m.PROTOCOL_VERSION)
+        if not isinstance(pmax, int) or pmax < m.PROTOCOL_VERSION:
+            pmax = m.PROTOCOL_VERSION
+        n.use_proto = min(pmax, self.cfg.protocol, m.PROTOCOL_MAX)
         old_boot = n.track.boot
         if self.core.pong(n.address, p):
             log.warning("node %d rebooted (boot id %s -> %s)", n.address, wire_text(old_boot),
@@ -521,6 +560,7 @@ class BusMaster:
                 n.next_due = self._mono()
             return
         n.missed = 0
+        n.stats.reports += 1
         self._bearing(n, reply)
         if self.hint_source is not None and n.state in TRACKING_STATES:
             # tracking: the hint only refreshes the node's rate; searching: it shows where
@@ -534,12 +574,116 @@ class BusMaster:
     #: SCANNING): the daemon points it at Fusion.lost, so that node's last bearing is void.
     on_lost: Callable[[int], Any] | None = None
 
+    # ------------------------------------------------------------------ protocol v2
+    def schedule(self, nodes: list[NodeLink]) -> PollSchedule:
+        """The POLL for ``nodes`` (slots from the line's baud rate and bus.slot_margin_us)."""
+        return poll_schedule(self.line_baud, [n.address for n in nodes], self.cfg.poll_rounds,
+                             self.cfg.slot_margin_s)
+
+    async def _poll_cycle(self, nodes: list[NodeLink]) -> None:
+        """One POLL for every online v2 node; each reply is taken as it arrives (_on_bytes),
+        the empty slots are counted when the schedule (+ bus.timeout_ms) is over, then the
+        HINTs that are due go out one by one."""
+        loop = asyncio.get_running_loop()
+        period = self.cfg.poll_rounds / self.cfg.rate_hz
+        now = self._mono()
+        self._cycle_due = max(self._cycle_due + period, now - period)
+        sched = self.schedule(nodes)
+        seq = self._next_seq()
+        data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, seq, m.POLL, sched.payload)
+        await self._guard()
+        fut: asyncio.Future[None] = loop.create_future()
+        self._cycle_fut = fut
+        self._cycle_left = sched.replies
+        timer = loop.call_later(sched.cycle_s + self.cfg.timeout_s, _expire, fut)
+        matcher = self.core.matcher
+        t_tx = loop.time()
+        matcher.expect_poll(sched.addresses, seq, t_tx, len(data),
+                            sched.first_us * 1e-6, sched.slot_us * 1e-6, sched.rounds)
+        try:
+            self._send(data, t_tx)
+            self.polls += 1
+            await fut
+        except TimeoutError:
+            self._quiet_until = loop.time() + self.guard_s
+        finally:
+            timer.cancel()
+            self._cycle_fut = None
+            counts = matcher.poll_counts()
+            self.poll_bad_frames += matcher.settle()
+        for n in nodes:
+            got = counts[n.address]
+            n.stats.frames += got
+            n.stats.reports += got
+            n.stats.slot_misses += sched.rounds - got
+            if got:
+                n.missed = 0
+            elif n.phase == ONLINE:
+                n.missed += 1
+                if n.missed >= self.cfg.offline_after:
+                    self._offline(n, f"missed {n.missed} POLLs")
+        if self.hint_source is None:
+            return
+        due = []
+        for n in nodes:
+            if n.phase != ONLINE or n.state not in TRACKING_STATES:
+                continue
+            interval = self.cfg.hint_interval_s
+            if n.state != m.ST_TRACKING:
+                interval = min(interval, SEARCH_HINT_S)
+            if self._mono() - n.last_hint >= interval:
+                due.append(n)
+        for k in range(0, len(due), m.HINTS_MAX_NODES):
+            await self._hints(due[k:k + m.HINTS_MAX_NODES])
+
+    async def _hints(self, nodes: list[NodeLink]) -> None:
+        """One HINTS broadcast (v2, never answered) for ``nodes``: the line is then quiet
+        for the frame's own time plus the guard."""
+        assert self.hint_source is not None
+        await self._guard()
+        now_mono = self._mono()
+        bt = self.backend.byte_time_s
+        # each node takes its hint when the frame's last byte arrives (~10 bytes per node)
+        t = self.clock.from_mono(now_mono) + (8 + 10 * len(nodes)) * bt
+        payload: list[int] = []
+        for n in nodes:
+            n.last_hint = now_mono
+            h = self.hint_source(n.index, t)
+            if h is None:
+                continue
+            theta, rate = h
+            payload += [n.address, rad_to_bau(theta - n.beacon.heading_rad),
+                        int(round(rate / BAU_TO_RAD))]
+            n.stats.hints += 1
+        if not payload:
+            return
+        data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, self._next_seq(), m.HINTS, payload)
+        self._send(data)
+        self.hints_sent += 1
+        self._quiet_until = now_mono + len(data) * bt + self.guard_s
+
+    def _cycle_reply(self, reply: Reply) -> None:
+        """A BEARING2 in its slot: to the estimator now, not at the POLL's end."""
+        n = self.by_addr.get(reply.frame.src)
+        if n is not None:
+            self._bearing(n, reply)
+        self._cycle_left -= 1
+        if self._cycle_left <= 0:
+            self._quiet_until = reply.t_rx + self.guard_s
+            fut = self._cycle_fut
+            if fut is not None and not fut.done():
+                fut.set_result(None)
+
     def _bearing(self, n: NodeLink, reply: Reply) -> None:
         p = reply.frame.payload
         if isinstance(p, dict):
             prev, n.state = n.state, p.get(m.F_STATE)
-            if prev == m.ST_TRACKING and n.state != m.ST_TRACKING and self.on_lost is not None:
-                self.on_lost(n.index)
+        elif isinstance(p, list) and len(p) == m.B2_LEN:
+            prev, n.state = n.state, p[m.B2_STATE]
+        else:
+            prev = n.state
+        if prev == m.ST_TRACKING and n.state != m.ST_TRACKING and self.on_lost is not None:
+            self.on_lost(n.index)
         b = self.core.bearing(reply)
         if isinstance(b, Bearing):
             self.on_bearing(b)
@@ -575,11 +719,14 @@ class BusMaster:
         self._seq = (self._seq + 1) & 0xFF
         return self._seq
 
-    def _send(self, data: bytes) -> None:
+    def _send(self, data: bytes, t_mono: float | None = None) -> None:
+        """Write a frame; the recorder gets it stamped ``t_mono`` (the time the matcher was
+        told), so a replay feeds the clock maps the very times the live core had."""
         if self.transport is None or self.transport.is_closing():
             raise LinkError("port closed")
         self.transport.write(data)
-        self.sink.wire(self.clock.now(), TX, data)
+        t = self.clock.now() if t_mono is None else self.clock.from_mono(t_mono)
+        self.sink.wire(t, TX, data)
 
     async def _guard(self) -> None:
         """Keep the line quiet for the guard time after the last reply or timeout."""
@@ -607,9 +754,10 @@ class BusMaster:
             self._reply = fut
             timeout = self.cfg.timeout_s + (len(data) + REPLY_ALLOWANCE) * self.backend.byte_time_s
             timer = loop.call_later(timeout, _expire, fut)
-            matcher.expect(n.address, seq, kind, loop.time(), len(data))
+            t_tx = loop.time()
+            matcher.expect(n.address, seq, kind, t_tx, len(data))
             try:
-                self._send(data)
+                self._send(data, t_tx)
                 reply = await fut
             except TimeoutError:
                 n.stats.timeouts += 1
@@ -637,8 +785,10 @@ class BusMaster:
     # ------------------------------------------------------------------ input path
     def _on_bytes(self, data: bytes, t_rx: float) -> None:
         self.sink.wire(self.clock.from_mono(t_rx), RX, data)
-        reply = self.core.matcher.feed(data, t_rx)
-        if reply is not None:
+        for reply in self.core.matcher.feed_all(data, t_rx):
+            if reply.kind == m.POLL:
+                self._cycle_reply(reply)
+                continue
             self._quiet_until = t_rx + self.guard_s
             fut = self._reply
             if fut is not None and not fut.done():
@@ -653,12 +803,14 @@ class BusMaster:
     def _on_lost(self, proto: _BusProtocol, exc: Exception | None) -> None:
         if proto is not self.protocol or not self.link_up:
             return  # an earlier link's late callback: it must not cut the backoff short
-        fut = self._reply
-        if fut is not None and not fut.done():
-            fut.set_exception(LinkError(f"port lost: {exc}" if exc else "port closed"))
+        for fut in (self._reply, self._cycle_fut):
+            if fut is not None and not fut.done():
+                fut.set_exception(LinkError(f"port lost: {exc}" if exc else "port closed"))
         self._wake_now()
 
     def _event(self, name: str, info: dict[str, Any]) -> None:
+        if self.tag_bus:  # a daemon with several buses says which each event is from
+            info = {**info, "bus": self.bus_index}
         self.sink.event(self.clock.now(), name, info)
 
     # ------------------------------------------------------------------ health
@@ -669,14 +821,17 @@ class BusMaster:
 
     def bus_info(self) -> dict[str, Any]:
         st = self.core.matcher.stats()
-        d: dict[str, Any] = {"link_up": self.link_up, "opens": self.link_opens,
+        d: dict[str, Any] = {"bus": self.bus_index, "link_up": self.link_up,
+                             "opens": self.link_opens,
                              "losses": self.link_losses, "echoes": st["echoes"],
                              "unsolicited": st["unsolicited"], "frames": st["frames"],
                              "discarded_bytes": st["discarded_bytes"],
                              "rejected": st["rejected"],
                              "rx_flood_discarded": self.rx_flood_discarded,
                              "transport_errors": self.transport_errors,
-                             "guard_waits": self.guard_waits}
+                             "guard_waits": self.guard_waits, "polls": self.polls,
+                             "hints_broadcast": self.hints_sent,
+                             "poll_bad_frames": self.poll_bad_frames}
         d.update(self.backend.describe())
         return d
 

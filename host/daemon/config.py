@@ -59,6 +59,12 @@ class BeaconConfig:
     position: tuple[float, float]
     heading_rad: float = 0.0  # global azimuth of the stepper frame's zero, CCW from +x
     sigma_rad: float = math.radians(1.0)
+    bus: int = 0  # which bus it is on (an index into Config.buses); addresses are per bus
+
+    @property
+    def name(self) -> str:
+        """How the daemon names the beacon: ``BUS:ADDRESS`` (``0:3``: address 3 on bus 0)."""
+        return f"{self.bus}:{self.address}"
 
 
 @dataclass(frozen=True)
@@ -79,6 +85,10 @@ class BusConfig:
     sync_interval_s: float = 1.0  # SYNC broadcast period (0 = never)
     reopen_min_s: float = 0.2  # port reopen backoff after it vanished
     reopen_max_s: float = 5.0
+    protocol: int = 2  # newest protocol version used (1: GET_BEARING only, even to v2 nodes)
+    poll_rounds: int = 1  # v2: each POLL asks every node for this many bearings
+    #: v2: how late a node may start in its slot (its loop's jitter); widens every slot
+    slot_margin_s: float = 500e-6
 
 
 @dataclass(frozen=True)
@@ -186,9 +196,17 @@ class Config:
     live: LiveConfig = field(default_factory=LiveConfig)
     inputs: InputsConfig = field(default_factory=InputsConfig)
 
-    def beacon_index(self, address: int) -> int:
+    #: further buses ([[buses]] in the file, or --bus given more than once); ``bus`` is the first
+    extra_buses: tuple[BusConfig, ...] = ()
+
+    @property
+    def buses(self) -> tuple[BusConfig, ...]:
+        """Every bus, in index order (a beacon's ``bus`` indexes this)."""
+        return (self.bus, *self.extra_buses)
+
+    def beacon_index(self, address: int, bus: int = 0) -> int:
         for i, b in enumerate(self.beacons):
-            if b.address == address:
+            if b.address == address and b.bus == bus:
                 return i
         raise KeyError(address)
 
@@ -267,20 +285,21 @@ def parse_hostport(text: str, key: str) -> tuple[str, int]:
     return host, p
 
 
-def _beacons(items: Any) -> tuple[BeaconConfig, ...]:
+def _beacons(items: Any, n_buses: int = 1) -> tuple[BeaconConfig, ...]:
     if not isinstance(items, list) or not items:
         raise ConfigError("beacons", "must be a non-empty array of tables ([[beacons]])")
     out: list[BeaconConfig] = []
-    seen: set[int] = set()
+    seen: set[tuple[int, int]] = set()
     for n, item in enumerate(items):
         path = f"beacons[{n}]."
         if not isinstance(item, dict):
             raise ConfigError(f"beacons[{n}]", "must be a table")
         raw = dict(item)
+        bus = _int(raw, "bus", path, 0, lo=0, hi=max(n_buses - 1, 0))
         addr = _int(raw, "address", path, n + 1, lo=1, hi=254)
-        if addr in seen:
-            raise ConfigError(f"{path}address", f"duplicate address {addr}")
-        seen.add(addr)
+        if (bus, addr) in seen:
+            raise ConfigError(f"{path}address", f"duplicate address {addr} on bus {bus}")
+        seen.add((bus, addr))
         pos = raw.pop("position", None)
         if (not isinstance(pos, list) or len(pos) != 2
                 or not all(isinstance(c, int | float) and not isinstance(c, bool)
@@ -291,7 +310,7 @@ def _beacons(items: Any) -> tuple[BeaconConfig, ...]:
         sigma = _num(raw, "sigma_deg", path, 1.0, lo=1e-4, hi=45.0)
         _no_extra(raw, path)
         out.append(BeaconConfig(addr, (float(pos[0]), float(pos[1])),
-                                math.radians(heading), math.radians(sigma)))
+                                math.radians(heading), math.radians(sigma), bus))
     if len(out) < 2:
         raise ConfigError("beacons", "at least two beacons are needed to triangulate")
     pts = {b.position for b in out}
@@ -300,12 +319,12 @@ def _beacons(items: Any) -> tuple[BeaconConfig, ...]:
     return tuple(out)
 
 
-def _bus(raw: dict[str, Any]) -> BusConfig:
-    p = "bus."
-    d = BusConfig()
+def _bus(raw: dict[str, Any], p: str = "bus.", d: BusConfig | None = None) -> BusConfig:
+    """One bus's table (``p`` names it in errors); missing keys take ``d``'s values."""
+    d = d or BusConfig()
     url = _str(raw, "url", p, d.url).strip()
     if not url:
-        raise ConfigError("bus.url", "must not be empty")
+        raise ConfigError(f"{p}url", "must not be empty")
     cfg = BusConfig(
         url=url,
         baud=_int(raw, "baud", p, d.baud, lo=300, hi=20_000_000),
@@ -322,13 +341,37 @@ def _bus(raw: dict[str, Any]) -> BusConfig:
         sync_interval_s=_sync(raw, p, d.sync_interval_s),
         reopen_min_s=_num(raw, "reopen_min_s", p, d.reopen_min_s, lo=0.01, hi=3600.0),
         reopen_max_s=_num(raw, "reopen_max_s", p, d.reopen_max_s, lo=0.01, hi=3600.0),
+        protocol=_int(raw, "protocol", p, d.protocol, lo=1, hi=2),
+        poll_rounds=_int(raw, "poll_rounds", p, d.poll_rounds, lo=1, hi=255),
+        slot_margin_s=_num(raw, "slot_margin_us", p, d.slot_margin_s * 1e6, lo=0.0,
+                           hi=100_000.0) / 1e6,
     )
     _no_extra(raw, p)
     if cfg.reprobe_max_s < cfg.reprobe_min_s:
-        raise ConfigError("bus.reprobe_max_s", "must be >= bus.reprobe_min_s")
+        raise ConfigError(f"{p}reprobe_max_s", f"must be >= {p}reprobe_min_s")
     if cfg.reopen_max_s < cfg.reopen_min_s:
-        raise ConfigError("bus.reopen_max_s", "must be >= bus.reopen_min_s")
+        raise ConfigError(f"{p}reopen_max_s", f"must be >= {p}reopen_min_s")
     return cfg
+
+
+def _buses(raw: dict[str, Any], first: BusConfig) -> tuple[BusConfig, ...]:
+    """``[[buses]]``: each table overrides [bus]'s values; absent: the one [bus]."""
+    items = raw.pop("buses", None)
+    if items is None:
+        return (first,)
+    if not isinstance(items, list) or not items or len(items) > 16:
+        raise ConfigError("buses", "must be an array of 1..16 tables ([[buses]])")
+    out = []
+    urls: set[str] = set()
+    for k, item in enumerate(items):
+        if not isinstance(item, dict):
+            raise ConfigError(f"buses[{k}]", "must be a table")
+        b = _bus(dict(item), f"buses[{k}].", first)
+        if b.url in urls and not b.url.startswith("sim://"):
+            raise ConfigError(f"buses[{k}].url", f"{b.url} is already bus {sorted(urls)}")
+        urls.add(b.url)
+        out.append(b)
+    return tuple(out)
 
 
 def _sync(raw: dict[str, Any], p: str, default: float) -> float:
@@ -546,13 +589,18 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     level = _str(raw, "log_level", "", "info").lower()
     if level not in LOG_LEVELS:
         raise ConfigError("log_level", f"must be one of {', '.join(LOG_LEVELS)}, got {level!r}")
+    buses = _buses(raw, _bus(_table(raw, "bus", "")))
+    bus = buses[0]
     beacons_raw = raw.pop("beacons", None)
     if beacons_raw is None:
         beacons = Config().beacons
     else:
-        beacons = _beacons(beacons_raw)
-    bus = _bus(_table(raw, "bus", ""))
-    check_bus_capacity(bus, len(beacons))
+        beacons = _beacons(beacons_raw, len(buses))
+    for i, b in enumerate(buses):
+        on = sum(1 for x in beacons if x.bus == i)
+        if on == 0:
+            raise ConfigError(f"buses[{i}]", "no beacon is on this bus (beacons[].bus)")
+        check_bus_capacity(b, on)
     est = _estimator(_table(raw, "estimator", ""), bus.rate_hz)
     server = _server(_table(raw, "server", ""))
     ros2 = _ros2(_table(raw, "ros2", ""))
@@ -560,7 +608,8 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     inputs = _inputs(_table(raw, "inputs", ""))
     _no_extra(raw, "")
     return Config(grid_unit_m=grid, log_level=level, beacons=beacons, bus=bus,
-                  estimator=est, server=server, ros2=ros2, live=live, inputs=inputs)
+                  estimator=est, server=server, ros2=ros2, live=live, inputs=inputs,
+                  extra_buses=buses[1:])
 
 
 def set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:

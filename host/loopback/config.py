@@ -78,6 +78,8 @@ class LoopbackConfig:
                        their positions, headings and addresses come from it (unless given), a
                        beacon sees the robot only where the site says, and its robot route is
                        the default path
+    v1                 addresses whose firmware speaks protocol version 1 only (setting
+                       proto_max = 1: no POLL), for a mixed bus (CPython nodes)
     """
 
     nodes: int = 3
@@ -102,6 +104,7 @@ class LoopbackConfig:
     time_scale: float | None = None
     clock: str | None = None
     site: str | None = None
+    v1: list[int] = field(default_factory=list)
     robot: str | None = None
     robot_rate_hz: float = 50.0
     robot_lag_ms: float = 0.0
@@ -140,6 +143,11 @@ class LoopbackConfig:
             raise ValueError(f"addresses: need {n} distinct addresses")
         if any(not 1 <= a <= 254 for a in self.addresses):
             raise ValueError("addresses: each must be within 1..254")
+        self.v1 = [int(a) for a in self.v1]
+        if any(a not in self.addresses for a in self.v1):
+            raise ValueError(f"v1: {self.v1} names an address that is not a node")
+        if self.v1 and (self.micropython or self.rp2040):
+            raise ValueError("v1: only with the CPython nodes")
         if not (math.isfinite(self.speed) and self.speed >= 0):
             raise ValueError(f"speed={self.speed}: expected a finite number >= 0")
         if self.noise is not None and not (math.isfinite(self.noise) and self.noise >= 0):
@@ -334,6 +342,8 @@ def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
             kw["tick_ms"] = _float(key, value)
         elif key == "site":
             kw["site"] = value
+        elif key == "v1":
+            kw["v1"] = [_int(key, v) for v in value.split(",") if v.strip()]
         elif key == "robot":
             kw["robot"] = value
         elif key in ("robot_rate_hz", "robot_lag_ms", "robot_jitter_ms", "robot_slip",
@@ -346,7 +356,7 @@ def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
                 f"sim:// URL: unknown key {key!r} (known: nodes, beacons, headings, path, "
                 "speed, noise, faults, seed, micropython, addresses, baud, ppm, echo, rp2040, "
                 "time_scale, tick_ms, robot, robot_rate_hz, robot_lag_ms, robot_jitter_ms, "
-                "robot_slip, robot_track, robot_bias_dps, robot_wheels, site)"
+                "robot_slip, robot_track, robot_bias_dps, robot_wheels, site, v1)"
             )
     if "site" in kw:
         path, speed = site_route(str(kw["site"]))

@@ -58,7 +58,7 @@ def config_from_session(session: dict[str, Any]) -> Config:
     return Config(
         **{k: v for k, v in _pick(Config, raw).items()
            if k not in ("beacons", "bus", "estimator", "server", "inputs", "ros2",
-                        "live")},
+                        "live", "extra_buses")},
         beacons=beacons,
         bus=BusConfig(**_pick(BusConfig, raw.get("bus"))),
         estimator=EstimatorConfig(**est_raw),
