@@ -38,7 +38,8 @@
 //   cycles after the one before (a stalled instruction is retried every SM clock; a `jmp x--`
 //   to itself without delay is taken in one go: x + 1 SM clocks), and pin edges it makes
 //   are stamped with that time. So STEP edges from the firmware's PIO step generator come
-//   at the times the silicon would make them.
+//   at the times the silicon would make them. rp2040js's FIFOs are 4 words whatever the
+//   join bits say: a TX join (SHIFTCTRL.FJOIN_TX) makes it 8 here, as on silicon.
 // Events (record:true): [t_us, board, kind, value]; kinds: "S" step edge (value: rotor),
 // "D" DE level, "T" UART byte start (value byte) and "E" its stop bit's end, "H" host byte
 // start, "h" its end, "R" byte delivered to the board's RX, "X" boot/reset.
@@ -339,7 +340,20 @@ class Board {
     for (const pio of mcu.pio) {
       pio.run = () => {};
       const w = pio.writeUint32.bind(pio);
-      pio.writeUint32 = (o, v) => { w(o, v); this.pioNextNs = 0; };
+      pio.writeUint32 = (o, v) => {
+        w(o, v);
+        this.pioNextNs = 0;
+        // rp2040js keeps 4-word FIFOs: SHIFTCTRL.FJOIN_TX (bit 30) makes the TX FIFO 8 deep
+        // on silicon (and the RX FIFO 0; RX join, bit 31, is not modelled)
+        for (const sm of pio.machines) {
+          const want = sm.shiftCtrl & (1 << 30) ? 8 : 4;
+          if (sm.txFIFO.size !== want) {
+            const f = new sm.txFIFO.constructor(want);
+            while (!sm.txFIFO.empty && f.itemCount < want) f.push(sm.txFIFO.pull());
+            sm.txFIFO = f;
+          }
+        }
+      };
       for (const sm of pio.machines) sm._ready = -1;
     }
     this.mcu = mcu;
