@@ -99,9 +99,7 @@ class StepGen:
         k = q.n - self._level()
         if k > 0:
             self.taken = (self.taken + k) & TICKS_MASK
-            while k > 0:
-                q.retire()
-                k -= 1
+            q.retire_n(k)
         if q.n == 0:
             q.expire(self._ticks())
         return q.n

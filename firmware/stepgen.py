@@ -87,6 +87,17 @@ class StepQueue:
             if not 0 < d < _HORIZON_US:
                 self._busy = False
 
+    def retire_n(self, k):
+        """The k oldest queued steps have been taken (one call for a pass's worth)."""
+        h = self.head + k - 1
+        d = self.depth
+        if h >= d:
+            h -= d
+        self.last_edge = self._edge[h]
+        h += 1
+        self.head = h - d if h >= d else h
+        self.n -= k
+
     def due(self, now):
         """True if the oldest queued step's edge is at or before ``now``."""
         if self.n == 0:

@@ -160,7 +160,8 @@ class Sweeper:
                 self.braking = True
                 st.stop_here()
         if not at_rest:
-            pending = g.sync()  # the sample took time: steps may have been taken since
+            # (pending is from before the sample: at most too high, so the refill tops up
+            # a step less; one sync a pass is the Pico's budget)
             if pending == 0 and self._slots > 1:
                 # underrun: the queue ran dry while moving; the motor has stood since its
                 # last edge, so resume from the speed that gap corresponds to
