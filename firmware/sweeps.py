@@ -176,20 +176,61 @@ class Sweeper:
                     self.min_queued = pending
                 self.queued_sum += pending
                 self.refills += 1
-            room = LEAD - pending
-            while room > 0:
-                st.step()
-                room -= 1
-                if st.moving == 0 and st.pos == st.target:
-                    break
+            self._refill(pending)
         q = g.q
         if q.n == 0:
             return 1  # nothing queued: the last step's time runs out, then the sweep ends
         d = ticks_diff(q.head_edge(), now)
         return d if d > 0 else 1
 
+    def _refill(self, pending):
+        """Queue the planner's next steps, up to LEAD in the generator."""
+        st = self._stepper
+        room = LEAD - pending
+        while room > 0:
+            st.step()
+            room -= 1
+            if st.moving == 0 and st.pos == st.target:
+                break
+
     # ------------------------------------------------------------------ sweep's end
     def done(self, now):
+        node = self.node
+        pk = self.peak
+        if self._gen and not self.full and not self.abort and not pk.overflow \
+                and node.state == M.ST_TRACKING and self._hint_valid and self._hint_rate:
+            # keep the motor going: plan and queue the next sector sweep first (from the
+            # reference as it was, moved on by the HINT's rate), then run the peak detector
+            # on this one while the next one's first steps are taken (their slots, at the
+            # sector's edge, far from the lobe, are filled when sampling resumes): no pause
+            # at the reversal. Without a rate the prediction is this sweep's result, so
+            # the node waits for it (a target at 90 deg/s was lost otherwise: test)
+            start = self.start_pos
+            direction = self.direction
+            self.plan(now, False)
+            if node.mode == M_SWEEP:
+                self._refill(self._stepgen.sync())
+            self._finish(now, start, direction, False)
+            pk.begin()
+            self._slots = 0
+            if node.state == M.ST_TRACKING and node.mode == M_SWEEP:
+                # the new bearing (or a cut lobe's steer) moves the end of the sweep under
+                # way, if it is still ahead of where the queued steps lead
+                stp = self._stepper
+                end = self._sector_end(now, self.start_pos)
+                if (end - stp.pos) * self.direction > stp.level + 1:
+                    stp.move_to(end)
+                else:
+                    # the target is now behind this sweep (it outran the old prediction):
+                    # brake, drop its samples, plan again at rest as without the overlap
+                    stp.stop_here()
+                    self.abort = True
+            return
+        self._finish(now, self.start_pos, self.direction, self.full)
+        self.plan(now)
+
+    def _finish(self, now, start, direction, full):
+        """The sweep that began at ``start`` in ``direction`` is over: its bearing or miss."""
         node = self.node
         node.sweeps += 1
         pk = self.peak
@@ -198,24 +239,22 @@ class Sweeper:
         elif pk.overflow:
             node.err["overflow"] += 1
         else:
-            full = self.full
             found = pk.finish(node.spt if full else 0)
             if pk.saturated_samples:
                 node.err["saturated"] += 1
             if found:
-                self._publish(pk)
+                self._publish(pk, start, direction)
             else:
                 if not full and node.state != M.ST_TRACKING:
                     self.aid_blocked = True  # an aided sweep found nothing
-                self._missed(pk, now)
+                self._missed(pk, now, start, direction)
             if full:
                 self.aid_blocked = False
             self.aided = False
-        self.plan(now)
 
-    def _publish(self, pk):
+    def _publish(self, pk, start, direction):
         node = self.node
-        a = node.angle_bau((self.start_pos << 8) + self.direction * pk.centre_q8)
+        a = node.angle_bau((start << 8) + direction * pk.centre_q8)
         node.set_bearing(a, pk.t, pk.amp, ((pk.width << 8) * node.num) // node.den, pk.flags)
         self._ref_valid = True
         self._ref_bau = a
@@ -224,15 +263,14 @@ class Sweeper:
         if node.state != M.ST_TRACKING:
             node.state = M.ST_TRACKING
 
-    def _missed(self, pk, now):
+    def _missed(self, pk, now, start, direction):
         node = self.node
         st = node.state
         if st == M.ST_TRACKING:
             node.misses += 1
             node.err["missed"] += 1
             if pk.steer_q8 >= 0:  # a lobe cut by the sweep's end: follow it, do not publish
-                self._ref_bau = node.angle_bau((self.start_pos << 8)
-                                               + self.direction * pk.steer_q8)
+                self._ref_bau = node.angle_bau((start << 8) + direction * pk.steer_q8)
                 self._ref_t = now
                 self._ref_valid = True
             if node.misses >= node.lostk:
@@ -263,8 +301,9 @@ class Sweeper:
                 ref = ref + (rate // 1000) * dt_ms + ((rate % 1000) * dt_ms) // 1000
         return (self.node.steps_q8(ref & M.BAU_MASK) + 128) >> 8
 
-    def plan(self, now):
-        """At rest: choose and start the next sweep (or stay put)."""
+    def plan(self, now, begin=True):
+        """At rest: choose and start the next sweep (or stay put). ``begin=False``: the
+        motion only (done() starts the peak detector itself once the last sweep's is run)."""
         node = self.node
         st = node.state
         stp = self._stepper
@@ -278,25 +317,7 @@ class Sweeper:
         lo = self.scan_lo
         hi = self.scan_hi
         if st == M.ST_TRACKING or self.aided:
-            half = node.sector_steps >> 1
-            spt = node.spt
-            c = self._predict(now, self._half_sweep_us)
-            for _ in range(2):
-                # the equivalent of c (mod a turn) nearest to pos
-                while c - pos > spt // 2:
-                    c -= spt
-                while pos - c > spt // 2:
-                    c += spt
-                far = c - pos if c > pos else pos - c
-                if far <= half or not self._hint_valid:
-                    break
-                # far from the sector: predict for when the motor gets there
-                c = self._predict(now, far * (1000000 // stp.speed))
-            if c - half < lo:
-                c += spt
-            elif c + half > hi:
-                c -= spt
-            end = c + half if pos <= c else c - half
+            end = self._sector_end(now, pos)
             self.full = False
         else:
             end = hi if pos - lo < hi - pos else lo
@@ -306,7 +327,8 @@ class Sweeper:
         self.start_pos = pos
         self.braking = False
         self.direction = 1 if end > pos else -1
-        self.peak.begin()
+        if begin:
+            self.peak.begin()
         if self._gen:
             self._stepgen.sync()
             self._base = self._stepgen.taken
@@ -314,6 +336,32 @@ class Sweeper:
         stp.move_to(end)
         node.mode = M_SWEEP
         node.schedule_now(now)
+
+    def _sector_end(self, now, pos):
+        """Where a sector sweep from pos ends: the far side of the predicted target."""
+        node = self.node
+        stp = self._stepper
+        lo = self.scan_lo
+        hi = self.scan_hi
+        half = node.sector_steps >> 1
+        spt = node.spt
+        c = self._predict(now, self._half_sweep_us)
+        for _ in range(2):
+            # the equivalent of c (mod a turn) nearest to pos
+            while c - pos > spt // 2:
+                c -= spt
+            while pos - c > spt // 2:
+                c += spt
+            far = c - pos if c > pos else pos - c
+            if far <= half or not self._hint_valid:
+                break
+            # far from the sector: predict for when the motor gets there
+            c = self._predict(now, far * (1000000 // stp.speed))
+        if c - half < lo:
+            c += spt
+        elif c + half > hi:
+            c -= spt
+        return c + half if pos <= c else c - half
 
     def start(self, now, state):
         """Enter SCANNING/TRACKING: brake any motion, discard its sweep, plan at rest."""
