@@ -15,6 +15,12 @@ DE release after the reply's last stop bit (p50/p99/max); bearings/s per node (o
 poll); free heap over the instrumented run (its slope) and the worst gc.collect() pause.
 Targets: no step delayed > 50 µs by UART traffic; DE released <= 1 byte time after the last
 stop bit; request -> reply p99 <= 2 ms; >= 40 bearings/s per node for 3 nodes at 230400.
+Issue 13: steps from the PIO step generator (the harness's PIO timing model): no underrun,
+the refill margin (steps still queued when Python comes back), missed sample slots; >= 50
+bearings/s from one node, >= 45/s per node for 3 nodes at 230400; in TRACKING >= 30% of the
+CPU idle (polls with nothing due vs working ones); the hot loops plain vs viper; free heap
+flat. The PIO program's own timing (period error p99 <= 2 µs) is proven in a cycle-accurate
+PIO model: tests/firmware/test_step_pio.py.
 """
 
 from __future__ import annotations
@@ -382,7 +388,8 @@ def main() -> int:
         bps = ", ".join(f"{a}: {v:.1f}" for a, v in r["bearings_per_s"].items())
         print(f"\n{nodes} node(s) at {baud}: {r['seconds']:.2f} emulated s "
               f"({time.perf_counter() - t1:.0f} s wall), states {r['states']}")
-        print(f"  bearings/s per node: {bps}   (target >= 40 for 3 nodes at 230400)")
+        print(f"  bearings/s per node: {bps}   (targets: >= 50 for one node, >= 45 per node "
+              f"for 3 nodes at 230400)")
         print(f"  request -> reply p50/p99 µs: {_fmt3(r['req_reply'])}   (target p99 <= 2000)")
         byte_us = 1e7 / baud
         print(f"  DE release after last stop bit p50/p99/max µs: {_fmt3(r['de'])}   "
