@@ -238,7 +238,8 @@ print('@@gen', g is not None, sw.missed_slots, sw.underruns, sw.min_queued, sw.q
 
 def poll_costs(seconds: float) -> dict:
     """The instrumented main loop on node 1 (115200) while the host drives it; the host puts
-    other nodes' traffic (a 57-byte BEARING from node 9) on the bus in odd 200 ms phases."""
+    other nodes' traffic (57-byte BEARINGs from nodes 9, 10 and 11 after each of its
+    requests) on the bus in odd 200 ms phases."""
     import ast
 
     from host.loopback.probe import BusProbe
@@ -263,9 +264,10 @@ def poll_costs(seconds: float) -> dict:
         t0 = eng.t  # the loop starts about now (node and host share the emulated clock)
         link = EmuLink(eng, step_us=200)
         probe = BusProbe(link.transact)
-        foreign = encode_frame(0, 9, 0x16, m.BEARING, {
+        # three neighbours' replies (57-byte BEARINGs from nodes 9, 10, 11) per cycle
+        foreign = b"".join(encode_frame(0, src, 0x16, m.BEARING, {
             "a": 4200000, "t": 1041234567, "now": 1041236890, "amp": 812, "w": 93206, "q": 0,
-            "n": 517, "st": 4})
+            "n": 517, "st": 4}) for src in (9, 10, 11))
         k = 0
         state = None
         while eng.t < t0 + dur_us - 5000:
@@ -285,9 +287,9 @@ def poll_costs(seconds: float) -> dict:
             link.wait(0.001)
             if odd:
                 eng.host_write(foreign)
-                link.wait(0.006)
+                link.wait(0.016)  # 171 bytes at 115200: 14.8 ms on the wire
             else:
-                link.wait(0.006)
+                link.wait(0.016)
             k += 1
         text = raw_finish(eng, 1, out, deadline)
     finally:
