@@ -319,6 +319,42 @@ def test_hint_steers_the_sweep_and_its_rate_is_used():
     assert without[0] > 5 * max(with_rate[0], 1)
 
 
+def test_with_a_hint_rate_the_motor_does_not_wait_for_the_peak_detector():
+    # at a tracking reversal the next sweep's first steps are queued before the last
+    # sweep's peak is run (the Pico's ~ms of fit then costs no pause); without a rate the
+    # node waits for the result, as the next sweep depends on it
+    w = math.radians(20.0)
+
+    def target(t_us):
+        return (0.5 + w * t_us * 1e-6, 3.0)
+
+    def run(rate):
+        b = Bench(seed=9, target=target, noise=0.0)
+        assert b.tracking()
+        sw = b.node.sweeper
+        queued = []
+        fin = sw._finish
+
+        def spy(now, start, direction, full):
+            queued.append(b.board.steps_pending())
+            fin(now, start, direction, full)
+
+        sw._finish = spy
+        n0 = b.node.bearings
+        for _ in range(10):
+            ang = 0.5 + w * b.t * 1e-6
+            b.ask(M.HINT, {M.F_ANGLE: int(ang / BAU_RAD) & M.BAU_MASK,
+                           M.F_RATE: int(rate / BAU_RAD)}, expect=M.HINT_ACK)
+            b.run(100000)
+        return queued, b.node.bearings - n0, b.node.err["missed"]
+
+    q_rate, n_rate, miss_rate = run(w)
+    q_none, n_none, _ = run(0.0)
+    assert len(q_rate) > 40 and min(q_rate) > 0  # every reversal: steps already queued
+    assert max(q_none) == 0  # without a rate: the peak first, the motor at rest
+    assert miss_rate == 0 and n_rate >= n_none - 2
+
+
 def test_hint_in_scanning_aids_acquisition():
     ang = 2.5
 
