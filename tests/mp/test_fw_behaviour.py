@@ -13,7 +13,7 @@ from firmware.simboard import SimBoard
 from protocol import messages as M
 from protocol.frames import FrameDecoder, encode_frame, wrap_body
 
-MP_TIMEOUT = 240
+MP_TIMEOUT = 420  # catches a hang only: 38 tests took 154 s at load 9 on the WebAssembly port
 
 SPT = 1600
 STEP_RAD = 2 * math.pi / SPT
