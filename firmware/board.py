@@ -105,9 +105,10 @@ class StepGen:
         return q.n
 
     def pulse(self, dir_level, after_us):
-        """Queue one step (call sync() first: this one does not look at the FIFO)."""
+        """Queue one step. The sweeper syncs once a pass; a caller that does not (homing)
+        finds the queue full of pulled steps after 8 pulses: retire them here first."""
         q = self.q
-        if q.n >= STEP_FIFO:
+        if q.n >= STEP_FIFO and self.sync() >= STEP_FIFO:
             self.overflows += 1
             return
         x = after_us - STEP_OVERHEAD
