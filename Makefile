@@ -8,12 +8,12 @@ PORT    ?= /dev/ttyACM0
 ADDR    ?= 1
 BUS     ?= sim://
 
-.PHONY: demo test lint firmware flash study bench venv clean
+.PHONY: demo test lint firmware flash study warehouse bench venv clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev,plot,record]'
+	$(BIN)/pip install --quiet -e '.[dev,plot,record,ros2,live]'
 	touch $(STAMP)
 
 $(NODE_STAMP): tests/package.json tests/package-lock.json
@@ -40,6 +40,10 @@ flash: firmware
 
 study: $(STAMP)
 	$(BIN)/host-sim study --plots out/study --json out/study/study.json
+
+warehouse: $(STAMP)
+	$(BIN)/host-sim study --site warehouse --trials 30 --sigma-deg 0.5,1,2 \
+		--plots out/warehouse --json out/warehouse/study.json
 
 bench: $(STAMP) $(NODE_STAMP)
 	$(BIN)/host-sim bench

@@ -35,6 +35,11 @@ HOST_ONLY = frozenset({"firmware/build.py", "firmware/flash.py"})
 # modules of native code only (viper): left out of a --march none build (the board then runs
 # the plain-Python loops that stand in for them)
 NATIVE_ONLY = frozenset({"protocol/fastloops.py"})
+# Plain Python compiled whole to machine code for the architecture (-X emit=native): the
+# integer estimator and the hostless master's loop. The same source is bytecode elsewhere
+# (CPython, the WebAssembly port load the .py; with --march none they stay bytecode). One
+# epoch on the emulated Pico: 2722 µs as bytecode, 1707 µs native (intpose_pico_bench).
+EMIT_NATIVE = frozenset({"firmware/intpose.py", "firmware/hostless.py"})
 
 
 class BuildError(Exception):
@@ -96,6 +101,8 @@ def compile_one(exe: str, root: Path, rel: Path, out: Path, opt: int,
     dst = (out / rel).with_suffix(".mpy")
     dst.parent.mkdir(parents=True, exist_ok=True)
     march = [] if arch == "none" else [f"-march={arch}"]
+    if march and rel.as_posix() in EMIT_NATIVE:
+        march += ["-X", "emit=native"]
     cmd = [exe, f"-O{opt}", *march, "-s", rel.as_posix(), "-o", str(dst), str(root / rel)]
     res = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if res.returncode != 0:

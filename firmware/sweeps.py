@@ -1,8 +1,9 @@
-"""Sweeps and tracking for firmware.node.Node: one photodiode sample pair per step, the
-sweep's end (peak detection, publish or miss), and the choice of the next sweep.
+"""Sweeps and tracking for firmware.node.Node: one off-on-off photodiode triplet per step
+(firmware/peak.py says why three readings), the sweep's end (peak detection, publish or
+miss), and the choice of the next sweep.
 
     Sweeper(node)
-    tick(now)             one step of a sweep: sample LED off, LED on, step; µs to the next
+    tick(now)             one step of a sweep: sample LED off, on, off, step; µs to the next
     done(now)             the sweep is over: finish the peak detector, publish or count a miss
     plan(now)             at rest: start the next sweep (full in SCANNING, a sector around the
                           prediction in TRACKING or an aided acquisition), or stop
@@ -14,7 +15,7 @@ cut by the sweep's end) or hinted, whichever is newer, moved on by the HINT's ra
 ``hint_max_age_ms``. A full sweep that has seen a whole lobe stops early and tracks it.
 """
 
-from firmware.peak import PeakDetector
+from firmware.peak import F_DIST, PeakDetector
 from protocol import messages as M
 from protocol.ticks import TICKS_MASK, const, ticks_diff
 
@@ -40,6 +41,7 @@ class Sweeper:
         self.scan_hi = spt // 2 + s["scan_margin"]
         self.peak = PeakDetector(self.scan_hi - self.scan_lo + 8)
         self.peak.fixed_thr = s["thr"]
+        self.peak.sat_level = s["sat_level"]
         self._stepper = node.stepper
         self._board = board
         # the board's step generator (firmware/README.md "Stepping in hardware"), if any
@@ -49,7 +51,6 @@ class Sweeper:
         self._slots = 0    # sample slots of this sweep handled so far
         self.underruns = 0     # the step queue ran dry while moving (also STATUS "late")
         self.missed_slots = 0  # sample slots that passed without readings
-        self._last_d = 0
         # the refill margin (benchmarks): fewest / sum of steps still queued at a refill
         self.min_queued = LEAD
         self.queued_sum = 0
@@ -61,7 +62,6 @@ class Sweeper:
         self._ticks = board.ticks_us
         self._led_on = board.led.on
         self._led_off = board.led.off
-        self._sat = 4095 - s["sat_margin"]
         self._half_sweep_us = 0
         self.start_pos = 0
         self.direction = 1
@@ -82,34 +82,26 @@ class Sweeper:
     # ------------------------------------------------------------------ one step
     def sample(self, missed):
         """The step's sample slot (see "The sample slot" in firmware/README.md): the rotor
-        stands at this step's position until the next STEP edge; take the readings and give
+        stands at this step's position until the next STEP edge; take the readings (LED off,
+        on, off: equal waits between, so a linearly changing ambient light cancels) and give
         the peak detector exactly 1 + ``missed`` samples (``missed``: earlier slots of this
-        sweep that got no readings because the node was busy; they are filled here)."""
+        sweep that got no readings because the node was busy; the detector interpolates
+        them between their neighbours, like samples an ambient jump spoiled)."""
         adc = self._adc
-        off = adc() >> 4
+        settle = self._settle
+        off1 = adc() >> 4
         self._led_on()
-        self._settle()
+        settle()
         t = self._ticks() & TICKS_MASK  # the LED-on reading's time: after the settle wait
         on = adc() >> 4
         self._led_off()
-        sat = 0
-        if on >= self._sat:
-            sat = 1
-            if off >= self._sat:
-                self.node.err["amb_sat"] += 1
+        settle()
+        off2 = adc() >> 4
         pk = self.peak
-        d = on - off
-        if missed > 0:
-            # no readings there: interpolated between this slot and the one before (held
-            # at a sweep's start); a bias only where the lobe curves within the gap
-            prev = self._last_d if pk.n else d
-            m = missed + 1
-            i = 1
-            while i < m:  # (no range object: allocation-free on MicroPython)
-                pk.add(prev + ((d - prev) * i) // m, t, sat)
-                i += 1
-        self._last_d = d
-        pk.add(d, t, sat)
+        while missed > 0:  # (no range object: allocation-free on MicroPython)
+            pk.add(0, t, F_DIST)
+            missed -= 1
+        pk.add3(off1, on, off2, t)
 
     def tick(self, now):
         """One pass of a sweep; returns µs until the next pass is due.
@@ -242,6 +234,8 @@ class Sweeper:
             found = pk.finish(node.spt if full else 0)
             if pk.saturated_samples:
                 node.err["saturated"] += 1
+            if pk.amb_samples:
+                node.err["amb_sat"] += 1
             if found:
                 self._publish(pk, start, direction)
             else:

@@ -6,6 +6,13 @@ gives the bus master the predicted bearing (and rate) for a beacon so it keeps t
 ``Fusion.tick`` (called periodically) re-issues the last pose marked ``stale`` when bearings stop.
 The estimator never learns who listens; a replay source can call ``bearing`` the same way.
 
+Visibility (a site, host/site.py): given ``visible(index, x, y)``, ``hint`` gives no hint to a
+beacon that cannot see the predicted position (the bus master then sends none: the node keeps
+scanning) and voids that beacon's last bearing in the estimator, so a stale bearing from a beacon
+that lost sight is never fused again. ``Fusion.lost(index)`` does the same when the node itself
+reports it lost the robot (the bus master calls it on a TRACKING -> LOST/SCANNING change).
+With a site a pose is ``ok`` when every beacon that sees the robot is live (not all N).
+
 With ``inputs.enabled`` the estimator is wrapped in host.estimator.posekf's ``FusedEstimator``:
 ``Fusion.odom`` / ``Fusion.imu`` (called by host.daemon.inputs) fuse the robot's odometry and
 gyro at their own times, poses gain ``heading``, and while the beacons see nothing a pose is
@@ -85,8 +92,10 @@ class Fusion:
     """Feeds bearings to one estimator (batch 1) and publishes poses."""
 
     def __init__(self, cfg: Config, sink: Sink, now: Callable[[], float],
-                 estimator: Any | None = None) -> None:
+                 estimator: Any | None = None,
+                 visible: Callable[[int, float, float], bool] | None = None) -> None:
         self.cfg = cfg
+        self.visible = visible
         self.sink = sink
         self.now = now
         self.est = estimator if estimator is not None else build_estimator(cfg)
@@ -105,6 +114,9 @@ class Fusion:
         self.rejected_old = 0
         self.rejected_future = 0
         self.resets = 0
+        self.out_of_sight = 0  # hints withheld: the site says the beacon cannot see the robot
+        self.lost_sight = 0  # bearings voided because their beacon lost sight
+        self._void = [False] * n  # the beacon's last bearing is voided (until its next one)
         self.last_input = -math.inf  # host time odometry was last fused
         self._theta = np.zeros(1)
 
@@ -128,6 +140,7 @@ class Fusion:
             self.rejected_old += 1  # a repeat or a reordered older one: the estimator has it
             return None
         self.last_t[i] = b.t
+        self._void[i] = False
         self.bearings += 1
         self._theta[0] = b.theta
         self.est.observe(b.t, i, self._theta)
@@ -149,7 +162,7 @@ class Fusion:
             return None  # one bearing cannot fix a position; tick() reports the pose stale
         if not e.valid[0]:
             return None
-        status = STATUS_OK if len(live) == len(self.addresses) else STATUS_DEGRADED
+        status = STATUS_OK if self._all_seeing_live(live) else STATUS_DEGRADED
         pair = None
         i1, i2 = e.pair[0].tolist()
         if i1 >= 0 and i2 >= 0:
@@ -221,6 +234,16 @@ class Fusion:
         return tuple(a for a, t in zip(self.addresses, self.last_t, strict=True)
                      if now - t <= max_age)
 
+    def _all_seeing_live(self, live: tuple[int, ...]) -> bool:
+        """ok: every beacon is live; with a site, every beacon that sees the robot (as the
+        last hint to it found) is live."""
+        if len(live) == len(self.addresses):
+            return True
+        if self.visible is None:
+            return False
+        seeing = [a for a, v in zip(self.addresses, self._void, strict=True) if not v]
+        return set(seeing) <= set(live)
+
     # ---------------------------------------------------------------- output helpers
     def status(self, now: float) -> str:
         """ok: every beacon live; degraded: fewer, but at least two; stale: no fix possible
@@ -238,7 +261,7 @@ class Fusion:
         live = self._live(now)
         if len(live) < MIN_BEACONS:
             return STATUS_DEGRADED if self._dead_reckoning(now) else STATUS_STALE
-        return STATUS_OK if len(live) == len(self.addresses) else STATUS_DEGRADED
+        return STATUS_OK if self._all_seeing_live(live) else STATUS_DEGRADED
 
     def _dead_reckoning(self, now: float) -> bool:
         """The latest pose has a heading (the fused track) and odometry and poses are fresh:
@@ -284,6 +307,10 @@ class Fusion:
         if not bool(e.valid[0]):
             return None
         x, y, vx, vy = (float(v) for v in e.x[0, :4])
+        if self.visible is not None and not self.visible(index, x, y):
+            self.out_of_sight += 1
+            self.lost(index)
+            return None
         bx, by = self.cfg.beacons[index].position
         dx, dy = x - bx, y - by
         r2 = dx * dx + dy * dy
@@ -294,6 +321,14 @@ class Fusion:
         if not (math.isfinite(a) and math.isfinite(r)):
             return None
         return a, r
+
+    def lost(self, index: int) -> None:
+        """Beacon ``index`` cannot see the robot (any more): its last bearing is not used again."""
+        if self._void[index]:
+            return
+        self._void[index] = True
+        self.lost_sight += 1
+        self.est.lost(index)
 
     def reset(self) -> None:
         """Forget the track (e.g. after a long outage)."""

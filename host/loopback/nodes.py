@@ -102,6 +102,11 @@ class NodeGroup(ABC):
     def close(self) -> None:  # noqa: B027 - optional: groups without processes hold nothing
         """Release what the group holds (child processes)."""
 
+    def set_light(self, kw: dict[str, float]) -> None:
+        """Change the lighting every node's photodiode sees (SimBoard.set_light keywords),
+        now and after any reboot."""
+        raise ValueError("faults: flicker/pwm need nodes on SimBoard")
+
 
 class _Slot:
     __slots__ = ("addr", "index", "node", "board", "uart", "clock", "t", "now", "boots", "on",
@@ -165,6 +170,13 @@ class CPythonGroup(NodeGroup):
         s.due_in = getattr(s.node, "due_in_us", None)  # µs after the last poll
         s.on = True
         self._update_due(s)
+
+    def set_light(self, kw: dict[str, float]) -> None:
+        self.board_kw.update(kw)
+        for s in self.slots.values():
+            fn = getattr(s.board, "set_light", None)
+            if fn is not None:
+                fn(**kw)
 
     def power(self, addr: int, on: bool, t_us: int) -> None:
         s = self.slots[addr]
@@ -272,6 +284,9 @@ class CPythonGroup(NodeGroup):
         return best
 
 
+_INF = math.inf
+
+
 def _target_fn(world: World, s: _Slot, rate: float) -> Callable:
     """SimBoard target of slot s: (stepper angle, range) of the robot at node µs t_node, None
     while it is hidden. The board asks on its TARGET_GRID_US grid: those views come in
@@ -282,6 +297,7 @@ def _target_fn(world: World, s: _Slot, rate: float) -> Callable:
     heading = world.headings[i]
     hidden = world.hidden
     position = world.position
+    site = world.site
     inv = 1e-6 / rate
     grid = TARGET_GRID_US
     first = 0  # node µs of the block's first point
@@ -298,13 +314,17 @@ def _target_fn(world: World, s: _Slot, rate: float) -> Callable:
             return None
         j, off = divmod(ticks_diff(t_node, first), grid)
         if off == 0 and 0 <= j < count:
-            return angles[j], ranges[j]
+            r = ranges[j]
+            return None if r == _INF else (angles[j], r)  # inf: the site hides the robot
         if t_node % grid == 0:  # a grid point past the block: the next block starts here
             ts = world_s(t_node) + np.arange(_VIEW_BLOCK) * (grid * 1e-6 / rate)
             angles, ranges = world.views(i, ts)
             first, count = t_node, _VIEW_BLOCK
-            return angles[0], ranges[0]
+            r = ranges[0]
+            return None if r == _INF else (angles[0], r)
         x, y = position(world_s(t_node))
+        if site is not None and not site.sees(i, x, y):
+            return None
         dx, dy = x - bx, y - by
         return math.atan2(dy, dx) - heading, math.hypot(dx, dy)  # the board wraps the angle
 

@@ -81,7 +81,8 @@ def build_firmware() -> Path:
     return _built[key]
 
 
-def _key(addr: int, baud: int, wdt_ms: int | None, build: Path) -> str:
+def _key(addr: int, baud: int, wdt_ms: int | None, build: Path,
+         args: tuple[str, ...] = ()) -> str:
     h = hashlib.sha256()
     h.update((build / "manifest.json").read_bytes())
     h.update((REPO / "firmware" / "main.py").read_bytes())
@@ -89,6 +90,8 @@ def _key(addr: int, baud: int, wdt_ms: int | None, build: Path) -> str:
     uf2 = image_dir() / UF2
     h.update(str(uf2.stat().st_size).encode() + uf2.name.encode())
     h.update(f"{addr}:{baud}:{wdt_ms}".encode())
+    if args:
+        h.update("\0".join(args).encode())
     return h.hexdigest()[:16]
 
 
@@ -171,10 +174,14 @@ def run_flash_tool(eng: Any, addr: int, args: list[str], timeout_s: float = 180.
 
 
 def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
-                build: str | Path | None = None) -> Path:
-    """The flash image of a node flashed with address ``addr`` (made and cached once)."""
+                build: str | Path | None = None, args: tuple[str, ...] = (),
+                timeout_s: float = 180.0) -> Path:
+    """The flash image of a node flashed with address ``addr`` (made and cached once).
+    ``args``: more firmware.flash options (e.g. ``--hostless 1,2,3 --baud 230400`` for a
+    hostless master; then ``baud`` must stay 115200: ``--baud`` sets it). ``timeout_s``: wall
+    seconds the flash tool may take (a loaded machine needs more)."""
     b = Path(build) if build is not None else build_firmware()
-    key = _key(addr, baud, wdt_ms, b)
+    key = _key(addr, baud, wdt_ms, b, tuple(args))
     path = CACHE / f"node-{addr}-{key}.flash"
     if path.exists():
         return path
@@ -182,11 +189,12 @@ def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
     with _exclusive(f"image-{key}"):
         if path.exists():  # another process made it while this one waited
             return path
-        _make_image(path, addr, baud, wdt_ms, b)
+        _make_image(path, addr, baud, wdt_ms, b, tuple(args), timeout_s)
     return path
 
 
-def _make_image(path: Path, addr: int, baud: int, wdt_ms: int | None, b: Path) -> None:
+def _make_image(path: Path, addr: int, baud: int, wdt_ms: int | None, b: Path,
+                args: tuple[str, ...] = (), timeout_s: float = 180.0) -> None:
     from host.loopback.config import LoopbackConfig
     from host.loopback.rp2040.engine import Rp2040Engine
 
@@ -194,10 +202,10 @@ def _make_image(path: Path, addr: int, baud: int, wdt_ms: int | None, b: Path) -
     eng = Rp2040Engine(cfg, images={addr: None})
     try:
         eng.advance_to(300_000)  # to the REPL (a blank filesystem is made on first boot)
-        args = ["--addr", str(addr), "--build", str(b)]
+        cmd = ["--addr", str(addr), "--build", str(b), *args]
         if wdt_ms is not None:
-            args += ["--wdt-ms", str(wdt_ms)]
-        rc, out = run_flash_tool(eng, addr, args)
+            cmd += ["--wdt-ms", str(wdt_ms)]
+        rc, out = run_flash_tool(eng, addr, cmd, timeout_s=timeout_s)
         if rc != 0:
             raise PicoError(f"firmware.flash failed on the emulated board (exit {rc}): "
                             f"{out.strip().splitlines()[-3:]}")

@@ -1,0 +1,65 @@
+"""Hostless mode on emulated silicon: four emulated Picos on one RS-485 bus, three beacon nodes
+and a hostless master (``firmware.flash --hostless 1,2,3``; firmware/hostless.py on the real
+MicroPython rp2 port, intpose and the master's loop as native code) that brings the nodes up,
+polls them and prints NDJSON POSE lines on its USB serial port; no host on the bus. One
+session (module fixture): the beacons start near their home switch so bring-up is short, and
+5 emulated seconds from power-on give about a second of tracking. The full figures (and the
+daemon on the same world) are tests/bench/hostless_bench.py's."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.rp2040.hostless_run import hostless_session, summary
+
+pytestmark = pytest.mark.timeout(1500)
+
+SECONDS = 5.0
+# Known failure, seen once (8 emulated s, seed 3, firmware merged with main 91028cf, the PIO
+# step generator): every beacon reported FAULT / E_HOMING_FAILED ("homing": 1) about 5 s after
+# power-on, so no bearings and no poses; the master itself brought the bus up cleanly (3 PINGs
+# and 138 STATUS answered, 0 timeouts, 0 collisions, no reset). Not the master's doing: one
+# beacon alone on the emulated bus (the same image, a host probing STATUS) makes 8 steps (the
+# step generator's queue) at 2.6-3.0 s and then none, HOMING until it faults. Strict: a pass
+# is noticed.
+HOMING = pytest.mark.xfail(strict=True, reason="beacons FAULT with E_HOMING_FAILED on the "
+                           "emulated Pico after the merge of the PIO step generator: 0 poses")
+
+
+@pytest.fixture(scope="module")
+def run():
+    return hostless_session(seconds=SECONDS, rotor0=[1560, 1560, 1560])
+
+
+@HOMING
+def test_master_tracks_the_robot_on_the_emulated_bus(run):
+    s = summary(run)
+    assert s.get("poses"), f"no poses; the master printed: {run.master_out[-1500:]!r}"
+    assert s["window_s"] >= 0.5, s
+    print(f"hostless on 4 emulated Picos: first pose at {s['t_first']:.2f} s, "
+          f"{s['rate']:.1f} poses/s, mean error {s['mean_error']:.5f} gu over "
+          f"{s['window_s']:.2f} s ({run.wall_s:.0f} wall s)")
+    assert s["rate"] >= 20, s
+    assert s["mean_error"] < 0.01, s
+    assert s["ok"] >= 0.9 * s["n"], s
+
+
+def test_master_brings_the_bus_up_cleanly(run):
+    lines = [json.loads(x) for x in run.master_out.splitlines() if x.startswith("{")]
+    assert lines and lines[0]["class"] == "VERSION" and lines[0]["method"] == "mins-fixed-int"
+    stats = [x for x in lines if x["class"] == "STATS"]
+    assert stats and stats[-1]["bad"] == 0 and stats[-1]["errors"] == 0, stats[-1]
+    assert stats[-1]["requests"] > 30 and sum(stats[-1]["got"]) > 30  # the nodes answer
+    st = run.stats
+    assert (st["collisions"], st["host_collisions"], st.get("tx_without_de", 0)) == (0, 0, 0), st
+    assert st["master_boots"] == 1  # no watchdog reset, no crash
+
+
+@HOMING
+def test_master_prints_the_daemons_pose_lines(run):
+    lines = [json.loads(x) for x in run.master_out.splitlines() if x.startswith("{")]
+    poses = [x for x in lines if x["class"] == "POSE"]
+    assert poses and set(poses[-1]) == {"class", "seq", "time", "x", "y", "vx", "vy", "cov",
+                                         "method", "status", "age", "beacons", "pair", "S"}
