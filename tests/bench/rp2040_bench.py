@@ -15,6 +15,12 @@ DE release after the reply's last stop bit (p50/p99/max); bearings/s per node (o
 poll); free heap over the instrumented run (its slope) and the worst gc.collect() pause.
 Targets: no step delayed > 50 µs by UART traffic; DE released <= 1 byte time after the last
 stop bit; request -> reply p99 <= 2 ms; >= 40 bearings/s per node for 3 nodes at 230400.
+Issue 13: steps from the PIO step generator (the harness's PIO timing model): no underrun,
+the refill margin (steps still queued when Python comes back), missed sample slots; >= 50
+bearings/s from one node, >= 45/s per node for 3 nodes at 230400; in TRACKING >= 30% of the
+CPU idle (polls with nothing due vs working ones); the hot loops plain vs viper; free heap
+flat. The PIO program's own timing (period error p99 <= 2 µs) is proven in a cycle-accurate
+PIO model: tests/firmware/test_step_pio.py.
 """
 
 from __future__ import annotations
@@ -232,7 +238,8 @@ print('@@gen', g is not None, sw.missed_slots, sw.underruns, sw.min_queued, sw.q
 
 def poll_costs(seconds: float) -> dict:
     """The instrumented main loop on node 1 (115200) while the host drives it; the host puts
-    other nodes' traffic (a 57-byte BEARING from node 9) on the bus in odd 200 ms phases."""
+    other nodes' traffic (57-byte BEARINGs from nodes 9, 10 and 11 after each of its
+    requests) on the bus in odd 200 ms phases."""
     import ast
 
     from host.loopback.probe import BusProbe
@@ -257,9 +264,10 @@ def poll_costs(seconds: float) -> dict:
         t0 = eng.t  # the loop starts about now (node and host share the emulated clock)
         link = EmuLink(eng, step_us=200)
         probe = BusProbe(link.transact)
-        foreign = encode_frame(0, 9, 0x16, m.BEARING, {
+        # three neighbours' replies (57-byte BEARINGs from nodes 9, 10, 11) per cycle
+        foreign = b"".join(encode_frame(0, src, 0x16, m.BEARING, {
             "a": 4200000, "t": 1041234567, "now": 1041236890, "amp": 812, "w": 93206, "q": 0,
-            "n": 517, "st": 4})
+            "n": 517, "st": 4}) for src in (9, 10, 11))
         k = 0
         state = None
         while eng.t < t0 + dur_us - 5000:
@@ -279,9 +287,9 @@ def poll_costs(seconds: float) -> dict:
             link.wait(0.001)
             if odd:
                 eng.host_write(foreign)
-                link.wait(0.006)
+                link.wait(0.016)  # 171 bytes at 115200: 14.8 ms on the wire
             else:
-                link.wait(0.006)
+                link.wait(0.016)
             k += 1
         text = raw_finish(eng, 1, out, deadline)
     finally:
@@ -382,7 +390,8 @@ def main() -> int:
         bps = ", ".join(f"{a}: {v:.1f}" for a, v in r["bearings_per_s"].items())
         print(f"\n{nodes} node(s) at {baud}: {r['seconds']:.2f} emulated s "
               f"({time.perf_counter() - t1:.0f} s wall), states {r['states']}")
-        print(f"  bearings/s per node: {bps}   (target >= 40 for 3 nodes at 230400)")
+        print(f"  bearings/s per node: {bps}   (targets: >= 50 for one node, >= 45 per node "
+              f"for 3 nodes at 230400)")
         print(f"  request -> reply p50/p99 µs: {_fmt3(r['req_reply'])}   (target p99 <= 2000)")
         byte_us = 1e7 / baud
         print(f"  DE release after last stop bit p50/p99/max µs: {_fmt3(r['de'])}   "
