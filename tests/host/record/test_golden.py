@@ -113,7 +113,7 @@ def test_odometry_golden_carries_the_inputs_and_a_heading() -> None:
     assert rec.counts[S.T_ODOM] > 100 and rec.counts[S.T_IMU] > 100
     poses = _expected("odometry")
     with_heading = [p for p in poses if "heading" in p]
-    assert len(with_heading) > 0.7 * len(poses)
+    assert len(with_heading) > 0.5 * len(poses)  # the track starts ~1 s after the first fix
     assert all(0 < p["heading_sigma"] < 0.2 for p in with_heading[-10:])
     _, stats = asyncio.run(replay_poses(rec))
     assert stats.inputs == rec.counts[S.T_ODOM] + rec.counts[S.T_IMU]
