@@ -21,9 +21,9 @@ import logging
 from collections.abc import Callable
 from typing import Any
 
-import foxglove
 from foxglove.websocket import ServerListener
 
+import foxglove
 from host.daemon.sinks import Sink
 
 log = logging.getLogger(__name__)
