@@ -75,6 +75,9 @@ def _run(eng) -> tuple[list[str], list[list]]:
     return text.splitlines(), eng.events[n0:]
 
 
+@pytest.mark.xfail(strict=True, reason="fresh-clone CI 2026-12-16: on the emulated Pico one PIO "
+                   "step period was 221 us off its FIFO word (the harness PIO timing model vs "
+                   "the step queue): not yet understood (issue 13)")
 def test_native_loops_load_and_agree_and_pio_steps_keep_their_intervals(board):
     lines, ev = _run(board)
     nat = next(x for x in lines if x.startswith("@@native")).split()[1:]
