@@ -175,7 +175,8 @@ class Board:
 
     def __init__(self, pins=None, baud=_DEFAULT_BAUD, full_steps=200, microsteps=8,
                  driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
-                 step_pio=True):
+                 step_pio=True, slot_first_us=3000, slot_late_us=600, slot_lead_us=1200,
+                 sample_stride=2):
         import time
 
         import machine
@@ -205,6 +206,17 @@ class Board:
         # a receive pass over a few bytes costs ~70-190 µs on an RP2040 (emulated Pico): a
         # step due sooner than this is taken first (firmware.node.Node.poll)
         self.rx_guard_us = rx_guard_us
+        # POLL slot timing this loop keeps (PONG tfirst/tlate, SPEC 4.1 and 4.10; measured on
+        # the emulated Pico, firmware/README.md): the least first_us (taking the POLL and
+        # building the slot's reply), the late_us its start may need, and how long before a
+        # slot the loop stops starting step passes (one pass fits in it)
+        self.slot_first_us = slot_first_us
+        self.slot_late_us = slot_late_us
+        self.slot_lead_us = slot_lead_us
+        # a sample slot every this many steps: one sample pass (three ADC readings, the
+        # detector, the refill) costs more than a step at 2400 steps/s on the emulated Pico
+        # (firmware/README.md "The sample slot"); 2 keeps ~5 samples across the lobe
+        self.sample_stride = sample_stride if step_pio else 1
         self.de = Pin(p["de"], Pin.OUT, value=0)
         self.step = Pin(p["step"], Pin.OUT, value=0)
         self.dir = Pin(p["dir"], Pin.OUT, value=0)

@@ -36,10 +36,14 @@ HOST_ONLY = frozenset({"firmware/build.py", "firmware/flash.py"})
 # the plain-Python loops that stand in for them)
 NATIVE_ONLY = frozenset({"protocol/fastloops.py"})
 # Plain Python compiled whole to machine code for the architecture (-X emit=native): the
-# integer estimator and the hostless master's loop. The same source is bytecode elsewhere
-# (CPython, the WebAssembly port load the .py; with --march none they stay bytecode). One
-# epoch on the emulated Pico: 2722 µs as bytecode, 1707 µs native (intpose_pico_bench).
-EMIT_NATIVE = frozenset({"firmware/intpose.py", "firmware/hostless.py"})
+# integer estimator, the hostless master's loop, and the node's per-step path (the sweep,
+# the peak detector, the stepper and its queue, the node's poll, the board). The same source
+# is bytecode elsewhere (CPython, the WebAssembly port load the .py; with --march none they
+# stay bytecode). One epoch on the emulated Pico: 2722 µs as bytecode, 1707 µs native
+# (intpose_pico_bench); one sweep pass 4427 -> 2407 µs (instrumented, firmware/README.md).
+EMIT_NATIVE = frozenset({"firmware/intpose.py", "firmware/hostless.py", "firmware/peak.py",
+                         "firmware/sweeps.py", "firmware/stepper.py", "firmware/stepgen.py",
+                         "firmware/node.py", "firmware/board.py"})
 
 
 class BuildError(Exception):

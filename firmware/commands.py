@@ -67,11 +67,20 @@ class Commands:
         self.reader = RequestReader(node.address)  # frames for other nodes: not decoded
         self._map = MapReader()
         self._writer = FrameWriter()
+        # the reply of the next POLL slot, built when the POLL is taken (SPEC 4.10): sending
+        # it at the slot's start is then one write, not a frame's encoding (~1.5 ms on the
+        # emulated Pico), so the reply starts at its slot's start, not that much later
+        self._slot_writer = FrameWriter(48)
+        self._slot_frame = None
         self._chunk = bytearray(_CHUNK)
         uart = board.uart
         self._any = uart.any
         self._readinto = uart.readinto
         self._send = board.send
+        # what the board's timing needs of a POLL (SPEC 4.1 PONG tfirst/tlate): 0 on boards
+        # whose loop is instant (SimBoard), measured on the emulated Pico (firmware/board.py)
+        self._tfirst = getattr(board, "slot_first_us", 0)
+        self._tlate = getattr(board, "slot_late_us", 0)
         self._ticks = board.ticks_us
         self._address = node.address
         # kind -> handler(bcast, seq, p0, p1, t); None: unknown kind. The three queries
@@ -237,7 +246,9 @@ class Commands:
         self._s_left = rounds
         self._s_late = late
         self._s_seq = seq
-        self.slot_due = (t + first + k * slot) & TICKS_MASK
+        due = (t + first + k * slot) & TICKS_MASK
+        self._slot_frame = self._bearing2(self._slot_writer, seq, due)
+        self.slot_due = due
 
     def _hints(self, bcast, seq, p0, p1, t):
         """HINTS (v2): this node's (a, r) if it is named; never answered (SPEC 4.12). Addressed
@@ -287,12 +298,15 @@ class Commands:
         due = self.slot_due
         late = ((now - due + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
         if late <= self._s_late:
-            self._reply_bearing2(self._s_seq)
+            self._send(self._slot_frame)
+            self.node.replies += 1
         else:
             self.node.err["slot_late"] += 1
         self._s_left -= 1
         if self._s_left > 0:
-            self.slot_due = (due + self._s_step) & TICKS_MASK
+            due = (due + self._s_step) & TICKS_MASK
+            self._slot_frame = self._bearing2(self._slot_writer, self._s_seq, due)
+            self.slot_due = due
         else:
             self.slot_due = -1
 
@@ -470,13 +484,14 @@ class Commands:
         w.put_int(node.state)
         self._put()
 
-    def _reply_bearing2(self, seq):
+    def _bearing2(self, w, seq, now):
+        """The BEARING2 (SPEC 4.11) of the last bearing for the slot starting at node time
+        ``now`` (its ``now`` field: when it is sent), built in ``w`` ahead of the slot: its
+        wire bytes (a view valid until w's next begin)."""
         node = self.node
-        w = self._writer
         w.begin(M.ADDR_HOST, self._address, seq, M.BEARING2, M.PROTOCOL_V2)
         w.put_raw(_B2_HEAD)
         w.put_int(node.b_angle)
-        now = self._ticks() & TICKS_MASK  # read as the reply is made
         w.put_int(now)
         q = node.b_q
         age = 0
@@ -490,7 +505,7 @@ class Commands:
         w.put_int(q)
         w.put_int(node.state)
         w.put_int(node.b_n & 0xFF)
-        self._put()
+        return w.finish()
 
     def _reply_state(self, seq, kind):
         w = self._writer
@@ -504,7 +519,10 @@ class Commands:
         node = self.node
         w = self._writer
         w.begin(M.ADDR_HOST, self._address, seq, M.PONG)
-        w.map_header(6 if self._pmax > M.PROTOCOL_VERSION else 5)
+        v2 = self._pmax > M.PROTOCOL_VERSION
+        tf = self._tfirst if v2 else 0
+        tl = self._tlate if v2 else 0
+        w.map_header(5 + v2 + (tf > 0) + (tl > 0))
         w.put_key(M.F_FW)
         w.put_str(FW_VERSION)
         w.put_key(M.F_PROTO)
@@ -515,9 +533,15 @@ class Commands:
         w.put_int(self._address)
         w.put_key(M.F_BOOT)
         w.put_int(node.boot_id)
-        if self._pmax > M.PROTOCOL_VERSION:
+        if v2:
             w.put_key(M.F_PMAX)
             w.put_int(self._pmax)
+        if tf > 0:
+            w.put_key(M.F_TFIRST)
+            w.put_int(tf)
+        if tl > 0:
+            w.put_key(M.F_TLATE)
+            w.put_int(tl)
         self._put()
 
     def _reply_status(self, seq):

@@ -114,6 +114,9 @@ class Node:
         self._ticks = board.ticks_us
         self._rx_guard = getattr(board, "rx_guard_us", 0)
         self._rx_since = -1     # when bytes began to wait for a read (ticks) or -1
+        # a POLL slot this close (µs) gets the loop to itself: no step pass or read starts
+        # that could hold its reply past the slot's late_us (0: a board whose loop is instant)
+        self._slot_lead = getattr(board, "slot_lead_us", 0)
         self._cmd = self.commands
         self._de = board.de
         self._now = 0
@@ -157,6 +160,14 @@ class Node:
         self._now_raw = now_us
         if not self._started:
             self._start(now)
+        if self._slot_lead:
+            sd = self._cmd.slot_due
+            if sd >= 0:
+                e = ((sd - now + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
+                if e <= 0:
+                    self._cmd.slot(now)
+                elif e < self._slot_lead:
+                    return  # the slot comes first: the step queue carries the motor
         d = self._due
         later = False
         n = self._any()

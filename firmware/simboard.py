@@ -598,6 +598,11 @@ class SimBoard(_BoardBase):
     target_dt_us  how often the target is looked up (µs of the board's clock)
     target_lerp   interpolate the target between lookups on a target_dt_us grid instead
                   of holding the last one (a smooth, moving target: the loopback's robot)
+    slot_first_us, slot_late_us, slot_lead_us
+                  the POLL timing the node's PONG advertises (tfirst, tlate) and the
+                  loop keeps before a slot (firmware.board.Board's; 0 here: instant)
+    sample_stride one sample slot every this many steps (firmware.board.Board's: 2 on the
+                  Pico, whose loop cannot sample every step at 2400 steps/s)
     """
 
     def __init__(self, *, seed=0, target=None, full_steps=200, microsteps=8,
@@ -606,8 +611,13 @@ class SimBoard(_BoardBase):
                  min_range=0.2, baud=115200, home=True, home_width=None, home_stuck=None,
                  start_steps=None, target_dt_us=250, target_lerp=False, boot_id=None,
                  settle_us=0, flicker=0.0, flicker_hz=100.0, pwm=0.0, pwm_duty=0.2,
-                 pwm_hz=1000.0, adc_us=0, home_bounce_us=0, home_glitch=0.0):
+                 pwm_hz=1000.0, adc_us=0, home_bounce_us=0, home_glitch=0.0,
+                 sample_stride=1, slot_first_us=0, slot_late_us=0, slot_lead_us=0):
         rng = _NoiseSource(seed)
+        self.sample_stride = int(sample_stride)  # as firmware.board.Board's
+        self.slot_first_us = int(slot_first_us)  # POLL timing the loop keeps (Board's)
+        self.slot_late_us = int(slot_late_us)
+        self.slot_lead_us = int(slot_lead_us)
         spt = full_steps * microsteps
         if start_steps is None:
             start_steps = int(rng.random() * spt) if home else 0

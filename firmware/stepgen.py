@@ -68,6 +68,13 @@ class StepQueue:
         """Edge time of the oldest queued step (the next to be taken); n must be > 0."""
         return self._edge[self.head]
 
+    def edge_at(self, i):
+        """Edge time of the i-th queued step after the oldest (0 <= i < n)."""
+        i += self.head
+        if i >= self.depth:
+            i -= self.depth
+        return self._edge[i]
+
     def head_dir(self):
         return self._dir[self.head]
 

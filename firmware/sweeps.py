@@ -47,6 +47,9 @@ class Sweeper:
         # the board's step generator (firmware/README.md "Stepping in hardware"), if any
         self._stepgen = getattr(board, "stepgen", None)
         self._gen = self._stepgen is not None
+        # one sample slot every ``stride`` steps (a board whose loop cannot sample every step
+        # at the sweep speed: firmware/README.md "The sample slot"); with a generator only
+        self._stride = getattr(board, "sample_stride", 1) if self._gen else 1
         self._base = 0     # the generator's step count when this sweep began
         self._slots = 0    # sample slots of this sweep handled so far
         self.underruns = 0     # the step queue ran dry while moving (also STATUS "late")
@@ -130,21 +133,26 @@ class Sweeper:
         g = self._stepgen
         st = self._stepper
         pk = self.peak
+        sd = self._stride
         pending = g.sync()
         k = (g.taken - self._base) & TICKS_MASK  # steps of this sweep taken
+        # the slot the rotor has reached: slot j is at step j * stride
+        j = k if sd == 1 else k // sd
         at_rest = st.moving == 0 and st.pos == st.target
-        if at_rest and pending == 0 and k >= self._slots:
-            # every step taken: the last position gets no slot (as without a generator)
-            if k > self._slots:
-                self.sample(k - self._slots - 1)
-                self.missed_slots += k - self._slots - 1
+        if at_rest and pending == 0:
+            # every step taken: the last position gets no slot (as without a generator);
+            # the slots before it that passed unseen are filled
+            last = k - 1 if sd == 1 else (k - 1) // sd
+            if last >= self._slots:
+                self.sample(last - self._slots)
+                self.missed_slots += last - self._slots
             self.done(now)
             return 0
-        if k >= self._slots:
-            missed = k - self._slots
+        if j >= self._slots:
+            missed = j - self._slots
             self.missed_slots += missed  # slots that passed unseen: the node was busy
             self.sample(missed)
-            self._slots = k + 1
+            self._slots = j + 1
             if self.full and pk.last_end >= 0 and pk.n - pk.last_end > _EARLY \
                     and not self.braking:
                 # a full sweep has seen a whole lobe: stop here and track it (a second
@@ -172,7 +180,12 @@ class Sweeper:
         q = g.q
         if q.n == 0:
             return 1  # nothing queued: the last step's time runs out, then the sweep ends
-        d = ticks_diff(q.head_edge(), now)
+        # wake at the edge of the next slot's step (the queue's i-th step), else the last
+        # queued one's
+        i = self._slots * sd - k - 1 if sd > 1 else 0
+        if i >= q.n:
+            i = q.n - 1
+        d = ticks_diff(q.edge_at(i) if i > 0 else q.head_edge(), now)
         return d if d > 0 else 1
 
     def _refill(self, pending):
@@ -231,7 +244,7 @@ class Sweeper:
         elif pk.overflow:
             node.err["overflow"] += 1
         else:
-            found = pk.finish(node.spt if full else 0)
+            found = pk.finish(node.spt // self._stride if full else 0)
             if pk.saturated_samples:
                 node.err["saturated"] += 1
             if pk.amb_samples:
@@ -248,8 +261,10 @@ class Sweeper:
 
     def _publish(self, pk, start, direction):
         node = self.node
-        a = node.angle_bau((start << 8) + direction * pk.centre_q8)
-        node.set_bearing(a, pk.t, pk.amp, ((pk.width << 8) * node.num) // node.den, pk.flags)
+        sd = self._stride  # samples -> steps
+        a = node.angle_bau((start << 8) + direction * pk.centre_q8 * sd)
+        node.set_bearing(a, pk.t, pk.amp, ((pk.width * sd << 8) * node.num) // node.den,
+                         pk.flags)
         self._ref_valid = True
         self._ref_bau = a
         self._ref_t = pk.t
@@ -264,7 +279,8 @@ class Sweeper:
             node.misses += 1
             node.err["missed"] += 1
             if pk.steer_q8 >= 0:  # a lobe cut by the sweep's end: follow it, do not publish
-                self._ref_bau = node.angle_bau((start << 8) + direction * pk.steer_q8)
+                self._ref_bau = node.angle_bau((start << 8)
+                                               + direction * pk.steer_q8 * self._stride)
                 self._ref_t = now
                 self._ref_valid = True
             if node.misses >= node.lostk:

@@ -93,6 +93,8 @@ F_SPT = "spt"        # int, (micro)steps per turn
 F_ADDR = "addr"      # int, node address
 F_BOOT = "boot"      # int, boot id (changes at every reset: the host detects reboots)
 F_PMAX = "pmax"      # int, optional: the newest protocol version the node speaks (absent: 1)
+F_TFIRST = "tfirst"  # int µs, optional: the shortest POLL first_us the node keeps (absent: 0)
+F_TLATE = "tlate"    # int µs, optional: the POLL late_us the node needs (absent: 0)
 # STATUS_REPLY
 F_STATE = "st"       # int, ST_*
 F_UPTIME = "up"      # int, ms since boot
@@ -181,7 +183,7 @@ SHAPES = {
     GET_BEARING: ((), (), False),
     SYNC: (((F_HOST_TIME, T_INT),), (), False),
     PONG: (((F_FW, T_STR), (F_PROTO, T_INT), (F_SPT, T_INT), (F_ADDR, T_INT), (F_BOOT, T_INT)),
-           ((F_PMAX, T_INT),), False),
+           ((F_PMAX, T_INT), (F_TFIRST, T_INT), (F_TLATE, T_INT)), False),
     STATUS_REPLY: (((F_STATE, T_INT), (F_UPTIME, T_INT), (F_ERRORS, T_MAP),
                     (F_LAST_ERROR, T_INT)), (), False),
     CONFIG_ACK: (CONFIG_FIELDS, (), False),

@@ -113,6 +113,14 @@ class NodeStats:
     reports: int = 0  # bearing replies (BEARING or BEARING2; new or repeated measurements)
 
 
+_SLOT_US_MAX = 100_000  # PONG tfirst/tlate beyond this (0.1 s) are not believed: ignored
+
+
+def _slot_us(v: Any) -> int:
+    """A PONG's tfirst/tlate (µs): an int 0..0.1 s, else 0 (absent, or not believable)."""
+    return v if isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= _SLOT_US_MAX else 0
+
+
 @dataclass
 class NodeLink:
     """What the bus master knows about one node."""
@@ -124,6 +132,8 @@ class NodeLink:
     fw: str | None = None
     proto: int | None = None
     use_proto: int = 1  # the version it is polled with (min of its pmax and bus.protocol)
+    t_first_s: float = 0.0  # PONG tfirst: the shortest POLL first_us the node keeps
+    t_late_s: float = 0.0  # PONG tlate: the POLL late_us the node needs
     spt: int | None = None
     missed: int = 0
     next_due: float = 0.0  # loop time: next poll / probe / homing check
@@ -478,6 +488,8 @@ class BusMaster:
         if not isinstance(pmax, int) or pmax < m.PROTOCOL_VERSION:
             pmax = m.PROTOCOL_VERSION
         n.use_proto = min(pmax, self.cfg.protocol, m.PROTOCOL_MAX)
+        n.t_first_s = _slot_us(p.get(m.F_TFIRST)) * 1e-6
+        n.t_late_s = _slot_us(p.get(m.F_TLATE)) * 1e-6
         old_boot = n.track.boot
         if self.core.pong(n.address, p):
             log.warning("node %d rebooted (boot id %s -> %s)", n.address, wire_text(old_boot),
@@ -577,8 +589,12 @@ class BusMaster:
     # ------------------------------------------------------------------ protocol v2
     def schedule(self, nodes: list[NodeLink]) -> PollSchedule:
         """The POLL for ``nodes`` (slots from the line's baud rate and bus.slot_margin_us)."""
+        # slots the slowest named node can keep (its PONG tfirst/tlate), never tighter than
+        # the configured margin and T_guard
+        margin = max([self.cfg.slot_margin_s, *(n.t_late_s for n in nodes)])
+        first = max([0.0, *(n.t_first_s for n in nodes)])
         return poll_schedule(self.line_baud, [n.address for n in nodes], self.cfg.poll_rounds,
-                             self.cfg.slot_margin_s)
+                             margin, first_s=first)
 
     async def _poll_cycle(self, nodes: list[NodeLink]) -> None:
         """One POLL for every online v2 node; each reply is taken as it arrives (_on_bytes),

@@ -80,12 +80,12 @@ class PollSchedule:
 
 def poll_schedule(baud: int, addresses: list[int] | tuple[int, ...], rounds: int = 1,
                   margin_s: float = 0.0,
-                  reply_bytes: int = BEARING2_MAX_BYTES) -> PollSchedule:
+                  reply_bytes: int = BEARING2_MAX_BYTES, first_s: float = 0.0) -> PollSchedule:
     """The POLL for ``addresses``: slots sized for ``reply_bytes`` + T_guard + ``margin_s``
     (how late a node may start: its timing jitter), rounded up to whole µs."""
     g = guard_s(baud)
     slot_us = math.ceil((reply_bytes * byte_s(baud) + g + margin_s) * 1e6)
-    first_us = math.ceil(g * 1e6)
+    first_us = math.ceil(max(g, first_s) * 1e6)
     late_us = int(margin_s * 1e6)
     addrs = tuple(addresses)
     req = poll_bytes(addrs, slot_us, first_us, late_us, rounds)

@@ -287,6 +287,31 @@ def test_tracking_gives_at_least_50_bearings_per_second():
     assert rate >= 50
 
 
+def test_a_sample_every_second_step_keeps_the_accuracy_and_the_rate():
+    # the Pico's board samples every 2nd step (firmware/board.py sample_stride): the lobe
+    # centre and width are still in steps, full sweeps still close on themselves
+    worst = 0.0
+    for k in range(3):
+        ang = -1.7 + 1.1 * k + (k / 3.0) * STEP_RAD
+        b = Bench(seed=40 + k, target=_static(ang, 2.0 + k), noise=0.0, sample_stride=2)
+        assert b.tracking()
+        for e in _collect(b, ang, 10):
+            worst = max(worst, abs(e))
+    print("stride 2, noise-free, 3 angles x 10 bearings: worst %.4f step" % worst)
+    assert worst <= 0.15
+    rng = 3.0
+    sigma = SimBoard.noise_for_snr(20.0, 3000.0 / (rng * rng))
+    b = Bench(seed=21, target=_static(0.4321, rng), noise=sigma, sample_stride=2)
+    assert b.tracking()
+    m, sd = _stats(_collect(b, 0.4321, 100))
+    n0 = b.node.bearings
+    b.run(1000000)
+    rate = b.node.bearings - n0
+    print("stride 2, SNR 20 dB: bias %.3f step, sd %.3f step; %d bearings/s" % (m, sd, rate))
+    assert abs(m) <= 0.15 and sd <= 0.7 and rate >= 50
+    assert b.node.err["lost"] == 0
+
+
 def test_tracks_a_moving_target_and_timestamps_the_lobe_centre():
     # 20 deg/s, the bearing rate of a robot at 0.5 unit/s seen from 1.4 units
     w = math.radians(20.0)
@@ -898,6 +923,25 @@ def test_pong_says_which_versions_the_node_speaks():
     assert Bench(seed=40).ask(M.PING, expect=M.PONG).payload[M.F_PMAX] == M.PROTOCOL_V2
     p = Bench(seed=40, config={"proto_max": 1}).ask(M.PING, expect=M.PONG).payload
     assert M.F_PMAX not in p and p[M.F_PROTO] == M.PROTOCOL_VERSION
+
+
+def test_pong_says_what_poll_timing_a_slow_board_needs_and_its_slots_are_kept():
+    p = Bench(seed=40).ask(M.PING, expect=M.PONG).payload
+    assert M.F_TFIRST not in p and M.F_TLATE not in p  # an instant loop: T_guard will do
+    b = Bench(addr=5, seed=41, target=_static(1.0), slot_first_us=3000, slot_late_us=600,
+              slot_lead_us=1200)
+    p = b.ask(M.PING, expect=M.PONG).payload
+    assert p[M.F_TFIRST] == 3000 and p[M.F_TLATE] == 600
+    assert b.tracking()
+    b.run(200000)
+    slot, first = 3000, 3000
+    t0 = b.t
+    b.send(M.POLL, [slot, first, 600, 2, 5, 9], dst=M.ADDR_BROADCAST)
+    got = _slot_replies(b, 20000)
+    # slots 0 and 2 at their starts, with their start as "now": the loop kept them free
+    assert [t for t, _ in got] == [t0 + first, t0 + first + 2 * slot], got
+    assert [f.payload[M.B2_NOW] for _, f in got] == [(b.offset + t) & MASK for t, _ in got]
+    assert b.node.err["slot_late"] == 0
 
 
 def test_poll_is_answered_in_the_nodes_slots_only():

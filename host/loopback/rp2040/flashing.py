@@ -142,7 +142,7 @@ def pty_bridge(eng: Any, addr: int, step_us: int = 2000) -> Iterator[tuple[str, 
             os.close(slave)
 
 
-def run_flash_tool(eng: Any, addr: int, args: list[str], timeout_s: float = 180.0,
+def run_flash_tool(eng: Any, addr: int, args: list[str], timeout_s: float = 900.0,
                    module: str = "firmware.flash") -> tuple[int, str]:
     """Run ``python -m firmware.flash --port PTY <args>`` against board ``addr`` while the
     emulation runs; (exit status, output)."""
@@ -175,7 +175,7 @@ def run_flash_tool(eng: Any, addr: int, args: list[str], timeout_s: float = 180.
 
 def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
                 build: str | Path | None = None, args: tuple[str, ...] = (),
-                timeout_s: float = 180.0) -> Path:
+                timeout_s: float = 900.0) -> Path:
     """The flash image of a node flashed with address ``addr`` (made and cached once).
     ``args``: more firmware.flash options (e.g. ``--hostless 1,2,3 --baud 230400`` for a
     hostless master; then ``baud`` must stay 115200: ``--baud`` sets it). ``timeout_s``: wall
@@ -194,7 +194,7 @@ def flash_image(addr: int, *, baud: int = 115200, wdt_ms: int | None = None,
 
 
 def _make_image(path: Path, addr: int, baud: int, wdt_ms: int | None, b: Path,
-                args: tuple[str, ...] = (), timeout_s: float = 180.0) -> None:
+                args: tuple[str, ...] = (), timeout_s: float = 900.0) -> None:
     from host.loopback.config import LoopbackConfig
     from host.loopback.rp2040.engine import Rp2040Engine
 

@@ -66,6 +66,19 @@ def test_the_slot_margin_widens_every_slot_and_is_the_late_allowance():
     assert b.slot_offset_s(3) == pytest.approx((b.first_us + 3 * b.slot_us) * 1e-6)
 
 
+def test_a_slow_nodes_first_us_is_kept_and_bad_pong_timings_are_ignored():
+    from host.daemon.busmaster import _slot_us
+
+    a = poll_schedule(230400, [1, 2], 1, 600e-6)
+    b = poll_schedule(230400, [1, 2], 1, 600e-6, first_s=3000e-6)
+    assert a.first_us == math.ceil(guard_s(230400) * 1e6) and b.first_us == 3000
+    assert b.cycle_s - a.cycle_s == pytest.approx(
+        (3000 - a.first_us) * 1e-6 + (b.request_bytes - a.request_bytes) * byte_s(230400))
+    assert poll_schedule(230400, [1], 1, first_s=1e-6).first_us == a.first_us  # T_guard
+    assert [_slot_us(v) for v in (3000, 0, -1, 10**6, True, "9", 2.5, None)] == \
+        [3000, 0, 0, 0, 0, 0, 0, 0]
+
+
 # ------------------------------------------------------------------ matching POLL replies
 class Clock:
     def now(self) -> float:
