@@ -175,7 +175,7 @@ class Board:
 
     def __init__(self, pins=None, baud=_DEFAULT_BAUD, full_steps=200, microsteps=8,
                  driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
-                 step_pio=True, slot_first_us=3000, slot_late_us=600, slot_lead_us=1200,
+                 step_pio=True, slot_first_us=2000, slot_late_us=1000, slot_lead_us=1200,
                  sample_stride=2):
         import time
 

@@ -43,7 +43,8 @@ NATIVE_ONLY = frozenset({"protocol/fastloops.py"})
 # (intpose_pico_bench); one sweep pass 4427 -> 2407 µs (instrumented, firmware/README.md).
 EMIT_NATIVE = frozenset({"firmware/intpose.py", "firmware/hostless.py", "firmware/peak.py",
                          "firmware/sweeps.py", "firmware/stepper.py", "firmware/stepgen.py",
-                         "firmware/node.py", "firmware/board.py"})
+                         "firmware/node.py", "firmware/board.py", "firmware/wire.py",
+                         "firmware/commands.py"})
 
 
 class BuildError(Exception):
