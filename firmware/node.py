@@ -190,8 +190,12 @@ class Node:
         # poll, and on the hot path a call per check is the one cost the loop can save.
         # A reply slot goes before the step: the slot's start is the bus's, not ours.
         sd = self._cmd.slot_due
-        if sd >= 0 and ((now - sd + TICKS_HALF) & TICKS_MASK) >= TICKS_HALF:
-            self._cmd.slot(now)
+        if sd >= 0:
+            e = ((sd - now + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
+            if e <= 0:
+                self._cmd.slot(now)
+            elif e < self._slot_lead:
+                return  # a POLL just taken: its slot comes before any step pass
         if d >= 0 and ((now - d + TICKS_HALF) & TICKS_MASK) >= TICKS_HALF:
             self._tick(now, d)
             if later:
