@@ -165,6 +165,21 @@ class Site:
             out.setdefault(b.bus, []).append(b)
         return out
 
+    def bus_labels(self) -> list[str]:
+        """The bus labels in the order they first appear in the file (the daemon's buses 0,
+        1, ... in that order)."""
+        return list(self.buses())
+
+    def only_bus(self, label: str) -> Site:
+        """The same site with only the beacons on bus ``label`` (one emulated bus of it);
+        SiteError if no beacon is on it."""
+        keep = tuple(b for b in self.beacons if b.bus == str(label))
+        if not keep:
+            raise SiteError(f"{self.source}: no beacon is on bus {label!r} (buses: "
+                            f"{', '.join(self.bus_labels())})")
+        return Site(self.name, keep, self.obstacles, self.extent, self.path, self.speed,
+                    self.source)
+
     def floor_extent(self, margin: float = 1.0) -> tuple[float, float, float, float]:
         """The declared extent, else the beacons' and obstacles' bounding box plus margin."""
         if self.extent is not None:

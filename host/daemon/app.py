@@ -58,6 +58,13 @@ class DaemonSettings:
     backend: Backend | None = None
 
 
+def site_visibility(cfg: Config) -> Any:
+    """Fusion's ``visible(index, x, y)`` from the config's site (None without one): the
+    config lists the site's beacons in the site's order, so beacon ``index`` is the site's."""
+    site = cfg.site_map
+    return None if site is None else site.sees
+
+
 class Daemon:
     """Bus master + estimator glue + pose server, as one object with one lifecycle."""
 
@@ -89,7 +96,8 @@ class Daemon:
         cfg = self.cfg
         try:
             estimator = build_estimator(cfg)
-            self.fusion = Fusion(cfg, self.sinks, self.clock.now, estimator)
+            self.fusion = Fusion(cfg, self.sinks, self.clock.now, estimator,
+                                 visible=site_visibility(cfg))
             self.inputs = Inputs(cfg.inputs, self.clock.now, self.fusion)
             replay = self.settings.replay
             if replay is not None:

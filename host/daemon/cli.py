@@ -1,7 +1,7 @@
 """host-daemon's command line: parse, load the config, run the Daemon under asyncio.run.
 
-    host-daemon --bus URL [--baud 115200] [--config FILE.toml] [--listen HOST:PORT]
-                [--unix PATH] [--method NAME] [--rate HZ] [--log-level LEVEL]
+    host-daemon --bus URL [--baud 115200] [--config FILE.toml] [--site FILE]
+                [--listen HOST:PORT] [--unix PATH] [--method NAME] [--rate HZ] [--log-level LEVEL]
                 [--record FILE.mcap] [--replay FILE.mcap [--speed 1|max]] [--clock PATH]
 
 One clock rules a session. On a real bus it is the host's monotonic clock. Nodes emulated
@@ -56,6 +56,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="serial device (/dev/ttyAMA0), socket://HOST:PORT or sim://...; "
                          "repeat it for more buses (bus 0, 1, ...: each beacon's `bus` in the "
                          "config says which it is on)")
+    ap.add_argument("--site", metavar="FILE",
+                    help="a site file (host/site.py; 'warehouse' = the shipped one): the "
+                         "beacons, their headings and buses, and what each can see; one --bus "
+                         "per bus label of the site, in the order they first appear (a single "
+                         "sim:// emulates every bus of the site)")
     ap.add_argument("--baud", type=int, metavar="N", help="bit rate (default 115200)")
     ap.add_argument("--config", metavar="FILE.toml", help="configuration file")
     ap.add_argument("--listen", metavar="HOST:PORT",
@@ -92,7 +97,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
         "buses": [{"url": u} for u in urls] if len(urls) > 1 else None,
         "server.listen": args.listen,
         "server.unix": args.unix, "estimator.method": args.method, "bus.rate_hz": args.rate,
-        "log_level": args.log_level,
+        "log_level": args.log_level, "site": args.site,
         "ros2.enabled": True if getattr(args, "ros2", False) else None,
         "ros2.namespace": getattr(args, "ros2_namespace", None),
         "live.listen": _live_address(getattr(args, "live", None)),

@@ -12,7 +12,7 @@ import math
 import os
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -198,6 +198,10 @@ class Config:
 
     #: further buses ([[buses]] in the file, or --bus given more than once); ``bus`` is the first
     extra_buses: tuple[BusConfig, ...] = ()
+    #: the site file the beacons came from (``site = "FILE"``, ``--site``); None: none
+    site: str | None = None
+    #: that file read (host.site.Site): the daemon's visibility rule; None without a site
+    site_map: Any = field(default=None, compare=False, repr=False)
 
     @property
     def buses(self) -> tuple[BusConfig, ...]:
@@ -590,12 +594,19 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     if level not in LOG_LEVELS:
         raise ConfigError("log_level", f"must be one of {', '.join(LOG_LEVELS)}, got {level!r}")
     buses = _buses(raw, _bus(_table(raw, "bus", "")))
-    bus = buses[0]
     beacons_raw = raw.pop("beacons", None)
-    if beacons_raw is None:
+    site_file = raw.pop("site", None)
+    site = None
+    if site_file is not None:
+        if beacons_raw is not None:
+            raise ConfigError("beacons", "the site file lists the beacons: give either "
+                              "site or [[beacons]], not both")
+        site_file, site, beacons, buses = _from_site(site_file, buses)
+    elif beacons_raw is None:
         beacons = Config().beacons
     else:
         beacons = _beacons(beacons_raw, len(buses))
+    bus = buses[0]
     for i, b in enumerate(buses):
         on = sum(1 for x in beacons if x.bus == i)
         if on == 0:
@@ -609,7 +620,83 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     _no_extra(raw, "")
     return Config(grid_unit_m=grid, log_level=level, beacons=beacons, bus=bus,
                   estimator=est, server=server, ros2=ros2, live=live, inputs=inputs,
-                  extra_buses=buses[1:])
+                  extra_buses=buses[1:], site=site_file, site_map=site)
+
+
+def _from_site(value: Any, buses: tuple[BusConfig, ...]
+               ) -> tuple[str, Any, tuple[BeaconConfig, ...], tuple[BusConfig, ...]]:
+    """``site = "FILE"``: (file, Site, beacons, buses) -- the beacons (in the site's order),
+    their headings, noise and buses from the site file.
+
+    The site's bus labels, in the order they first appear, are buses 0, 1, ...: one bus URL
+    per label, and a ``sim://`` bus without ``site=`` emulates that label's beacons
+    (``site=FILE&bus=LABEL`` are added to its URL). One ``sim://`` for a site with several
+    labels is one loopback carrying every beacon on one emulated line (the site's addresses
+    must then differ across labels): the daemon polls them all on that bus, and that loopback
+    can run on the emulated clock (``time_scale=``), which several loopbacks cannot share."""
+    from host.site import WAREHOUSE, SiteError, load_site
+
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError("site", f"must be the path of a site file, got {_show(value)}")
+    path = WAREHOUSE if value.strip() == "warehouse" else value.strip()
+    try:
+        site = load_site(path)
+    except SiteError as err:
+        raise ConfigError("site", str(err)) from None
+    labels = site.bus_labels()
+    if len(buses) == 1 and len(labels) > 1 and buses[0].url.startswith("sim://"):
+        addrs = [b.address for b in site.beacons]
+        if len(set(addrs)) != len(addrs):
+            raise ConfigError("site", f"{path}: one sim:// carries every beacon on one line, "
+                              "but addresses repeat across the site's buses: give one "
+                              f"--bus sim:// per bus label ({', '.join(map(repr, labels))})")
+        bus_of = dict.fromkeys(labels, 0)
+        buses = (_sim_for_site(buses[0], path, None),)
+    else:
+        if len(buses) != len(labels):
+            raise ConfigError("site", f"{path} wires its beacons to {len(labels)} bus(es) "
+                              f"({', '.join(map(repr, labels))}) but {len(buses)} bus URL(s) "
+                              "are given: one --bus (or [[buses]] entry) per bus label, in "
+                              "that order")
+        bus_of = {label: k for k, label in enumerate(labels)}
+        buses = tuple(_sim_for_site(b, path, label)
+                      for b, label in zip(buses, labels, strict=True))
+        emulated = [b.url for b in buses if b.url.startswith("sim://")
+                    and re.search(r"[?&](time_scale|scale|rp2040)=", b.url)]
+        if len(buses) > 1 and emulated:
+            raise ConfigError("site", f"{emulated[0]}: several sim:// buses cannot share one "
+                              "emulated clock; give one sim:// (every beacon on one emulated "
+                              "line) to run the site on the emulated clock")
+    beacons = []
+    for k, b in enumerate(site.beacons):
+        where = f"site: {path}: beacon[{k}] ({b.name})"
+        if not 1e-4 <= math.degrees(b.sigma_rad) <= 45.0:
+            raise ConfigError(where, f"sigma_deg must be within 0.0001..45, got "
+                              f"{math.degrees(b.sigma_rad):g}")
+        if max(abs(b.x), abs(b.y)) > 1e6:
+            raise ConfigError(where, "a position beyond 1e6 grid units")
+        beacons.append(BeaconConfig(b.address, b.position, b.heading_rad, b.sigma_rad,
+                                    bus_of[b.bus]))
+    return path, site, tuple(beacons), buses
+
+
+def _sim_for_site(bus: BusConfig, path: str, label: str | None) -> BusConfig:
+    """A ``sim://`` bus emulates the site's beacons on ``label`` (None: all of them) unless its
+    URL names a site."""
+    if not bus.url.startswith("sim://"):
+        return bus
+    from urllib.parse import quote, urlsplit
+
+    keys = {item.partition("=")[0].strip().lower()
+            for item in urlsplit(bus.url).query.split("&") if item}
+    if "site" in keys:
+        return bus
+    add = f"site={quote(path, safe='/')}"
+    if label is not None and "bus" not in keys:
+        add += f"&bus={quote(label, safe='')}"
+    sep = "&" if "?" in bus.url and not bus.url.endswith(("?", "&")) else (
+        "" if "?" in bus.url else "?")
+    return replace(bus, url=f"{bus.url}{sep}{add}")
 
 
 def set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
@@ -646,6 +733,9 @@ def load_config(path: str | Path | None = None,
             raise ConfigError("--config", f"cannot read {p}: {err.strerror}") from err
         except tomllib.TOMLDecodeError as err:
             raise ConfigError("--config", f"{p} is not valid TOML: {err}") from err
+        site = data.get("site")
+        if isinstance(site, str) and site.strip() not in ("", "warehouse"):
+            data["site"] = str(p.parent / site.strip())  # relative to the config file
     for dotted, value in (overrides or {}).items():
         if value is not None:
             set_dotted(data, dotted, value)

@@ -78,6 +78,9 @@ class LoopbackConfig:
                        their positions, headings and addresses come from it (unless given), a
                        beacon sees the robot only where the site says, and its robot route is
                        the default path
+    site_bus           with a site: emulate only the beacons wired to this bus label (the
+                       site's ``bus``), one sim:// per bus of a daemon with several (URL key
+                       ``bus``)
     v1                 addresses whose firmware speaks protocol version 1 only (setting
                        proto_max = 1: no POLL), for a mixed bus (CPython nodes)
     """
@@ -104,6 +107,7 @@ class LoopbackConfig:
     time_scale: float | None = None
     clock: str | None = None
     site: str | None = None
+    site_bus: str | None = None
     v1: list[int] = field(default_factory=list)
     robot: str | None = None
     robot_rate_hz: float = 50.0
@@ -119,6 +123,8 @@ class LoopbackConfig:
 
     def validate(self) -> None:
         """Fill defaults and check every field; raises ValueError naming the field."""
+        if self.site_bus is not None and self.site is None:
+            raise ValueError(f"bus={self.site_bus}: only with a site (site=FILE)")
         if self.site is not None:
             self._from_site()
         if not isinstance(self.nodes, int) or not 1 <= self.nodes <= 254:
@@ -194,6 +200,8 @@ class LoopbackConfig:
             self.site = WAREHOUSE
         assert self.site is not None
         site = load_site(self.site)
+        if self.site_bus is not None:
+            site = site.only_bus(self.site_bus)
         # one emulated bus carries every beacon of every bus: addresses must differ (below)
         self.nodes = site.n
         if self.beacons is None:
@@ -342,6 +350,8 @@ def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
             kw["tick_ms"] = _float(key, value)
         elif key == "site":
             kw["site"] = value
+        elif key == "bus":
+            kw["site_bus"] = value
         elif key == "v1":
             kw["v1"] = [_int(key, v) for v in value.split(",") if v.strip()]
         elif key == "robot":
@@ -356,7 +366,7 @@ def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
                 f"sim:// URL: unknown key {key!r} (known: nodes, beacons, headings, path, "
                 "speed, noise, faults, seed, micropython, addresses, baud, ppm, echo, rp2040, "
                 "time_scale, tick_ms, robot, robot_rate_hz, robot_lag_ms, robot_jitter_ms, "
-                "robot_slip, robot_track, robot_bias_dps, robot_wheels, site, v1)"
+                "robot_slip, robot_track, robot_bias_dps, robot_wheels, site, bus, v1)"
             )
     if "site" in kw:
         path, speed = site_route(str(kw["site"]))

@@ -38,6 +38,8 @@ class World:
         self.speed = cfg.speed
         self.hidden: set[int] = set()  # beacon indices that cannot see the robot now
         self.site: Site | None = load_site(cfg.site) if cfg.site else None
+        if self.site is not None and cfg.site_bus is not None:
+            self.site = self.site.only_bus(cfg.site_bus)  # node i is the bus's beacon i
         self._block = None
         self._xs: list[float] = []
         self._ys: list[float] = []
