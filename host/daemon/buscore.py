@@ -109,17 +109,25 @@ class _Expected:
     slot_s: float = 0.0
     rounds: int = 0
     got: Counter[int] | None = None
+    last: int = -1  # the slot of the newest reply matched (slots run 0 .. rounds * N - 1)
 
     def poll_match(self, src: int) -> float | None:
-        """The slot offset of ``src``'s next reply to this POLL, None if none is owed."""
+        """The slot offset of ``src``'s next reply to this POLL, None if none is owed.
+
+        Bytes arrive in the order they were on the line, so the reply is in ``src``'s first
+        slot after the newest one matched: a node that left a slot empty and answers in the
+        next round gets that round's offset, not the one it missed."""
         got = self.got
         if got is None or src not in self.addrs:
             return None
-        r = got[src]
-        if r >= self.rounds:
+        n = len(self.addrs)
+        j = self.last + 1
+        j += (self.addrs.index(src) - j) % n
+        if j >= self.rounds * n:
             return None
-        got[src] = r + 1
-        return self.first_s + (r * len(self.addrs) + self.addrs.index(src)) * self.slot_s
+        self.last = j
+        got[src] += 1
+        return self.first_s + j * self.slot_s
 
 
 class ReplyMatcher:
@@ -165,6 +173,14 @@ class ReplyMatcher:
         """Replies matched so far to the POLL in flight, per address."""
         e = self._expected
         return Counter() if e is None or e.got is None else Counter(e.got)
+
+    def poll_over(self) -> bool:
+        """The POLL in flight has had its last slot's reply: every slot is over (the bytes
+        arrive in the order they were on the line, so an empty earlier slot stays empty)."""
+        e = self._expected
+        if e is None or e.got is None or not e.addrs:
+            return False
+        return e.last >= e.rounds * len(e.addrs) - 1
 
     def settle(self) -> int:
         """Stop waiting for the request in flight; returns the frames rejected meanwhile."""

@@ -581,9 +581,12 @@ class BusMaster:
                              self.cfg.slot_margin_s)
 
     async def _poll_cycle(self, nodes: list[NodeLink]) -> None:
-        """One POLL for every online v2 node; each reply is taken as it arrives (_on_bytes),
-        the empty slots are counted when the schedule (+ bus.timeout_ms) is over, then the
-        HINTs that are due go out one by one."""
+        """One POLL for every online v2 node; each reply is taken as it arrives (_on_bytes).
+        The POLL is over when the last slot's reply is in (bytes come in line order: an
+        empty slot before it stays empty), else when the schedule + bus.timeout_ms is (a
+        POLL with an empty slot waited that out in full: 0.81 of the wire limit at 32 nodes
+        and 1 Mbaud, 0.95 without); the empty slots are counted, then the HINTs that are due
+        go out together."""
         loop = asyncio.get_running_loop()
         period = self.cfg.poll_rounds / self.cfg.rate_hz
         now = self._mono()
@@ -668,7 +671,9 @@ class BusMaster:
         if n is not None:
             self._bearing(n, reply)
         self._cycle_left -= 1
-        if self._cycle_left <= 0:
+        # every reply in, or the last slot's: an empty slot before it will stay empty, no
+        # need to wait out bus.timeout_ms after the schedule
+        if self._cycle_left <= 0 or self.core.matcher.poll_over():
             self._quiet_until = reply.t_rx + self.guard_s
             fut = self._cycle_fut
             if fut is not None and not fut.done():

@@ -83,19 +83,35 @@ def b2(src: int, seq: int, a: int = 1 << 22, now: int = 5_000_000, age: int = 30
 def test_poll_replies_are_matched_to_their_slots_once_each():
     rm = ReplyMatcher([1, 2, 3])
     rm.expect_poll([1, 2, 3], 9, 10.0, 20, 1e-4, 3e-3, 2)
-    got = rm.feed_all(b2(2, 9) + b2(1, 9), 10.01)  # two frames in one chunk
-    assert [(r.frame.src, r.offset_s) for r in got] == [(2, pytest.approx(1e-4 + 3e-3)),
-                                                      (1, pytest.approx(1e-4))]
+    got = rm.feed_all(b2(1, 9) + b2(2, 9), 10.01)  # two frames in one chunk
+    assert [(r.frame.src, r.offset_s) for r in got] == [(1, pytest.approx(1e-4)),
+                                                      (2, pytest.approx(1e-4 + 3e-3))]
     assert all(r.kind == m.POLL and r.t_tx == 10.0 and r.tx_len == 20 for r in got)
+    # node 3 left slot 2 empty: node 1's next reply is round 2's (slot 3)
     assert [r.offset_s for r in rm.feed_all(b2(1, 9), 10.02)] == [pytest.approx(1e-4 + 9e-3)]
     assert rm.feed_all(b2(1, 9), 10.03) == []  # a third reply from node 1: late
     assert rm.feed_all(b2(3, 8), 10.03) == []  # another POLL's seq: late
     assert rm.poll_counts() == {1: 2, 2: 1}
     assert rm.late[1] == 1 and rm.late[3] == 1
+    assert not rm.poll_over()
     # a BEARING (v1 kind) from a polled node is not a slot's reply
     assert rm.feed_all(encode_frame(0, 3, 9, m.HOME_ACK, {m.F_STATE: 4}), 10.04) == []
     rm.settle()
     assert rm.feed_all(b2(3, 9), 10.05) == [] and rm.late[3] == 3
+
+
+def test_a_reply_after_an_empty_slot_takes_its_own_rounds_slot_and_ends_the_poll():
+    """Bytes come in line order: node 2's reply after node 1's second one is in slot 3 (round
+    1), not slot 1 (round 0, left empty); with the last slot's reply in, the POLL is over."""
+    rm = ReplyMatcher([1, 2])
+    rm.expect_poll([1, 2], 4, 10.0, 20, 1e-4, 3e-3, 2)
+    assert [r.offset_s for r in rm.feed_all(b2(1, 4), 10.01)] == [pytest.approx(1e-4)]
+    assert not rm.poll_over()
+    assert [r.offset_s for r in rm.feed_all(b2(1, 4), 10.02)] == [pytest.approx(1e-4 + 6e-3)]
+    assert not rm.poll_over()
+    assert [r.offset_s for r in rm.feed_all(b2(2, 4), 10.03)] == [pytest.approx(1e-4 + 9e-3)]
+    assert rm.poll_over() and rm.poll_counts() == {1: 2, 2: 1}
+    assert rm.feed_all(b2(2, 4), 10.04) == [] and rm.late[2] == 1  # no slot left for it
 
 
 def test_bearing2_becomes_the_same_bearing_as_bearing():
@@ -221,6 +237,26 @@ def test_a_silent_v2_node_leaves_its_slots_empty_and_goes_offline(tmp_path):
         st = lb.stats
         assert st["collisions"] == 0 and st["host_collisions"] == 0, st
     _emulated(tmp_path, "sim://?nodes=3&seed=7", body)
+
+
+def test_a_poll_with_an_empty_slot_ends_at_its_last_slots_reply(tmp_path):
+    """Node 1 (slot 0) is silent but kept online: each POLL still ends when node 3's reply (the
+    last slot) is in, not bus.timeout_ms after the schedule. At 115200 baud one POLL of three
+    slots takes ~10 ms; waiting out the 30 ms timeout too would allow < 25 POLLs/s."""
+    async def body(d):
+        assert await _wait(lambda: _tracking(d))
+        d.backend.loopback.kill_node(1)
+        await asyncio.sleep(0.2)
+        loop = asyncio.get_running_loop()
+        p0, t0 = d.bus.polls, loop.time()
+        m0 = d.bus.by_addr[1].stats.slot_misses
+        await asyncio.sleep(1.0)
+        rate = (d.bus.polls - p0) / (loop.time() - t0)
+        assert d.bus.by_addr[1].stats.slot_misses - m0 >= 0.9 * (d.bus.polls - p0)
+        assert rate > 50, rate
+        assert d.bus.by_addr[3].stats.reports > 50
+    _emulated(tmp_path, "sim://?nodes=3&seed=8", body,
+              **{"bus.offline_after": 10_000, "bus.rate_hz": 2000.0})
 
 
 def test_a_v2_session_records_and_replays_from_its_bus_bytes(tmp_path):
