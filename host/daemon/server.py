@@ -235,6 +235,8 @@ class ClientConnection(asyncio.BufferedProtocol):
         raises, never writes to a closing transport."""
         if not self._writable():
             return
+        if self.server._out and self.watching:
+            self.server._fan_out()  # poses published earlier in this turn go first
         if self.paused_since is None:
             self.transport.write(line)  # type: ignore[union-attr]
             self.sent += 1
@@ -251,6 +253,12 @@ class ClientConnection(asyncio.BufferedProtocol):
         self.queue.append(line)
         self.queued_bytes += n
         self.server.queued_bytes += n
+
+    def send_lines(self, blob: bytes, n: int) -> None:
+        """Write ``n`` lines joined in ``blob`` in one write (the client is reading)."""
+        if self._writable():
+            self.transport.write(blob)  # type: ignore[union-attr]
+            self.sent += n
 
     def _unqueued(self, n: int) -> None:
         self.queued_bytes -= n
@@ -519,6 +527,8 @@ class PoseServer(Sink):
         self.bucket = _Bucket(cfg.total_request_rate, cfg.total_request_rate, clock())
         self._log = RateLimitedLog(log, clock)
         self._flush_timer: asyncio.TimerHandle | None = None
+        self._out: list[bytes] = []  # pose lines of this loop turn, not yet written
+        self._out_handle: asyncio.Handle | None = None
         self._servers: list[asyncio.base_events.Server] = []
         self._unix_path: str | None = None
         self._version = _line({"class": "VERSION", "release": release,
@@ -585,12 +595,39 @@ class PoseServer(Sink):
         log.info("serving poses on unix %s (mode %04o)", path, self.cfg.unix_mode)
 
     def pose(self, pose: Pose) -> None:
+        """Stream ``pose`` to every watcher. The line (encoded once) goes out at the end of
+        this loop turn, with any other pose of the turn in the same write: several replies
+        read in one chunk make several poses, and one write per client instead of one per pose
+        and client is the fan-out's main cost (a socket send is ~12 µs; 50 clients)."""
         self.latest = pose
         if not self.watchers:
             return
-        line = pose.line()
+        self._out.append(pose.line())
+        if self._out_handle is None:
+            try:
+                loop = asyncio.get_running_loop()
+            except RuntimeError:  # no loop (a test calling in from outside): at once
+                self._fan_out()
+                return
+            self._out_handle = loop.call_soon(self._fan_out)
+
+    def _fan_out(self) -> None:
+        """Write the poses of this turn to every watcher: one write each while it reads,
+        line by line into its bounded queue while it does not."""
+        if self._out_handle is not None:
+            self._out_handle.cancel()
+            self._out_handle = None
+        lines, self._out = self._out, []
+        if not lines:
+            return
+        blob = lines[0] if len(lines) == 1 else b"".join(lines)
+        n = len(lines)
         for c in self.watchers:
-            c.send(line)
+            if c.paused_since is None:
+                c.send_lines(blob, n)
+            else:
+                for line in lines:
+                    c.send(line)
 
     def warn(self, kind: str, msg: str, *args: Any, exc_info: bool = False) -> None:
         """A warning said once per kind and minute (then with a count): no client behaviour
@@ -611,6 +648,10 @@ class PoseServer(Sink):
         self._flush_timer = loop.call_later(self._log.window_s, self._flush_tick)
 
     async def close(self) -> None:
+        if self._out_handle is not None:
+            self._out_handle.cancel()
+            self._out_handle = None
+        self._out = []
         if self._flush_timer is not None:
             self._flush_timer.cancel()
             self._flush_timer = None

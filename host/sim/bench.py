@@ -12,6 +12,7 @@ Figures, never assertions: this is a benchmark, not a test.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -143,7 +144,9 @@ def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "a
     """Estimator cost per epoch as the daemon pays it (batch 1): one bearing in, one estimate
     out. The visible beacons are polled round-robin at `rate` per second each (the daemon's
     default); a beacon that loses sight is reported lost (Estimator.lost) and polled no more
-    until it sees again. Timed: observe() + estimate() of each epoch, after 200 warm-up ones."""
+    until it sees again. Timed: observe() + estimate() of each epoch, after 200 warm-up ones,
+    in this thread's CPU time (time.thread_time_ns: what other processes on a loaded machine
+    take does not count, unlike wall time)."""
     from host.estimator import make_estimator
 
     rows = []
@@ -172,13 +175,13 @@ def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "a
                 k += 1
                 d = pos - beacons[i]
                 theta[0] = math.atan2(d[1], d[0]) + sigma * rng.standard_normal()
-                t0 = time.perf_counter()
+                t0 = time.thread_time_ns()
                 est.observe(t, i, theta)
                 est.estimate(t)
-                times.append(time.perf_counter() - t0)
+                times.append(time.thread_time_ns() - t0)
                 counts.append(len(seen))
                 t += 1.0 / (rate * len(seen))
-            us = np.array(times[200:]) * 1e6
+            us = np.array(times[200:]) * 1e-3
             rows.append(CostRow(layout, n, method, float(np.median(us)),
                                 float(np.percentile(us, 90)), len(us),
                                 float(np.mean(counts[200:]))))
@@ -189,8 +192,9 @@ def format_cost(rows: list[CostRow]) -> str:
     """The cost table: each method at N = 3 beside N = 32, and the target."""
     by = {(r.layout, r.method): r for r in rows}
     methods = list(dict.fromkeys(r.method for r in rows))
+    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
     out = ["estimator cost per epoch (one bearing in, one estimate out; batch 1, the daemon's "
-           "shape), median (p90) µs",
+           f"shape), median (p90) µs of thread CPU time; load average {load}",
            f"  {'method':<15} {'N=3 paper':>18} {'N=32 warehouse':>18}   target N=32 <= 200 µs"]
     for m in methods:
         a, b = by.get(("paper", m)), by.get(("warehouse", m))

@@ -97,6 +97,30 @@ async def test_watch_streams_every_pose_and_stops(server):
     await _close(w)
 
 
+async def test_poses_of_one_loop_turn_go_out_in_one_write_in_order(server):
+    """Three poses published in one turn (three replies read in one chunk): each watcher gets
+    them in one write, in order, and a reply the client asks for later comes after them."""
+    r, w = await _open(server)
+    await _obj(r)
+    w.write(b'?WATCH={"enable":true}\n')
+    await _obj(r)
+    (conn,) = server.watchers
+    writes = []
+    real = conn.transport.write
+    conn.transport.write = lambda data: (writes.append(data), real(data))[1]
+    for k in range(1, 4):
+        server.pose(make_pose(k))
+    assert writes == []  # not yet: at the end of the turn
+    conn.send(b'{"class":"ERROR","message":"probe"}\n')  # a reply written in the same turn
+    got = [await _obj(r) for _ in range(4)]
+    assert [g.get("seq") for g in got] == [1, 2, 3, None] and got[3]["class"] == "ERROR"
+    assert len(writes) == 2 and writes[0].count(b"\n") == 3
+    assert conn.sent >= 4
+    server.pose(make_pose(4))
+    assert (await _obj(r))["seq"] == 4 and len(writes) == 3
+    await _close(w)
+
+
 async def test_poll_before_any_pose_is_an_error(server):
     r, w = await _open(server)
     await _obj(r)
