@@ -31,6 +31,15 @@ def _finite(v: float) -> float | None:
     return float(v) if math.isfinite(v) else None
 
 
+def _finite_matrix(m: Sequence[Sequence[float]]) -> list[list[float | None]]:
+    """Rows of floats, non-finite entries as None (null); one sum tests the usual all-finite
+    case (a sum of floats is finite only if every term is, barring overflow: then each)."""
+    rows = [[float(c) for c in row] for row in m]
+    if math.isfinite(sum(sum(row) for row in rows)):
+        return rows  # type: ignore[return-value]
+    return [[_finite(c) for c in row] for row in rows]
+
+
 @dataclass
 class Pose:
     """One estimate of the robot's state, as served (units: grid units, seconds)."""
@@ -62,7 +71,7 @@ class Pose:
             "class": "POSE", "seq": self.seq, "time": round(self.time, 6),
             "x": _finite(self.x), "y": _finite(self.y),
             "vx": _finite(self.vx), "vy": _finite(self.vy),
-            "cov": [[_finite(c) for c in row] for row in self.cov],
+            "cov": _finite_matrix(self.cov),
             "method": self.method, "status": self.status, "age": round(self.age, 6),
             "beacons": list(self.beacons),
         }
