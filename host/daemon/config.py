@@ -663,10 +663,10 @@ def _from_site(value: Any, buses: tuple[BusConfig, ...]
                       for b, label in zip(buses, labels, strict=True))
         emulated = [b.url for b in buses if b.url.startswith("sim://")
                     and re.search(r"[?&](time_scale|scale|rp2040)=", b.url)]
-        if len(buses) > 1 and emulated:
-            raise ConfigError("site", f"{emulated[0]}: several sim:// buses cannot share one "
-                              "emulated clock; give one sim:// (every beacon on one emulated "
-                              "line) to run the site on the emulated clock")
+        if len(buses) > 1 and (len(emulated) > 1 or emulated and emulated[0] != buses[0].url):
+            raise ConfigError("site", f"{emulated[-1]}: only the first of several sim:// buses "
+                              "can set the emulated clock (time_scale=, clock=PATH); the others "
+                              "follow it (follow=PATH)")
     beacons = []
     for k, b in enumerate(site.beacons):
         where = f"site: {path}: beacon[{k}] ({b.name})"

@@ -66,6 +66,10 @@ class LoopbackConfig:
                        runs on it. rp2040 without time_scale means 1.0 (never ahead of the wall)
     clock              where the emulated clock is published (default: beside the link,
                        LINK.clock); only with the emulated clock
+    follow             another loopback's published clock (its ``clock``): this one runs on
+                       the emulated clock never ahead of that one (catching up as fast as it
+                       can), so one daemon's event loop can run several sim:// buses on the
+                       first's clock; implies the emulated clock
     robot              the daemon's pose socket (unix path or HOST:PORT): the robot's wheel
                        odometry and gyro are sent there (host.loopback.robot), at
                        robot_rate_hz, robot_lag_ms +- robot_jitter_ms late, wheel slip
@@ -106,6 +110,7 @@ class LoopbackConfig:
     rp2040: bool = False
     time_scale: float | None = None
     clock: str | None = None
+    follow: str | None = None
     site: str | None = None
     site_bus: str | None = None
     v1: list[int] = field(default_factory=list)
@@ -220,7 +225,7 @@ class LoopbackConfig:
     @property
     def emulated_clock(self) -> bool:
         """True when the session runs on the published emulated clock (host.emuclock)."""
-        return self.rp2040 or self.time_scale is not None
+        return self.rp2040 or self.time_scale is not None or self.follow is not None
 
     @property
     def scale(self) -> float:
@@ -352,6 +357,10 @@ def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
             kw["site"] = value
         elif key == "bus":
             kw["site_bus"] = value
+        elif key == "follow":
+            kw["follow"] = value
+        elif key == "clock":
+            kw["clock"] = value
         elif key == "v1":
             kw["v1"] = [_int(key, v) for v in value.split(",") if v.strip()]
         elif key == "robot":
@@ -366,7 +375,7 @@ def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
                 f"sim:// URL: unknown key {key!r} (known: nodes, beacons, headings, path, "
                 "speed, noise, faults, seed, micropython, addresses, baud, ppm, echo, rp2040, "
                 "time_scale, tick_ms, robot, robot_rate_hz, robot_lag_ms, robot_jitter_ms, "
-                "robot_slip, robot_track, robot_bias_dps, robot_wheels, site, bus, v1)"
+                "robot_slip, robot_track, robot_bias_dps, robot_wheels, site, bus, follow, clock, v1)"
             )
     if "site" in kw:
         path, speed = site_route(str(kw["site"]))

@@ -32,7 +32,7 @@ import sys
 import time
 from typing import Any
 
-from host.emuclock import ClockWriter
+from host.emuclock import ClockWriter, EmulatedClock
 from host.loopback.config import LoopbackConfig
 from host.loopback.engine import Engine
 from host.loopback.pty import PtyPort
@@ -171,8 +171,12 @@ class Server:
         q = max(1, int(round(self.cfg.tick_ms * 1000)))
         scale = self.cfg.scale
         wall0 = time.monotonic()
+        lead = self._leader()
         while not self._stop:
-            allowed = int(scale * (time.monotonic() - wall0) * 1e6)
+            if lead is not None:  # never ahead of the leader's clock
+                allowed = lead.now_us() if not lead.stopped else eng.t + q
+            else:
+                allowed = int(scale * (time.monotonic() - wall0) * 1e6)
             target = eng.t + q
             wait = 0.0 if allowed >= target else (target - allowed) * 1e-6 / scale
             r, _, _ = select.select(self._fds(), [], [], wait)
@@ -183,7 +187,11 @@ class Server:
             self._handle_ready(r)
             if self._stop:
                 break
-            if int(scale * (time.monotonic() - wall0) * 1e6) >= target:
+            if lead is not None:
+                go = lead.now_us() >= target or lead.stopped
+            else:
+                go = int(scale * (time.monotonic() - wall0) * 1e6) >= target
+            if go:
                 eng.advance_to(target)
                 out = eng.take_host_bytes()
                 # the time first, then the bytes that arrived by then: a host that read
@@ -193,6 +201,17 @@ class Server:
                 if out:
                     self.port.write(out)
                 self._reopen_due()
+
+    def _leader(self) -> EmulatedClock | None:
+        """``follow``: the leader's clock, read from its mapping only (its wake-up FIFO is the
+        daemon's: a second reader would take the daemon's wake-ups)."""
+        if self.cfg.follow is None:
+            return None
+        lead = EmulatedClock(self.cfg.follow)
+        if lead.wake_fd is not None:
+            os.close(lead.wake_fd)
+            lead.wake_fd = None
+        return lead
 
     def _serve_wall(self) -> None:
         tick = self.cfg.tick_ms * 1e-3

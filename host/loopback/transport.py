@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 from typing import Any
 
 from host.daemon.link import Backend
@@ -46,8 +47,12 @@ class SimBackend(Backend):
 
     @property
     def clock_path(self) -> str | None:
-        """Where the started loopback publishes its emulated clock (None: the wall clock)."""
-        return None if self.loopback is None else self.loopback.clock
+        """Where the started loopback publishes its emulated clock (None: the wall clock);
+        for one that follows another's clock (``follow=``), that clock: the daemon's loop
+        runs on it."""
+        if self.loopback is None:
+            return None
+        return self.lb_config.follow or self.loopback.clock
 
     def start_now(self) -> None:
         """Start the loopback (blocking; idempotent)."""
@@ -64,13 +69,17 @@ class SimBackend(Backend):
 
     async def start(self) -> None:
         if self.loopback is None:
-            if self.emulated_clock:
+            follow = self.lb_config.follow
+            loop_clock = getattr(asyncio.get_running_loop(), "clock", None)
+            on_it = follow is not None and getattr(loop_clock, "path", None) == \
+                os.path.abspath(follow)
+            if self.emulated_clock and not on_it:
                 raise LinkError(f"bus {self.url}: this loopback runs on an emulated clock; the "
                                 "daemon's event loop must run on it (host-daemon does that)")
-            self.start_now()
+            self.start_now()  # (a follower: on the loop of the clock it follows)
         if self.clock_path is not None:
             loop_clock = getattr(asyncio.get_running_loop(), "clock", None)
-            if getattr(loop_clock, "path", None) != self.clock_path:
+            if getattr(loop_clock, "path", None) != os.path.abspath(self.clock_path):
                 await self.stop()
                 raise LinkError(f"bus {self.url}: the event loop does not run on the "
                                 f"loopback's emulated clock {self.clock_path}")

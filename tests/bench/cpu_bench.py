@@ -9,11 +9,12 @@ process, the real firmware) at 230400 baud with protocol v2; the clients are one
 window's length (one core = 100%), the bearings and poses it handled per second, and the CPU
 per 1000 bearings/s, with the load average beside them.
 
-Clocks. On the wall clock (``--time-scale 0``, and always for two buses: two loopbacks cannot
-share one emulated clock) a loopback that cannot keep real time on a loaded machine delivers
-fewer bearings (its lag is printed, and the CPU per 1000 bearings/s is the figure to read).
-With ``--time-scale S`` (one bus only) the loopback runs on its emulated clock at most S x
-real time and the daemon's event loop on that clock: the nodes never lag, and the figure is
+Clocks. On the wall clock (``--time-scale 0``) a loopback that cannot keep real time on a
+loaded machine delivers fewer bearings (its lag is printed, and the CPU per 1000 bearings/s
+is the figure to read; 16 CPython nodes per loopback do not keep real time on a loaded 2-core
+machine). With ``--time-scale S`` the loopback runs on its emulated clock at most S x real
+time (with two buses, bus 1's loopback follows bus 0's clock: ``follow=``) and the daemon's
+event loop on that clock: the nodes never lag, and the figure is
 the daemon's CPU time per emulated second (bearings and poses per emulated second are the
 real-time rates) -- an upper bound: the emulated-clock event loop (host.daemon.emuloop) costs
 more per turn than asyncio's own.
@@ -52,15 +53,19 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def site_32x2() -> tuple[list[dict], list[dict]]:
-    """(buses, beacons) of the 32-beacon site on two buses."""
+def site_32x2(clock: str = "", time_scale: float = 0.0) -> tuple[list[dict], list[dict]]:
+    """(buses, beacons) of the 32-beacon site on two buses; with ``time_scale`` bus 0's
+    loopback publishes its emulated clock at ``clock`` and bus 1's follows it."""
     ring = [(5.0 * math.cos(2 * math.pi * k / 32), -2.0 + 5.0 * math.sin(2 * math.pi * k / 32))
             for k in range(32)]
     buses, beacons = [], []
     for bus in (0, 1):
         mine = [(round(x, 4), round(y, 4)) for k, (x, y) in enumerate(ring) if k % 2 == bus]
         text = ";".join(f"{x},{y}" for x, y in mine)
-        buses.append({"url": f"sim://?seed={21 + bus}&baud={BAUD}&beacons={text}"})
+        url = f"sim://?seed={21 + bus}&baud={BAUD}&beacons={text}"
+        if time_scale:
+            url += f"&time_scale={time_scale}&clock={clock}" if bus == 0 else f"&follow={clock}"
+        buses.append({"url": url})
         beacons += [{"address": a + 1, "position": list(p), "bus": bus}
                     for a, p in enumerate(mine)]
     return buses, beacons
@@ -74,7 +79,7 @@ def config_for(case: str, tmp: str, port: int, time_scale: float = 0.0) -> dict:
         if time_scale:
             data["bus"]["url"] += f"&time_scale={time_scale}"
     else:
-        data["buses"], data["beacons"] = site_32x2()
+        data["buses"], data["beacons"] = site_32x2(os.path.join(tmp, "clock"), time_scale)
     return data
 
 
@@ -130,7 +135,7 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
 def run_case(case: str, seconds: float, clients: int, time_scale: float) -> dict:
     """One case on the wall clock, or (one bus, ``time_scale`` > 0) on the emulated clock."""
     tmp = tempfile.mkdtemp(prefix="optiloc-cpu-")
-    emulated = time_scale > 0 and case == "3"
+    emulated = time_scale > 0
     cfg = config_from_dict(config_for(case, tmp, _free_port(), time_scale if emulated else 0.0))
     if not emulated:
         return asyncio.run(run(case, seconds, clients, cfg))
@@ -138,7 +143,7 @@ def run_case(case: str, seconds: float, clients: int, time_scale: float) -> dict
     from host.daemon.link import open_backend
 
     backend = open_backend(cfg.bus.url, cfg.bus.baud, cfg.bus.rs485)
-    backend.start_now()  # type: ignore[attr-defined]
+    backend.start_now()  # type: ignore[attr-defined]  (bus 1, if any, follows its clock)
     loop = emuloop.EmulatedClockLoop(emuloop.EmulatedClock(backend.clock_path))  # type: ignore
     with asyncio.Runner(loop_factory=lambda: loop) as runner:
         r = runner.run(run(case, seconds, clients, cfg, backend, time_scale))
@@ -152,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--clients", type=int, default=50)
     ap.add_argument("--cases", default="3,32x2")
     ap.add_argument("--time-scale", type=float, default=0.0,
-                    help="one-bus case on the loopback's emulated clock at most S x real time "
+                    help="run on the loopbacks' emulated clock at most S x real time "
                          "(0: the wall clock)")
     args = ap.parse_args(argv)
     targets = {"3": 15.0, "32x2": 40.0}

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import sys
 from pathlib import Path
 
 import pytest
@@ -126,8 +125,10 @@ def test_visibility_reaches_the_estimator_glue(small):
     ({"site": ""}, "site", "must be the path of a site file"),
     ({"site": "/nonexistent/site.toml"}, "site", "cannot read"),
     ({"site": "warehouse", "bus.url": "/dev/ttyS0"}, "site", "one --bus"),
-    ({"site": "warehouse", "buses": [{"url": "sim://?time_scale=0.5"}, {"url": "sim://"}]},
-     "site", "cannot share one emulated clock"),
+    ({"site": "warehouse", "buses": [{"url": "sim://"}, {"url": "sim://?time_scale=0.5"}]},
+     "site", "only the first of several sim:// buses"),
+    ({"site": "warehouse", "buses": [{"url": "sim://?time_scale=0.5"}] * 2},
+     "site", "only the first of several sim:// buses"),
     ({"site": "warehouse", "buses": [{"url": "sim://"}] * 3}, "site", "3 bus URL(s)"),
 ])
 def test_bad_site_settings_are_one_line(over, key, text):
@@ -219,5 +220,35 @@ def test_daemon_runs_a_two_bus_site_on_one_emulated_loopback(tmp_path, small):
     assert withheld > 0  # beacon 4 was never hinted toward a robot it cannot see
 
 
-if __name__ == "__main__":
-    sys.exit(pytest.main([__file__, "-q"]))
+def test_follow_implies_the_emulated_clock():
+    lb = config_from_url("sim://?follow=/tmp/x.clock")
+    assert lb.emulated_clock and lb.follow == "/tmp/x.clock"
+
+
+@pytest.mark.timeout(240)
+def test_two_sim_buses_run_on_the_first_ones_emulated_clock(tmp_path, small):
+    """One sim:// per bus label: bus 0's loopback sets the emulated clock, bus 1's follows it
+    (``follow=``), the daemon's loop runs on it, and the beacons of both buses feed one
+    estimator: poses ``ok`` from beacons 1, 2 (bus a) and 3 (bus b), never 4 (walled off)."""
+    from tests.host.daemon.emurun import run_on_clock, wait_for
+
+    clk = str(tmp_path / "bus0.clock")
+    cfg = load_config(None, {"site": str(small), "buses": [
+        {"url": f"sim://?seed=5&time_scale=0.3&clock={clk}"},
+        {"url": f"sim://?seed=6&follow={clk}"}],
+        "server.listen": "", "server.unix": str(tmp_path / "d.sock"), "log_level": "warning"})
+
+    async def body(d, sink, loop):
+        assert len(d.masters) == 2
+        ok = await wait_for(lambda: sum(p.status == "ok" for p, _ in sink.poses) >= 150, 40.0)
+        assert ok, f"{len(sink.poses)} poses, {d.nodes_info()}"
+        return [p for p, _ in sink.poses if not p.reissue], d.backends[1].loopback.stats
+
+    (poses, st1), lb, _sel = run_on_clock(cfg.bus.url, body, config=cfg)
+    late = poses[-100:]
+    assert all(p.status == "ok" and set(p.beacons) == {"0:1", "0:2", "1:3"} for p in late)
+    assert all("1:4" not in p.beacons for p in poses)
+    # both loopbacks' robots are at the same place at the same emulated time
+    err = [math.hypot(p.x - lb.truth(p.time)[0], p.y - lb.truth(p.time)[1]) for p in late]
+    assert sum(err) / len(err) < 0.15
+    assert st1["collisions"] == 0
