@@ -375,7 +375,8 @@ def config_from_url(url: str, **overrides: object) -> LoopbackConfig:
                 f"sim:// URL: unknown key {key!r} (known: nodes, beacons, headings, path, "
                 "speed, noise, faults, seed, micropython, addresses, baud, ppm, echo, rp2040, "
                 "time_scale, tick_ms, robot, robot_rate_hz, robot_lag_ms, robot_jitter_ms, "
-                "robot_slip, robot_track, robot_bias_dps, robot_wheels, site, bus, follow, clock, v1)"
+                "robot_slip, robot_track, robot_bias_dps, robot_wheels, site, bus, follow, "
+                "clock, v1)"
             )
     if "site" in kw:
         path, speed = site_route(str(kw["site"]))
