@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import statistics
 import sys
 import tempfile
@@ -149,7 +150,8 @@ def report(name: str, baud: int, nodes: int, rounds: int, ts: float | None, r: d
     print(f"  empty slots {r['misses']}, POLLs {r['polls']}, host rejected frames "
           f"{rx['rejected']}, late {rx['late']}; loopback collisions {lb.get('collisions')}, "
           f"host collisions {lb.get('host_collisions')}, out of turn {lb.get('out_of_turn')}; "
-          f"daemon CPU {100 * r['cpu'] / r['wall']:.1f}% of a core")
+          f"daemon CPU {100 * r['cpu'] / r['wall']:.1f}% of a core; load average "
+          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     return {"name": name, "ratio": total / limit, "per_node": statistics.median(per_node),
             "new": statistics.median(new)}
 
