@@ -632,8 +632,9 @@ def _from_site(value: Any, buses: tuple[BusConfig, ...]
     per label, and a ``sim://`` bus without ``site=`` emulates that label's beacons
     (``site=FILE&bus=LABEL`` are added to its URL). One ``sim://`` for a site with several
     labels is one loopback carrying every beacon on one emulated line (the site's addresses
-    must then differ across labels): the daemon polls them all on that bus, and that loopback
-    can run on the emulated clock (``time_scale=``), which several loopbacks cannot share."""
+    must then differ across labels): the daemon polls them all on that bus. Of several
+    ``sim://`` buses only the first may set the emulated clock; the others follow it
+    (``follow=PATH``, host.loopback.config)."""
     from host.site import WAREHOUSE, SiteError, load_site
 
     if not isinstance(value, str) or not value.strip():
