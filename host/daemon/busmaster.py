@@ -236,6 +236,7 @@ class BusMaster:
         self.polls = 0  # POLLs sent
         self.hints_sent = 0  # HINTS broadcasts sent
         self.poll_bad_frames = 0  # frames rejected while a POLL's slots ran
+        self.poll_timeouts = 0  # POLLs that waited out schedule + bus.timeout_ms (last slot empty)
         bt = backend.byte_time_s
         #: the line's baud rate for slot timing (an unpaced link: the configured one)
         self.line_baud = int(round(10.0 / bt)) if bt > 0 else bus.baud
@@ -608,6 +609,7 @@ class BusMaster:
             self.polls += 1
             await fut
         except TimeoutError:
+            self.poll_timeouts += 1
             self._quiet_until = loop.time() + self.guard_s
         finally:
             timer.cancel()
@@ -836,7 +838,8 @@ class BusMaster:
                              "transport_errors": self.transport_errors,
                              "guard_waits": self.guard_waits, "polls": self.polls,
                              "hints_broadcast": self.hints_sent,
-                             "poll_bad_frames": self.poll_bad_frames}
+                             "poll_bad_frames": self.poll_bad_frames,
+                             "poll_timeouts": self.poll_timeouts}
         d.update(self.backend.describe())
         return d
 

@@ -241,20 +241,19 @@ def test_a_silent_v2_node_leaves_its_slots_empty_and_goes_offline(tmp_path):
 
 def test_a_poll_with_an_empty_slot_ends_at_its_last_slots_reply(tmp_path):
     """Node 1 (slot 0) is silent but kept online: each POLL still ends when node 3's reply (the
-    last slot) is in, not bus.timeout_ms after the schedule. At 115200 baud one POLL of three
-    slots takes ~10 ms; waiting out the 30 ms timeout too would allow < 25 POLLs/s."""
+    last slot) is in, not bus.timeout_ms after the schedule (before: every such POLL timed
+    out, ~40 ms each at 115200 baud instead of ~10)."""
     async def body(d):
         assert await _wait(lambda: _tracking(d))
         d.backend.loopback.kill_node(1)
         await asyncio.sleep(0.2)
-        loop = asyncio.get_running_loop()
-        p0, t0 = d.bus.polls, loop.time()
-        m0 = d.bus.by_addr[1].stats.slot_misses
+        p0, m0, to0 = d.bus.polls, d.bus.by_addr[1].stats.slot_misses, d.bus.poll_timeouts
         await asyncio.sleep(1.0)
-        rate = (d.bus.polls - p0) / (loop.time() - t0)
-        assert d.bus.by_addr[1].stats.slot_misses - m0 >= 0.9 * (d.bus.polls - p0)
-        assert rate > 50, rate
-        assert d.bus.by_addr[3].stats.reports > 50
+        polls = d.bus.polls - p0
+        assert polls > 10 and d.bus.by_addr[1].stats.slot_misses - m0 >= 0.9 * polls
+        # (a daemon starved of CPU can read node 3's reply only after the timer: a few)
+        assert d.bus.poll_timeouts - to0 <= 0.2 * polls, (d.bus.poll_timeouts - to0, polls)
+        assert d.bus.bus_info()["poll_timeouts"] == d.bus.poll_timeouts
     _emulated(tmp_path, "sim://?nodes=3&seed=8", body,
               **{"bus.offline_after": 10_000, "bus.rate_hz": 2000.0})
 
