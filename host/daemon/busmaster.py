@@ -246,6 +246,7 @@ class BusMaster:
         self.polls = 0  # POLLs sent
         self.hints_sent = 0  # HINTS broadcasts sent
         self.poll_bad_frames = 0  # frames rejected while a POLL's slots ran
+        self.poll_timeouts = 0  # POLLs that waited out schedule + bus.timeout_ms (last slot empty)
         bt = backend.byte_time_s
         #: the line's baud rate for slot timing (an unpaced link: the configured one)
         self.line_baud = int(round(10.0 / bt)) if bt > 0 else bus.baud
@@ -597,9 +598,12 @@ class BusMaster:
                              margin, first_s=first)
 
     async def _poll_cycle(self, nodes: list[NodeLink]) -> None:
-        """One POLL for every online v2 node; each reply is taken as it arrives (_on_bytes),
-        the empty slots are counted when the schedule (+ bus.timeout_ms) is over, then the
-        HINTs that are due go out one by one."""
+        """One POLL for every online v2 node; each reply is taken as it arrives (_on_bytes).
+        The POLL is over when the last slot's reply is in (bytes come in line order: an
+        empty slot before it stays empty), else when the schedule + bus.timeout_ms is (a
+        POLL with an empty slot waited that out in full: 0.81 of the wire limit at 32 nodes
+        and 1 Mbaud, 0.95 without); the empty slots are counted, then the HINTs that are due
+        go out together."""
         loop = asyncio.get_running_loop()
         period = self.cfg.poll_rounds / self.cfg.rate_hz
         now = self._mono()
@@ -621,6 +625,7 @@ class BusMaster:
             self.polls += 1
             await fut
         except TimeoutError:
+            self.poll_timeouts += 1
             self._quiet_until = loop.time() + self.guard_s
         finally:
             timer.cancel()
@@ -684,7 +689,9 @@ class BusMaster:
         if n is not None:
             self._bearing(n, reply)
         self._cycle_left -= 1
-        if self._cycle_left <= 0:
+        # every reply in, or the last slot's: an empty slot before it will stay empty, no
+        # need to wait out bus.timeout_ms after the schedule
+        if self._cycle_left <= 0 or self.core.matcher.poll_over():
             self._quiet_until = reply.t_rx + self.guard_s
             fut = self._cycle_fut
             if fut is not None and not fut.done():
@@ -847,7 +854,8 @@ class BusMaster:
                              "transport_errors": self.transport_errors,
                              "guard_waits": self.guard_waits, "polls": self.polls,
                              "hints_broadcast": self.hints_sent,
-                             "poll_bad_frames": self.poll_bad_frames}
+                             "poll_bad_frames": self.poll_bad_frames,
+                             "poll_timeouts": self.poll_timeouts}
         d.update(self.backend.describe())
         return d
 
