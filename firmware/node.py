@@ -167,7 +167,9 @@ class Node:
                 if e <= 0:
                     self._cmd.slot(now)
                 elif e < self._slot_lead:
-                    return  # the slot comes first: the step queue carries the motor
+                    if self.mode == M_SWEEP and self._gen:
+                        self.sweeper.topup()  # the queue carries the motor meanwhile
+                    return  # the slot comes first
         d = self._due
         later = False
         n = self._any()
@@ -195,6 +197,8 @@ class Node:
             if e <= 0:
                 self._cmd.slot(now)
             elif e < self._slot_lead:
+                if self.mode == M_SWEEP and self._gen:
+                    self.sweeper.topup()
                 return  # a POLL just taken: its slot comes before any step pass
         if d >= 0 and ((now - d + TICKS_HALF) & TICKS_MASK) >= TICKS_HALF:
             self._tick(now, d)

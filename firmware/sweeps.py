@@ -188,6 +188,16 @@ class Sweeper:
         d = ticks_diff(q.edge_at(i) if i > 0 else q.head_edge(), now)
         return d if d > 0 else 1
 
+    def topup(self):
+        """While the loop keeps itself free for a POLL slot: keep the step queue fed (no
+        sample: its slot is filled in later as missed), so the motor does not starve."""
+        st = self._stepper
+        if st.moving == 0 and st.pos == st.target:
+            return
+        pending = self._stepgen.sync()
+        if pending < LEAD // 2:
+            self._refill(pending)
+
     def _refill(self, pending):
         """Queue the planner's next steps, up to LEAD in the generator."""
         st = self._stepper
