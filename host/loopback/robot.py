@@ -6,7 +6,8 @@ heading is the direction of travel and its yaw rate the heading's rate; each whe
 v ∓ ω track/2 is off by (slip · |speed| + v_sigma) · N(0, 1) (slip noise, a fraction of the
 wheel's speed), the gyro reads ω + bias + gyro_sigma · N(0, 1); every draw is seeded.
 
-``RobotSender`` (a thread of the loopback server) samples at ``rate_hz`` of world time, holds
+``RobotSender`` (a thread of the loopback server on the wall clock; on the emulated clock the
+server calls its ``pump`` after each quantum instead) samples at ``rate_hz`` of world time, holds
 each sample for ``lag`` ± ``jitter`` (uniform) and writes it to the daemon's socket stamped
 with its measurement time in Unix seconds (the loopback's start + world time: the clock the
 daemon runs on, as a robot synced by chrony would stamp). The daemon's socket is a unix path
@@ -96,6 +97,9 @@ class RobotSender(threading.Thread):
         self.errors = 0  # ERROR lines the daemon answered (inputs off, malformed...)
         self.rng = random.Random(robot.rng.random())
         self._sock: socket.socket | None = None
+        self._k = 0  # next sample index (world time k / rate_hz)
+        self._n = 0  # messages made (the heap's tie-break: their order)
+        self._due: list[tuple[float, int, str]] = []  # (world time to send, order, line)
 
     def stop(self) -> None:
         self.stop_event.set()
@@ -116,33 +120,41 @@ class RobotSender(threading.Thread):
         return s
 
     def run(self) -> None:
-        cfg = self.robot.cfg
-        period = 1.0 / cfg.rate_hz
-        k = 0
-        due: list[tuple[float, int, str]] = []  # (world time to send, order, line)
-        n = 0
         try:
             while not self.stop_event.wait(self.poll_s):
-                now = self.world_s()
-                while k * period <= now:
-                    t = k * period
-                    odom, imu = self.robot.measure(t)
-                    stamp = round(self.t0_unix + t, 6)
-                    for kind, arg, dt in (("ODOM", odom, 0.0), ("IMU", imu, 0.5 * period)):
-                        arg = {"time": round(stamp + dt, 6), **arg}
-                        delay = cfg.lag_s + self.rng.uniform(-cfg.jitter_s, cfg.jitter_s)
-                        line = f"?{kind}=" + json.dumps(arg, separators=(",", ":")) + "\n"
-                        heapq.heappush(due, (t + dt + max(0.0, delay), n, line))
-                        n += 1
-                    k += 1
-                out = []
-                while due and due[0][0] <= now:
-                    out.append(heapq.heappop(due)[2])
-                if out:
-                    self._send("".join(out), len(out))
+                self.pump(self.world_s())
         finally:
-            if self._sock is not None:
-                self._sock.close()
+            self.close()
+
+    def pump(self, now: float) -> None:
+        """Measure every sample due by world time ``now`` (s) and send those whose lag has
+        passed. The thread calls it every ``poll_s`` of wall time; on the emulated clock the
+        loopback server calls it itself after each quantum (never started as a thread), so the
+        robot's messages leave at exact emulated times however loaded the machine is."""
+        cfg = self.robot.cfg
+        period = 1.0 / cfg.rate_hz
+        while self._k * period <= now:
+            t = self._k * period
+            odom, imu = self.robot.measure(t)
+            stamp = round(self.t0_unix + t, 6)
+            for kind, arg, dt in (("ODOM", odom, 0.0), ("IMU", imu, 0.5 * period)):
+                arg = {"time": round(stamp + dt, 6), **arg}
+                delay = cfg.lag_s + self.rng.uniform(-cfg.jitter_s, cfg.jitter_s)
+                line = f"?{kind}=" + json.dumps(arg, separators=(",", ":")) + "\n"
+                heapq.heappush(self._due, (t + dt + max(0.0, delay), self._n, line))
+                self._n += 1
+            self._k += 1
+        due = self._due
+        out = []
+        while due and due[0][0] <= now:
+            out.append(heapq.heappop(due)[2])
+        if out:
+            self._send("".join(out), len(out))
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
 
     def _send(self, text: str, count: int) -> None:
         if self._sock is None:

@@ -13,7 +13,10 @@ publishes the engine's time in a clock file (host.emuclock, default ``LINK.clock
 read from the pty enter the bus at the published time (the engine's own time between quanta),
 so nothing the host sends is placed before the moment the host could have seen. The daemon's
 event loop runs on that clock (host.daemon.emuloop), and so does everything it times; fault
-times and a vanished port's return count emulated time too.
+times and a vanished port's return count emulated time too. The robot's odometry and gyro
+(``robot``: host.loopback.robot) leave after each quantum too, at their exact emulated send
+times (on the wall clock a thread sends them), so a loaded machine makes a run slower, not
+different.
 
 Loopback (host.loopback.loopback) runs this in a child process,
 ``python -m host.loopback.server --control``, and talks to it over stdin/stdout JSON lines:
@@ -91,7 +94,8 @@ class Server:
                          wheels=cfg.robot_wheels)
         robot = WheelRobot(self.engine.world, rc, cfg.seed)
         self.robot = RobotSender(robot, lambda: self.now_us() * 1e-6, self.t0_unix)
-        self.robot.start()
+        if self.clock is None:
+            self.robot.start()  # on the wall clock: a thread; else _serve_emulated pumps it
 
     # ----- lifecycle
     def stop(self, *_: Any) -> None:
@@ -136,7 +140,9 @@ class Server:
         finally:
             if self.robot is not None:
                 self.robot.stop()
-                self.robot.join(2.0)
+                if self.robot.is_alive():
+                    self.robot.join(2.0)
+                self.robot.close()
             stats = self.stats()
             if self.clock is not None:
                 self.clock.close()
@@ -192,6 +198,10 @@ class Server:
                 clock.publish(eng.t)
                 if out:
                     self.port.write(out)
+                if self.robot is not None:
+                    # the robot's messages due by now, after the time (the daemon refuses
+                    # an input stamped ahead of its clock)
+                    self.robot.pump(eng.t * 1e-6)
                 self._reopen_due()
 
     def _serve_wall(self) -> None:
