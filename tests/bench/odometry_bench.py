@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 import sys
 import time
@@ -18,9 +19,11 @@ import numpy as np
 
 
 def cost_per_event(late_s: float, seconds: float = 6.0,
-                   method: str = "mins-fixed") -> dict[str, float]:
+                   method: str = "mins-fixed", scalar: bool = True) -> dict[str, float]:
     """Median µs per input of a batch-1 FusedEstimator fed 3 beacons at 50 Hz and odometry
-    and gyro at 50 Hz each, the odometry and gyro arriving ``late_s`` after measured."""
+    and gyro at 50 Hz each, the odometry and gyro arriving ``late_s`` after measured; and the
+    process CPU time per second of the run (``cpu_share``: after its first quarter, the
+    start's fit left out). ``scalar=False``: the numpy batch path at batch 1, for comparison."""
     from host.estimator import make_estimator
     from host.estimator.posekf import FusedEstimator, PoseFilterOptions
     from host.scene import PAPER_BEACONS
@@ -32,7 +35,7 @@ def cost_per_event(late_s: float, seconds: float = 6.0,
     order, _ = _arrivals(cfg, ev, "lagged" if late_s > 0 else "in time",
                          np.random.default_rng(1))
     base = make_estimator(method, np.array(PAPER_BEACONS), math.radians(1.0))
-    est = FusedEstimator(base, PoseFilterOptions(horizon=late_s * 1.5 + 0.15))
+    est = FusedEstimator(base, PoseFilterOptions(horizon=late_s * 1.5 + 0.15, scalar=scalar))
     per: dict[int, list[float]] = {0: [], 1: [], 2: []}
     for j in order:
         k = int(ev.kind[j])
@@ -51,6 +54,16 @@ def cost_per_event(late_s: float, seconds: float = 6.0,
     span = float(ev.t.max()) * 0.75
     out["cpu_share"] = total_s / span
     out["reruns_per_input"] = est.pf.reruns / max(1, len(order))
+    # the wrapped strategy alone on the same bearings (what the daemon spends without inputs)
+    alone = make_estimator(method, np.array(PAPER_BEACONS), math.radians(1.0))
+    base_s = []
+    for j in order:
+        if int(ev.kind[j]) == 0:
+            t0 = time.process_time()
+            alone.observe(ev.t[j], int(ev.beacon[j]), ev.a[j])
+            alone.estimate(ev.t[j])
+            base_s.append(time.process_time() - t0)
+    out["base_share"] = sum(base_s[len(base_s) // 4:]) / span
     return out
 
 
@@ -60,14 +73,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-study", action="store_true")
     a = ap.parse_args(argv if argv is not None else [])
     print("pose filter at batch 1 (the daemon), 3 beacons x 50 Hz + odometry 50 Hz + gyro "
-          "50 Hz:")
-    for method, late in (("mins-fixed", 0.0), ("mins-fixed", 0.2), ("bearing-filter", 0.0)):
-        c = cost_per_event(late, method=method)
-        print(f"  wrapping {method}, inputs {late * 1e3:3.0f} ms late: median µs per "
+          "50 Hz; CPU = process time per second of the run "
+          f"(load average {os.getloadavg()[0]:.1f}):")
+    runs = (("mins-fixed", 0.0, True), ("mins-fixed", 0.2, True), ("bearing-filter", 0.0, True),
+            ("mins-fixed", 0.0, False), ("mins-fixed", 0.2, False))
+    for method, late, scalar in runs:
+        c = cost_per_event(late, method=method, scalar=scalar)
+        path = "floats" if scalar else "numpy (the batch path at B = 1)"
+        print(f"  {path}, wrapping {method}, inputs {late * 1e3:3.0f} ms late: median µs per "
               "bearing+estimate "
               f"{c['bearing+estimate']:.0f}, per odometry {c['odom']:.0f}, per gyro "
               f"{c['gyro']:.0f}; events re-run per input {c['reruns_per_input']:.1f}; "
-              f"{100 * c['cpu_share']:.1f}% of a core")
+              f"{100 * c['cpu_share']:.1f}% of a core (the wrapped strategy alone: "
+              f"{100 * c['base_share']:.1f}%)")
     if not a.skip_study:
         from host.sim.odometry import OdometryConfig, format_odometry, run_odometry_study
 

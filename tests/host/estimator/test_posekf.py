@@ -249,3 +249,28 @@ def test_a_deep_copy_runs_on_independently():
     _feed(est, ev, order[len(order) // 2:])
     t = float(ev.t.max())
     assert not np.array_equal(est.estimate(t).full, twin.estimate(t).full)
+
+
+@pytest.mark.parametrize("scenario", ["in time", "lagged", "occlusion"])
+def test_the_float_path_at_batch_1_gives_the_numpy_path_numbers(scenario):
+    """Batch 1 runs the EKF in Python floats (``scalar``); the numpy batch path on the same
+    inputs, late ones and a restart included, gives the same estimates to rounding."""
+    c, ev = _events(trials=1, laps=0.6, lag_s=0.2, jitter_s=0.05, occlusion_at=4.0)
+    order, _ = _arrivals(c, ev, scenario, np.random.default_rng(2))
+    fast = _fused(batch=1, horizon=0.4)
+    slow = _fused(batch=1, horizon=0.4, scalar=False)
+    assert fast.pf.scalar and not slow.pf.scalar
+    compared = 0
+    for n, j in enumerate(order):
+        for est in (fast, slow):
+            _feed(est, ev, [j])
+        if n % 7 == 0:
+            a, b = fast.estimate(ev.t[j] + 0.01), slow.estimate(ev.t[j] + 0.01)
+            assert np.array_equal(a.fused, b.fused)
+            np.testing.assert_allclose(a.full, b.full, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(a.full_P, b.full_P, rtol=1e-9, atol=1e-12)
+            compared += int(a.fused[0])
+    assert compared > 50
+    assert fast.pf.reruns == slow.pf.reruns and fast.pf.rejected == slow.pf.rejected
+    if scenario == "lagged":
+        assert fast.pf.late > 100
