@@ -23,6 +23,9 @@ Measurements: a bearing θ_i = atan2(y − B_iy, x − B_ix) (EKF, wrapped innov
 gate: ``kalman.update_bearing``); odometry z = (v, ω) with its 2×2 covariance (closed-form
 inverse, Joseph form); gyro z = ω + b.
 
+**Batch 1** (the daemon, one robot) runs the same EKF in Python floats (``motion1`` and the
+other ``…1`` functions): a numpy call per 6×6 matrix costs more than its arithmetic there.
+
 **Late inputs: history and re-run.** Every event (bearing, odometry, gyro, start) is kept for
 ``horizon`` seconds in time order with the state after it. An event older than the newest
 one is inserted in its place and the events after it are run again from the state before it
@@ -32,12 +35,16 @@ horizon are folded into a checkpoint and an input older than that is refused (``
 
 Start: the filter needs a heading, which one position fix does not give. ``FusedEstimator``
 wraps any bearing-only strategy of host.estimator: until the filter has a track its estimate
-is the wrapped one's (the fall-back), and it starts the filter from that strategy's fix and
-velocity (heading = direction of travel, its variance from the velocity's covariance) once
-the robot moves and odometry says which way. Without odometry for ``odom_timeout`` s the
-track is dropped and estimates are the wrapped strategy's again. Nothing non-finite leaves
-the filter: an element whose state or covariance stops being finite, or whose position
-variance passes ``lost_var``, is dropped and restarts.
+is the wrapped one's (the fall-back). It keeps the last ``start_window`` s of bearings and
+odometry, and once the robot moves it fits them (``fit_start``): the odometry dead-reckons the
+track in the frame of the robot's pose now, the bearings place and rotate that track in the
+world (least squares in x, y, θ; covariance (Jᵀ W J)⁻¹), and the filter starts from the fit
+when its heading σ ≤ ``heading_std0_max`` and no other heading fits about as well. So the
+start uses every input of that window, not one young velocity (which was the
+heading error's main part: a start at ~2.5 s, σ ~10°, took seconds to settle). Without
+odometry for ``odom_timeout`` s the track is dropped and estimates are the wrapped
+strategy's again. Nothing non-finite leaves the filter: an element whose state or covariance
+stops being finite, or whose position variance passes ``lost_var``, is dropped and restarts.
 """
 
 from __future__ import annotations

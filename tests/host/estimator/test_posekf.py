@@ -164,19 +164,19 @@ def test_without_any_odometry_it_is_the_wrapped_strategy():
     assert np.array_equal(a.x, b.x) and np.array_equal(a.P, b.P)
 
 
-_WARM: dict[str, FusedEstimator] = {}
+_WARM: dict[int, FusedEstimator] = {}
 
 
-def _warm() -> FusedEstimator:
+def _warm(batch: int = 2) -> FusedEstimator:
     """A filter with a running track (made once; each example works on a deep copy)."""
-    if "est" not in _WARM:
-        est = _fused(batch=2, horizon=0.3)
-        c, ev = _events(trials=2, laps=0.25)
+    if batch not in _WARM:
+        est = _fused(batch=batch, horizon=0.3)
+        c, ev = _events(trials=batch, laps=0.25)
         order, _ = _arrivals(c, ev, "in time", np.random.default_rng(0))
         _feed(est, ev, order)
         assert est.pf.current().init.all()
-        _WARM["est"] = est
-    return copy.deepcopy(_WARM["est"])
+        _WARM[batch] = est
+    return copy.deepcopy(_WARM[batch])
 
 
 @settings(max_examples=40, deadline=None)
@@ -200,6 +200,33 @@ def test_nothing_non_finite_ever_comes_out(ops):
             est.odom(t_ev, [a, 0.5], [0.1, a], np.diag([var + 1e-12, 1e-4]))
         elif kind == "gyro":
             est.gyro(t_ev, [a, b], 1e-4)
+        t = max(t, t_ev)
+        e = est.estimate(t + 0.01)
+        for arr in (e.x, e.P, e.heading, e.heading_var, e.full, e.full_P):
+            assert np.isfinite(arr).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(
+    st.sampled_from(["bearing", "odom", "gyro", "estimate"]),
+    st.floats(-0.4, 0.05),
+    st.floats(allow_nan=True, allow_infinity=True, width=64),
+    st.floats(allow_nan=True, allow_infinity=True, width=64),
+    st.integers(0, 2)), min_size=1, max_size=60))
+def test_nothing_non_finite_ever_comes_out_of_the_float_path(ops):
+    """The same at batch 1, where the filter runs in Python floats."""
+    est = _warm(batch=1)
+    assert est.pf.scalar
+    t = est.pf.newest
+    for kind, dt, a, b, i in ops:
+        t_ev = t + dt
+        if kind == "bearing":
+            est.observe(max(t_ev, t), i, [a])
+        elif kind == "odom":
+            var = abs(b) if math.isfinite(b) else 1e-4
+            est.odom(t_ev, [a], [b], np.diag([var + 1e-12, 1e-4]))
+        elif kind == "gyro":
+            est.gyro(t_ev, [a], b)
         t = max(t, t_ev)
         e = est.estimate(t + 0.01)
         for arr in (e.x, e.P, e.heading, e.heading_var, e.full, e.full_P):
