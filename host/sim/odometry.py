@@ -415,6 +415,10 @@ def targets(res: OdometryResult) -> list[dict[str, Any]]:
 
         h = res.heading_rmse_deg("in time", si)
         row(f"heading RMSE (deg), in time, after {cfg.warmup_s:g} s", h, 2.0, h <= 2.0)
+        rows.append({"target": f"share of outputs with a heading after {cfg.warmup_s:g} s "
+                               "(information: the RMSE is over these)",
+                     "sigma_deg": s, "value": res.fused_share("in time", si), "limit": None,
+                     "met": None})
         late = res.heading_errors["in time"][si][:, res.times >= SETTLED_S]
         rows.append({"target": f"heading RMSE (deg), in time, after {SETTLED_S:g} s "
                                "(information: the settled track)",
