@@ -36,11 +36,11 @@ b.en.value(0)
 t0 = time.ticks_us()
 k = 0
 while k < len(IV):
-    if b.step_room():
+    while k < len(IV) and b.step_room():  # top the FIFO up, as the sweeper does
         b.pulse(1, IV[k])
         k += 1
     x = 0
-    for _ in range(40):  # Python busy between refills (~150 us a pass)
+    for _ in range(40):  # Python busy between refills (~250 us a pass here)
         x += 1
 while b.steps_pending():
     pass
@@ -75,9 +75,10 @@ def _run(eng) -> tuple[list[str], list[list]]:
     return text.splitlines(), eng.events[n0:]
 
 
-@pytest.mark.xfail(strict=True, reason="fresh-clone CI 2026-12-16: on the emulated Pico one PIO "
-                   "step period was 221 us off its FIFO word (the harness PIO timing model vs "
-                   "the step queue): not yet understood (issue 13)")
+# (Once a strict xfail: a period 221 us off. The loop above refilled one step per pass, and
+# a pass (a bytecode busy loop of 40 iterations, step_room, pulse) takes ~600 emulated us
+# here, longer than a 417 us step: the FIFO ran dry and the PIO waited for Python. The
+# sweeper tops the FIFO up to 8 steps each pass; so does this loop now.)
 def test_native_loops_load_and_agree_and_pio_steps_keep_their_intervals(board):
     lines, ev = _run(board)
     nat = next(x for x in lines if x.startswith("@@native")).split()[1:]
