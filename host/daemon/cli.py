@@ -109,10 +109,20 @@ def _live_address(text: str | None) -> str | None:
 
 
 def _view_sinks(cfg: Config, daemon: Daemon, recorders: list[Any]) -> list[Any]:
-    """The live scene (for --live and into --record files) and the ROS 2 publisher.
+    """The ROS 2 publisher (first: it is the one a robot's control loop waits on) and the
+    live scene (for --live and into --record files).
 
     ImportError when an extra is missing (main() says which, exit 2)."""
     sinks: list[Any] = []
+    if cfg.ros2.enabled:
+        try:
+            from host.ros2.dds import Ros2Sink
+        except ImportError as err:
+            raise ImportError("--ros2 needs the ros2 extra: pip install 'optiloc[ros2]'"
+                              ) from err
+        sinks.append(Ros2Sink(cfg.ros2, cfg, nodes=daemon.nodes_info,
+                              current=lambda: daemon.fusion.current() if daemon.fusion else None,
+                              odom=_odometry_input(daemon)))
     outlets = [r for r in recorders if hasattr(r, "write_json")]
     if cfg.live.listen:
         try:
@@ -138,15 +148,6 @@ def _view_sinks(cfg: Config, daemon: Daemon, recorders: list[Any]) -> list[Any]:
             if hasattr(o, "on_subscribe"):
                 o.on_subscribe = scene.redraw
         sinks.append(scene)
-    if cfg.ros2.enabled:
-        try:
-            from host.ros2.dds import Ros2Sink
-        except ImportError as err:
-            raise ImportError("--ros2 needs the ros2 extra: pip install 'optiloc[ros2]'"
-                              ) from err
-        sinks.append(Ros2Sink(cfg.ros2, cfg, nodes=daemon.nodes_info,
-                              current=lambda: daemon.fusion.current() if daemon.fusion else None,
-                              odom=_odometry_input(daemon)))
     return sinks
 
 
@@ -192,10 +193,14 @@ def _record_replay(args: argparse.Namespace, cfg: Config) -> tuple[Config, Any, 
 
 
 def _all_sinks(cfg: Config, record_sinks: Any) -> Any:
-    """Recorder(s) first (the scene writes into them from its start), then the views."""
+    """The ROS 2 publisher first (a pose reaches DDS before the recorder compresses a chunk:
+    2-8 ms), then the recorder(s) (the scene writes into them from its start), then the
+    scene."""
     def sinks_for(daemon: Daemon) -> list[Any]:
         recorders = list(record_sinks(daemon))
-        return recorders + _view_sinks(cfg, daemon, recorders)
+        views = _view_sinks(cfg, daemon, recorders)
+        n = 1 if cfg.ros2.enabled else 0
+        return views[:n] + recorders + views[n:]
     return sinks_for
 
 

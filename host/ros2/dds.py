@@ -135,6 +135,9 @@ class Ros2Sink(Sink):
         self.odom_received = 0
         self.odom_bad = 0
         self.write_errors = 0
+        #: the one pose sample, its bytes replaced per pose (building the binding's object
+        #: costs more than packing the bytes; write() is synchronous, so reuse is safe)
+        self._sample = msgs.Preencoded(b"")
         #: optional hook (bench): called with each pose right after its sample is written
         self.after_write: Callable[[Pose], None] | None = None
 
@@ -194,12 +197,12 @@ class Ros2Sink(Sink):
             self.skipped_reissues += 1
             return
         try:
-            sample = msgs.Preencoded(msgs.pose_bytes(pose, self.grid, self.ros2.frame_id))
+            self._sample._data = msgs.pose_bytes(pose, self.grid, self.ros2.frame_id)
         except ValueError:
             self.skipped_invalid += 1
             return
         try:
-            w.write(sample)
+            w.write(self._sample)  # on this thread, now: Cyclone sends before it returns
         except Exception as err:  # a DDS error must not stop the daemon's other sinks
             self.write_errors += 1
             if self.write_errors == 1:

@@ -141,11 +141,15 @@ ROS_TYPES: dict[type, str] = {
 
 # ---------------------------------------------------------------------------- builders
 
+def stamp_ints(t: float) -> tuple[int, int]:
+    """(sec, nanosec) of Unix seconds (nanoseconds rounded, sec clamped to int32)."""
+    sec, nsec = divmod(int(round(t * 1e9)), 1_000_000_000)
+    return max(-(1 << 31), min((1 << 31) - 1, sec)), nsec
+
+
 def stamp(t: float) -> Time:
     """builtin_interfaces/Time of Unix seconds (nanoseconds rounded)."""
-    ns = int(round(t * 1e9))
-    sec, nsec = divmod(ns, 1_000_000_000)
-    sec = max(-(1 << 31), min((1 << 31) - 1, sec))
+    sec, nsec = stamp_ints(t)
     return Time(sec=sec, nanosec=nsec)
 
 
@@ -171,8 +175,9 @@ def _num(v: Any, default: float = 0.0) -> float:
     return f if math.isfinite(f) else default
 
 
-def _pose_fields(pose: Any, g: float) -> tuple[Time, tuple[float, ...], list[float]]:
-    """(stamp, position + orientation (7 doubles), covariance (36)) of a daemon pose."""
+def _pose_fields(pose: Any, g: float) -> tuple[tuple[int, int], tuple[float, ...], list[float]]:
+    """((sec, nanosec), position + orientation (7 doubles), covariance (36)) of a daemon pose.
+    Plain numbers: building the binding's IdlStruct objects costs ~10 us each."""
     if not (math.isfinite(pose.x) and math.isfinite(pose.y) and math.isfinite(pose.time)):
         raise ValueError("a pose without a finite position or time")
     cov = _zeros36()
@@ -189,7 +194,7 @@ def _pose_fields(pose: Any, g: float) -> tuple[Time, tuple[float, ...], list[flo
         sigma = getattr(pose, "heading_sigma", None)
         if sigma is not None and math.isfinite(sigma):
             cov[35] = float(sigma) ** 2
-    return stamp(pose.time), (pose.x * g, pose.y * g, 0.0, 0.0, 0.0, qz, qw), cov
+    return stamp_ints(pose.time), (pose.x * g, pose.y * g, 0.0, 0.0, 0.0, qz, qw), cov
 
 
 def pose_message(pose: Any, grid_unit_m: float, frame_id: str = "map"
@@ -198,30 +203,39 @@ def pose_message(pose: Any, grid_unit_m: float, frame_id: str = "map"
 
     ValueError if the position is not finite (no such pose is published); a covariance entry
     that is not finite becomes "unknown" (UNKNOWN_VAR on the diagonal, 0 off it)."""
-    st, (x, y, z, qx, qy, qz, qw), cov = _pose_fields(pose, grid_unit_m)
+    (sec, nsec), (x, y, z, qx, qy, qz, qw), cov = _pose_fields(pose, grid_unit_m)
     return PoseWithCovarianceStamped(
-        header=Header(stamp=st, frame_id=frame_id),
+        header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id=frame_id),
         pose=PoseWithCovariance(
             pose=Pose(position=Point(x=x, y=y, z=z),
                       orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)),
             covariance=cov))
 
 
-_POSE_DOUBLES = struct.Struct("<43d")
+_POSE_STRUCTS: dict[str, tuple[struct.Struct, bytes]] = {}
+
+
+def _pose_struct(frame_id: str) -> tuple[struct.Struct, bytes]:
+    """The whole sample's layout for one frame_id, made once: (Struct, the NUL-ended name)."""
+    got = _POSE_STRUCTS.get(frame_id)
+    if got is None:
+        name = frame_id.encode() + b"\0"
+        pad = -(12 + len(name)) % 8  # the doubles align to 8 from the payload's start
+        got = (struct.Struct(f"<4siII{len(name)}s{pad}x43d"), name)
+        _POSE_STRUCTS[frame_id] = got
+    return got
 
 
 def pose_bytes(pose: Any, grid_unit_m: float, frame_id: str = "map") -> bytes:
-    """The XCDR1 bytes of ``pose_message(...)``, packed directly: the binding's generic
-    serializer costs ~0.3 ms a pose on this machine, this ~10 us (the daemon's pose rate
-    times that is the sink's CPU). Tests hold it byte for byte against the binding's and
-    mcap_ros2's serializers. Layout: encapsulation 00 01 00 00; int32 sec, uint32 nanosec;
-    uint32 len(frame_id)+1, the bytes and a NUL; padding to 8 (from the payload's start);
-    43 doubles (position, orientation, covariance)."""
-    st, pose7, cov = _pose_fields(pose, grid_unit_m)
-    name = frame_id.encode() + b"\0"
-    head = struct.pack("<iII", st.sec, st.nanosec, len(name)) + name
-    head += b"\0" * (-len(head) % 8)
-    return b"\x00\x01\x00\x00" + head + _POSE_DOUBLES.pack(*pose7, *cov)
+    """The XCDR1 bytes of ``pose_message(...)``, packed directly by one Struct made once per
+    frame_id: the binding's generic serializer costs ~0.3 ms a pose on this machine, this a few
+    us (the daemon's pose rate times that is the sink's CPU). Tests hold it byte for byte
+    against the binding's and mcap_ros2's serializers. Layout: encapsulation 00 01 00 00;
+    int32 sec, uint32 nanosec; uint32 len(frame_id)+1, the bytes and a NUL; padding to 8
+    (from the payload's start); 43 doubles (position, orientation, covariance)."""
+    (sec, nsec), pose7, cov = _pose_fields(pose, grid_unit_m)
+    st, name = _pose_struct(frame_id)
+    return st.pack(b"\x00\x01\x00\x00", sec, nsec, len(name), name, *pose7, *cov)
 
 
 class Preencoded(PoseWithCovarianceStamped):
