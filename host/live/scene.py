@@ -17,7 +17,8 @@ look the same. Everything is in the ``map`` frame, metres, z = 0:
     /log           foxglove.Log           the daemon's log records (INFO and above)
 
 Rays, robot and pose are redrawn at most ``live.scene_rate_hz`` (10 Hz), the trail at 2 Hz,
-so the cost does not grow with the pose rate (a pose costs the scene a few attribute stores).
+so the cost does not grow with the pose rate (a pose costs the scene a few attribute stores);
+a topic that no viewer subscribed to (and no recording takes) is not encoded at all.
 The 95 % ellipse of a 2-D Gaussian is k = sqrt(5.991) standard deviations along each
 eigenvector of the position covariance.
 """
@@ -83,6 +84,13 @@ class Outlet(Protocol):
 
     def write_json(self, topic: str, schema_name: str, schema: dict[str, Any], t: float,
                    data: bytes) -> None: ...
+
+
+def _wants(outlet: Any, topic: str) -> bool:
+    """Whether an outlet takes ``topic`` now (a live server: someone subscribed to it; an
+    outlet without ``wants``, like the recorder, takes everything)."""
+    wants = getattr(outlet, "wants", None)
+    return True if wants is None else bool(wants(topic))
 
 
 def node_state(node: dict[str, Any] | None) -> str:
@@ -185,14 +193,19 @@ class SceneSink(Sink):
         self._task: asyncio.Task[None] | None = None
         self._tap: _LogTap | None = _LogTap() if capture_log else None
         self.written: dict[str, int] = {t: 0 for t in SCHEMAS}
+        self.skipped = 0  # messages not encoded: no outlet wanted their topic
         span = [abs(c) for b in cfg.beacons for c in b.position]
         self.ray_len = 3.0 * max(span + [1.0]) * self.g  # metres: across the whole site
 
     # ------------------------------------------------------------------ output
     def _emit(self, topic: str, t: float, msg: dict[str, Any]) -> None:
+        outlets = [o for o in self.outlets if _wants(o, topic)]
+        if not outlets:  # no viewer subscribed to it and no recording: encode nothing
+            self.skipped += 1
+            return
         name, schema = SCHEMAS[topic]
         data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
-        for o in self.outlets:
+        for o in outlets:
             try:
                 o.write_json(topic, name, schema, t, data)
             except Exception:

@@ -92,6 +92,11 @@ class LiveServer(Sink):
         ch = self._channels.get(topic) or self._channel(topic, schema_name, schema)
         ch.log(data, log_time=max(0, int(round(t * 1e9))))
 
+    def wants(self, topic: str) -> bool:
+        """Whether a client is subscribed to ``topic`` (else the scene need not encode it)."""
+        ch = self._channels.get(topic)
+        return ch is None or ch.has_sinks()  # an unknown topic: its channel is made on write
+
     def _channel(self, topic: str, schema_name: str, schema: dict[str, Any]) -> foxglove.Channel:
         ch = foxglove.Channel(topic, schema=foxglove.Schema(
             name=schema_name, encoding="jsonschema", data=json.dumps(schema).encode()),

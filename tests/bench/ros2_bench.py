@@ -318,18 +318,23 @@ def print_latency(lat: dict[str, Any], received: int, published: int) -> None:
     print(f"     received {received} of {published} published")
 
 
-def _spawn_ros_side(domain: int, tmp: str) -> tuple[subprocess.Popen, subprocess.Popen, str]:
+def _spawn_ros_side(domain: int, tmp: str, ping: bool = True
+                    ) -> tuple[subprocess.Popen, subprocess.Popen | None, str]:
     out = os.path.join(tmp, f"sub-{time.monotonic_ns()}.json")
     sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(domain), out],
                            stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
     sub.stdout.readline()
-    ping = subprocess.Popen([sys.executable, "-c", PINGER, str(domain)], stdin=subprocess.PIPE)
-    return sub, ping, out
+    pinger = None
+    if ping:
+        pinger = subprocess.Popen([sys.executable, "-c", PINGER, str(domain)],
+                                  stdin=subprocess.PIPE)
+    return sub, pinger, out
 
 
-def _collect(sub: subprocess.Popen, ping: subprocess.Popen, out: str) -> dict[str, Any]:
-    ping.stdin.close()
-    ping.wait(120)
+def _collect(sub: subprocess.Popen, ping: subprocess.Popen | None, out: str) -> dict[str, Any]:
+    if ping is not None:
+        ping.stdin.close()
+        ping.wait(120)
     time.sleep(0.2)  # the last samples in flight
     sub.stdin.close()
     sub.wait(120)
@@ -337,11 +342,12 @@ def _collect(sub: subprocess.Popen, ping: subprocess.Popen, out: str) -> dict[st
         return json.load(f)
 
 
-async def _synthetic(seconds: float, full: bool, domain: int, tmp: str,
+async def _synthetic(seconds: float, views: str, domain: int, tmp: str, timed: bool = False,
                      rate: float = 150.0) -> dict[str, Any]:
     """The sinks alone, fed the 3-node loopback's full rate: 50 polls/s per node = 150
     bearings and 150 poses a second, with node health as ?NODES gives it. Nothing else runs
-    in this process, so its CPU time is the sinks' (minus the feeding loop: the base run)."""
+    in this process, so its CPU time is the sinks' (minus the feeding loop: the base run).
+    views: "" (the base run), "ros2", "live" or "both"; timed: mark the latency stages."""
     from host.daemon.buscore import Bearing
     from host.daemon.config import load_config
     from host.daemon.sinks import Pose, SinkSet
@@ -353,30 +359,36 @@ async def _synthetic(seconds: float, full: bool, domain: int, tmp: str,
     sinks = SinkSet()
     stages = Stages()
     latest: list[Any] = [None]
-    ros = None
+    ros = live = None
     side = None
-    if full:
-        from host.live.scene import SCHEMAS, SceneSink
-        from host.live.server import LiveServer
+    if views in ("ros2", "both"):
         from host.ros2.dds import Ros2Sink
 
         ros = Ros2Sink(cfg.ros2, cfg, nodes=lambda: nodes, current=lambda: latest[0])
+        sinks.add(ros)  # first: the daemon's order (host.daemon.cli._all_sinks)
+        side = _spawn_ros_side(domain, tmp, ping=timed)
+    if views in ("live", "both"):
+        from host.live.scene import SCHEMAS, SceneSink
+        from host.live.server import LiveServer
+
         live = LiveServer("127.0.0.1", 0, schemas=SCHEMAS)
         scene = SceneSink(cfg, [live], nodes=lambda: nodes, current=lambda: latest[0])
         live.on_subscribe = scene.redraw
-        for x in (ros, live, scene):  # the daemon's order (host.daemon.cli._view_sinks)
-            sinks.add(x)
-        side = _spawn_ros_side(domain, tmp)
+        sinks.add(live)
+        sinks.add(scene)
     await sinks.start()
-    procs: list[subprocess.Popen] = []
-    if full:
-        instrument(ros, stages)
-        gc.callbacks.append(stages.gc)
-        procs.append(subprocess.Popen([sys.executable, "-c", WS_CLIENT, str(live.port),
-                                       str(seconds + 60)], stdout=subprocess.PIPE, text=True))
+    ws = None
+    if live is not None:
+        ws = subprocess.Popen([sys.executable, "-c", WS_CLIENT, str(live.port),
+                               str(seconds + 60)], stdout=subprocess.PIPE, text=True)
+    if ros is not None:
+        if timed:
+            instrument(ros, stages)
+            gc.callbacks.append(stages.gc)
         t_end = time.monotonic() + 30
         while ros.matched() == 0 and time.monotonic() < t_end:
             await asyncio.sleep(0.05)
+    if views:
         await asyncio.sleep(1.0)
     loop = asyncio.get_running_loop()
     period = 1.0 / rate
@@ -394,7 +406,7 @@ async def _synthetic(seconds: float, full: bool, domain: int, tmp: str,
         p = Pose(seq=n + 1, time=t, x=x, y=y, vx=0.0, vy=0.0, cov=cov, method="mins-fixed",
                  status="ok", age=0.001, beacons=(1, 2, 3))
         latest[0] = p
-        if full:
+        if timed:
             stages.mark_made(p)
         sinks.pose(p)
         n += 1
@@ -409,14 +421,14 @@ async def _synthetic(seconds: float, full: bool, domain: int, tmp: str,
     res: dict[str, Any] = {"cpu": (cpu1 - cpu0) / (wall1 - wall0), "rate": n / (wall1 - wall0),
                            "load": os.getloadavg()[0],
                            "threads": thread_delta(th0, th1, wall1 - wall0)}
-    if full:
+    if ws is not None:
+        ws.wait(120)
+        res["ws_frames"] = int(ws.stdout.read().strip() or 0)
+    if side is not None:
         got = _collect(*side)
-        for pr in procs:
-            pr.wait(60)
         res["lat"] = latency_report(stages, got["poses"], got["pings"], late)
         res["received"] = len(got["poses"])
         res["published"] = ros.published
-        res["ws_frames"] = int(procs[0].stdout.read().strip() or 0)
     return res
 
 
@@ -426,8 +438,8 @@ async def _synthetic(seconds: float, full: bool, domain: int, tmp: str,
 TIME_SCALE = 0.25
 
 
-def _daemon_run(seconds: float, full: bool, domain: int, tmp: str, warm: float = 3.0
-                ) -> dict[str, Any]:
+def _daemon_run(seconds: float, full: bool, domain: int, tmp: str, timed: bool = False,
+                warm: float = 3.0) -> dict[str, Any]:
     """The whole daemon (its sinks as host-daemon builds them) on the 3-node loopback's
     emulated clock; CPU time over ``seconds`` emulated seconds after ``warm``."""
     from host.daemon.app import Daemon, DaemonSettings
@@ -449,7 +461,7 @@ def _daemon_run(seconds: float, full: bool, domain: int, tmp: str, warm: float =
     res: dict[str, Any] = {}
     side = None
     if full:
-        side = _spawn_ros_side(domain, tmp)
+        side = _spawn_ros_side(domain, tmp, ping=timed)
     try:
         loop = EmulatedClockLoop(EmulatedClock(backend.clock_path))
 
@@ -466,7 +478,7 @@ def _daemon_run(seconds: float, full: bool, domain: int, tmp: str, warm: float =
 
                 def pose(self, p: Any) -> None:
                     poses.append(1)
-                    if not p.reissue:
+                    if timed and not p.reissue:
                         stages.mark_made(p)
 
                 def bearing(self, b: Any) -> None: ...
@@ -480,8 +492,9 @@ def _daemon_run(seconds: float, full: bool, domain: int, tmp: str, warm: float =
             try:
                 if full:
                     ros = next(s for s in views if type(s).__name__ == "Ros2Sink")
-                    instrument(ros, stages)
-                    gc.callbacks.append(stages.gc)
+                    if timed:
+                        instrument(ros, stages)
+                        gc.callbacks.append(stages.gc)
                     live = next(s for s in views if type(s).__name__ == "LiveServer")
                     ws = subprocess.Popen([sys.executable, "-c", WS_CLIENT, str(live.port),
                                            str(10 * (seconds + warm) + 30)],
@@ -518,14 +531,6 @@ def _daemon_run(seconds: float, full: bool, domain: int, tmp: str, warm: float =
     return res
 
 
-def _merge(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for r in runs:
-        for k, v in r["lat"].items():
-            out.setdefault(k, []).extend(v)
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     try:
         import cyclonedds  # noqa: F401
@@ -546,29 +551,32 @@ def main(argv: list[str] | None = None) -> int:
     if args.part != "B":
         print(f"A. the sinks at the 3-node full rate (150 poses/s + 150 bearings/s, synthetic; "
               f"{_load()}):", flush=True)
-        sb, sf = [], []
+        runs: dict[str, list[dict[str, Any]]] = {v: [] for v in ("", "ros2", "live", "both")}
         with tempfile.TemporaryDirectory() as tmp:
             for k in range(args.rounds):
-                sb.append(asyncio.run(_synthetic(args.seconds, False, domain, tmp)))
-                sf.append(asyncio.run(_synthetic(args.seconds, True, domain, tmp)))
-                print(f"   round {k + 1}: base {100 * sb[-1]['cpu']:.1f}%, ROS 2 + live "
-                      f"{100 * sf[-1]['cpu']:.1f}% (load {sf[-1]['load']:.2f})", flush=True)
-        print(f"   pose -> DDS sample latency by stage ({_load()}; target made->listener p99 "
-              "<= 2 ms):")
-        print_latency(_merge(sf), sum(r["received"] for r in sf),
-                      sum(r["published"] for r in sf))
-        extra = statistics.median(r["cpu"] for r in sf) - statistics.median(r["cpu"] for r in sb)
-        print(f"   WebSocket client frames {sum(r['ws_frames'] for r in sf)}")
-        print(f"   by thread, % of a core (medians): base: {_threads_line(sb)}")
-        print(f"     ROS 2 + live: {_threads_line(sf)}")
-        print(f"   CPU: feeding loop alone {100 * statistics.median(r['cpu'] for r in sb):.1f}%, "
-              f"with ROS 2 + live {100 * statistics.median(r['cpu'] for r in sf):.1f}%: extra "
-              f"{100 * extra:.1f} points of one core (median of {args.rounds}; target <= 3)")
+                for v in runs:
+                    runs[v].append(asyncio.run(_synthetic(args.seconds, v, domain, tmp)))
+                print(f"   round {k + 1}: base {100 * runs[''][-1]['cpu']:.1f}%, ROS 2 "
+                      f"{100 * runs['ros2'][-1]['cpu']:.1f}%, live "
+                      f"{100 * runs['live'][-1]['cpu']:.1f}%, both "
+                      f"{100 * runs['both'][-1]['cpu']:.1f}% ({_load()})", flush=True)
+            timed = asyncio.run(_synthetic(args.seconds, "both", domain, tmp, timed=True))
+        med = {v: statistics.median(r["cpu"] for r in rs) for v, rs in runs.items()}
+        print(f"   CPU (median of {args.rounds}): feeding loop alone {100 * med['']:.1f}%; extra "
+              f"with ROS 2 {100 * (med['ros2'] - med['']):.1f}, with live "
+              f"{100 * (med['live'] - med['']):.1f}, with both {100 * (med['both'] - med['']):.1f}"
+              " points of one core (target <= 3)")
+        print(f"   by thread, % of a core (medians): base: {_threads_line(runs[''])}")
+        print(f"     both: {_threads_line(runs['both'])}")
+        print(f"   WebSocket client frames (both, timed run) {timed['ws_frames']}")
+        print(f"   pose -> DDS sample latency by stage, one timed run ({_load()}; target "
+              "made->listener p99 <= 2 ms):")
+        print_latency(timed["lat"], timed["received"], timed["published"])
     if args.part == "A":
         return 0
     print(f"B. the whole daemon on the 3-node loopback's emulated clock "
-          f"(sim://?time_scale={TIME_SCALE}), "
-          f"{args.seconds:g} emulated s per run ({_load()}):", flush=True)
+          f"(sim://?time_scale={TIME_SCALE}), {args.seconds:g} emulated s per run ({_load()}):",
+          flush=True)
     base, full = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.rounds):
@@ -578,18 +586,17 @@ def main(argv: list[str] | None = None) -> int:
                   f"{base[-1]['rate']:.0f} poses/s; ROS 2 + live {100 * full[-1]['cpu']:.1f}% "
                   f"at {full[-1]['rate']:.0f} poses/s (emulated/wall {full[-1]['scale']:.2f}, "
                   f"load {full[-1]['load']:.2f})", flush=True)
-    print(f"   by thread, % of a core per emulated s (medians): base: {_threads_line(base)}")
-    print(f"     ROS 2 + live: {_threads_line(full)}")
-    print(f"   pose -> DDS sample latency by stage ({_load()}):")
-    print_latency(_merge(full), sum(r["received"] for r in full),
-                  sum(r["published"] for r in full))
-    extra = statistics.median(r["cpu"] for r in full) - statistics.median(r["cpu"] for r in base)
+        timed = _daemon_run(args.seconds, True, domain, tmp, timed=True)
     b = statistics.median(r["cpu"] for r in base)
     f = statistics.median(r["cpu"] for r in full)
-    print(f"   daemon CPU per emulated s: base {100 * b:.1f}%, with ROS 2 + live {100 * f:.1f}%: "
-          "extra "
-          f"{100 * extra:.1f} points of one core at 3 nodes (median of {args.rounds}; "
-          "target <= 3)")
+    print(f"   daemon CPU per emulated s (median of {args.rounds}): base {100 * b:.1f}%, with "
+          f"ROS 2 + live {100 * f:.1f}%: extra {100 * (f - b):.1f} points of one core at 3 "
+          "nodes (target <= 3)")
+    print(f"   by thread, % of a core per emulated s (medians): base: {_threads_line(base)}")
+    print(f"     ROS 2 + live: {_threads_line(full)}")
+    print(f"   pose -> DDS sample latency by stage, one timed run at {timed['rate']:.0f} poses/s "
+          f"({_load()}):")
+    print_latency(timed["lat"], timed["received"], timed["published"])
     return 0
 
 

@@ -207,3 +207,47 @@ async def test_a_taken_port_is_one_oserror():
             await b.start()
     finally:
         await a.close()
+
+
+class _Pose:
+    reissue = False
+    time = 1765900000.0
+    x, y = 1.0, -1.0
+    cov = ((0.01, 0.0, 0, 0), (0.0, 0.02, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1))
+    status, seq, method, age, beacons = "ok", 1, "mins-fixed", 0.01, (1, 2, 3)
+
+
+@pytest.mark.timeout(60)
+async def test_the_scene_encodes_only_what_a_viewer_subscribed_to():
+    cfg = _cfg()
+    server = LiveServer("127.0.0.1", 0, schemas=SCHEMAS)
+    scene = SceneSink(cfg, [server], capture_log=False)
+    await server.start()
+    try:
+        scene.pose(_Pose())
+        scene.tick(_Pose.time)  # map, health, rays, robot, pose: nobody watches
+        assert sum(scene.written.values()) == 0 and scene.skipped >= 4
+        async with websockets.connect(f"ws://127.0.0.1:{server.port}",
+                                      subprotocols=["foxglove.sdk.v1"]) as ws:
+            await ws.recv()
+            chans = {c["topic"]: c for c in json.loads(await ws.recv())["channels"]}
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": 1, "channelId": chans["/scene/pose"]["id"]}]}))
+            loop = asyncio.get_running_loop()
+            t_end = loop.time() + 30
+            while not server.wants("/scene/pose") and loop.time() < t_end:
+                await asyncio.sleep(0.02)  # the subscription reaches the server
+            scene.pose(_Pose())
+            scene.tick(_Pose.time + 2.0)
+            assert scene.written["/scene/pose"] == 1
+            assert scene.written["/scene/map"] == scene.written["/scene/robot"] == 0
+            frame = await asyncio.wait_for(ws.recv(), 10)
+            assert json.loads(frame[13:])["pose"]["position"]["x"] == pytest.approx(0.23 * 1.0)
+    finally:
+        await server.close()
+    # an outlet without wants() (the recorder) takes everything
+    tee = _Tee()
+    scene2 = SceneSink(cfg, [tee], capture_log=False)
+    scene2.pose(_Pose())
+    scene2.tick(_Pose.time)
+    assert {t for t, _ in tee.out} >= {"/scene/map", "/health", "/scene/robot", "/scene/pose"}
