@@ -202,6 +202,7 @@ class Stages:
         self.gc_ms: list[float] = []  # each garbage collection's pause in this process
         self._gc_t0 = 0
         self.nivcsw: list[int] = []  # per write: involuntary context switches during it
+        self.nvcsw: list[int] = []  # per write: voluntary ones (it waited: a lock, a full queue)
         self.write_cpu_ms: list[float] = []  # per write: the thread's CPU time in it
         self.write_wall_ms: list[float] = []
         self.current: tuple[int, int] | None = None
@@ -252,6 +253,7 @@ def instrument(ros: Any, stages: Stages) -> None:
             stages.write_wall_ms.append((t1 - t0) / 1e6)
             stages.write_cpu_ms.append((c1 - c0) / 1e6)
             stages.nivcsw.append(r1.ru_nivcsw - r0.ru_nivcsw)
+            stages.nvcsw.append(r1.ru_nvcsw - r0.ru_nvcsw)
 
         def __getattr__(self, name: str) -> Any:
             return getattr(writer, name)
@@ -284,6 +286,7 @@ def latency_report(stages: Stages, rows: list[list[int]], pings: list[float],
     res: dict[str, Any] = dict(out)
     res["ping"] = pings
     res["nivcsw"] = stages.nivcsw
+    res["nvcsw"] = stages.nvcsw
     res["write_cpu"] = stages.write_cpu_ms
     res["write_wall"] = stages.write_wall_ms
     res["lateness"] = lateness_ms or []
@@ -308,10 +311,12 @@ def print_latency(lat: dict[str, Any], received: int, published: int) -> None:
     ww, wc, nv = lat["write_wall"], lat["write_cpu"], lat["nivcsw"]
     slow = [i for i, w in enumerate(ww) if w > 1.0]
     pre = sum(1 for i in slow if nv[i] > 0)
+    waited = sum(1 for x in lat["nvcsw"] if x > 0)
     print(f"     writes: {len(ww)}, thread CPU in write p50 {_pct(wc, 0.5):.3f} ms p99 "
           f"{_pct(wc, 0.99):.3f} ms; {len(slow)} writes took > 1 ms wall, {pre} of them with "
           f"an involuntary context switch (the kernel ran another process), their CPU "
-          f"{sum(wc[i] for i in slow):.1f} ms of {sum(ww[i] for i in slow):.1f} ms wall")
+          f"{sum(wc[i] for i in slow):.1f} ms of {sum(ww[i] for i in slow):.1f} ms wall; "
+          f"{waited} writes waited (a voluntary switch: a lock or a full writer history)")
     g = lat["gc"]
     print(f"     garbage collections in the daemon's process: {len(g)}, "
           f"{sum(1 for x in g if x > 1.0)} over 1 ms, longest {max(g, default=0.0):.2f} ms")
