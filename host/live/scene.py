@@ -74,6 +74,12 @@ COLOURS = {
     "trail": {"r": 0.15, "g": 0.45, "b": 1.0, "a": 0.8},
     "label": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0},
 }
+#: One encoder for every message (json.dumps with options builds a new one per call).
+_ENC = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+#: Stands in for the trail's points in the robot message; replaced by their JSON, each point
+#: encoded once when it joins the trail (a long trail is most of the scene's encoding work).
+_TRAIL_POINTS = "\u0000optiloc-trail-points"
+
 #: Python log level -> foxglove.Log level (1 DEBUG .. 5 FATAL)
 LOG_LEVELS = {logging.DEBUG: 1, logging.INFO: 2, logging.WARNING: 3, logging.ERROR: 4,
               logging.CRITICAL: 5}
@@ -186,7 +192,8 @@ class SceneSink(Sink):
         self.rays: dict[int, float] = {}  # address -> last global bearing (rad)
         self.state: dict[int, str] = {a: "offline" for a in self.beacons}
         self.latest: Pose | None = None
-        self.trail: collections.deque[tuple[float, float, float]] = collections.deque()
+        #: (pose time, x m, y m, the point's JSON) per trail point
+        self.trail: collections.deque[tuple[float, float, float, str]] = collections.deque()
         self._dirty = False
         self._trail_drawn = -math.inf
         self._slow_drawn = -math.inf
@@ -198,13 +205,20 @@ class SceneSink(Sink):
         self.ray_len = 3.0 * max(span + [1.0]) * self.g  # metres: across the whole site
 
     # ------------------------------------------------------------------ output
-    def _emit(self, topic: str, t: float, msg: dict[str, Any]) -> None:
+    def wants(self, topic: str) -> bool:
+        """Whether any outlet takes ``topic`` now."""
+        return any(_wants(o, topic) for o in self.outlets)
+
+    def _emit(self, topic: str, t: float, msg: dict[str, Any], trail: str = "") -> None:
         outlets = [o for o in self.outlets if _wants(o, topic)]
         if not outlets:  # no viewer subscribed to it and no recording: encode nothing
             self.skipped += 1
             return
         name, schema = SCHEMAS[topic]
-        data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+        text = _ENC.encode(msg)
+        if trail:
+            text = text.replace(_ENC.encode(_TRAIL_POINTS), trail, 1)
+        data = text.encode()
         for o in outlets:
             try:
                 o.write_json(topic, name, schema, t, data)
@@ -240,7 +254,8 @@ class SceneSink(Sink):
         self.latest = pose
         self._dirty = True
         if not self.trail or pose.time - self.trail[-1][0] >= TRAIL_PERIOD_S:
-            self.trail.append((pose.time, x * self.g, y * self.g))
+            px, py = x * self.g, y * self.g
+            self.trail.append((pose.time, px, py, _ENC.encode(_v(px, py))))
         while self.trail and pose.time - self.trail[0][0] > self.trail_s:
             self.trail.popleft()
 
@@ -291,7 +306,16 @@ class SceneSink(Sink):
             self.draw_robot(now)
         self.draw_log(now)
 
+    def _nobody(self, *topics: str) -> bool:
+        """True (and counted) when no outlet takes any of ``topics``: nothing to build."""
+        if any(self.wants(tp) for tp in topics):
+            return False
+        self.skipped += len(topics)
+        return True
+
     def draw_map(self, t: float) -> None:
+        if self._nobody(T_MAP):
+            return
         ents = []
         for addr, b in self.beacons.items():
             x, y = b.position[0] * self.g, b.position[1] * self.g
@@ -304,6 +328,8 @@ class SceneSink(Sink):
         self._emit(T_MAP, t, {"deletions": [], "entities": ents})
 
     def draw_rays(self, t: float) -> None:
+        if self._nobody(T_RAYS):
+            return
         ents = []
         deletions = []
         for addr, b in self.beacons.items():
@@ -327,7 +353,7 @@ class SceneSink(Sink):
 
     def draw_robot(self, t: float) -> None:
         p = self.latest
-        if p is None:
+        if p is None or self._nobody(T_POSE, T_ROBOT):
             return
         g = self.g
         x, y = p.x * g, p.y * g
@@ -347,15 +373,19 @@ class SceneSink(Sink):
                                 "shaft_diameter": 0.03, "head_length": 0.1,
                                 "head_diameter": 0.08, "color": COLOURS["trail"]}]
         ents = [_entity(t, "robot", **prims)]
+        trail = ""
         if t - self._trail_drawn >= TRAIL_REDRAW_S and len(self.trail) >= 2:
             self._trail_drawn = t
+            trail = "[" + ",".join(p[3] for p in self.trail) + "]"
             ents.append(_entity(t, "trail", lines=[{
                 "type": 0, "pose": _pose(0.0, 0.0), "thickness": 0.02,
-                "scale_invariant": False, "points": [_v(px, py) for _, px, py in self.trail],
+                "scale_invariant": False, "points": _TRAIL_POINTS,
                 "color": COLOURS["trail"], "colors": [], "indices": []}]))
-        self._emit(T_ROBOT, t, {"deletions": [], "entities": ents})
+        self._emit(T_ROBOT, t, {"deletions": [], "entities": ents}, trail)
 
     def draw_health(self, t: float, nodes: list[dict[str, Any]]) -> None:
+        if self._nobody(T_HEALTH):
+            return
         p = self.current()
         est = {"status": "none"} if p is None else {
             "status": p.status, "seq": p.seq, "method": p.method, "age": round(p.age, 4),

@@ -251,3 +251,26 @@ async def test_the_scene_encodes_only_what_a_viewer_subscribed_to():
     scene2.pose(_Pose())
     scene2.tick(_Pose.time)
     assert {t for t, _ in tee.out} >= {"/scene/map", "/health", "/scene/robot", "/scene/pose"}
+
+
+def test_the_trail_is_the_json_of_its_points_each_encoded_once():
+    cfg = _cfg()
+    tee = _Tee()
+    scene = SceneSink(cfg, [tee], capture_log=False)
+    g = cfg.grid_unit_m
+    for i in range(60):  # 3 s of poses at 20 Hz: a trail point every 0.2 s
+        p = _Pose()
+        p.time, p.x, p.y = _Pose.time + i * 0.05, 0.1 * i, -0.05 * i
+        scene.pose(p)
+    scene.tick(_Pose.time + 3.0)
+    robot = [d for t, d in tee.out if t == "/scene/robot"]
+    assert len(robot) == 1
+    msg = json.loads(robot[0])
+    # the bytes are exactly what json.dumps makes of the whole message
+    assert robot[0] == json.dumps(msg, separators=(",", ":")).encode()
+    trail = [e for e in msg["entities"] if e["id"] == "trail"][0]["lines"][0]["points"]
+    assert len(trail) == len(scene.trail) >= 12  # one point per 0.2 s of pose time
+    assert [(q["x"], q["y"], q["z"]) for q in trail] == [
+        (round(px, 4), round(py, 4), 0.0) for _, px, py, _ in scene.trail]
+    assert (trail[0]["x"], trail[-1]["x"]) == (0.0, round(scene.trail[-1][1], 4))
+    assert scene.trail[-1][1] == pytest.approx(g * 0.1 * 59, abs=0.1 * g * 5)
