@@ -36,7 +36,7 @@ for the synthetic feed.
 
 Targets (issue 16): p99 <= 2 ms; extra CPU <= 3 points of a core at 3 nodes.
 
-    python -m tests.bench.ros2_bench [--seconds 15] [--rounds 3] [--part A|B|all]
+    python -m tests.bench.ros2_bench [--seconds 10] [--rounds 3] [--part A|B|all]   # ~12 min
 """
 
 from __future__ import annotations
@@ -546,7 +546,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ros2_bench: skipped ({err}; install the ros2 and live extras)")
         return 0
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seconds", type=float, default=15.0,
+    ap.add_argument("--seconds", type=float, default=10.0,
                     help="A: wall seconds per run; B: emulated seconds measured per run")
     ap.add_argument("--rounds", type=int, default=3, help="base/full alternations (default 3)")
     ap.add_argument("--part", choices=("A", "B", "all"), default="all",
