@@ -181,12 +181,11 @@ def _pose_fields(pose: Any, g: float) -> tuple[tuple[int, int], tuple[float, ...
     if not (math.isfinite(pose.x) and math.isfinite(pose.y) and math.isfinite(pose.time)):
         raise ValueError("a pose without a finite position or time")
     c = pose.cov
-    gg = g * g
     cov = [0.0] * 36
-    cov[0] = _num(c[0][0] * gg, UNKNOWN_VAR)
-    cov[1] = _num(c[0][1] * gg)
-    cov[6] = _num(c[1][0] * gg)
-    cov[7] = _num(c[1][1] * gg, UNKNOWN_VAR)
+    cov[0] = _num(c[0][0] * g * g, UNKNOWN_VAR)  # (c * g) * g: the socket's metres, exactly
+    cov[1] = _num(c[0][1] * g * g)
+    cov[6] = _num(c[1][0] * g * g)
+    cov[7] = _num(c[1][1] * g * g, UNKNOWN_VAR)
     heading = getattr(pose, "heading", None)
     qz, qw = 0.0, 1.0
     cov[35] = UNKNOWN_VAR
