@@ -207,3 +207,70 @@ async def test_a_taken_port_is_one_oserror():
             await b.start()
     finally:
         await a.close()
+
+
+class _Pose:
+    reissue = False
+    time = 1765900000.0
+    x, y = 1.0, -1.0
+    cov = ((0.01, 0.0, 0, 0), (0.0, 0.02, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1))
+    status, seq, method, age, beacons = "ok", 1, "mins-fixed", 0.01, (1, 2, 3)
+
+
+@pytest.mark.timeout(60)
+async def test_the_scene_encodes_only_what_a_viewer_subscribed_to():
+    cfg = _cfg()
+    server = LiveServer("127.0.0.1", 0, schemas=SCHEMAS)
+    scene = SceneSink(cfg, [server], capture_log=False)
+    await server.start()
+    try:
+        scene.pose(_Pose())
+        scene.tick(_Pose.time)  # map, health, rays, robot, pose: nobody watches
+        assert sum(scene.written.values()) == 0 and scene.skipped >= 4
+        async with websockets.connect(f"ws://127.0.0.1:{server.port}",
+                                      subprotocols=["foxglove.sdk.v1"]) as ws:
+            await ws.recv()
+            chans = {c["topic"]: c for c in json.loads(await ws.recv())["channels"]}
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": 1, "channelId": chans["/scene/pose"]["id"]}]}))
+            loop = asyncio.get_running_loop()
+            t_end = loop.time() + 30
+            while not server.wants("/scene/pose") and loop.time() < t_end:
+                await asyncio.sleep(0.02)  # the subscription reaches the server
+            scene.pose(_Pose())
+            scene.tick(_Pose.time + 2.0)
+            assert scene.written["/scene/pose"] == 1
+            assert scene.written["/scene/map"] == scene.written["/scene/robot"] == 0
+            frame = await asyncio.wait_for(ws.recv(), 10)
+            assert json.loads(frame[13:])["pose"]["position"]["x"] == pytest.approx(0.23 * 1.0)
+    finally:
+        await server.close()
+    # an outlet without wants() (the recorder) takes everything
+    tee = _Tee()
+    scene2 = SceneSink(cfg, [tee], capture_log=False)
+    scene2.pose(_Pose())
+    scene2.tick(_Pose.time)
+    assert {t for t, _ in tee.out} >= {"/scene/map", "/health", "/scene/robot", "/scene/pose"}
+
+
+def test_the_trail_is_the_json_of_its_points_each_encoded_once():
+    cfg = _cfg()
+    tee = _Tee()
+    scene = SceneSink(cfg, [tee], capture_log=False)
+    g = cfg.grid_unit_m
+    for i in range(60):  # 3 s of poses at 20 Hz: a trail point every 0.2 s
+        p = _Pose()
+        p.time, p.x, p.y = _Pose.time + i * 0.05, 0.1 * i, -0.05 * i
+        scene.pose(p)
+    scene.tick(_Pose.time + 3.0)
+    robot = [d for t, d in tee.out if t == "/scene/robot"]
+    assert len(robot) == 1
+    msg = json.loads(robot[0])
+    # the bytes are exactly what json.dumps makes of the whole message
+    assert robot[0] == json.dumps(msg, separators=(",", ":")).encode()
+    trail = [e for e in msg["entities"] if e["id"] == "trail"][0]["lines"][0]["points"]
+    assert len(trail) == len(scene.trail) >= 12  # one point per 0.2 s of pose time
+    assert [(q["x"], q["y"], q["z"]) for q in trail] == [
+        (round(px, 4), round(py, 4), 0.0) for _, px, py, _ in scene.trail]
+    assert (trail[0]["x"], trail[-1]["x"]) == (0.0, round(scene.trail[-1][1], 4))
+    assert scene.trail[-1][1] == pytest.approx(g * 0.1 * 59, abs=0.1 * g * 5)
