@@ -18,11 +18,14 @@ pytestmark = pytest.mark.timeout(1800)
 URL = "sim://?nodes=3&seed=3&rp2040=1&baud=230400"
 
 # A regression found by the fresh-clone CI at the end of session 3 (after the step generator,
-# the off-on-off detector and protocol v2 were merged): all three emulated Picos go offline
-# (7, 39, 7 reply timeouts, 0 bearings in 12 emulated s). Not yet diagnosed; both checks are
-# strict xfails until it is fixed (issues 13/14).
-REGRESSION = pytest.mark.xfail(strict=True, reason="session-3 regression: the daemon's nodes on "
-                               "the emulated Picos go offline (timeouts, 0 bearings)")
+# the off-on-off detector and protocol v2 were merged): all three emulated Picos go offline.
+# Session 4 found and fixed two causes on one node with a scripted host (tests/firmware and
+# firmware/README "POLL slots on a slow loop": every POLL slot was missed, 100 of 100, and a
+# sample pass cost more than a step) -- that node now answers 60 of 60 slots -- but with three
+# nodes under the daemon they still never answer its PINGs (25 timeouts each, 0 bearings in
+# 12 emulated s). Not yet diagnosed; both checks stay strict xfails (issues 13/14).
+REGRESSION = pytest.mark.xfail(strict=True, reason="the daemon's PINGs to 3 emulated Picos go "
+                               "unanswered (timeouts, 0 bearings): not yet diagnosed")
 POSES = 20  # fresh poses once every node delivers bearings
 MAX_EMULATED_S = 12.0  # for every node to deliver bearings
 

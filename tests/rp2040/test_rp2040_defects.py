@@ -44,9 +44,9 @@ def _foreign_reply() -> bytes:
         "n": 517, "st": 4})
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 defect 1: on the fixed firmware (97e19f1) a "
-                   "foreign 57-byte frame still stretches a step period to 1652 us (nominal 417 "
-                   "us: a step delayed 1235 us); before the fixes it stopped the stepper ~9 ms")
+# (A strict xfail until issue 13: on 97e19f1 a foreign 57-byte frame stretched a step period
+# to 1652 us. Now the PIO generator keeps the step times and the native command path reads
+# the frame between them: longest period 417 us with three foreign frames, 2026-12-16.)
 def test_uart_traffic_never_delays_a_step(node):
     eng, link, _ = node
     n0 = len(eng.events)

@@ -122,6 +122,10 @@ class Rp2040Engine:
             self.pico.close()
             raise
         self.boots = {a: 1 for a in self.addresses}  # emulator starts of each board
+        import os
+
+        log = os.environ.get("OPTILOC_RP2040_CDC_LOG")
+        self._cdc_log = open(log, "a", encoding="utf-8") if log else None  # noqa: SIM115
 
     # ----- the world at the photodiodes
     def _feed_targets(self, t_us: int) -> None:
@@ -183,6 +187,10 @@ class Rp2040Engine:
             self.boots[self.addresses[i]] = n
         for i, hx in r["cdc"].items():
             self._cdc[self.addresses[int(i)]] += bytes.fromhex(hx)
+            if self._cdc_log is not None:  # OPTILOC_RP2040_CDC_LOG: what the boards print
+                self._cdc_log.write(f"[{t_us / 1e6:.3f} node {self.addresses[int(i)]}] "
+                                    f"{bytes.fromhex(hx).decode(errors='replace')}")
+                self._cdc_log.flush()
         if self.record and "ev" in r:
             self.events.extend(r["ev"])
 
@@ -251,3 +259,6 @@ class Rp2040Engine:
 
     def close(self) -> None:
         self.pico.close()
+        if self._cdc_log is not None:
+            self._cdc_log.close()
+            self._cdc_log = None
