@@ -266,6 +266,7 @@ class Board:
         self._txdone = getattr(self.uart, "txdone", None)
         self._de_low = self.de.off
         self._tx_end = 0         # ticks: when the last byte written is off the line
+        self._tx_n = 0           # its length (bytes)
         self.de_late = 0         # releases whose txdone() never came within 2 byte times
         Timer = getattr(machine, "Timer", None)
         self._timer = Timer(-1) if Timer is not None else None
@@ -293,6 +294,7 @@ class Board:
         start = self._tx_end if 0 < ahead < _IN_FLIGHT_US else now
         end = ticks_add(start, n * self._bq + (n * self._br) // self.baud + 1)
         self._tx_end = end  # before the write: a timer firing now sees the new end
+        self._tx_n = n
         self.de.on()
         self._write(buf)
         if self._timer is None:  # a port without machine.Timer: wait here (blocking)
@@ -315,7 +317,12 @@ class Board:
         end = self._tx_end
         if _EARLY_US + self.byte_us < tdiff(end, ticks()) < _IN_FLIGHT_US:
             return  # a later send moved the end and re-armed the timer
-        limit = ticks_add(end, 2 * self.byte_us)
+        # the estimate counts the bytes back to back; a reply longer than the FIFO goes out
+        # in refills from MicroPython's ring buffer, each a little late (the emulated Pico:
+        # an 83-byte PONG ended 66 us after its estimate and DE fell on its last byte), so
+        # allow a byte time per 16 bytes beyond the FIFO's 32 on top of the usual two
+        n = self._tx_n
+        limit = ticks_add(end, (2 + (n >> 4)) * self.byte_us)
         txdone = self._txdone
         if txdone is not None:
             while not txdone():
