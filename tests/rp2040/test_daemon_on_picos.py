@@ -17,15 +17,14 @@ pytestmark = pytest.mark.timeout(1800)
 
 URL = "sim://?nodes=3&seed=3&rp2040=1&baud=230400"
 
-# A regression found by the fresh-clone CI at the end of session 3 (after the step generator,
-# the off-on-off detector and protocol v2 were merged): all three emulated Picos go offline.
-# Session 4 found and fixed two causes on one node with a scripted host (tests/firmware and
-# firmware/README "POLL slots on a slow loop": every POLL slot was missed, 100 of 100, and a
-# sample pass cost more than a step) -- that node now answers 60 of 60 slots -- but with three
-# nodes under the daemon they still never answer its PINGs (25 timeouts each, 0 bearings in
-# 12 emulated s). Not yet diagnosed; both checks stay strict xfails (issues 13/14).
-REGRESSION = pytest.mark.xfail(strict=False, reason="the daemon's PINGs to 3 emulated Picos go "
-                               "unanswered (timeouts, 0 bearings): not yet diagnosed")
+# Session 3's regression (all three Picos offline) had two causes, fixed in session 4: every
+# POLL slot was missed on the real port, and an 83-byte PONG lost its last byte (DE fell before
+# its last stop bit), so no node came online. Tracking through the daemon passes again; the bus
+# is not yet clean: one run had 13 node-node collisions and 341 deaf bytes in the POLL slots
+# (bearings 9/10/45 per node in the window): a node that takes a POLL late (a pass under way
+# when it arrives) shifts its slots against a neighbour's. Non-strict until that is fixed.
+COLLIDES = pytest.mark.xfail(strict=False, reason="13 node-node collisions in the POLL slots "
+                             "(session 4): slot shift from late POLL reads, not yet fixed")
 POSES = 20  # fresh poses once every node delivers bearings
 MAX_EMULATED_S = 12.0  # for every node to deliver bearings
 
@@ -54,7 +53,6 @@ def _nodes(s: dict) -> list:
             for n in s["nodes"]]
 
 
-@REGRESSION
 def test_daemon_tracks_a_robot_through_three_emulated_picos(session):
     s = session
     assert s["up"], f"not every node delivers bearings after {s['t_up']:.1f} emulated s: " \
@@ -76,7 +74,7 @@ def test_daemon_tracks_a_robot_through_three_emulated_picos(session):
 # every node answered at once the PINGs that had waited in its UART through main.py's grace
 # time (firmware: now discarded, SPEC 1.1), and the loopback wrote a quantum's bytes before
 # publishing its time, so the daemon's guard counted from before the reply's end.
-@REGRESSION
+@COLLIDES
 def test_the_bus_stays_clean_while_the_daemon_polls_the_picos(session):
     st = session["lb"].final_stats
     assert session["up"]
