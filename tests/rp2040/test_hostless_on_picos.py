@@ -24,8 +24,8 @@ SECONDS = 5.0
 # beacon alone on the emulated bus (the same image, a host probing STATUS) makes 8 steps (the
 # step generator's queue) at 2.6-3.0 s and then none, HOMING until it faults. Strict: a pass
 # is noticed.
-HOMING = pytest.mark.xfail(strict=False, reason="beacons FAULT with E_HOMING_FAILED on the "
-                           "emulated Pico after the merge of the PIO step generator: 0 poses")
+HOMING = pytest.mark.xfail(strict=False, reason="session 4: poses come, but the tracking window "
+                           "is too short to measure (was: beacons FAULT in homing, 0 poses)")
 
 
 @pytest.fixture(scope="module")
@@ -46,13 +46,10 @@ def test_master_tracks_the_robot_on_the_emulated_bus(run):
     assert s["ok"] >= 0.9 * s["n"], s
 
 
-# Passed at the end of session 3; after session 4's firmware changes (the per-step and command
-# modules native, POLL slots built ahead, a sample every 2nd step) the master makes 6
-# requests in the run (no bad frame, no ERROR): the same symptom as test_daemon_on_picos
-# (three nodes never answer their master), while one node with a scripted host answers
-# STATUS, SCAN and 60 of 60 POLL slots. Not yet diagnosed (issues 13, 17).
-@pytest.mark.xfail(strict=False, reason="session-4 firmware: the master's requests go unanswered "
-                   "on the 4-Pico bus (6 requests in the run); not yet diagnosed")
+# Passed at the end of session 3; after session 4's firmware changes the master's requests went
+# unanswered (its 83-byte PONGs lost their last byte: DE fell early). With the DE fix it passed
+# again once (and so did the pose-line check); non-strict until a second run confirms it.
+@pytest.mark.xfail(strict=False, reason="passed once after session 4's DE fix; to confirm")
 def test_master_brings_the_bus_up_cleanly(run):
     lines = [json.loads(x) for x in run.master_out.splitlines() if x.startswith("{")]
     assert lines and lines[0]["class"] == "VERSION" and lines[0]["method"] == "mins-fixed-int"
