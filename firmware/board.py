@@ -213,6 +213,9 @@ class Board:
         self.slot_first_us = slot_first_us
         self.slot_late_us = slot_late_us
         self.slot_lead_us = slot_lead_us
+        # this loop may be a pass late reading a POLL: its slots count their lateness from
+        # the earliest the POLL can have ended (firmware.commands, SPEC 4.10)
+        self.rx_bound = True
         # a sample slot every this many steps: one sample pass (three ADC readings, the
         # detector, the refill) costs more than a step at 2400 steps/s on the emulated Pico
         # (firmware/README.md "The sample slot"); 2 keeps ~5 samples across the lobe

@@ -82,6 +82,18 @@ class Commands:
         self._tfirst = getattr(board, "slot_first_us", 0)
         self._tlate = getattr(board, "slot_late_us", 0)
         self._ticks = board.ticks_us
+        # A board whose loop can be busy for a pass when a POLL comes in (Board) bounds when
+        # the POLL really ended: no earlier than the last time the UART was seen empty
+        # (``rx_clear``, set by Node.poll) plus the bytes read since (``rx_n``) at a byte time
+        # each. A reply starts no earlier than its slot counted from when the POLL was read,
+        # and only if it is within late_us of its slot counted from that earliest end: a POLL
+        # read a pass late never shifts a slot onto a neighbour's (SPEC 4.10). 0: a board
+        # that reads every byte as it comes (SimBoard), the POLL's end is when it is read.
+        self._byte_us = board.byte_us if getattr(board, "rx_bound", False) else 0
+        self.rx_clear = 0
+        self.rx_n = 0
+        self._rx_end = 0  # rx_n at the end of the frame being handled
+        self._s_unsure = 0  # µs the last POLL may have ended before it was read
         self._address = node.address
         # kind -> handler(bcast, seq, p0, p1, t); None: unknown kind. The three queries
         # (no fields, a reply that reports) share one handler and a table of replies.
@@ -119,10 +131,13 @@ class Commands:
             if not k:
                 return
             i = 0
+            n0 = self.rx_n
+            self.rx_n = n0 + k
             while i < k:
                 i = rd.feed(chunk, i, k)
                 if rd.ready:
                     rd.ready = False
+                    self._rx_end = n0 + i
                     self._frame()
             if rd.bad != self._bad_seen:
                 # a damaged frame may have been the host's next request (a POLL garbled by a
@@ -151,6 +166,7 @@ class Commands:
             k = self._readinto(chunk, n)
             if not k:
                 break
+            self.rx_n += k
             i = 0
             while i < k:
                 i = rd.feed(chunk, i, k)
@@ -247,6 +263,16 @@ class Commands:
         self._s_late = late
         self._s_seq = seq
         due = (t + first + k * slot) & TICKS_MASK
+        u = 0
+        if self._byte_us:
+            # the POLL's last byte came no earlier than this (the first byte read after the
+            # UART was seen empty may have been on the wire already then: one byte less)
+            e = self._rx_end - 1
+            u = ((t - self.rx_clear - (e if e > 0 else 0) * self._byte_us + TICKS_HALF)
+                 & TICKS_MASK) - TICKS_HALF
+            if u < 0:
+                u = 0
+        self._s_unsure = u
         self._slot_frame = self._bearing2(self._slot_writer, seq, due)
         self.slot_due = due
 
@@ -296,7 +322,8 @@ class Commands:
         """A slot of the last POLL has come (Node.poll calls this): reply in it, or skip it
         if ``now`` is more than ``late_us`` past its start."""
         due = self.slot_due
-        late = ((now - due + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
+        # late: past the slot's start counted from the earliest the POLL may have ended
+        late = ((now - due + TICKS_HALF) & TICKS_MASK) - TICKS_HALF + self._s_unsure
         if late <= self._s_late:
             self._send(self._slot_frame)
             self.node.replies += 1

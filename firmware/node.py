@@ -173,7 +173,11 @@ class Node:
         d = self._due
         later = False
         n = self._any()
-        if n:
+        if not n:
+            cmd = self._cmd
+            cmd.rx_clear = now  # SPEC 4.10: a POLL read later ended after this
+            cmd.rx_n = 0
+        else:
             # reading takes time on a board (rx_guard_us): with a step due sooner than
             # that, the bytes wait in the UART's 512-byte buffer and are read right after a
             # step, once a batch has gathered or the first waited RX_WAIT_US (a pass costs

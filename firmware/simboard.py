@@ -603,6 +603,9 @@ class SimBoard(_BoardBase):
                   loop keeps before a slot (firmware.board.Board's; 0 here: instant)
     sample_stride one sample slot every this many steps (firmware.board.Board's: 2 on the
                   Pico, whose loop cannot sample every step at 2400 steps/s)
+    rx_bound      a POLL's end bounded by the last poll that saw the UART empty, as on
+                  firmware.board.Board (SPEC 4.10): a POLL read late skips its slots
+                  rather than shift them (False: the POLL ended when it is read)
     """
 
     def __init__(self, *, seed=0, target=None, full_steps=200, microsteps=8,
@@ -612,12 +615,14 @@ class SimBoard(_BoardBase):
                  start_steps=None, target_dt_us=250, target_lerp=False, boot_id=None,
                  settle_us=0, flicker=0.0, flicker_hz=100.0, pwm=0.0, pwm_duty=0.2,
                  pwm_hz=1000.0, adc_us=0, home_bounce_us=0, home_glitch=0.0,
-                 sample_stride=1, slot_first_us=0, slot_late_us=0, slot_lead_us=0):
+                 sample_stride=1, slot_first_us=0, slot_late_us=0, slot_lead_us=0,
+                 rx_bound=False):
         rng = _NoiseSource(seed)
         self.sample_stride = int(sample_stride)  # as firmware.board.Board's
         self.slot_first_us = int(slot_first_us)  # POLL timing the loop keeps (Board's)
         self.slot_late_us = int(slot_late_us)
         self.slot_lead_us = int(slot_lead_us)
+        self.rx_bound = bool(rx_bound)
         spt = full_steps * microsteps
         if start_steps is None:
             start_steps = int(rng.random() * spt) if home else 0

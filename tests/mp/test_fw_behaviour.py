@@ -984,6 +984,47 @@ def test_a_late_node_skips_its_slot_and_counts_it():
     assert [f.kind for f in b.heard[-1:]] == [M.BEARING2]
 
 
+def test_a_poll_read_a_pass_late_skips_its_slots_never_shifts_them():
+    """SPEC 4.10 on a board whose loop may be busy when a POLL comes in (Board, rx_bound):
+    the slot is counted from when the POLL was read, but the reply goes only if that is
+    within late_us of the slot counted from the earliest the POLL can have ended: the last
+    poll that saw the UART empty, plus the POLL's bytes. A POLL read 1.5 ms late (a step pass
+    under way) would otherwise put this node's reply 1.5 ms into its neighbour's slot."""
+    def poll_after(delay_us):
+        b = Bench(addr=5, seed=45, target=_static(1.0), rx_bound=True)
+        assert b.tracking()
+        b.run(100000)
+        b.t += 1
+        b._poll()  # the UART seen empty now
+        assert b.board.uart.any() == 0
+        seq = (b.seq + 1) & 0xFF
+        b.seq = seq
+        wire = encode_frame(M.ADDR_BROADCAST, M.ADDR_HOST, seq, M.POLL, [3000, 500, 600, 2, 5])
+        wire_us = len(wire) * b.board.byte_us
+        b.board.uart.feed(wire)
+        t_read = b.t + wire_us + delay_us  # the loop reads it delay_us after its last byte
+        b.t = t_read
+        b._poll()
+        got = _slot_replies(b, 10000)
+        return t_read, got, b.node.err["slot_late"]
+
+    t_read, got, late = poll_after(100)  # read soon: both slots kept, counted from the read
+    assert [t for t, _ in got] == [t_read + 500, t_read + 500 + 3000] and late == 0
+    t_read, got, late = poll_after(1500)  # read a pass late: both slots skipped, counted
+    assert got == [] and late == 2
+    # a board that reads every byte as it comes (rx_bound False): the POLL ended at its read
+    b = Bench(addr=5, seed=45, target=_static(1.0))
+    assert b.tracking()
+    b.run(100000)
+    b.t += 1
+    b._poll()
+    poll = encode_frame(M.ADDR_BROADCAST, M.ADDR_HOST, 1, M.POLL, [3000, 500, 600, 1, 5])
+    b.board.uart.feed(poll)
+    b.t += 3000
+    b._poll()
+    assert len(_slot_replies(b, 10000)) == 1 and b.node.err["slot_late"] == 0
+
+
 def test_a_new_request_cancels_the_slots_left():
     b = Bench(addr=5, seed=43, target=_static(1.0))
     assert b.tracking()
