@@ -275,6 +275,30 @@ class Board:
         self._timer = Timer(-1) if Timer is not None else None
         self._one_shot = Timer.ONE_SHOT if Timer is not None else 0
         self._release_cb = self._release  # bound once: the interrupt allocates nothing
+        # The end of what the UART last received, from its RX-idle interrupt (the PL011's
+        # receive timeout: 32 bit times after the last byte with bytes left in its FIFO):
+        # [ticks_us at the interrupt, bytes received by then (mod 2**20, counted as
+        # rx_idle[2], the bytes read so far, plus what is buffered)], and the reads counter.
+        # firmware.commands times a POLL's slots from it when the loop read the POLL late
+        # (SPEC 4.10); absent (None) on a port without UART.IRQ_RXIDLE.
+        self.rx_idle = None
+        self.rx_idle_us = (32 * 1000000 + baud - 1) // baud
+        irq = getattr(self.uart, "irq", None)
+        trig = getattr(machine.UART, "IRQ_RXIDLE", None)
+        if irq is not None and trig is not None:
+            from array import array
+
+            self.rx_idle = array("i", (0, -1, 0))
+            try:
+                irq(handler=self._on_rx_idle, trigger=trig, hard=True)
+            except (TypeError, ValueError):  # a port without hard UART interrupts
+                self.rx_idle = None
+
+    def _on_rx_idle(self, uart):
+        # hard interrupt: no allocation (small ints into a preallocated array)
+        st = self.rx_idle
+        st[0] = self.ticks_us()
+        st[1] = (st[2] + uart.any()) & 0xFFFFF
 
     @staticmethod
     def ticks_us_fn():

@@ -90,9 +90,15 @@ class Commands:
         # read a pass late never shifts a slot onto a neighbour's (SPEC 4.10). 0: a board
         # that reads every byte as it comes (SimBoard), the POLL's end is when it is read.
         self._byte_us = board.byte_us if getattr(board, "rx_bound", False) else 0
+        # and a board with an RX-idle interrupt (Board.rx_idle) says when the POLL's last byte
+        # came: the slots are then timed from that (32 bit times before the interrupt), not
+        # from the read, so a POLL read a pass late still has its slots on time
+        self._rx_idle = getattr(board, "rx_idle", None) if self._byte_us else None
+        self._rt_us = getattr(board, "rx_idle_us", 0)
         self.rx_clear = 0
         self.rx_n = 0
         self._rx_end = 0  # rx_n at the end of the frame being handled
+        self._rx_mark = 0  # bytes received (mod 2**20) up to that frame's end
         self._s_unsure = 0  # µs the last POLL may have ended before it was read
         self._address = node.address
         # kind -> handler(bcast, seq, p0, p1, t); None: unknown kind. The three queries
@@ -133,11 +139,17 @@ class Commands:
             i = 0
             n0 = self.rx_n
             self.rx_n = n0 + k
+            st = self._rx_idle
+            r0 = 0
+            if st is not None:
+                r0 = st[2]
+                st[2] = (r0 + k) & 0xFFFFF
             while i < k:
                 i = rd.feed(chunk, i, k)
                 if rd.ready:
                     rd.ready = False
                     self._rx_end = n0 + i
+                    self._rx_mark = (r0 + i) & 0xFFFFF  # bytes received up to its end
                     self._frame()
             if rd.bad != self._bad_seen:
                 # a damaged frame may have been the host's next request (a POLL garbled by a
@@ -167,6 +179,8 @@ class Commands:
             if not k:
                 break
             self.rx_n += k
+            if self._rx_idle is not None:
+                self._rx_idle[2] = (self._rx_idle[2] + k) & 0xFFFFF
             i = 0
             while i < k:
                 i = rd.feed(chunk, i, k)
@@ -262,17 +276,29 @@ class Commands:
         self._s_left = rounds
         self._s_late = late
         self._s_seq = seq
-        due = (t + first + k * slot) & TICKS_MASK
         u = 0
-        if self._byte_us:
+        bu = self._byte_us
+        if bu:
             # the POLL's last byte came no earlier than this (the first byte read after the
             # UART was seen empty may have been on the wire already then: one byte less)
             e = self._rx_end - 1
-            u = ((t - self.rx_clear - (e if e > 0 else 0) * self._byte_us + TICKS_HALF)
-                 & TICKS_MASK) - TICKS_HALF
+            lo = (self.rx_clear + (e if e > 0 else 0) * bu) & TICKS_MASK
+            st = self._rx_idle
+            if st is not None and st[1] == self._rx_mark:
+                # the last RX-idle interrupt came after exactly the bytes up to the POLL's end:
+                # its last byte ended rx_idle_us before it (a byte's slack for the latency)
+                end = (st[0] - self._rt_us) & TICKS_MASK
+                a = ((t - end + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
+                if 0 <= a < 100000:
+                    t = end
+                    e = ((end - bu - lo + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
+                    if e > 0:
+                        lo = (end - bu) & TICKS_MASK
+            u = ((t - lo + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
             if u < 0:
                 u = 0
         self._s_unsure = u
+        due = (t + first + k * slot) & TICKS_MASK
         self._slot_frame = self._bearing2(self._slot_writer, seq, due)
         self.slot_due = due
 

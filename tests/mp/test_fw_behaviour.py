@@ -990,8 +990,8 @@ def test_a_poll_read_a_pass_late_skips_its_slots_never_shifts_them():
     within late_us of the slot counted from the earliest the POLL can have ended: the last
     poll that saw the UART empty, plus the POLL's bytes. A POLL read 1.5 ms late (a step pass
     under way) would otherwise put this node's reply 1.5 ms into its neighbour's slot."""
-    def poll_after(delay_us):
-        b = Bench(addr=5, seed=45, target=_static(1.0), rx_bound=True)
+    def poll_after(delay_us, stamp=False, stamp_bytes=0, first=500):
+        b = Bench(addr=5, seed=45, target=_static(1.0), rx_bound=True, rx_idle=stamp)
         assert b.tracking()
         b.run(100000)
         b.t += 1
@@ -999,18 +999,30 @@ def test_a_poll_read_a_pass_late_skips_its_slots_never_shifts_them():
         assert b.board.uart.any() == 0
         seq = (b.seq + 1) & 0xFF
         b.seq = seq
-        wire = encode_frame(M.ADDR_BROADCAST, M.ADDR_HOST, seq, M.POLL, [3000, 500, 600, 2, 5])
+        wire = encode_frame(M.ADDR_BROADCAST, M.ADDR_HOST, seq, M.POLL, [3000, first, 600, 2, 5])
         wire_us = len(wire) * b.board.byte_us
         b.board.uart.feed(wire)
-        t_read = b.t + wire_us + delay_us  # the loop reads it delay_us after its last byte
+        t_end = b.t + wire_us
+        st = b.board.rx_idle
+        if stamp:  # what Board's interrupt writes, 32 bit times after the last byte
+            st[0] = (b.offset + t_end + b.board.rx_idle_us + 3) & MASK
+            st[1] = (st[2] + len(wire) + stamp_bytes) & 0xFFFFF
+        t_read = t_end + delay_us  # the loop reads it delay_us after its last byte
         b.t = t_read
         b._poll()
         got = _slot_replies(b, 10000)
-        return t_read, got, b.node.err["slot_late"]
+        return t_read, got, b.node.err["slot_late"], t_end + 3
 
-    t_read, got, late = poll_after(100)  # read soon: both slots kept, counted from the read
+    t_read, got, late, _ = poll_after(100)  # read soon: both slots kept, from the read
     assert [t for t, _ in got] == [t_read + 500, t_read + 500 + 3000] and late == 0
-    t_read, got, late = poll_after(1500)  # read a pass late: both slots skipped, counted
+    t_read, got, late, _ = poll_after(1500)  # read a pass late: both skipped, counted
+    assert got == [] and late == 2
+    # the board's RX-idle interrupt said when the POLL's last byte came: both slots on time,
+    # counted from it (first_us leaves room for the late read)
+    t_read, got, late, t_end = poll_after(1500, stamp=True, first=2500)
+    assert [t for t, _ in got] == [t_end + 2500, t_end + 2500 + 3000] and late == 0, got
+    # a stamp that is not the POLL's (bytes came after it): not used, the slots skipped
+    t_read, got, late, _ = poll_after(1500, stamp=True, stamp_bytes=-3, first=2500)
     assert got == [] and late == 2
     # a board that reads every byte as it comes (rx_bound False): the POLL ended at its read
     b = Bench(addr=5, seed=45, target=_static(1.0))
