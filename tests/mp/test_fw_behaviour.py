@@ -13,7 +13,7 @@ from firmware.simboard import SimBoard
 from protocol import messages as M
 from protocol.frames import FrameDecoder, encode_frame, wrap_body
 
-MP_TIMEOUT = 420  # the whole module on the WebAssembly port, on a loaded 2-core machine (a hang)
+MP_TIMEOUT = 900  # a hang guard for the whole module on the WebAssembly port (2-3 min alone; 7+ min on a loaded 2-core machine)
 
 SPT = 1600
 STEP_RAD = 2 * math.pi / SPT
