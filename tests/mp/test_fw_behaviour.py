@@ -13,7 +13,9 @@ from firmware.simboard import SimBoard
 from protocol import messages as M
 from protocol.frames import FrameDecoder, encode_frame, wrap_body
 
-MP_TIMEOUT = 900  # a hang guard for the whole module on the WebAssembly port (2-3 min alone; 7+ min on a loaded 2-core machine)
+# a hang guard for the whole module on the WebAssembly port (2-3 min alone, over 7 min beside
+# two emulated-Pico runs on a 2-core machine)
+MP_TIMEOUT = 900
 
 SPT = 1600
 STEP_RAD = 2 * math.pi / SPT
