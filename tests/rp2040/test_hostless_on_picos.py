@@ -3,7 +3,7 @@ and a hostless master (``firmware.flash --hostless 1,2,3``; firmware/hostless.py
 MicroPython rp2 port, intpose and the master's loop as native code) that brings the nodes up,
 polls them and prints NDJSON POSE lines on its USB serial port; no host on the bus. One
 session (module fixture): the beacons start near their home switch so bring-up is short, and
-5 emulated seconds from power-on give about a second of tracking. The full figures (and the
+6.5 emulated seconds from power-on give about two seconds of tracking. The full figures (and the
 daemon on the same world) are tests/bench/hostless_bench.py's."""
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ import json
 
 import pytest
 
-from tests.rp2040.hostless_run import hostless_session, summary
+from tests.rp2040.hostless_run import daemon_on_the_same_run, hostless_session, summary
 
 pytestmark = pytest.mark.timeout(1500)
 
-SECONDS = 5.0
+SECONDS = 6.5  # from power-on: bring-up ~4 s, then 2 s of tracking
 # Known failure, seen once (8 emulated s, seed 3, firmware merged with main 91028cf, the PIO
 # step generator): every beacon reported FAULT / E_HOMING_FAILED ("homing": 1) about 5 s after
 # power-on, so no bearings and no poses; the master itself brought the bus up cleanly (3 PINGs
@@ -67,3 +67,18 @@ def test_master_prints_the_daemons_pose_lines(run):
     poses = [x for x in lines if x["class"] == "POSE"]
     assert poses and set(poses[-1]) == {"class", "seq", "time", "x", "y", "vx", "vy", "cov",
                                          "method", "status", "age", "beacons", "pair", "S"}
+
+
+@HOMING
+def test_master_is_as_good_as_the_daemon_on_the_same_bearings(run):
+    """Issue 17: the hostless master's mean error within 1.2x of the host daemon's (its bus
+    core and fusion, mins-fixed in floats, fed the very frames of this run, the master's R_c
+    and q) over the same window."""
+    s = summary(run)
+    assert s.get("n", 0) >= 10, s
+    d = daemon_on_the_same_run(run, "mins-fixed")
+    assert d["n"] >= 10, d
+    ratio = s["mean_error"] / d["mean_error"]
+    print(f"hostless {s['mean_error']:.5f} gu vs the daemon {d['mean_error']:.5f} gu on the same "
+          f"frames: {ratio:.2f}x")
+    assert ratio <= 1.2, (s, d)
