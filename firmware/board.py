@@ -275,12 +275,13 @@ class Board:
         self._timer = Timer(-1) if Timer is not None else None
         self._one_shot = Timer.ONE_SHOT if Timer is not None else 0
         self._release_cb = self._release  # bound once: the interrupt allocates nothing
-        # The end of what the UART last received, from its RX-idle interrupt (the PL011's
-        # receive timeout: 32 bit times after the last byte with bytes left in its FIFO):
-        # [ticks_us at the interrupt, bytes received by then (mod 2**20, counted as
-        # rx_idle[2], the bytes read so far, plus what is buffered)], and the reads counter.
-        # firmware.commands times a POLL's slots from it when the loop read the POLL late
-        # (SPEC 4.10); absent (None) on a port without UART.IRQ_RXIDLE.
+        # The ends of what the UART received, from its RX-idle interrupt (the PL011's receive
+        # timeout: 32 bit times after the last byte with bytes left in its FIFO, i.e. none
+        # read yet): rx_idle = [bytes read so far (mod 2**20, counted by firmware.commands),
+        # the next entry's index, then 4 entries of (ticks_us at the interrupt, bytes received
+        # by then mod 2**20)]: the last 4 ends, so a neighbour's reply after a POLL does not
+        # overwrite the POLL's. firmware.commands times a POLL's slots from its entry when the
+        # loop read the POLL late (SPEC 4.10); None on a port without UART.IRQ_RXIDLE.
         self.rx_idle = None
         self.rx_idle_us = (32 * 1000000 + baud - 1) // baud
         irq = getattr(self.uart, "irq", None)
@@ -288,7 +289,7 @@ class Board:
         if irq is not None and trig is not None:
             from array import array
 
-            self.rx_idle = array("i", (0, -1, 0))
+            self.rx_idle = array("i", (0, 2, 0, -1, 0, -1, 0, -1, 0, -1))
             try:
                 irq(handler=self._on_rx_idle, trigger=trig, hard=True)
             except (TypeError, ValueError):  # a port without hard UART interrupts
@@ -297,8 +298,10 @@ class Board:
     def _on_rx_idle(self, uart):
         # hard interrupt: no allocation (small ints into a preallocated array)
         st = self.rx_idle
-        st[0] = self.ticks_us()
-        st[1] = (st[2] + uart.any()) & 0xFFFFF
+        i = st[1]
+        st[i] = self.ticks_us()
+        st[i + 1] = (st[0] + uart.any()) & 0xFFFFF
+        st[1] = i + 2 if i < 8 else 2
 
     @staticmethod
     def ticks_us_fn():

@@ -142,8 +142,8 @@ class Commands:
             st = self._rx_idle
             r0 = 0
             if st is not None:
-                r0 = st[2]
-                st[2] = (r0 + k) & 0xFFFFF
+                r0 = st[0]
+                st[0] = (r0 + k) & 0xFFFFF
             while i < k:
                 i = rd.feed(chunk, i, k)
                 if rd.ready:
@@ -180,7 +180,7 @@ class Commands:
                 break
             self.rx_n += k
             if self._rx_idle is not None:
-                self._rx_idle[2] = (self._rx_idle[2] + k) & 0xFFFFF
+                self._rx_idle[0] = (self._rx_idle[0] + k) & 0xFFFFF
             i = 0
             while i < k:
                 i = rd.feed(chunk, i, k)
@@ -284,10 +284,16 @@ class Commands:
             e = self._rx_end - 1
             lo = (self.rx_clear + (e if e > 0 else 0) * bu) & TICKS_MASK
             st = self._rx_idle
-            if st is not None and st[1] == self._rx_mark:
-                # the last RX-idle interrupt came after exactly the bytes up to the POLL's end:
-                # its last byte ended rx_idle_us before it (a byte's slack for the latency)
-                end = (st[0] - self._rt_us) & TICKS_MASK
+            j = 0
+            if st is not None:
+                mark = self._rx_mark
+                for i in range(3, 10, 2):
+                    if st[i] == mark:
+                        j = i - 1
+            if j:
+                # an RX-idle interrupt came after exactly the bytes up to the POLL's end: its
+                # last byte ended rx_idle_us before it (a byte's slack for the latency)
+                end = (st[j] - self._rt_us) & TICKS_MASK
                 a = ((t - end + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
                 if 0 <= a < 100000:
                     t = end

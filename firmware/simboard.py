@@ -630,7 +630,7 @@ class SimBoard(_BoardBase):
         if rx_idle:
             from array import array
 
-            self.rx_idle = array("i", (0, -1, 0))
+            self.rx_idle = array("i", (0, 2, 0, -1, 0, -1, 0, -1, 0, -1))
         spt = full_steps * microsteps
         if start_steps is None:
             start_steps = int(rng.random() * spt) if home else 0

@@ -1007,8 +1007,12 @@ def test_a_poll_read_a_pass_late_skips_its_slots_never_shifts_them():
         t_end = b.t + wire_us
         st = b.board.rx_idle
         if stamp:  # what Board's interrupt writes, 32 bit times after the last byte
-            st[0] = (b.offset + t_end + b.board.rx_idle_us + 3) & MASK
-            st[1] = (st[2] + len(wire) + stamp_bytes) & 0xFFFFF
+            st[2] = (b.offset + t_end + b.board.rx_idle_us + 3) & MASK
+            st[3] = (st[0] + len(wire) + stamp_bytes) & 0xFFFFF
+            # then a neighbour's reply's end: the POLL's entry is still there
+            st[4] = (b.offset + t_end + 1000) & MASK
+            st[5] = (st[0] + len(wire) + 32) & 0xFFFFF
+            st[1] = 6
         t_read = t_end + delay_us  # the loop reads it delay_us after its last byte
         b.t = t_read
         b._poll()
