@@ -216,6 +216,9 @@ class Board:
         # this loop may be a pass late reading a POLL: its slots count their lateness from
         # the earliest the POLL can have ended (firmware.commands, SPEC 4.10)
         self.rx_bound = True
+        # a sweep pass samples or refills the step queue, not both (firmware.sweeps): a pass
+        # (~0.7 ms each here, ~1.5 ms both) then fits slot_lead_us
+        self.split_passes = True
         # a sample slot every this many steps: one sample pass (three ADC readings, the
         # detector, the refill) costs more than a step at 2400 steps/s on the emulated Pico
         # (firmware/README.md "The sample slot"); 2 keeps ~5 samples across the lobe

@@ -50,6 +50,7 @@ class Sweeper:
         # one sample slot every ``stride`` steps (a board whose loop cannot sample every step
         # at the sweep speed: firmware/README.md "The sample slot"); with a generator only
         self._stride = getattr(board, "sample_stride", 1) if self._gen else 1
+        self._split = getattr(board, "split_passes", False)
         self._base = 0     # the generator's step count when this sweep began
         self._slots = 0    # sample slots of this sweep handled so far
         self.underruns = 0     # the step queue ran dry while moving (also STATUS "late")
@@ -148,10 +149,12 @@ class Sweeper:
                 self.missed_slots += last - self._slots
             self.done(now)
             return 0
+        sampled = False
         if j >= self._slots:
             missed = j - self._slots
             self.missed_slots += missed  # slots that passed unseen: the node was busy
             self.sample(missed)
+            sampled = True
             self._slots = j + 1
             if self.full and pk.last_end >= 0 and pk.n - pk.last_end > _EARLY \
                     and not self.braking:
@@ -160,6 +163,11 @@ class Sweeper:
                 self.braking = True
                 st.stop_here()
         if not at_rest:
+            if sampled and pending > 2 and self._split:
+                # a pass is a sample or a refill, not both (board.split_passes): each then
+                # fits the loop's slot_lead_us, so a POLL slot is never sent late because
+                # a pass ran into it; the 3+ steps queued carry the motor to the next pass
+                return 1
             # (pending is from before the sample: at most too high, so the refill tops up
             # a step less; one sync a pass is the Pico's budget)
             if pending == 0 and self._slots > 1:

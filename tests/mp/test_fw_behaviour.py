@@ -314,6 +314,27 @@ def test_a_sample_every_second_step_keeps_the_accuracy_and_the_rate():
     assert b.node.err["lost"] == 0
 
 
+def test_split_passes_change_no_bearing():
+    # the Pico's board samples in one pass and refills the step queue in the next
+    # (split_passes, firmware/sweeps.py): the steps' times and the samples are the same, so
+    # the bearings are too, to the bit, with 20 dB noise
+    rng = 3.0
+    sigma = SimBoard.noise_for_snr(20.0, 3000.0 / (rng * rng))
+    got = []
+    for split in (False, True):
+        b = Bench(seed=23, target=_static(0.4321, rng), noise=sigma, sample_stride=2,
+                  split_passes=split)
+        assert b.tracking()
+        n0 = b.node.bearings
+        b.run(1000000)
+        nd = b.node
+        got.append((nd.bearings - n0, (nd.b_angle, nd.b_t, nd.b_amp, nd.b_width), b.polls,
+                    nd.sweeper.underruns))
+    print("split passes: %d bearings/s, %d polls (unsplit %d)" % (got[1][0], got[1][2], got[0][2]))
+    assert got[1][:2] == got[0][:2] and got[1][0] >= 50
+    assert got[1][3] == got[0][3] == 0
+
+
 def test_tracks_a_moving_target_and_timestamps_the_lobe_centre():
     # 20 deg/s, the bearing rate of a robot at 0.5 unit/s seen from 1.4 units
     w = math.radians(20.0)
