@@ -331,6 +331,7 @@ def test_split_passes_change_no_bearing():
         got.append((nd.bearings - n0, (nd.b_angle, nd.b_t, nd.b_amp, nd.b_width), b.polls,
                     nd.sweeper.underruns))
     print("split passes: %d bearings/s, %d polls (unsplit %d)" % (got[1][0], got[1][2], got[0][2]))
+    assert got[1][2] > got[0][2]  # the passes were split: more of them
     assert got[1][:2] == got[0][:2] and got[1][0] >= 50
     assert got[1][3] == got[0][3] == 0
 
