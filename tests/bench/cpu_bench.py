@@ -23,6 +23,15 @@ alternately on bus 0 and bus 1, addresses 1..16 on each.
 
 Targets (issue 14): <= 15% of a core with 3 nodes and 50 clients, <= 40% with 32 beacons on
 two buses. Printed, not asserted.
+
+Shares (``--shares``): the daemon's CPU time over the window split by where it went, each
+category's own (exclusive) thread CPU time (time.thread_time at the entry and exit of the wrapped
+functions, nested calls charged to the inner category): the estimator (its observe / estimate /
+lost / reset, incl. the HINT's prediction), the pose's JSON line, the fan-out (socket writes
+to the clients), the bus (reading, COBS/CRC/decode, matching, the clock map, writing frames),
+the fusion glue and sinks, ?NODES / bus bookkeeping, logging; the rest is asyncio's scheduling
+and the coroutines' own code. The wrappers cost ~1 us per call (counted in the categories);
+``daemon CPU without the estimator`` is the headline figure less the estimator's share.
 """
 
 from __future__ import annotations
@@ -83,8 +92,82 @@ def config_for(case: str, tmp: str, port: int, time_scale: float = 0.0) -> dict:
     return data
 
 
+class CpuShares:
+    """Exclusive thread CPU time per category of the wrapped functions (see the docstring)."""
+
+    def __init__(self) -> None:
+        self.acc: dict[str, float] = {}
+        self._stack: list[list[Any]] = []  # [category, time the category last resumed]
+        self.on = False
+
+    def wrap(self, owner: Any, name: str, key: str) -> None:
+        """Replace ``owner.name`` (an instance's or a class's attribute) with a timed call."""
+        fn = getattr(owner, name)
+        clock, stack, acc = time.thread_time, self._stack, self.acc
+        acc.setdefault(key, 0.0)
+
+        def timed(*args: Any, **kw: Any) -> Any:
+            if not self.on:
+                return fn(*args, **kw)
+            now = clock()
+            if stack:
+                top = stack[-1]
+                acc[top[0]] += now - top[1]
+            stack.append([key, now])
+            try:
+                return fn(*args, **kw)
+            finally:
+                now = clock()
+                acc[key] += now - stack.pop()[1]
+                if stack:
+                    stack[-1][1] = now
+
+        if isinstance(owner, type) and isinstance(owner.__dict__.get(name), staticmethod):
+            setattr(owner, name, staticmethod(timed))
+        else:
+            setattr(owner, name, timed)
+
+    def start(self) -> None:
+        for k in self.acc:
+            self.acc[k] = 0.0
+        self.on = True
+
+    def stop(self) -> dict[str, float]:
+        self.on = False
+        return dict(self.acc)
+
+
+def instrument(d: Daemon, shares: CpuShares) -> None:
+    """Wrap the daemon's parts (after start()) with ``shares``' categories."""
+    import logging
+
+    from host.daemon import buscore, busmaster, server, sinks
+
+    est = d.fusion.est  # type: ignore[union-attr]
+    for name in ("observe", "estimate", "lost", "reset"):
+        shares.wrap(est, name, "estimator")
+    shares.wrap(sinks.Pose, "line", "pose JSON line")
+    shares.wrap(server.PoseServer, "_fan_out", "fan-out writes")
+    shares.wrap(server.ClientConnection, "send", "fan-out writes")
+    shares.wrap(busmaster._BusProtocol, "data_received", "bus rx (decode, match, clock map)")
+    shares.wrap(buscore.BusCore, "bearing", "bus rx (decode, match, clock map)")
+    for name in ("_send", "schedule", "_hints", "_hint"):
+        shares.wrap(busmaster.BusMaster, name, "bus tx (poll, hints, serial write)")
+    shares.wrap(d.fusion, "bearing", "fusion glue + sinks")  # type: ignore[arg-type]
+    for mb in d.masters:  # the master holds its own bound fusion.hint
+        if mb.hint_source is not None:
+            shares.wrap(mb, "hint_source", "fusion glue + sinks")
+    shares.wrap(d.fusion, "tick", "fusion glue + sinks")  # type: ignore[arg-type]
+    shares.wrap(sinks.SinkSet, "pose", "fusion glue + sinks")
+    shares.wrap(sinks.SinkSet, "wire", "fusion glue + sinks")
+    if d.server is not None:  # the server holds its own bound providers
+        shares.wrap(d.server, "nodes_provider", "?NODES / bus bookkeeping")
+        shares.wrap(d.server, "bus_provider", "?NODES / bus bookkeeping")
+    shares.wrap(logging.Logger, "_log", "logging")
+
+
 async def run(case: str, seconds: float, clients: int, cfg: Any = None,
-              backend: Any = None, scale: float = 1.0) -> dict:
+              backend: Any = None, scale: float = 1.0, shares: CpuShares | None = None) -> dict:
     d = Daemon(DaemonSettings(config=cfg, backend=backend))
     port = int(cfg.server.listen.rpartition(":")[2])
     tmp = os.path.dirname(cfg.server.unix)
@@ -92,6 +175,8 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
     poses = [0]
     d.bearing_hooks.append(lambda b, p: p is not None and poses.__setitem__(0, poses[0] + 1))
     await d.start()
+    if shares is not None:
+        instrument(d, shares)
     task = asyncio.create_task(d.serve_forever())
     try:
         t_end = loop.time() + 60
@@ -110,9 +195,12 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
         await asyncio.sleep(1.0)
         b0 = d.fusion.bearings
         p0 = poses[0]
+        if shares is not None:
+            shares.start()
         cpu0, wall0 = time.process_time(), loop.time()
         await asyncio.sleep(seconds)
         cpu1, wall1 = time.process_time(), loop.time()
+        split = shares.stop() if shares is not None else {}
         b1, p1 = d.fusion.bearings, poses[0]
         watchers = d.server.stats()["watchers"] if d.server else 0
         lag = []
@@ -129,16 +217,19 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
     wall = wall1 - wall0
     return {"case": case, "cpu": (cpu1 - cpu0) / wall, "bearings": (b1 - b0) / wall,
             "poses": (p1 - p0) / wall, "tracking": tracking, "beacons": len(cfg.beacons),
-            "watchers": watchers, "lag": lag, "wall": wall, "online": online}
+            "watchers": watchers, "lag": lag, "wall": wall, "online": online,
+            "shares": {k: v / wall for k, v in split.items()}}
 
 
-def run_case(case: str, seconds: float, clients: int, time_scale: float) -> dict:
+def run_case(case: str, seconds: float, clients: int, time_scale: float,
+             shares: bool = False) -> dict:
     """One case on the wall clock, or (one bus, ``time_scale`` > 0) on the emulated clock."""
+    split = CpuShares() if shares else None
     tmp = tempfile.mkdtemp(prefix="optiloc-cpu-")
     emulated = time_scale > 0
     cfg = config_from_dict(config_for(case, tmp, _free_port(), time_scale if emulated else 0.0))
     if not emulated:
-        return asyncio.run(run(case, seconds, clients, cfg))
+        return asyncio.run(run(case, seconds, clients, cfg, shares=split))
     from host.daemon import emuloop
     from host.daemon.link import open_backend
 
@@ -146,7 +237,7 @@ def run_case(case: str, seconds: float, clients: int, time_scale: float) -> dict
     backend.start_now()  # type: ignore[attr-defined]  (bus 1, if any, follows its clock)
     loop = emuloop.EmulatedClockLoop(emuloop.EmulatedClock(backend.clock_path))  # type: ignore
     with asyncio.Runner(loop_factory=lambda: loop) as runner:
-        r = runner.run(run(case, seconds, clients, cfg, backend, time_scale))
+        r = runner.run(run(case, seconds, clients, cfg, backend, time_scale, split))
     r["clock"] = f"emulated clock x{time_scale:g} (per emulated s)"
     return r
 
@@ -159,10 +250,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--time-scale", type=float, default=0.0,
                     help="run on the loopbacks' emulated clock at most S x real time "
                          "(0: the wall clock)")
+    ap.add_argument("--shares", action="store_true",
+                    help="also print where the daemon's CPU went (wrapped functions' "
+                         "exclusive thread CPU time per category)")
     args = ap.parse_args(argv)
     targets = {"3": 15.0, "32x2": 40.0}
     for case in args.cases.split(","):
-        r = run_case(case, args.seconds, args.clients, args.time_scale)
+        r = run_case(case, args.seconds, args.clients, args.time_scale, args.shares)
         cpu = 100 * r["cpu"]
         per_k = cpu / (r["bearings"] / 1000) if r["bearings"] else float("nan")
         load = " ".join(f"{v:.2f}" for v in os.getloadavg())
@@ -174,7 +268,21 @@ def main(argv: list[str] | None = None) -> int:
               f"bearings/s, {r['poses']:.0f} poses/s; {per_k:.1f}% per 1000 bearings/s; "
               f"{r['online']} online at the end; loopback max lag {r['lag']} ms; "
               f"load average {load}")
+        if r["shares"]:
+            print_shares(r)
     return 0
+
+
+def print_shares(r: dict) -> None:
+    """The CPU split of one case: % of a core and % of the daemon's CPU per category."""
+    total = 100 * r["cpu"]
+    split = {k: 100 * v for k, v in r["shares"].items()}
+    split["asyncio + coroutines (the rest)"] = total - sum(split.values())
+    print(f"  where it went (% of a core / % of the daemon's {total:.1f}%):")
+    for k, v in sorted(split.items(), key=lambda kv: -kv[1]):
+        print(f"    {k:40s} {v:5.1f}%  {100 * v / total if total else 0:5.1f}%")
+    est = split.get("estimator", 0.0)
+    print(f"  daemon CPU without the estimator: {total - est:.1f}% of a core")
 
 
 if __name__ == "__main__":
