@@ -40,6 +40,113 @@ def _finite_matrix(m: Sequence[Sequence[float]]) -> list[list[float | None]]:
     return [[_finite(c) for c in row] for row in rows]
 
 
+class _Unusual(Exception):
+    """A pose value the direct encoder does not write (the caller falls back to json)."""
+
+
+_INF = math.inf
+_str_json = json.encoder.encode_basestring_ascii  # json.dumps' own (C) string encoder
+
+
+def _num(v: Any) -> str:
+    """``v`` as json.dumps writes a float or an int (NaN/Infinity included, as it does)."""
+    if isinstance(v, float):
+        if v != v:
+            return "NaN"
+        if v == _INF:
+            return "Infinity"
+        if v == -_INF:
+            return "-Infinity"
+        return float.__repr__(v)
+    if type(v) is int:
+        return int.__repr__(v)
+    raise _Unusual
+
+
+def _fin(v: Any) -> str:
+    """``_finite(v)`` as JSON: the float's repr, or null."""
+    f = float(v)
+    return float.__repr__(f) if f - f == 0.0 else "null"
+
+
+def _item(v: Any) -> str:
+    if type(v) is str:
+        return _str_json(v)
+    if type(v) is int:
+        return int.__repr__(v)
+    raise _Unusual
+
+
+#: JSON lists of the beacon tuples seen (the live set and the pair repeat pose after pose),
+#: with their items' types: (1,) and (1.0,) or (True,) are equal keys but different JSON
+_LISTS: dict[tuple[Any, ...], tuple[tuple[type, ...], str]] = {}
+
+
+def _list_json(t: Sequence[Any]) -> str:
+    types = tuple(map(type, t))
+    try:
+        hit = _LISTS.get(t)  # type: ignore[call-overload]
+    except TypeError:  # unhashable (a list): no cache
+        return "[" + ",".join([_item(v) for v in t]) + "]"
+    if hit is not None and hit[0] == types:
+        return hit[1]
+    text = "[" + ",".join([_item(v) for v in t]) + "]"
+    if len(_LISTS) >= 1024:
+        _LISTS.clear()
+    _LISTS[t] = (types, text)  # type: ignore[index]
+    return text
+
+
+_COV = "[[%r,%r,%r,%r],[%r,%r,%r,%r],[%r,%r,%r,%r],[%r,%r,%r,%r]]"
+_COV_SYM = "[[%s,%s,%s,%s],[%s,%s,%s,%s],[%s,%s,%s,%s],[%s,%s,%s,%s]]"
+
+
+def _cov_json(m: Sequence[Sequence[float]]) -> str:
+    """A 4x4 matrix as _finite_matrix + json.dumps write it (else _Unusual)."""
+    if len(m) != 4:
+        raise _Unusual
+    flat = [float(c) for row in m if len(row) == 4 for c in row]
+    if len(flat) != 16:
+        raise _Unusual
+    if math.isfinite(sum(flat)):
+        f = flat
+        if (f[4], f[8], f[12], f[9], f[13], f[14]) == (f[1], f[2], f[3], f[6], f[7], f[11]):
+            a, b, c, d, e, g, h, i, j, k = map(repr, (f[0], f[1], f[2], f[3], f[5], f[6],
+                                                      f[7], f[10], f[11], f[15]))
+            return _COV_SYM % (a, b, c, d, b, e, g, h, c, g, i, j, d, h, j, k)
+        return _COV % tuple(flat)
+    return "[" + ",".join("[" + ",".join([_fin(c) for c in row]) + "]" for row in m) + "]"
+
+
+def _pose_text(p: Pose) -> str:
+    """The POSE line's JSON text, key for key and byte for byte what to_dict + json.dumps
+    give (test_sinks checks it on random, non-finite and partial poses)."""
+    if type(p.method) is not str or type(p.status) is not str:
+        raise _Unusual
+    parts = [f'{{"class":"POSE","seq":{_num(p.seq)},"time":{_num(round(p.time, 6))},'
+             f'"x":{_fin(p.x)},"y":{_fin(p.y)},"vx":{_fin(p.vx)},"vy":{_fin(p.vy)},'
+             f'"cov":{_cov_json(p.cov)},"method":{_str_json(p.method)},'
+             f'"status":{_str_json(p.status)},"age":{_num(round(p.age, 6))},'
+             f'"beacons":{_list_json(p.beacons)}']
+    if p.pair is not None:
+        parts.append(',"pair":' + _list_json(p.pair))
+    if p.S is not None and math.isfinite(p.S) and p.S >= 0:
+        parts.append(',"S":' + _num(p.S))
+    if (p.heading is not None and p.heading_sigma is not None
+            and math.isfinite(p.heading) and math.isfinite(p.heading_sigma)):
+        parts.append(f',"heading":{_num(p.heading)},"heading_sigma":{_num(p.heading_sigma)}')
+        if p.heading_cov is not None:
+            parts.append(',"heading_cov":' + _list_json_fin(p.heading_cov))
+        if p.w is not None:
+            parts.append(',"w":' + _fin(p.w))
+    parts.append("}")
+    return "".join(parts)
+
+
+def _list_json_fin(v: Sequence[float]) -> str:
+    return "[" + ",".join([_fin(c) for c in v]) + "]"
+
+
 @dataclass
 class Pose:
     """One estimate of the robot's state, as served (units: grid units, seconds)."""
@@ -90,10 +197,18 @@ class Pose:
         return d
 
     def line(self) -> bytes:
-        """The POSE JSON line (with newline), built once and shared by every client."""
+        """The POSE JSON line (with newline), built once and shared by every client: the bytes
+        ``json.dumps(self.to_dict(), separators=(",", ":"))`` gives, written directly (formatted
+        part by part instead of a dict and the encoder's walk over it, a symmetric
+        covariance's mirrored entries formatted once: the floats' repr is most of the cost,
+        and a line is made for every bearing); a value of a type it does not know (bool, a
+        numpy integer, ...) takes json.dumps itself."""
         if self._line is None:
-            self._line = (json.dumps(self.to_dict(), separators=(",", ":"))
-                          + "\n").encode()
+            try:
+                text = _pose_text(self)
+            except _Unusual:
+                text = json.dumps(self.to_dict(), separators=(",", ":"))
+            self._line = (text + "\n").encode()
         return self._line
 
     def restamped(self, *, seq: int, status: str, age: float) -> Pose:
