@@ -167,7 +167,8 @@ def instrument(d: Daemon, shares: CpuShares) -> None:
 
 
 async def run(case: str, seconds: float, clients: int, cfg: Any = None,
-              backend: Any = None, scale: float = 1.0, shares: CpuShares | None = None) -> dict:
+              backend: Any = None, scale: float = 1.0, shares: CpuShares | None = None,
+              profile: str = "") -> dict:
     d = Daemon(DaemonSettings(config=cfg, backend=backend))
     port = int(cfg.server.listen.rpartition(":")[2])
     tmp = os.path.dirname(cfg.server.unix)
@@ -197,10 +198,19 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
         p0 = poses[0]
         if shares is not None:
             shares.start()
+        prof = None
+        if profile:
+            import cProfile
+
+            prof = cProfile.Profile(time.thread_time)
+            prof.enable()
         cpu0, wall0 = time.process_time(), loop.time()
         await asyncio.sleep(seconds)
         cpu1, wall1 = time.process_time(), loop.time()
         split = shares.stop() if shares is not None else {}
+        if prof is not None:
+            prof.disable()
+            prof.dump_stats(profile)
         b1, p1 = d.fusion.bearings, poses[0]
         watchers = d.server.stats()["watchers"] if d.server else 0
         lag = []
@@ -222,14 +232,15 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
 
 
 def run_case(case: str, seconds: float, clients: int, time_scale: float,
-             shares: bool = False) -> dict:
+             shares: bool = False, profile: str = "") -> dict:
     """One case on the wall clock, or (one bus, ``time_scale`` > 0) on the emulated clock."""
     split = CpuShares() if shares else None
     tmp = tempfile.mkdtemp(prefix="optiloc-cpu-")
     emulated = time_scale > 0
     cfg = config_from_dict(config_for(case, tmp, _free_port(), time_scale if emulated else 0.0))
     if not emulated:
-        return asyncio.run(run(case, seconds, clients, cfg, shares=split))
+        return asyncio.run(run(case, seconds, clients, cfg, shares=split,
+                               profile=profile))
     from host.daemon import emuloop
     from host.daemon.link import open_backend
 
@@ -237,7 +248,7 @@ def run_case(case: str, seconds: float, clients: int, time_scale: float,
     backend.start_now()  # type: ignore[attr-defined]  (bus 1, if any, follows its clock)
     loop = emuloop.EmulatedClockLoop(emuloop.EmulatedClock(backend.clock_path))  # type: ignore
     with asyncio.Runner(loop_factory=lambda: loop) as runner:
-        r = runner.run(run(case, seconds, clients, cfg, backend, time_scale, split))
+        r = runner.run(run(case, seconds, clients, cfg, backend, time_scale, split, profile))
     r["clock"] = f"emulated clock x{time_scale:g} (per emulated s)"
     return r
 
@@ -253,10 +264,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shares", action="store_true",
                     help="also print where the daemon's CPU went (wrapped functions' "
                          "exclusive thread CPU time per category)")
+    ap.add_argument("--profile", default="",
+                    help="cProfile the window (thread CPU time) into PATH.CASE.pstats (the "
+                         "profiler's own cost inflates the CPU figure: read the split)")
     args = ap.parse_args(argv)
     targets = {"3": 15.0, "32x2": 40.0}
     for case in args.cases.split(","):
-        r = run_case(case, args.seconds, args.clients, args.time_scale, args.shares)
+        r = run_case(case, args.seconds, args.clients, args.time_scale, args.shares,
+                     f"{args.profile}.{case}.pstats" if args.profile else "")
         cpu = 100 * r["cpu"]
         per_k = cpu / (r["bearings"] / 1000) if r["bearings"] else float("nan")
         load = " ".join(f"{v:.2f}" for v in os.getloadavg())
