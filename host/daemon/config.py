@@ -121,6 +121,9 @@ class ServerConfig:
     max_clients: int = 1024
     max_line: int = 4096  # longest request line accepted, bytes
     heartbeat_s: float = 1.0  # while stale, POSE is repeated this often to watchers
+    # Fan-out coalescing: poses made within this long after a write to the watchers wait for
+    # the window's end and go out together (one write per client); 0 = every loop turn.
+    coalesce_s: float = 0.0
     # Request budget: a token bucket per client (rate per second, burst) and one shared by
     # all clients. Over its own budget a client gets one ERROR and is read at that rate.
     # Defaults: a ?NODES reply costs ~0.1 ms, so the shared budget (?NODES counts 5) bounds
@@ -491,6 +494,7 @@ def _server(raw: dict[str, Any]) -> ServerConfig:
         max_clients=_int(raw, "max_clients", p, d.max_clients, lo=1, hi=100_000),
         max_line=_int(raw, "max_line", p, d.max_line, lo=64, hi=1 << 20),
         heartbeat_s=_num(raw, "heartbeat_s", p, d.heartbeat_s, lo=0.01, hi=3600.0),
+        coalesce_s=_num(raw, "coalesce_s", p, d.coalesce_s, lo=0.0, hi=1.0),
     )
     _no_extra(raw, p)
     if not cfg.listen and not cfg.unix:

@@ -31,6 +31,7 @@ import contextlib
 import ipaddress
 import json
 import logging
+import math
 import os
 import socket
 import stat
@@ -529,6 +530,7 @@ class PoseServer(Sink):
         self._flush_timer: asyncio.TimerHandle | None = None
         self._out: list[bytes] = []  # pose lines of this loop turn, not yet written
         self._out_handle: asyncio.Handle | None = None
+        self._next_write = -math.inf  # loop time before which poses wait (coalesce_s)
         self._servers: list[asyncio.base_events.Server] = []
         self._unix_path: str | None = None
         self._version = _line({"class": "VERSION", "release": release,
@@ -598,7 +600,10 @@ class PoseServer(Sink):
         """Stream ``pose`` to every watcher. The line (encoded once) goes out at the end of
         this loop turn, with any other pose of the turn in the same write: several replies
         read in one chunk make several poses, and one write per client instead of one per pose
-        and client is the fan-out's main cost (a socket send is ~12 µs; 50 clients)."""
+        and client is the fan-out's main cost (a socket send is ~12 µs; 50 clients). With
+        ``coalesce_s`` a pose made within that long after the last write waits for the
+        window's end and goes with the others made meanwhile (none is dropped: a timer
+        writes them)."""
         self.latest = pose
         if not self.watchers:
             return
@@ -609,7 +614,9 @@ class PoseServer(Sink):
             except RuntimeError:  # no loop (a test calling in from outside): at once
                 self._fan_out()
                 return
-            self._out_handle = loop.call_soon(self._fan_out)
+            wait = self._next_write - loop.time()
+            self._out_handle = (loop.call_later(wait, self._fan_out) if wait > 0
+                                else loop.call_soon(self._fan_out))
 
     def _fan_out(self) -> None:
         """Write the poses of this turn to every watcher: one write each while it reads,
@@ -620,6 +627,9 @@ class PoseServer(Sink):
         lines, self._out = self._out, []
         if not lines:
             return
+        if self.cfg.coalesce_s > 0:
+            with contextlib.suppress(RuntimeError):  # no loop: nothing waits anyway
+                self._next_write = asyncio.get_running_loop().time() + self.cfg.coalesce_s
         blob = lines[0] if len(lines) == 1 else b"".join(lines)
         n = len(lines)
         for c in self.watchers:

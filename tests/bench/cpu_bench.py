@@ -80,8 +80,10 @@ def site_32x2(clock: str = "", time_scale: float = 0.0) -> tuple[list[dict], lis
     return buses, beacons
 
 
-def config_for(case: str, tmp: str, port: int, time_scale: float = 0.0) -> dict:
-    data: dict = {"server": {"listen": f"127.0.0.1:{port}", "unix": os.path.join(tmp, "s")},
+def config_for(case: str, tmp: str, port: int, time_scale: float = 0.0,
+               coalesce_s: float = 0.0) -> dict:
+    data: dict = {"server": {"listen": f"127.0.0.1:{port}", "unix": os.path.join(tmp, "s"),
+                             "coalesce_s": coalesce_s},
                   "log_level": "warning", "bus": {"rate_hz": 50.0}}
     if case == "3":
         data["bus"]["url"] = f"sim://?nodes=3&seed=1&baud={BAUD}"
@@ -232,12 +234,13 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
 
 
 def run_case(case: str, seconds: float, clients: int, time_scale: float,
-             shares: bool = False, profile: str = "") -> dict:
+             shares: bool = False, profile: str = "", coalesce_s: float = 0.0) -> dict:
     """One case on the wall clock, or (one bus, ``time_scale`` > 0) on the emulated clock."""
     split = CpuShares() if shares else None
     tmp = tempfile.mkdtemp(prefix="optiloc-cpu-")
     emulated = time_scale > 0
-    cfg = config_from_dict(config_for(case, tmp, _free_port(), time_scale if emulated else 0.0))
+    cfg = config_from_dict(config_for(case, tmp, _free_port(), time_scale if emulated else 0.0,
+                                      coalesce_s))
     if not emulated:
         return asyncio.run(run(case, seconds, clients, cfg, shares=split,
                                profile=profile))
@@ -267,11 +270,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", default="",
                     help="cProfile the window (thread CPU time) into PATH.CASE.pstats (the "
                          "profiler's own cost inflates the CPU figure: read the split)")
+    ap.add_argument("--coalesce", type=float, default=0.0,
+                    help="server.coalesce_s (default 0: the daemon's default, every turn)")
     args = ap.parse_args(argv)
     targets = {"3": 15.0, "32x2": 40.0}
     for case in args.cases.split(","):
         r = run_case(case, args.seconds, args.clients, args.time_scale, args.shares,
-                     f"{args.profile}.{case}.pstats" if args.profile else "")
+                     f"{args.profile}.{case}.pstats" if args.profile else "", args.coalesce)
         cpu = 100 * r["cpu"]
         per_k = cpu / (r["bearings"] / 1000) if r["bearings"] else float("nan")
         load = " ".join(f"{v:.2f}" for v in os.getloadavg())
@@ -282,6 +287,7 @@ def main(argv: list[str] | None = None) -> int:
               f"(target <= {targets.get(case, float('nan')):g}%); {r['bearings']:.0f} "
               f"bearings/s, {r['poses']:.0f} poses/s; {per_k:.1f}% per 1000 bearings/s; "
               f"{r['online']} online at the end; loopback max lag {r['lag']} ms; "
+              f"server.coalesce_s {args.coalesce:g}; "
               f"load average {load}")
         if r["shares"]:
             print_shares(r)

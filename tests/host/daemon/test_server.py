@@ -121,6 +121,41 @@ async def test_poses_of_one_loop_turn_go_out_in_one_write_in_order(server):
     await _close(w)
 
 
+async def test_coalesce_window_sends_every_pose_fewer_writes(tmp_path):
+    """With server.coalesce_s a pose right after a write waits for the window's end and goes
+    out with the others made meanwhile: every pose, in order, one write per window (the window
+    is 1 s so a loaded machine cannot end it between two statements); a reply to the client
+    still comes after the poses made before it."""
+    cfg = ServerConfig(listen="127.0.0.1:0", unix="", coalesce_s=1.0)
+    srv = PoseServer(cfg, release="test")
+    await srv.start()
+    r, w = await _open(srv)
+    await _obj(r)
+    w.write(b'?WATCH={"enable":true}\n')
+    await _obj(r)
+    (conn,) = srv.watchers
+    writes = []
+    real = conn.transport.write
+    conn.transport.write = lambda data: (writes.append(data), real(data))[1]
+    srv.pose(make_pose(1))  # nothing written for a while: out at the end of this turn
+    await asyncio.sleep(0)
+    assert len(writes) == 1 and (await _obj(r))["seq"] == 1
+    for k in (2, 3, 4):  # within the window: they wait for its end, on a timer
+        srv.pose(make_pose(k))
+        await asyncio.sleep(0)
+    assert len(writes) == 1 and isinstance(srv._out_handle, asyncio.TimerHandle)
+    assert [(await _obj(r))["seq"] for _ in range(3)] == [2, 3, 4]  # the timer wrote them
+    assert len(writes) == 2 and writes[1].count(b"\n") == 3
+    srv.pose(make_pose(5))  # inside the next window: waits...
+    conn.send(b'{"class":"ERROR","message":"probe"}\n')  # ...but a reply goes after it
+    got = [await _obj(r) for _ in range(2)]
+    assert got[0]["seq"] == 5 and got[1]["class"] == "ERROR"
+    srv.pose(make_pose(6))  # pending at close: the timer is cancelled, no task left behind
+    await _close(w)
+    await srv.close()
+    assert srv._out_handle is None
+
+
 async def test_poll_before_any_pose_is_an_error(server):
     r, w = await _open(server)
     await _obj(r)
