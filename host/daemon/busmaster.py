@@ -250,6 +250,7 @@ class BusMaster:
         bt = backend.byte_time_s
         #: the line's baud rate for slot timing (an unpaced link: the configured one)
         self.line_baud = int(round(10.0 / bt)) if bt > 0 else bus.baud
+        self._schedules: dict[tuple[Any, ...], PollSchedule] = {}  # schedule()'s memo
 
     @staticmethod
     def _mono() -> float:
@@ -594,8 +595,16 @@ class BusMaster:
         # the configured margin and T_guard
         margin = max([self.cfg.slot_margin_s, *(n.t_late_s for n in nodes)])
         first = max([0.0, *(n.t_first_s for n in nodes)])
-        return poll_schedule(self.line_baud, [n.address for n in nodes], self.cfg.poll_rounds,
-                             margin, first_s=first)
+        # the same POLL cycle after cycle: sized once (it encodes a frame to measure it)
+        key = (self.line_baud, tuple(n.address for n in nodes), self.cfg.poll_rounds, margin,
+               first)
+        sched = self._schedules.get(key)
+        if sched is None:
+            if len(self._schedules) >= 64:  # nodes coming and going: a bounded memo
+                self._schedules.clear()
+            sched = self._schedules[key] = poll_schedule(
+                self.line_baud, list(key[1]), self.cfg.poll_rounds, margin, first_s=first)
+        return sched
 
     async def _poll_cycle(self, nodes: list[NodeLink]) -> None:
         """One POLL for every online v2 node; each reply is taken as it arrives (_on_bytes).

@@ -10,7 +10,9 @@ their counters. Anything else gets ``{"class":"ERROR","message":...}`` and the c
 
 No client can make the daemon wait, starve the bus or hold unbounded memory:
 
-- output: writes go straight to the socket while the client keeps up. When its transport
+- output: writes go straight to the socket while the client keeps up (the poses of one
+  event-loop turn, or with ``server.coalesce_s`` of one window after a write, in one write
+  per client: the socket send is most of the fan-out's cost). When its transport
   buffer passes a small high-water mark the client is paused: new POSE lines wait in a queue
   bounded in bytes (per client and over all clients; oldest dropped, counted), and if it stays
   paused for ``drop_after_s`` it is disconnected;
