@@ -1,7 +1,8 @@
 """Daemon CPU benchmark: 3 beacons and 32 beacons on two buses, each with 50 watching clients.
 
     python -m tests.bench.cpu_bench [--seconds 20] [--clients 50] [--cases 3,32x2]
-                                    [--time-scale S]
+                                    [--time-scale S] [--shares] [--profile PATH]
+                                    [--coalesce S] [--unix]
 
 The daemon runs in this process; each bus is a CPython loopback (``sim://``, its own child
 process, the real firmware) at 230400 baud with protocol v2; the clients are one child process
@@ -30,8 +31,14 @@ functions, nested calls charged to the inner category): the estimator (its obser
 lost / reset, incl. the HINT's prediction), the pose's JSON line, the fan-out (socket writes
 to the clients), the bus (reading, COBS/CRC/decode, matching, the clock map, writing frames),
 the fusion glue and sinks, ?NODES / bus bookkeeping, logging; the rest is asyncio's scheduling
-and the coroutines' own code. The wrappers cost ~1 us per call (counted in the categories);
-``daemon CPU without the estimator`` is the headline figure less the estimator's share.
+and the coroutines' own code. Each wrapped call costs two time.thread_time() calls (a system
+call, ~1.7 us here at load 4), charged to the categories: with --shares the total is a little
+higher than without. ``daemon CPU without the estimator`` is the total less the estimator's
+share (to show the rest independently of the estimator's own speed).
+
+``--coalesce S`` runs with ``server.coalesce_s = S`` (default 0, the daemon's default);
+``--unix`` has the clients connect to the unix socket instead of TCP (a send to a unix socket
+costs about half a loopback TCP send here).
 """
 
 from __future__ import annotations
@@ -170,7 +177,7 @@ def instrument(d: Daemon, shares: CpuShares) -> None:
 
 async def run(case: str, seconds: float, clients: int, cfg: Any = None,
               backend: Any = None, scale: float = 1.0, shares: CpuShares | None = None,
-              profile: str = "") -> dict:
+              profile: str = "", unix: bool = False) -> dict:
     d = Daemon(DaemonSettings(config=cfg, backend=backend))
     port = int(cfg.server.listen.rpartition(":")[2])
     tmp = os.path.dirname(cfg.server.unix)
@@ -190,7 +197,8 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
         tracking = sum(1 for mb in d.masters for n in mb.nodes
                        if n.phase == "online" and n.state == 4)
         proc = subprocess.Popen([sys.executable, "-m", "tests.bench.daemon_bench", "--client",
-                                 str(port), str(clients), str((seconds + 2) / scale + 5),
+                                 cfg.server.unix if unix else str(port), str(clients),
+                                 str((seconds + 2) / scale + 5),
                                  os.path.join(tmp, "c.npz")], cwd=REPO,
                                 stdout=subprocess.PIPE, text=True)
         assert proc.stdout is not None
@@ -234,7 +242,8 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
 
 
 def run_case(case: str, seconds: float, clients: int, time_scale: float,
-             shares: bool = False, profile: str = "", coalesce_s: float = 0.0) -> dict:
+             shares: bool = False, profile: str = "", coalesce_s: float = 0.0,
+             unix: bool = False) -> dict:
     """One case on the wall clock, or (one bus, ``time_scale`` > 0) on the emulated clock."""
     split = CpuShares() if shares else None
     tmp = tempfile.mkdtemp(prefix="optiloc-cpu-")
@@ -243,7 +252,7 @@ def run_case(case: str, seconds: float, clients: int, time_scale: float,
                                       coalesce_s))
     if not emulated:
         return asyncio.run(run(case, seconds, clients, cfg, shares=split,
-                               profile=profile))
+                               profile=profile, unix=unix))
     from host.daemon import emuloop
     from host.daemon.link import open_backend
 
@@ -251,7 +260,8 @@ def run_case(case: str, seconds: float, clients: int, time_scale: float,
     backend.start_now()  # type: ignore[attr-defined]  (bus 1, if any, follows its clock)
     loop = emuloop.EmulatedClockLoop(emuloop.EmulatedClock(backend.clock_path))  # type: ignore
     with asyncio.Runner(loop_factory=lambda: loop) as runner:
-        r = runner.run(run(case, seconds, clients, cfg, backend, time_scale, split, profile))
+        r = runner.run(run(case, seconds, clients, cfg, backend, time_scale, split, profile,
+                                unix))
     r["clock"] = f"emulated clock x{time_scale:g} (per emulated s)"
     return r
 
@@ -272,17 +282,21 @@ def main(argv: list[str] | None = None) -> int:
                          "profiler's own cost inflates the CPU figure: read the split)")
     ap.add_argument("--coalesce", type=float, default=0.0,
                     help="server.coalesce_s (default 0: the daemon's default, every turn)")
+    ap.add_argument("--unix", action="store_true",
+                    help="the clients connect to the unix socket (default: TCP on 127.0.0.1)")
     args = ap.parse_args(argv)
     targets = {"3": 15.0, "32x2": 40.0}
     for case in args.cases.split(","):
         r = run_case(case, args.seconds, args.clients, args.time_scale, args.shares,
-                     f"{args.profile}.{case}.pstats" if args.profile else "", args.coalesce)
+                     f"{args.profile}.{case}.pstats" if args.profile else "", args.coalesce,
+                     args.unix)
         cpu = 100 * r["cpu"]
         per_k = cpu / (r["bearings"] / 1000) if r["bearings"] else float("nan")
         load = " ".join(f"{v:.2f}" for v in os.getloadavg())
         print(f"{case}: {r['beacons']} beacons ({r['tracking']} tracking) on "
               f"{'two buses' if case != '3' else 'one bus'} at {BAUD} baud, {r['watchers']} "
-              f"watching clients, {r['wall']:.0f} s on the {r.get('clock', 'wall clock')}: "
+              f"watching clients ({'unix socket' if args.unix else 'TCP'}), "
+              f"{r['wall']:.0f} s on the {r.get('clock', 'wall clock')}: "
               f"daemon CPU {cpu:.1f}% of a core "
               f"(target <= {targets.get(case, float('nan')):g}%); {r['bearings']:.0f} "
               f"bearings/s, {r['poses']:.0f} poses/s; {per_k:.1f}% per 1000 bearings/s; "
