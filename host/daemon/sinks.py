@@ -110,7 +110,9 @@ def _cov_json(m: Sequence[Sequence[float]]) -> str:
         raise _Unusual
     if math.isfinite(sum(flat)):
         f = flat
-        if (f[4], f[8], f[12], f[9], f[13], f[14]) == (f[1], f[2], f[3], f[6], f[7], f[11]):
+        upper = (f[1], f[2], f[3], f[6], f[7], f[11])
+        # equal mirrored entries print the same, unless one is 0.0 and the other -0.0
+        if (f[4], f[8], f[12], f[9], f[13], f[14]) == upper and 0.0 not in upper:
             a, b, c, d, e, g, h, i, j, k = map(repr, (f[0], f[1], f[2], f[3], f[5], f[6],
                                                       f[7], f[10], f[11], f[15]))
             return _COV_SYM % (a, b, c, d, b, e, g, h, c, g, i, j, d, h, j, k)
@@ -120,7 +122,8 @@ def _cov_json(m: Sequence[Sequence[float]]) -> str:
 
 def _pose_text(p: Pose) -> str:
     """The POSE line's JSON text, key for key and byte for byte what to_dict + json.dumps
-    give (test_sinks checks it on random, non-finite and partial poses)."""
+    give (tests/host/daemon/test_pose_line.py checks it on random, non-finite and partial
+    poses)."""
     if type(p.method) is not str or type(p.status) is not str:
         raise _Unusual
     parts = [f'{{"class":"POSE","seq":{_num(p.seq)},"time":{_num(round(p.time, 6))},'

@@ -63,6 +63,8 @@ def _base(**kw) -> Pose:
     {"cov": [[1e308, 1e308, 0.0, 0.0], [1e308, 1e308, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0],
              [0.0, 0.0, 0.0, 1.0]]},  # finite, but the sum overflows
     {"cov": np.eye(4) * 0.5},  # a numpy matrix
+    {"cov": [[1.0, 0.0, 0.2, 0.0], [-0.0, 2.0, 0.0, 0.0], [0.2, 0.0, 3.0, 0.0],
+             [0.0, 0.0, 0.0, 4.0]]},  # 0.0 mirrored by -0.0: equal, but not the same JSON
     {"cov": [[1.0, 0.5], [0.5, 1.0]]},  # a 2x2 block only
     {"S": math.nan}, {"S": -1.0}, {"S": None}, {"S": np.float64(0.75)}, {"S": 2},
     {"pair": None}, {"pair": ("0:1", "1:7")}, {"beacons": ()},
