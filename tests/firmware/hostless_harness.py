@@ -73,12 +73,21 @@ def fixed_r(beacons: list[tuple[float, float]], sigma_deg: float) -> list[list[f
     return np.asarray(est.r_fixed[0]).tolist()
 
 
-def parse_poses(text: str) -> list[dict]:
-    """The POSE objects of a master's output (other lines skipped)."""
+def parse_poses(text: str, broken: list[str] | None = None) -> list[dict]:
+    """The POSE objects of a master's output (other lines skipped). With ``broken`` a list,
+    a line that is not JSON is put there instead of raising (the emulated Pico's USB CDC
+    output can lose bytes when the emulator's host side reads late; and a run stops
+    mid-line); without it, such a line raises."""
     out = []
     for line in text.splitlines():
         if line.startswith("{"):
-            obj = json.loads(line)
+            try:
+                obj = json.loads(line)
+            except ValueError:
+                if broken is None:
+                    raise
+                broken.append(line)
+                continue
             if obj.get("class") == "POSE":
                 out.append(obj)
     return out

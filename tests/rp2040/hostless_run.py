@@ -38,6 +38,7 @@ class HostlessRun:
     bus: list[tuple[float, int]] = field(default_factory=list)  # (µs the stop bit ended, byte)
     byte_us: float = 0.0
     t0_s: float = 0.0  # the master's boot, world s
+    broken: list[str] = field(default_factory=list)  # USB lines that are not JSON
 
 
 def master_args(beacons: list[tuple[float, float]], r: list[list[float]],
@@ -96,7 +97,7 @@ def hostless_session(seconds: float = 8.0, seed: int = 3, sigma_deg: float = 0.0
     run.wall_s = time.monotonic() - w0
     run.emulated_s = seconds
     run.master_out = out.decode(errors="replace").replace("\r\n", "\n")
-    run.poses = parse_poses(run.master_out)
+    run.poses = parse_poses(run.master_out, run.broken)
     world = World(cfg)
     for p in run.poses:
         x, y, _, _ = world.pose(t0 + p["time"])

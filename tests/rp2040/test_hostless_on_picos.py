@@ -41,6 +41,11 @@ def test_master_tracks_the_robot_on_the_emulated_bus(run):
     print(f"hostless on 4 emulated Picos: first pose at {s['t_first']:.2f} s, "
           f"{s['rate']:.1f} poses/s, mean error {s['mean_error']:.5f} gu over "
           f"{s['window_s']:.2f} s ({run.wall_s:.0f} wall s)")
+    # lines garbled on the emulated USB (bytes lost when the emulator read late; the last may
+    # be cut by the run's end): counted, and few
+    lines = sum(1 for x in run.master_out.splitlines() if x.startswith("{"))
+    print(f"  {len(run.broken)} of {lines} USB lines not JSON")
+    assert len(run.broken) <= max(2, lines // 50), run.broken[:3]
     assert s["rate"] >= 20, s
     assert s["mean_error"] < 0.01, s
     assert s["ok"] >= 0.9 * s["n"], s
@@ -51,7 +56,8 @@ def test_master_tracks_the_robot_on_the_emulated_bus(run):
 # again once (and so did the pose-line check); non-strict until a second run confirms it.
 @pytest.mark.xfail(strict=False, reason="passed once after session 4's DE fix; to confirm")
 def test_master_brings_the_bus_up_cleanly(run):
-    lines = [json.loads(x) for x in run.master_out.splitlines() if x.startswith("{")]
+    lines = [json.loads(x) for x in run.master_out.splitlines()
+             if x.startswith("{") and x not in run.broken]
     assert lines and lines[0]["class"] == "VERSION" and lines[0]["method"] == "mins-fixed-int"
     stats = [x for x in lines if x["class"] == "STATS"]
     assert stats and stats[-1]["bad"] == 0 and stats[-1]["errors"] == 0, stats[-1]
@@ -63,7 +69,8 @@ def test_master_brings_the_bus_up_cleanly(run):
 
 @HOMING
 def test_master_prints_the_daemons_pose_lines(run):
-    lines = [json.loads(x) for x in run.master_out.splitlines() if x.startswith("{")]
+    lines = [json.loads(x) for x in run.master_out.splitlines()
+             if x.startswith("{") and x not in run.broken]
     poses = [x for x in lines if x["class"] == "POSE"]
     assert poses and set(poses[-1]) == {"class", "seq", "time", "x", "y", "vx", "vy", "cov",
                                          "method", "status", "age", "beacons", "pair", "S"}
