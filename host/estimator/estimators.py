@@ -102,6 +102,8 @@ class EstimatorOptions:
         N(N−1)/2 pairs; "bounded" the range-bounded min-S search from the track's predicted
         position (and, for avg-*, the pairs among the nearest K_AVG beacons with bearings);
         "auto" (default) is full up to FULL_SEARCH_MAX beacons, bounded above.
+    scalar: at batch 1, run the strategy in Python floats (host.estimator.single: the same
+        estimates, to rounding, at a fraction of numpy's per-call cost); False: the numpy path.
     """
 
     motion: str | None = None
@@ -123,6 +125,7 @@ class EstimatorOptions:
     lost_var: float = 1e4
     align: bool | None = None
     search: str = "auto"
+    scalar: bool = True
 
 
 @dataclass
@@ -582,6 +585,9 @@ def _fixed_r(method: str, beacons: Array, sigma: Array, opts: EstimatorOptions) 
 #: builder(beacons, sigma, batch, options, r_fixed of the min-S pair). host/estimator/__init__.py
 #: imports those modules, so they import this one and not the other way round.
 EXTRA_METHODS: dict[str, Callable[..., Estimator]] = {}
+#: The batch-1 float forms of PairKF ("pair"), MLStatic ("ml") and BearingEKF ("bearing"),
+#: registered by host/estimator/single.py (which imports this module).
+SCALAR_CLASSES: dict[str, type[Estimator]] = {}
 
 def make_estimator(
     method: str, beacons: ArrayLike, sigma_rad: ArrayLike, batch: int = 1, **options: object
@@ -621,11 +627,14 @@ def make_estimator(
             raise ValueError(f"option {name} must be >= 0")
     b = validate_beacons(beacons)
     sig = _as_sigma(sigma_rad, int(batch), b.shape[0])
+    one = int(batch) == 1 and bool(opts.scalar) and bool(SCALAR_CLASSES)
     if method in ("mins-fixed", "mins-variable", "avg-fixed", "avg-variable"):
         r = _fixed_r(method, b, sig, opts) if method.endswith("fixed") else None
-        return PairKF(method, b, sig, int(batch), opts, r)
+        cls = SCALAR_CLASSES["pair"] if one else PairKF
+        return cls(method, b, sig, int(batch), opts, r)  # type: ignore[call-arg]
     if method in EXTRA_METHODS:  # e.g. mins-fixed-int, the integer pipeline (intkf.py)
         return EXTRA_METHODS[method](b, sig, int(batch), opts, _fixed_r("mins", b, sig, opts))
     if method == "ml-static":
-        return MLStatic(b, sig, int(batch), opts)
-    return BearingEKF(method, b, sig, int(batch), opts)
+        return (SCALAR_CLASSES["ml"] if one else MLStatic)(b, sig, int(batch), opts)
+    cls = SCALAR_CLASSES["bearing"] if one else BearingEKF
+    return cls(method, b, sig, int(batch), opts)  # type: ignore[call-arg]

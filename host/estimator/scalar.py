@@ -1,0 +1,465 @@
+"""The estimators' math for one element (batch 1, the daemon's shape) in Python floats.
+
+At B = 1 a numpy call costs more than its arithmetic (~1 µs each, hundreds per epoch), so the
+daemon's path runs the same equations on floats and small lists: pair triangulation and its
+Jacobian (geometry.triangulate_gathered), the min-S searches (mlfix.min_s_fix, full and
+pairsearch.bounded_min_s), the pair averages (calibration.pair_average_fix,
+pairsearch.subset_average), the CV and CT Kalman steps (kalman.predict, ct_predict,
+update_position, update_bearing) and the ML fix (mlfix.ml_fix). Each function names the batched
+one it follows, operation for operation where the rounding could matter; tests hold the two
+paths to 1e-9 over whole tracks (tests/host/estimator/test_scalar.py).
+
+Pairs a missing bearing makes singular are skipped rather than formed (a singular pair is never
+chosen and adds nothing to a mean), so a search visits only the pairs of the beacons that see
+the robot. States are lists: x [x, y, vx, vy(, ω)], P a list of rows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from host.estimator.geometry import _SIN_EPS, S_MAX, PairGeometry
+from host.estimator.pairsearch import K0, K_AVG, MARGIN
+
+__all__ = [
+    "Geom1",
+    "geom1",
+    "Fix1",
+    "min_s1",
+    "average1",
+    "predict1",
+    "ct_predict1",
+    "update_position1",
+    "update_bearing1",
+    "ml_fix1",
+    "wrap1",
+]
+
+Vec = list[float]
+Mat = list[list[float]]
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_INF = math.inf
+_isfinite = math.isfinite
+_sin, _cos, _atan2, _hypot, _sqrt = math.sin, math.cos, math.atan2, math.hypot, math.sqrt
+_STEPS = (1.0, 0.5, 0.25, 0.125)
+
+
+def wrap1(a: float) -> float:
+    """geometry.wrap_angle of one angle: [−π, π)."""
+    return (a + _PI) % _TWO_PI - _PI
+
+
+@dataclass(frozen=True)
+class Geom1:
+    """PairGeometry as tuples of floats: per pair (first, second, b1x, b1y, d, phi, r_min);
+    pid[i][j] the pair of beacons i and j; beacons (N,) of (x, y)."""
+
+    n: int
+    pairs: tuple[tuple[int, int, float, float, float, float, float], ...]
+    pid: tuple[tuple[int, ...], ...]
+    beacons: tuple[tuple[float, float], ...]
+
+
+def geom1(g: PairGeometry) -> Geom1:
+    """The float form of `g` (every pair of its beacons, as pair_geometry makes by default)."""
+    pairs = tuple(
+        (int(i), int(j), float(b[0]), float(b[1]), float(d), float(phi), float(rm))
+        for (i, j), b, d, phi, rm in zip(g.pairs.tolist(), g.b1, g.d, g.phi, g.r_min,
+                                         strict=True))
+    pid = tuple(tuple(int(v) for v in row) for row in g.pid.tolist())
+    beacons = tuple((float(x), float(y)) for x, y in g.beacons.tolist())
+    return Geom1(len(beacons), pairs, pid, beacons)
+
+
+@dataclass
+class Fix1:
+    """One pair's (or one mean's) fix: position, Jacobian rows, S and the pair (−1 for a mean)."""
+
+    x: float
+    y: float
+    jac: tuple[float, float, float, float]  # j00 j01 j10 j11: ∂n_r/∂θ_c, c = 0 the first beacon
+    s: float
+    i: int = -1
+    j: int = -1
+
+
+def tri1(th: Vec, p: tuple[int, int, float, float, float, float, float]
+         ) -> tuple[float, float, float, float, float, float, float, float] | None:
+    """triangulate_gathered for one pair: (x, y, j00, j01, j10, j11, s_inf, s_fro), None where
+    singular (a missing bearing, parallel rays, a fix behind or on a beacon, S > S_MAX)."""
+    th1, th2 = th[p[0]], th[p[1]]
+    if th1 != th1 or th2 != th2:  # NaN: missing (the only non-finite a bearing list holds)
+        return None
+    d21 = th2 - th1
+    s21 = _sin(d21)
+    if abs(s21) < _SIN_EPS:
+        return None
+    c21 = _cos(d21)
+    phi = p[5]
+    q = p[4] / s21
+    t2 = _sin(th1 - phi) * q
+    t1 = _sin(th2 - phi) * q
+    if min(t1, t2) <= p[6]:
+        return None
+    c1, s1 = _cos(th1), _sin(th1)
+    k1 = t1 * c21 / s21
+    k2 = -t2 / s21
+    j00 = k1 * c1 - t1 * s1
+    j10 = k1 * s1 + t1 * c1
+    j01 = k2 * c1
+    j11 = k2 * s1
+    s_fro = _sqrt(j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11)
+    if not s_fro <= S_MAX:  # also catches a non-finite S, hence a non-finite t1, t2 or fix
+        return None
+    s_inf = _hypot(max(abs(j00), abs(j01)), max(abs(j10), abs(j11)))
+    return p[2] + t1 * c1, p[3] + t1 * s1, j00, j01, j10, j11, s_inf, s_fro
+
+
+def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
+    """The min-S pair among the beacons `sel` (with bearings), visited as pairsearch._best
+    visits slots (i < j in sel's order): the first minimum wins."""
+    best = None
+    best_s = _INF
+    pid, pairs = g.pid, g.pairs
+    k = 7 if fro else 6
+    for a in range(len(sel)):
+        row = pid[sel[a]]
+        for b in range(a + 1, len(sel)):
+            m = row[sel[b]]
+            f = tri1(th, pairs[m])
+            if f is not None and f[k] < best_s:
+                best, best_s, best_m = f, f[k], m
+    if best is None:
+        return None
+    p = pairs[best_m]
+    return Fix1(best[0], best[1], best[2:6], best_s, p[0], p[1])
+
+
+def _full1(th: Vec, g: Geom1, fro: bool) -> Fix1 | None:
+    """mlfix.min_s_fix's full search: every pair in lexicographic order."""
+    best = None
+    best_s = _INF
+    k = 7 if fro else 6
+    have = [i for i in range(g.n) if th[i] == th[i]]
+    pid, pairs = g.pid, g.pairs
+    for a in range(len(have)):
+        row = pid[have[a]]
+        for b in range(a + 1, len(have)):
+            m = row[have[b]]
+            f = tri1(th, pairs[m])
+            if f is not None and f[k] < best_s:
+                best, best_s, best_m = f, f[k], m
+    if best is None:
+        return None
+    p = pairs[best_m]
+    return Fix1(best[0], best[1], best[2:6], best_s, p[0], p[1])
+
+
+def _nearest_first1(th: Vec, g: Geom1, ref: tuple[float, float] | None
+                    ) -> tuple[list[int], list[float]]:
+    """pairsearch._nearest_first: beacons with bearings by range from ref (index order without
+    one), then those without (range inf), each group in a stable order; and the ranges."""
+    have = [i for i in range(g.n) if th[i] == th[i]]
+    miss = [i for i in range(g.n) if th[i] != th[i]]
+    if ref is None:
+        r = {i: float(i) for i in have}
+    else:
+        rx, ry = ref
+        bs = g.beacons
+        r = {i: _hypot(rx - bs[i][0], ry - bs[i][1]) for i in have}
+    order = sorted(have, key=r.__getitem__)
+    return order + miss, [r[i] for i in order] + [_INF] * len(miss)
+
+
+def _bounded1(th: Vec, g: Geom1, fro: bool, ref: tuple[float, float] | None) -> Fix1 | None:
+    """pairsearch.bounded_min_s for one element."""
+    n = g.n
+    if ref is None:  # a rough reference: the best pair among the first K0 beacons with bearings
+        order, _ = _nearest_first1(th, g, None)
+        f1 = _best1(th, g, fro, order[:min(K0, n)])
+        ref = None if f1 is None else (f1.x, f1.y)
+    order, rs = _nearest_first1(th, g, ref)
+    k = min(K0, n)
+    best = _best1(th, g, fro, order[:k])
+    while k < n:
+        s = _INF if best is None else best.s
+        if (ref is not None and s <= MARGIN * rs[k]) or not _isfinite(rs[k]):
+            break
+        k = min(2 * k, n)
+        best = _best1(th, g, fro, order[:k])
+    return best
+
+
+def min_s1(th: Vec, g: Geom1, norm: str, ref: tuple[float, float] | None, bounded: bool
+           ) -> Fix1 | None:
+    """mlfix.min_s_fix for one element: the min-S pair's fix, None where no pair is usable.
+    bounded: the range-bounded search (mlfix.use_bounded decides), else the full one."""
+    fro = norm != "inf"
+    if bounded:
+        return _bounded1(th, g, fro, ref)
+    return _full1(th, g, fro)
+
+
+def average1(th: Vec, g: Geom1, ref: tuple[float, float] | None, bounded: bool
+             ) -> tuple[float, float, Vec, Vec] | None:
+    """calibration.pair_average_fix (full) or pairsearch.subset_average (bounded) for one
+    element: (x, y, ∂x/∂θ (N,), ∂y/∂θ (N,)) of the mean of the non-singular pair fixes."""
+    n = g.n
+    if bounded:
+        order, _ = _nearest_first1(th, g, ref)
+        sel = [i for i in order[:min(K_AVG, n)] if th[i] == th[i]]
+    else:
+        sel = [i for i in range(n) if th[i] == th[i]]
+    sx = sy = 0.0
+    count = 0
+    jx, jy = [0.0] * n, [0.0] * n
+    pid, pairs = g.pid, g.pairs
+    for a in range(len(sel)):
+        row = pid[sel[a]]
+        for b in range(a + 1, len(sel)):
+            p = pairs[row[sel[b]]]
+            f = tri1(th, p)
+            if f is None:
+                continue
+            count += 1
+            sx += f[0]
+            sy += f[1]
+            jx[p[0]] += f[2]
+            jy[p[0]] += f[4]
+            jx[p[1]] += f[3]
+            jy[p[1]] += f[5]
+    if count == 0:
+        return None
+    inv_n = 1.0 / count
+    return sx * inv_n, sy * inv_n, [v * inv_n for v in jx], [v * inv_n for v in jy]
+
+
+def sensitivity1(jx: Vec, jy: Vec, norm: str) -> float:
+    """geometry.sensitivity of one (2, K) Jacobian given as its two rows."""
+    if norm == "inf":
+        return _hypot(max(map(abs, jx)), max(map(abs, jy)))
+    return _sqrt(sum(v * v for v in jx) + sum(v * v for v in jy))
+
+
+# ------------------------------------------------------------------------------ Kalman steps
+def _mm(a: Mat, b: Mat) -> Mat:
+    """a @ b for lists of rows."""
+    cols = list(zip(*b, strict=True))
+    return [[sum(x * y for x, y in zip(r, c, strict=True)) for c in cols] for r in a]
+
+
+def _mmt(a: Mat, b: Mat) -> Mat:
+    """a @ bᵀ for lists of rows."""
+    return [[sum(x * y for x, y in zip(r, c, strict=True)) for c in b] for r in a]
+
+
+def predict1(x: Vec, p: Mat, dt: float, q: float) -> tuple[Vec, Mat]:
+    """kalman.predict for one element: F P Fᵀ + Q, F = [[I, dt I], [0, I]] written out."""
+    if dt == 0.0:
+        return x, p
+    a, b, c = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
+    p0, p1, p2, p3 = p
+    # G = F P: rows 0, 1 gain dt × rows 2, 3
+    g0 = [p0[j] + dt * p2[j] for j in range(4)]
+    g1 = [p1[j] + dt * p3[j] for j in range(4)]
+    pn = [[r[0] + dt * r[2] + qa, r[1] + dt * r[3] + qb, r[2] + qc, r[3] + qd]
+          for r, (qa, qb, qc, qd) in zip((g0, g1, p2, p3),
+                                         ((a, 0.0, b, 0.0), (0.0, a, 0.0, b),
+                                          (b, 0.0, c, 0.0), (0.0, b, 0.0, c)), strict=True)]
+    return [x[0] + dt * x[2], x[1] + dt * x[3], x[2], x[3]], pn
+
+
+def _turn_terms1(w: float, dt: float) -> tuple[float, float, float, float, float, float]:
+    """kalman._turn_terms for one ω."""
+    wt = w * dt
+    s, c = _sin(wt), _cos(wt)
+    if abs(wt) < 1e-4:
+        w2 = w * w
+        return (s, c, dt - w2 * dt**3 / 6.0, w * dt * dt / 2.0 - w2 * w * dt**4 / 24.0,
+                -w * dt**3 / 3.0, dt * dt / 2.0 - w2 * dt**4 / 8.0)
+    inv_w = 1.0 / w
+    a = s * inv_w
+    b = (1.0 - c) * inv_w
+    return s, c, a, b, (dt * c - a) * inv_w, (dt * s - b) * inv_w
+
+
+def ct_predict1(x: Vec, p: Mat, dt: float, q: float, q_w: float) -> tuple[Vec, Mat]:
+    """kalman.ct_predict for one element (state [x, y, vx, vy, ω], P 5 × 5)."""
+    if dt == 0.0:
+        return x, p
+    w, vx, vy = x[4], x[2], x[3]
+    s, c, a, b, da, db = _turn_terms1(w, dt)
+    svx, svy, cvx, cvy = s * vx, s * vy, c * vx, c * vy
+    f = [[1.0, 0.0, a, -b, da * vx - db * vy],
+         [0.0, 1.0, b, a, db * vx + da * vy],
+         [0.0, 0.0, c, -s, -dt * (svx + cvy)],
+         [0.0, 0.0, s, c, dt * (cvx - svy)],
+         [0.0, 0.0, 0.0, 0.0, 1.0]]
+    xn = [x[0] + a * vx - b * vy, x[1] + b * vx + a * vy, cvx - svy, svx + cvy, w]
+    pn = _mmt(_mm(f, p), f)
+    qa, qb, qc = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
+    pn[0][0] += qa
+    pn[1][1] += qa
+    pn[0][2] += qb
+    pn[2][0] += qb
+    pn[1][3] += qb
+    pn[3][1] += qb
+    pn[2][2] += qc
+    pn[3][3] += qc
+    pn[4][4] += q_w * dt
+    return xn, pn
+
+
+def inv2x2_1(a00: float, a01: float, a10: float, a11: float
+             ) -> tuple[float, float, float, float, float]:
+    """geometry.inv2x2 of one matrix: (i00, i01, i10, i11, det); 0 where det is 0 or NaN."""
+    det = a00 * a11 - a01 * a10
+    inv_det = 1.0 / det if abs(det) > 0.0 else 0.0
+    return a11 * inv_det, a01 * -inv_det, a10 * -inv_det, a00 * inv_det, det
+
+
+def update_position1(x: Vec, p: Mat, zx: float, zy: float, r: tuple[float, float, float, float],
+                     hv: tuple[float, float, float, float] | None = None) -> tuple[Vec, Mat]:
+    """kalman.update_position for one element (state of 4): Joseph form, H = [I, hv]."""
+    y0, y1 = zx - x[0], zy - x[1]
+    if hv is None:
+        h = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0))
+        ph = [(row[0], row[1]) for row in p]  # P Hᵀ
+        s00, s01 = p[0][0] + r[0], p[0][1] + r[1]
+        s10, s11 = p[1][0] + r[2], p[1][1] + r[3]
+    else:
+        h = ((1.0, 0.0, hv[0], hv[1]), (0.0, 1.0, hv[2], hv[3]))
+        h0, h1 = h
+        ph = [(sum(a * b for a, b in zip(row, h0, strict=True)),
+               sum(a * b for a, b in zip(row, h1, strict=True))) for row in p]
+        s00 = sum(h0[k] * ph[k][0] for k in range(4)) + r[0]
+        s01 = sum(h0[k] * ph[k][1] for k in range(4)) + r[1]
+        s10 = sum(h1[k] * ph[k][0] for k in range(4)) + r[2]
+        s11 = sum(h1[k] * ph[k][1] for k in range(4)) + r[3]
+    i00, i01, i10, i11, _ = inv2x2_1(s00, s01, s10, s11)
+    k = [(a * i00 + b * i10, a * i01 + b * i11) for a, b in ph]
+    xn = [x[j] + (k[j][0] * y0 + k[j][1] * y1) for j in range(4)]
+    h0, h1 = h
+    i_kh = [[(1.0 if j == c else 0.0) - (k[j][0] * h0[c] + k[j][1] * h1[c]) for c in range(4)]
+            for j in range(4)]
+    kr = [(a * r[0] + b * r[2], a * r[1] + b * r[3]) for a, b in k]
+    joseph = _mmt(_mm(i_kh, p), i_kh)
+    pn = [[joseph[j][c] + (kr[j][0] * k[c][0] + kr[j][1] * k[c][1]) for c in range(4)]
+          for j in range(4)]
+    return xn, pn
+
+
+def update_bearing1(x: Vec, p: Mat, z: float, bx: float, by: float, var: float, *,
+                    lag: float = 0.0, iterations: int = 1, gate: float = _INF,
+                    r_min: float = 1e-6) -> tuple[Vec, Mat, bool, float]:
+    """kalman.update_bearing for one element (state of D ≥ 4): (x, P, applied, d2)."""
+    dim = len(x)
+    x0 = x
+    xi = x
+    ok = True
+    d2 = 0.0
+    k: Vec = [0.0] * dim
+    h: Vec = [0.0] * dim
+    for it in range(max(1, iterations)):
+        if lag == 0.0:
+            dx, dy = xi[0] - bx, xi[1] - by
+        else:
+            dx, dy = xi[0] - lag * xi[2] - bx, xi[1] - lag * xi[3] - by
+        r2 = dx * dx + dy * dy
+        near = r2 < r_min**2
+        if near:
+            r2 = 1.0
+        h = [0.0] * dim
+        h[0] = -dy / r2
+        h[1] = dx / r2
+        if lag != 0.0:
+            h[2] = -lag * h[0]
+            h[3] = -lag * h[1]
+        nu = wrap1(z - _atan2(dy, dx))
+        if it > 0:  # Gauss–Newton: linearised about xi, not the prior
+            nu = nu - sum(h[j] * (x0[j] - xi[j]) for j in range(dim))
+        ph = [sum(a * b for a, b in zip(row, h, strict=True)) for row in p]
+        s = sum(h[j] * ph[j] for j in range(dim)) + var
+        k = [v / s for v in ph]
+        if it == 0:
+            d2 = nu**2 / s
+            ok = (not near) and d2 <= gate and _isfinite(z)
+            if not ok:
+                break
+        step = nu if ok else 0.0
+        xi = [x0[j] + k[j] * step for j in range(dim)]
+    if not ok:
+        return x0, _sym1(p), False, d2
+    i_kh = [[(1.0 if j == c else 0.0) - k[j] * h[c] for c in range(dim)] for j in range(dim)]
+    joseph = _mmt(_mm(i_kh, p), i_kh)
+    pn = [[joseph[j][c] + var * (k[j] * k[c]) for c in range(dim)] for j in range(dim)]
+    return xi, _sym1(pn), True, d2
+
+
+def _sym1(p: Mat) -> Mat:
+    """kalman.symmetrize for one matrix."""
+    n = len(p)
+    return [[0.5 * (p[i][j] + p[j][i]) for j in range(n)] for i in range(n)]
+
+
+# ------------------------------------------------------------------------------ the ML fix
+def ml_fix1(th: Vec, sigma: Vec, g: Geom1, ref: tuple[float, float] | None, bounded: bool,
+            iterations: int = 6, r_min: float = 1e-6, tol: float = 1e-13
+            ) -> tuple[float, float, tuple[float, float, float, float]] | None:
+    """mlfix.ml_fix for one element, started from min_s1: (x, y, cov (c00, c01, c10, c11)) or
+    None where it is not ok (fewer than two bearings, no pair, a singular information)."""
+    f0 = min_s1(th, g, "inf", ref, bounded)
+    have = [i for i in range(g.n) if th[i] == th[i]]
+    if f0 is None or len(have) < 2:
+        return None
+    bs = g.beacons
+    obs = [(th[i], 1.0 / sigma[i] ** 2, bs[i][0], bs[i][1]) for i in have]
+    px, py = f0.x, f0.y
+    r_min2 = r_min**2
+    i00 = i01 = i11 = 0.0
+    for it in range(iterations + 1):
+        i00 = i01 = i11 = g0 = g1 = c0 = 0.0
+        for z, wb, bx, by in obs:
+            dx, dy = px - bx, py - by
+            r2 = dx * dx + dy * dy
+            if r2 > r_min2:
+                w = wb
+            else:
+                r2, w = 1.0, 0.0
+            res = wrap1(z - _atan2(dy, dx))
+            hx, hy = -dy / r2, dx / r2
+            whx, why = w * hx, w * hy
+            i00 += whx * hx
+            i01 += whx * hy
+            i11 += why * hy
+            g0 += whx * res
+            g1 += why * res
+            c0 += w * res**2
+        if it == iterations:
+            break
+        v00, v01, v10, v11, _ = inv2x2_1(i00, i01, i01, i11)
+        sx, sy = v00 * g0 + v01 * g1, v10 * g0 + v11 * g1
+        if abs(sx) <= tol and abs(sy) <= tol:  # converged: stays put (a NaN step does not)
+            break
+        best_c, best = _INF, None
+        for a in _STEPS:  # backtracking: the first of the least costs (argmin), NaN first
+            cx, cy = px + a * sx, py + a * sy
+            cost = 0.0
+            for z, wb, bx, by in obs:
+                cost += wb * wrap1(z - _atan2(cy - by, cx - bx)) ** 2
+            if cost != cost:
+                best = None
+                break
+            if cost < best_c:
+                best_c, best = cost, (cx, cy)
+        if best is not None and best_c < c0:
+            px, py = best
+    c00, c01, c10, c11, det = inv2x2_1(i00, i01, i01, i11)
+    scale = max(i00 * i11, 1e-300)
+    if not (det > 1e-12 * scale and _isfinite(px) and _isfinite(py)):
+        return None
+    if not (_isfinite(c00) and _isfinite(c01) and _isfinite(c10) and _isfinite(c11)):
+        return None
+    return px, py, (c00, c01, c10, c11)

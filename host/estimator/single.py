@@ -1,0 +1,447 @@
+"""The strategies at batch 1 (the daemon's shape) in Python floats: the same estimates, faster.
+
+`make_estimator(..., batch=1)` builds these unless the option ``scalar=False`` asks for the
+numpy path. Each class is its batched strategy (PairKF, MLStatic, BearingEKF) with the per-epoch
+work in host.estimator.scalar: state in lists (x, P rows, the latest bearings), numpy only in
+what leaves (an Estimate of (1, ...) arrays, built once per new state). The batched attributes
+(x, P, latest, latest_t, init, pair, S) stay readable as (1, ...) arrays. Tests
+(tests/host/estimator/test_scalar.py) hold every method to the numpy path's estimates to 1e-9.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from host.estimator.estimators import (
+    P_INVALID,
+    SCALAR_CLASSES,
+    BearingEKF,
+    Estimate,
+    Estimator,
+    MLStatic,
+    PairKF,
+)
+from host.estimator.geometry import S_MAX
+from host.estimator.mlfix import use_bounded
+from host.estimator.scalar import (
+    Mat,
+    Vec,
+    average1,
+    ct_predict1,
+    geom1,
+    min_s1,
+    ml_fix1,
+    predict1,
+    sensitivity1,
+    update_bearing1,
+    update_position1,
+)
+
+__all__ = ["PairKF1", "MLStatic1", "BearingEKF1"]
+
+_NAN = math.nan
+_INF = math.inf
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+class _Single:
+    """What every batch-1 strategy shares: the latest bearings, a state, the Estimate."""
+
+    n: int
+    dim: int
+    q: float
+    motion: str
+    t: float | None
+
+    def _setup1(self: Estimator) -> None:  # type: ignore[misc]
+        """Float forms of the layout, once (after Estimator.__init__)."""
+        self._g1 = geom1(self.geom)
+        self._bounded = use_bounded(self.opts.search, self.n)
+        self._var1 = [float(v) for v in self.var[0]]
+        self._sig1 = [float(v) for v in self.sigma[0]]
+        self._bxy = [tuple(b) for b in self.beacons.tolist()]
+
+    def _reset1(self) -> None:
+        n, dim = self.n, self.dim
+        self._lat: Vec = [_NAN] * n
+        self._lat_t: Vec = [-_INF] * n
+        self._x: Vec = [0.0] * dim
+        self._P: Mat = [[P_INVALID if i == j else 0.0 for j in range(dim)] for i in range(dim)]
+        self._init = False
+        self.t = None
+        self._pair = (-1, -1)
+        self._S = -1.0
+        self._version = 0
+        self._cached: Estimate | None = None
+        self._cached_key: tuple[int, float] | None = None
+
+    # -- the batched attributes, as (1, ...) arrays for readers --------------------------------
+    @property
+    def latest(self) -> NDArray[np.float64]:
+        return _frozen(np.array([self._lat]))
+
+    @property
+    def latest_t(self) -> NDArray[np.float64]:
+        return _frozen(np.array([self._lat_t]))
+
+    @property
+    def x(self) -> NDArray[np.float64]:
+        return _frozen(np.array([self._x]))
+
+    @property
+    def P(self) -> NDArray[np.float64]:  # noqa: N802 - the filter's name for it
+        return _frozen(np.array([self._P]))
+
+    @property
+    def init(self) -> NDArray[np.bool_]:
+        return _frozen(np.array([self._init]))
+
+    @property
+    def pair(self) -> NDArray[np.int64]:
+        return _frozen(np.array([self._pair], dtype=np.int64))
+
+    @property
+    def S(self) -> NDArray[np.float64]:  # noqa: N802 - the estimate's name for it
+        return _frozen(np.array([self._S]))
+
+    # -- interface ------------------------------------------------------------------------------
+    def observe(self, t: float, i: int, theta: object) -> None:
+        """Estimator.observe: one bearing (shape (1,) or a scalar) from beacon i at t s."""
+        if not (0 <= int(i) < self.n):
+            raise IndexError(f"beacon index {i} out of range 0..{self.n - 1}")
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError("observation time must be finite")
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        if th.shape[0] != 1:
+            raise ValueError(f"theta must have shape (1,), got {th.shape}")
+        v = float(th[0])
+        i = int(i)
+        self._version += 1
+        if math.isfinite(v) and t >= self._lat_t[i]:
+            self._lat[i] = v
+            self._lat_t[i] = t
+        self._on_bearing1(t, i, v)
+
+    def lost(self, i: int, mask: object = None) -> None:
+        """Estimator.lost: beacon i's latest bearing is void (where mask (1,) says, default
+        yes)."""
+        if not (0 <= int(i) < self.n):
+            raise IndexError(f"beacon index {i} out of range 0..{self.n - 1}")
+        self._version += 1
+        if mask is not None and not bool(np.asarray(mask, dtype=bool).reshape(-1)[0]):
+            return
+        self._lat[int(i)] = _NAN
+        self._lat_t[int(i)] = -_INF
+
+    def estimate(self, t: float) -> Estimate:
+        """Estimator.estimate: the state predicted to t (cached until the next observation)."""
+        self._settle()
+        t = float(t)
+        key = (self._version, t)
+        if self._cached_key == key and self._cached is not None:
+            return self._cached
+        x, p = self._x, self._P
+        if self._predicts and self._init and self.t is not None and t > self.t:
+            x, p = self._predict1(x, p, t - self.t)
+        e = self._package1(t, x, p)
+        self._cached, self._cached_key = e, key
+        return e
+
+    _predicts = True  # ml-static has no motion model: its estimate is the last fix
+
+    # -- helpers ----------------------------------------------------------------------------------
+    def _on_bearing1(self, t: float, i: int, th: float) -> None:
+        raise NotImplementedError
+
+    def _settle(self) -> None:
+        pass
+
+    def _fresh1(self, t: float) -> Vec:
+        lim = t - self.opts.max_age
+        return [v if s >= lim else _NAN for v, s in zip(self._lat, self._lat_t, strict=True)]
+
+    def _ref1(self) -> tuple[float, float] | None:
+        if not self._init:
+            return None
+        x, y = self._x[0], self._x[1]
+        return (x, y) if math.isfinite(x) and math.isfinite(y) else None
+
+    def _predict1(self, x: Vec, p: Mat, dt: float) -> tuple[Vec, Mat]:
+        if self.motion == "ct":
+            return ct_predict1(x, p, dt, self.q, self.opts.q_turn)
+        return predict1(x, p, dt, self.q)
+
+    def _advance1(self, t: float) -> None:
+        """Estimator._advance: predict an initialised state to t (never backwards)."""
+        if self.t is None:
+            self.t = t
+            return
+        if t > self.t:
+            if self._init:
+                x, p = self._predict1(self._x, self._P, t - self.t)
+                if p[0][0] + p[1][1] <= self.opts.lost_var:
+                    self._x, self._P = x, p
+                else:
+                    self._init = False
+            self.t = t
+
+    def _start1(self, px: float, py: float, cov: tuple[float, float, float, float]) -> None:
+        """Estimator._start: the state at (px, py) with cov, a zero-mean velocity."""
+        dim = self.dim
+        x = [0.0] * dim
+        x[0], x[1] = px, py
+        p = [[0.0] * dim for _ in range(dim)]
+        p[0][0], p[0][1], p[1][0], p[1][1] = cov
+        p[2][2] = p[3][3] = self.opts.v0_std**2
+        if dim == 5:
+            p[4][4] = self.opts.turn_std0**2
+        self._x, self._P, self._init = x, p, True
+
+    def _package1(self, t: float, x: Vec, p: Mat) -> Estimate:
+        """Estimator._package of the state (x, p) at t."""
+        x4 = x[:4]
+        p4 = [row[:4] for row in p[:4]]
+        ok = (self._init and p4[0][0] + p4[1][1] <= self.opts.lost_var
+              and math.isfinite(sum(x4) + sum(map(sum, p4))))
+        if not ok and self._init and p4[0][0] + p4[1][1] <= self.opts.lost_var:
+            # the sum can overflow where every number is finite: ask each
+            ok = all(map(math.isfinite, x4)) and all(math.isfinite(v) for r in p4 for v in r)
+        if ok:
+            xa, pa = np.array([x4]), np.array([p4])
+            pair, s = self._pair, self._S
+        else:
+            xa = np.zeros((1, 4))
+            pa = np.eye(4)[None] * P_INVALID
+            pair, s = (-1, -1), -1.0
+        return Estimate(t, _frozen(xa), _frozen(pa),
+                        _frozen(np.array([pair], dtype=np.int64)), _frozen(np.array([s])),
+                        _frozen(np.array([ok])))
+
+
+class PairKF1(_Single, PairKF):
+    """PairKF (mins-* and avg-*) at batch 1 in floats."""
+
+    def __init__(self, *args: object, **kw: object) -> None:
+        super().__init__(*args, **kw)  # type: ignore[arg-type]
+        self._setup1()
+        self._rf = None if self.r_fixed is None else tuple(
+            float(v) for v in np.asarray(self.r_fixed[0]).reshape(-1))
+
+    def reset(self) -> None:
+        self._reset1()
+        self._pending: float | None = None
+
+    def _on_bearing1(self, t: float, i: int, th: float) -> None:
+        if self._pending is not None and t > self._pending:
+            self._flush(self._pending)
+            self._pending = None
+        self._pending = t if self._pending is None else max(self._pending, t)
+
+    def _settle(self) -> None:
+        if self._pending is not None:
+            self._flush(self._pending)
+            self._pending = None
+
+    def _flush(self, t: float) -> None:
+        """PairKF._flush: one epoch's fix into the KF."""
+        self._advance1(t)
+        assert self.t is not None
+        th = self._fresh1(self.t)
+        lagged = self._aligned1(th) if self.align else None
+        if lagged is not None:
+            th = lagged[0]
+        ref = self._ref1()
+        hv = None
+        if self.average:
+            a = average1(th, self._g1, ref, self._bounded)
+            if a is None:
+                return
+            fx, fy, jx, jy = a
+            s = sensitivity1(jx, jy, self.opts.norm)
+            pair = (-1, -1)
+            if self._rf is None:
+                var = [v if th_n == th_n else 0.0
+                       for v, th_n in zip(self._var1, th, strict=True)]
+                wx = [j * v for j, v in zip(jx, var, strict=True)]
+                wy = [j * v for j, v in zip(jy, var, strict=True)]
+                r00 = sum(a * b for a, b in zip(wx, jx, strict=True))
+                r01 = sum(a * b for a, b in zip(wx, jy, strict=True))
+                r10 = sum(a * b for a, b in zip(wy, jx, strict=True))
+                r11 = sum(a * b for a, b in zip(wy, jy, strict=True))
+                r = (r00, r01, r10, r11)
+            if lagged is not None:
+                _, age, grad = lagged
+                cx = [j * a for j, a in zip(jx, age, strict=True)]
+                cy = [j * a for j, a in zip(jy, age, strict=True)]
+                hv = (-sum(c * g[0] for c, g in zip(cx, grad, strict=True)),
+                      -sum(c * g[1] for c, g in zip(cx, grad, strict=True)),
+                      -sum(c * g[0] for c, g in zip(cy, grad, strict=True)),
+                      -sum(c * g[1] for c, g in zip(cy, grad, strict=True)))
+        else:
+            f = min_s1(th, self._g1, self.opts.norm, ref, self._bounded)
+            if f is None:
+                return
+            fx, fy, s, pair = f.x, f.y, f.s, (f.i, f.j)
+            j00, j01, j10, j11 = f.jac
+            if self._rf is None:
+                v0, v1 = self._var1[f.i], self._var1[f.j]
+                a0, a1, b0, b1 = j00 * v0, j01 * v1, j10 * v0, j11 * v1
+                r = (a0 * j00 + a1 * j01, a0 * j10 + a1 * j11,
+                     b0 * j00 + b1 * j01, b0 * j10 + b1 * j11)
+            if lagged is not None:
+                _, age, grad = lagged
+                g0, g1 = grad[f.i], grad[f.j]
+                a0, a1 = j00 * age[f.i], j01 * age[f.j]
+                b0, b1 = j10 * age[f.i], j11 * age[f.j]
+                hv = (-(a0 * g0[0] + a1 * g1[0]), -(a0 * g0[1] + a1 * g1[1]),
+                      -(b0 * g0[0] + b1 * g1[0]), -(b0 * g0[1] + b1 * g1[1]))
+        if self._rf is not None:
+            r = self._rf
+        if not s <= S_MAX:
+            return
+        if self._init:
+            self._x, self._P = update_position1(self._x, self._P, fx, fy, r, hv)
+        else:
+            self._start1(fx, fy, r)
+        self._pair, self._S = pair, s
+
+    def _aligned1(self, th: Vec) -> tuple[Vec, Vec, list[tuple[float, float]]] | None:
+        """PairKF._aligned for one element: (bearings at the state's time, age, ∂θ/∂p)."""
+        if not self._init:
+            return None
+        assert self.t is not None
+        t = self.t
+        late = [th_n == th_n and t - s > 0.0 for th_n, s in zip(th, self._lat_t, strict=True)]
+        if not any(late):
+            return None
+        px, py, vx, vy = self._x[0], self._x[1], self._x[2], self._x[3]
+        out, ages, grads = [], [], []
+        for th_n, s, lt, (bx, by) in zip(th, self._lat_t, late, self._bxy, strict=True):
+            age = t - s if lt else 0.0
+            dx, dy = px - bx, py - by
+            r2 = max(dx * dx + dy * dy, 1e-12)
+            g = (dy * (-1.0 / r2), dx * (1.0 / r2))
+            out.append(th_n + age * (g[0] * vx + g[1] * vy))
+            ages.append(age)
+            grads.append(g)
+        return out, ages, grads
+
+
+class MLStatic1(_Single, MLStatic):
+    """MLStatic at batch 1 in floats."""
+
+    _predicts = False
+
+    def __init__(self, *args: object, **kw: object) -> None:
+        super().__init__(*args, **kw)  # type: ignore[arg-type]
+        self._setup1()
+
+    def reset(self) -> None:
+        self._reset1()
+        self._pending: float | None = None
+
+    _on_bearing1 = PairKF1._on_bearing1
+    _settle = PairKF1._settle
+
+    def _flush(self, t: float) -> None:
+        th = self._fresh1(t)
+        f = ml_fix1(th, self._sig1, self._g1, self._ref1(), self._bounded)
+        self.t = t
+        if f is None:
+            return
+        self._start1(f[0], f[1], f[2])
+
+
+class BearingEKF1(_Single, BearingEKF):
+    """BearingEKF (ekf-angle, bearing-filter) at batch 1 in floats."""
+
+    def __init__(self, *args: object, **kw: object) -> None:
+        super().__init__(*args, **kw)  # type: ignore[arg-type]
+        self._setup1()
+
+    def reset(self) -> None:
+        self._reset1()
+        self._rejected_run = 0
+        self._wait_start = _NAN
+        self.updates = 0
+        self.rejections = 0
+
+    @property
+    def rejected_run(self) -> NDArray[np.int64]:
+        return _frozen(np.array([self._rejected_run], dtype=np.int64))
+
+    @property
+    def wait_start(self) -> NDArray[np.float64]:
+        return _frozen(np.array([self._wait_start]))
+
+    def _on_bearing1(self, t: float, i: int, th: float) -> None:
+        self._advance1(t)
+        assert self.t is not None
+        lag = self.t - t
+        if self.best:
+            it, gate = self.opts.iterations, self.opts.gate
+        else:
+            it, gate = 1, _INF
+        if self._init and math.isfinite(th):
+            bx, by = self._bxy[i]
+            self._x, self._P, applied, _ = update_bearing1(
+                self._x, self._P, th, bx, by, self._var1[i], lag=lag, iterations=it, gate=gate)
+            if applied:
+                self.updates += 1
+                self._rejected_run = max(self._rejected_run - 1, 0)
+            else:
+                self.rejections += 1
+                self._rejected_run += 1
+                if self._rejected_run > self.opts.reinit_after:
+                    self._init = False
+                    self._rejected_run = 0
+                    self._wait_start = self.t
+        self._try_start1(t)
+
+    def _try_start1(self, t: float) -> None:
+        """BearingEKF._try_start for one element."""
+        if self._init:
+            return
+        assert self.t is not None
+        th = self._fresh1(self.t)
+        if self._wait_start != self._wait_start:
+            self._wait_start = t
+        have = [n for n in range(self.n) if th[n] == th[n]]
+        count = len(have)
+        if self.best:
+            f = ml_fix1(th, self._sig1, self._g1, None, self._bounded)
+            if f is None:
+                return
+            px, py, (c00, c01, c10, c11) = f
+        else:
+            m = min_s1(th, self._g1, self.opts.norm, None, self._bounded)
+            if m is None:
+                return
+            px, py = m.x, m.y
+            j00, j01, j10, j11 = m.jac
+            v0, v1 = self._var1[m.i], self._var1[m.j]
+            a0, a1, b0, b1 = j00 * v0, j01 * v1, j10 * v0, j11 * v1
+            c00, c01 = a0 * j00 + a1 * j01, a0 * j10 + a1 * j11
+            c10, c11 = b0 * j00 + b1 * j01, b0 * j10 + b1 * j11
+        age = self.t - min((self._lat_t[n] for n in have), default=_INF)
+        if not math.isfinite(age):
+            age = 0.0
+        grow = (self.opts.v0_std * age) ** 2
+        c00, c11 = c00 + grow, c11 + grow
+        trace = c00 + c11
+        waited = (self.t - self._wait_start) >= self.opts.init_wait
+        ready = count >= self.n or trace <= self.opts.init_var_max or waited
+        if count >= 2 and ready:
+            self._start1(px, py, (c00, c01, c10, c11))
+            self._wait_start = _NAN
+
+
+SCALAR_CLASSES.update({"pair": PairKF1, "ml": MLStatic1, "bearing": BearingEKF1})
