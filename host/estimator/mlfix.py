@@ -2,7 +2,8 @@
 
 Minimises Σ_i wrap(θ_i − atan2(p − B_i))² / σ_i² over p, batched over a leading axis, started
 from the minimum-sensitivity pair fix. Each step solves the 2×2 normal equations in closed form
-and backtracks (1, ½, ¼, ⅛) when the cost does not fall. The returned covariance is the inverse
+and backtracks (1, ½, ¼, ⅛) when the cost does not fall (a step too small for the cost to
+resolve is taken whole). The returned covariance is the inverse
 Fisher information at the fix (the Cramér–Rao bound there).
 """
 
@@ -25,6 +26,9 @@ __all__ = ["ml_fix", "min_s_fix"]
 
 Array = NDArray[np.float64]
 _STEPS = np.array([1.0, 0.5, 0.25, 0.125])
+#: A Gauss–Newton step whose predicted cost decrease is below FLAT × the cost is taken whole,
+#: untested (~5000 ulp of the cost: far above its rounding, far below any step that matters).
+FLAT = 1e-12
 
 
 SEARCHES = ("auto", "full", "bounded")
@@ -139,8 +143,12 @@ def ml_fix(
         cand = p[:, None, :] + _STEPS[None, :, None] * step[:, None, :]
         costs = _cost(cand, th[:, None, :], w_base[:, None, :], beacons)
         best = costs.argmin(axis=-1)
-        better = active & (costs[rows, best] < c0)
-        p = np.where(better[:, None], cand[rows, best], p)
+        # The full step where its predicted decrease gᵀ·step is below what the cost can
+        # resolve (FLAT × c0): there a cost test would be decided by rounding, leaving the fix
+        # defined only to ~1e-8 (the float path and the batch would part there).
+        flat = (g * step).sum(axis=-1) <= FLAT * c0
+        better = active & ((costs[rows, best] < c0) | flat)
+        p = np.where(better[:, None], np.where(flat[:, None], cand[:, 0], cand[rows, best]), p)
     cov, det = inv2x2(info)
     scale = np.maximum(info[:, 0, 0] * info[:, 1, 1], 1e-300)
     ok = ok0 & (have.sum(axis=-1) >= 2) & (det > 1e-12 * scale) & np.isfinite(p).all(axis=-1)

@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 from host.estimator.geometry import _SIN_EPS, S_MAX, PairGeometry
+from host.estimator.mlfix import FLAT
 from host.estimator.pairsearch import K0, K_AVG, MARGIN
 
 __all__ = [
@@ -436,19 +437,23 @@ def ml_fix1(th: Vec, sigma: Vec, g: Geom1, ref: tuple[float, float] | None, boun
             i11 += why * hy
             g0 += whx * res
             g1 += why * res
-            c0 += w * res**2
+            c0 += w * (res * res)
         if it == iterations:
             break
         v00, v01, v10, v11, _ = inv2x2_1(i00, i01, i01, i11)
         sx, sy = v00 * g0 + v01 * g1, v10 * g0 + v11 * g1
         if abs(sx) <= tol and abs(sy) <= tol:  # converged: stays put (a NaN step does not)
             break
+        if g0 * sx + g1 * sy <= FLAT * c0:  # below what the cost resolves: the whole step
+            px, py = px + sx, py + sy
+            continue
         best_c, best = _INF, None
         for a in _STEPS:  # backtracking: the first of the least costs (argmin), NaN first
             cx, cy = px + a * sx, py + a * sy
             cost = 0.0
             for z, wb, bx, by in obs:
-                cost += wb * wrap1(z - _atan2(cy - by, cx - bx)) ** 2
+                res = wrap1(z - _atan2(cy - by, cx - bx))
+                cost += wb * (res * res)
             if cost != cost:
                 best = None
                 break
