@@ -4,8 +4,10 @@
 host.estimator.estimators for the interface and the strategy names (METHODS).
 """
 
-from host.estimator import intkf  # noqa: F401 (registers mins-fixed-int)
-from host.estimator import single  # noqa: F401 (registers the batch-1 float path)
+from host.estimator import (
+    intkf,  # noqa: F401 (registers mins-fixed-int)
+    single,  # noqa: F401 (registers the batch-1 float path)
+)
 from host.estimator.calibration import (
     calibrate_rc,
     default_calibration_locations,

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from operator import mul
 
 from host.estimator.geometry import _SIN_EPS, S_MAX, PairGeometry
 from host.estimator.mlfix import FLAT
@@ -245,17 +246,6 @@ def sensitivity1(jx: Vec, jy: Vec, norm: str) -> float:
 
 
 # ------------------------------------------------------------------------------ Kalman steps
-def _mm(a: Mat, b: Mat) -> Mat:
-    """a @ b for lists of rows."""
-    cols = list(zip(*b, strict=True))
-    return [[sum(x * y for x, y in zip(r, c, strict=True)) for c in cols] for r in a]
-
-
-def _mmt(a: Mat, b: Mat) -> Mat:
-    """a @ bᵀ for lists of rows."""
-    return [[sum(x * y for x, y in zip(r, c, strict=True)) for c in b] for r in a]
-
-
 def predict1(x: Vec, p: Mat, dt: float, q: float) -> tuple[Vec, Mat]:
     """kalman.predict for one element: F P Fᵀ + Q, F = [[I, dt I], [0, I]] written out."""
     if dt == 0.0:
@@ -299,7 +289,9 @@ def ct_predict1(x: Vec, p: Mat, dt: float, q: float, q_w: float) -> tuple[Vec, M
          [0.0, 0.0, s, c, dt * (cvx - svy)],
          [0.0, 0.0, 0.0, 0.0, 1.0]]
     xn = [x[0] + a * vx - b * vy, x[1] + b * vx + a * vy, cvx - svy, svx + cvy, w]
-    pn = _mmt(_mm(f, p), f)
+    # G = F P, then G Fᵀ
+    g = [[sum(map(mul, fr, col)) for col in zip(*p, strict=True)] for fr in f]
+    pn = [[sum(map(mul, gr, fr)) for fr in f] for gr in g]
     qa, qb, qc = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
     pn[0][0] += qa
     pn[1][1] += qa
@@ -323,46 +315,66 @@ def inv2x2_1(a00: float, a01: float, a10: float, a11: float
 
 def update_position1(x: Vec, p: Mat, zx: float, zy: float, r: tuple[float, float, float, float],
                      hv: tuple[float, float, float, float] | None = None) -> tuple[Vec, Mat]:
-    """kalman.update_position for one element (state of 4): Joseph form, H = [I, hv]."""
-    y0, y1 = zx - x[0], zy - x[1]
+    """kalman.update_position for one element (state of 4): Joseph form, H = [I, hv].
+
+    The products are written with H's shape (columns 2, 3 of H are hv, or zero):
+    A = (I − KH) P = P − K (HP), then A (I − KH)ᵀ + K R Kᵀ = A + (K R − A Hᵀ) Kᵀ.
+    """
+    p0, p1, p2, p3 = p
     if hv is None:
-        h = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0))
         ph = [(row[0], row[1]) for row in p]  # P Hᵀ
-        s00, s01 = p[0][0] + r[0], p[0][1] + r[1]
-        s10, s11 = p[1][0] + r[2], p[1][1] + r[3]
+        hp0, hp1 = p0, p1  # H P
     else:
-        h = ((1.0, 0.0, hv[0], hv[1]), (0.0, 1.0, hv[2], hv[3]))
-        h0, h1 = h
-        ph = [(sum(a * b for a, b in zip(row, h0, strict=True)),
-               sum(a * b for a, b in zip(row, h1, strict=True))) for row in p]
-        s00 = sum(h0[k] * ph[k][0] for k in range(4)) + r[0]
-        s01 = sum(h0[k] * ph[k][1] for k in range(4)) + r[1]
-        s10 = sum(h1[k] * ph[k][0] for k in range(4)) + r[2]
-        s11 = sum(h1[k] * ph[k][1] for k in range(4)) + r[3]
+        h00, h01, h10, h11 = hv
+        ph = [(row[0] + row[2] * h00 + row[3] * h01, row[1] + row[2] * h10 + row[3] * h11)
+              for row in p]
+        hp0 = [a + h00 * c + h01 * d for a, c, d in zip(p0, p2, p3, strict=True)]
+        hp1 = [a + h10 * c + h11 * d for a, c, d in zip(p1, p2, p3, strict=True)]
+    # S = H P Hᵀ + R: rows 0, 1 of P Hᵀ, plus hv times its rows 2, 3
+    if hv is None:
+        s00, s01 = ph[0][0] + r[0], ph[0][1] + r[1]
+        s10, s11 = ph[1][0] + r[2], ph[1][1] + r[3]
+    else:
+        s00 = ph[0][0] + h00 * ph[2][0] + h01 * ph[3][0] + r[0]
+        s01 = ph[0][1] + h00 * ph[2][1] + h01 * ph[3][1] + r[1]
+        s10 = ph[1][0] + h10 * ph[2][0] + h11 * ph[3][0] + r[2]
+        s11 = ph[1][1] + h10 * ph[2][1] + h11 * ph[3][1] + r[3]
     i00, i01, i10, i11, _ = inv2x2_1(s00, s01, s10, s11)
     k = [(a * i00 + b * i10, a * i01 + b * i11) for a, b in ph]
+    y0, y1 = zx - x[0], zy - x[1]
     xn = [x[j] + (k[j][0] * y0 + k[j][1] * y1) for j in range(4)]
-    h0, h1 = h
-    i_kh = [[(1.0 if j == c else 0.0) - (k[j][0] * h0[c] + k[j][1] * h1[c]) for c in range(4)]
-            for j in range(4)]
-    kr = [(a * r[0] + b * r[2], a * r[1] + b * r[3]) for a, b in k]
-    joseph = _mmt(_mm(i_kh, p), i_kh)
-    pn = [[joseph[j][c] + (kr[j][0] * k[c][0] + kr[j][1] * k[c][1]) for c in range(4)]
-          for j in range(4)]
+    amat = [[v - (ka * a + kb * b) for v, a, b in zip(row, hp0, hp1, strict=True)]
+            for row, (ka, kb) in zip(p, k, strict=True)]
+    r00, r01, r10, r11 = r
+    pn = []
+    for row, (ka, kb) in zip(amat, k, strict=True):
+        if hv is None:
+            ah0, ah1 = row[0], row[1]
+        else:
+            ah0 = row[0] + row[2] * h00 + row[3] * h01
+            ah1 = row[1] + row[2] * h10 + row[3] * h11
+        u0 = (ka * r00 + kb * r10) - ah0
+        u1 = (ka * r01 + kb * r11) - ah1
+        pn.append([v + (u0 * c0 + u1 * c1) for v, (c0, c1) in zip(row, k, strict=True)])
     return xn, pn
 
 
 def update_bearing1(x: Vec, p: Mat, z: float, bx: float, by: float, var: float, *,
                     lag: float = 0.0, iterations: int = 1, gate: float = _INF,
                     r_min: float = 1e-6) -> tuple[Vec, Mat, bool, float]:
-    """kalman.update_bearing for one element (state of D ≥ 4): (x, P, applied, d2)."""
+    """kalman.update_bearing for one element (state of D ≥ 4): (x, P, applied, d2).
+
+    h has four nonzero entries at most ([∂/∂x, ∂/∂y, −lag ∂/∂x, −lag ∂/∂y]); the Joseph form is
+    A = P − k (hᵀP), then A (I − k hᵀ)ᵀ + var k kᵀ = A + (var k − A h) kᵀ.
+    """
     dim = len(x)
     x0 = x
     xi = x
     ok = True
     d2 = 0.0
     k: Vec = [0.0] * dim
-    h: Vec = [0.0] * dim
+    h0 = h1 = h2 = h3 = 0.0
+    p0, p1, p2, p3 = p[0], p[1], p[2], p[3]
     for it in range(max(1, iterations)):
         if lag == 0.0:
             dx, dy = xi[0] - bx, xi[1] - by
@@ -372,30 +384,32 @@ def update_bearing1(x: Vec, p: Mat, z: float, bx: float, by: float, var: float, 
         near = r2 < r_min**2
         if near:
             r2 = 1.0
-        h = [0.0] * dim
-        h[0] = -dy / r2
-        h[1] = dx / r2
+        h0 = -dy / r2
+        h1 = dx / r2
         if lag != 0.0:
-            h[2] = -lag * h[0]
-            h[3] = -lag * h[1]
+            h2, h3 = -lag * h0, -lag * h1
         nu = wrap1(z - _atan2(dy, dx))
         if it > 0:  # Gauss–Newton: linearised about xi, not the prior
-            nu = nu - sum(h[j] * (x0[j] - xi[j]) for j in range(dim))
-        ph = [sum(a * b for a, b in zip(row, h, strict=True)) for row in p]
-        s = sum(h[j] * ph[j] for j in range(dim)) + var
+            nu = nu - (h0 * (x0[0] - xi[0]) + h1 * (x0[1] - xi[1])
+                       + h2 * (x0[2] - xi[2]) + h3 * (x0[3] - xi[3]))
+        ph = [row[0] * h0 + row[1] * h1 + row[2] * h2 + row[3] * h3 for row in p]
+        s = (h0 * ph[0] + h1 * ph[1] + h2 * ph[2] + h3 * ph[3]) + var
         k = [v / s for v in ph]
         if it == 0:
             d2 = nu**2 / s
             ok = (not near) and d2 <= gate and _isfinite(z)
             if not ok:
                 break
-        step = nu if ok else 0.0
-        xi = [x0[j] + k[j] * step for j in range(dim)]
+        xi = [a + b * nu for a, b in zip(x0, k, strict=True)]
     if not ok:
         return x0, _sym1(p), False, d2
-    i_kh = [[(1.0 if j == c else 0.0) - k[j] * h[c] for c in range(dim)] for j in range(dim)]
-    joseph = _mmt(_mm(i_kh, p), i_kh)
-    pn = [[joseph[j][c] + var * (k[j] * k[c]) for c in range(dim)] for j in range(dim)]
+    hp = [h0 * a + h1 * b + h2 * c + h3 * d for a, b, c, d in zip(p0, p1, p2, p3, strict=True)]
+    amat = [[v - kj * w for v, w in zip(row, hp, strict=True)]
+            for row, kj in zip(p, k, strict=True)]
+    pn = []
+    for row, kj in zip(amat, k, strict=True):
+        u = var * kj - (row[0] * h0 + row[1] * h1 + row[2] * h2 + row[3] * h3)
+        pn.append([v + u * kc for v, kc in zip(row, k, strict=True)])
     return xi, _sym1(pn), True, d2
 
 

@@ -119,10 +119,13 @@ class _Single:
         t = float(t)
         if not math.isfinite(t):
             raise ValueError("observation time must be finite")
-        th = np.asarray(theta, dtype=float).reshape(-1)
-        if th.shape[0] != 1:
-            raise ValueError(f"theta must have shape (1,), got {th.shape}")
-        v = float(th[0])
+        if type(theta) is np.ndarray and theta.shape == (1,):  # the daemon's call
+            v = float(theta[0])
+        else:
+            th = np.asarray(theta, dtype=float).reshape(-1)
+            if th.shape[0] != 1:
+                raise ValueError(f"theta must have shape (1,), got {th.shape}")
+            v = float(th[0])
         i = int(i)
         self._version += 1
         if math.isfinite(v) and t >= self._lat_t[i]:
@@ -323,15 +326,20 @@ class PairKF1(_Single, PairKF):
         if not any(late):
             return None
         px, py, vx, vy = self._x[0], self._x[1], self._x[2], self._x[3]
-        out, ages, grads = [], [], []
-        for th_n, s, lt, (bx, by) in zip(th, self._lat_t, late, self._bxy, strict=True):
-            age = t - s if lt else 0.0
+        out = list(th)
+        ages = [0.0] * self.n
+        grads = [(0.0, 0.0)] * self.n  # a beacon without a bearing: age 0, so no term
+        for n, lt in enumerate(late):
+            if not lt:
+                continue
+            bx, by = self._bxy[n]
             dx, dy = px - bx, py - by
             r2 = max(dx * dx + dy * dy, 1e-12)
             g = (dy * (-1.0 / r2), dx * (1.0 / r2))
-            out.append(th_n + age * (g[0] * vx + g[1] * vy))
-            ages.append(age)
-            grads.append(g)
+            age = t - self._lat_t[n]
+            out[n] = th[n] + age * (g[0] * vx + g[1] * vy)
+            ages[n] = age
+            grads[n] = g
         return out, ages, grads
 
 
