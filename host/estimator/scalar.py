@@ -17,6 +17,7 @@ the robot. States are lists: x [x, y, vx, vy(, ω)], P a list of rows.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from operator import mul
 
@@ -120,10 +121,11 @@ def tri1(th: Vec, p: tuple[int, int, float, float, float, float, float]
 
 
 def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
-    """The min-S pair among the beacons `sel` (with bearings), visited as pairsearch._best
+    """The min-S pair among the beacons `sel` (all with bearings), visited as pairsearch._best
     visits slots (i < j in sel's order): the first minimum wins."""
     best = None
     best_s = _INF
+    best_m = -1
     pid, pairs = g.pid, g.pairs
     k = 7 if fro else 6
     for a in range(len(sel)):
@@ -139,84 +141,68 @@ def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
     return Fix1(best[0], best[1], best[2:6], best_s, p[0], p[1])
 
 
-def _full1(th: Vec, g: Geom1, fro: bool) -> Fix1 | None:
-    """mlfix.min_s_fix's full search: every pair in lexicographic order."""
-    best = None
-    best_s = _INF
-    k = 7 if fro else 6
-    have = [i for i in range(g.n) if th[i] == th[i]]
-    pid, pairs = g.pid, g.pairs
-    for a in range(len(have)):
-        row = pid[have[a]]
-        for b in range(a + 1, len(have)):
-            m = row[have[b]]
-            f = tri1(th, pairs[m])
-            if f is not None and f[k] < best_s:
-                best, best_s, best_m = f, f[k], m
-    if best is None:
-        return None
-    p = pairs[best_m]
-    return Fix1(best[0], best[1], best[2:6], best_s, p[0], p[1])
-
-
-def _nearest_first1(th: Vec, g: Geom1, ref: tuple[float, float] | None
+def _nearest_first1(have: list[int], g: Geom1, ref: tuple[float, float] | None
                     ) -> tuple[list[int], list[float]]:
-    """pairsearch._nearest_first: beacons with bearings by range from ref (index order without
-    one), then those without (range inf), each group in a stable order; and the ranges."""
-    have = [i for i in range(g.n) if th[i] == th[i]]
-    miss = [i for i in range(g.n) if th[i] != th[i]]
+    """pairsearch._nearest_first over the beacons with bearings `have` (ascending): by range
+    from ref, stably (index order without one); and their ranges. The beacons without a
+    bearing, which _nearest_first puts last at range inf, are left out."""
     if ref is None:
-        r = {i: float(i) for i in have}
-    else:
-        rx, ry = ref
-        bs = g.beacons
-        r = {i: _hypot(rx - bs[i][0], ry - bs[i][1]) for i in have}
+        return have, [float(i) for i in have]
+    rx, ry = ref
+    bs = g.beacons
+    r = {i: _hypot(rx - bs[i][0], ry - bs[i][1]) for i in have}
     order = sorted(have, key=r.__getitem__)
-    return order + miss, [r[i] for i in order] + [_INF] * len(miss)
+    return order, [r[i] for i in order]
 
 
-def _bounded1(th: Vec, g: Geom1, fro: bool, ref: tuple[float, float] | None) -> Fix1 | None:
+def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
+              ref: tuple[float, float] | None) -> Fix1 | None:
     """pairsearch.bounded_min_s for one element."""
     n = g.n
     if ref is None:  # a rough reference: the best pair among the first K0 beacons with bearings
-        order, _ = _nearest_first1(th, g, None)
-        f1 = _best1(th, g, fro, order[:min(K0, n)])
+        f1 = _best1(th, g, fro, have[:K0])
         ref = None if f1 is None else (f1.x, f1.y)
-    order, rs = _nearest_first1(th, g, ref)
+    order, rs = _nearest_first1(have, g, ref)
     k = min(K0, n)
     best = _best1(th, g, fro, order[:k])
     while k < n:
+        if k >= len(rs):  # every beacon with a bearing is in already (the next range is inf)
+            break
         s = _INF if best is None else best.s
-        if (ref is not None and s <= MARGIN * rs[k]) or not _isfinite(rs[k]):
+        if ref is not None and s <= MARGIN * rs[k]:  # the bound: nothing farther can beat it
             break
         k = min(2 * k, n)
         best = _best1(th, g, fro, order[:k])
     return best
 
 
-def min_s1(th: Vec, g: Geom1, norm: str, ref: tuple[float, float] | None, bounded: bool
-           ) -> Fix1 | None:
+def min_s1(th: Vec, have: list[int], g: Geom1, norm: str, ref: tuple[float, float] | None,
+           bounded: bool) -> Fix1 | None:
     """mlfix.min_s_fix for one element: the min-S pair's fix, None where no pair is usable.
-    bounded: the range-bounded search (mlfix.use_bounded decides), else the full one."""
+
+    th (N,) bearings, NaN where missing; have: the beacons with one, ascending. bounded: the
+    range-bounded search (mlfix.use_bounded decides), else the full one (every pair among
+    `have`, in lexicographic order).
+    """
     fro = norm != "inf"
     if bounded:
-        return _bounded1(th, g, fro, ref)
-    return _full1(th, g, fro)
+        return _bounded1(th, have, g, fro, ref)
+    return _best1(th, g, fro, have)
 
 
-def average1(th: Vec, g: Geom1, ref: tuple[float, float] | None, bounded: bool
-             ) -> tuple[float, float, Vec, Vec] | None:
+def average1(th: Vec, have: list[int], g: Geom1, ref: tuple[float, float] | None,
+             bounded: bool) -> tuple[float, float, dict[int, float], dict[int, float]] | None:
     """calibration.pair_average_fix (full) or pairsearch.subset_average (bounded) for one
-    element: (x, y, ∂x/∂θ (N,), ∂y/∂θ (N,)) of the mean of the non-singular pair fixes."""
-    n = g.n
+    element: (x, y, ∂x/∂θ, ∂y/∂θ) of the mean of the non-singular pair fixes; the Jacobian
+    rows as {beacon: value} over the beacons of `have` (every other column is zero)."""
     if bounded:
-        order, _ = _nearest_first1(th, g, ref)
-        sel = [i for i in order[:min(K_AVG, n)] if th[i] == th[i]]
+        sel = _nearest_first1(have, g, ref)[0][:min(K_AVG, g.n)]
     else:
-        sel = [i for i in range(n) if th[i] == th[i]]
+        sel = have
     sx = sy = 0.0
     count = 0
-    jx, jy = [0.0] * n, [0.0] * n
+    jx = dict.fromkeys(have, 0.0)
+    jy = dict.fromkeys(have, 0.0)
     pid, pairs = g.pid, g.pairs
     for a in range(len(sel)):
         row = pid[sel[a]]
@@ -235,13 +221,14 @@ def average1(th: Vec, g: Geom1, ref: tuple[float, float] | None, bounded: bool
     if count == 0:
         return None
     inv_n = 1.0 / count
-    return sx * inv_n, sy * inv_n, [v * inv_n for v in jx], [v * inv_n for v in jy]
+    return (sx * inv_n, sy * inv_n, {i: v * inv_n for i, v in jx.items()},
+            {i: v * inv_n for i, v in jy.items()})
 
 
-def sensitivity1(jx: Vec, jy: Vec, norm: str) -> float:
-    """geometry.sensitivity of one (2, K) Jacobian given as its two rows."""
+def sensitivity1(jx: Iterable[float], jy: Iterable[float], norm: str) -> float:
+    """geometry.sensitivity of one (2, K) Jacobian given as its two rows' nonzero entries."""
     if norm == "inf":
-        return _hypot(max(map(abs, jx)), max(map(abs, jy)))
+        return _hypot(max(map(abs, jx), default=0.0), max(map(abs, jy), default=0.0))
     return _sqrt(sum(v * v for v in jx) + sum(v * v for v in jy))
 
 
@@ -420,13 +407,13 @@ def _sym1(p: Mat) -> Mat:
 
 
 # ------------------------------------------------------------------------------ the ML fix
-def ml_fix1(th: Vec, sigma: Vec, g: Geom1, ref: tuple[float, float] | None, bounded: bool,
+def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, float] | None,
+            bounded: bool,
             iterations: int = 6, r_min: float = 1e-6, tol: float = 1e-13
             ) -> tuple[float, float, tuple[float, float, float, float]] | None:
     """mlfix.ml_fix for one element, started from min_s1: (x, y, cov (c00, c01, c10, c11)) or
     None where it is not ok (fewer than two bearings, no pair, a singular information)."""
-    f0 = min_s1(th, g, "inf", ref, bounded)
-    have = [i for i in range(g.n) if th[i] == th[i]]
+    f0 = min_s1(th, have, g, "inf", ref, bounded)
     if f0 is None or len(have) < 2:
         return None
     bs = g.beacons

@@ -10,6 +10,7 @@ what leaves (an Estimate of (1, ...) arrays, built once per new state). The batc
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -71,6 +72,8 @@ class _Single:
     def _reset1(self) -> None:
         n, dim = self.n, self.dim
         self._lat: Vec = [_NAN] * n
+        self._nan: Vec = [_NAN] * n
+        self._have: list[int] = []  # the beacons whose latest bearing is finite, ascending
         self._lat_t: Vec = [-_INF] * n
         self._x: Vec = [0.0] * dim
         self._P: Mat = [[P_INVALID if i == j else 0.0 for j in range(dim)] for i in range(dim)]
@@ -129,6 +132,8 @@ class _Single:
         i = int(i)
         self._version += 1
         if math.isfinite(v) and t >= self._lat_t[i]:
+            if self._lat[i] != self._lat[i]:
+                bisect.insort(self._have, i)
             self._lat[i] = v
             self._lat_t[i] = t
         self._on_bearing1(t, i, v)
@@ -141,8 +146,11 @@ class _Single:
         self._version += 1
         if mask is not None and not bool(np.asarray(mask, dtype=bool).reshape(-1)[0]):
             return
-        self._lat[int(i)] = _NAN
-        self._lat_t[int(i)] = -_INF
+        i = int(i)
+        if self._lat[i] == self._lat[i]:
+            self._have.remove(i)
+        self._lat[i] = _NAN
+        self._lat_t[i] = -_INF
 
     def estimate(self, t: float) -> Estimate:
         """Estimator.estimate: the state predicted to t (cached until the next observation)."""
@@ -167,9 +175,15 @@ class _Single:
     def _settle(self) -> None:
         pass
 
-    def _fresh1(self, t: float) -> Vec:
+    def _fresh1(self, t: float) -> tuple[Vec, list[int]]:
+        """The latest bearings no older than max_age at t (NaN elsewhere), and their beacons."""
         lim = t - self.opts.max_age
-        return [v if s >= lim else _NAN for v, s in zip(self._lat, self._lat_t, strict=True)]
+        lat_t, lat = self._lat_t, self._lat
+        have = [i for i in self._have if lat_t[i] >= lim]
+        th = self._nan.copy()
+        for i in have:
+            th[i] = lat[i]
+        return th, have
 
     def _ref1(self) -> tuple[float, float] | None:
         if not self._init:
@@ -257,39 +271,41 @@ class PairKF1(_Single, PairKF):
         """PairKF._flush: one epoch's fix into the KF."""
         self._advance1(t)
         assert self.t is not None
-        th = self._fresh1(self.t)
-        lagged = self._aligned1(th) if self.align else None
+        th, have = self._fresh1(self.t)
+        lagged = self._aligned1(th, have) if self.align else None
         if lagged is not None:
             th = lagged[0]
         ref = self._ref1()
         hv = None
         if self.average:
-            a = average1(th, self._g1, ref, self._bounded)
+            a = average1(th, have, self._g1, ref, self._bounded)
             if a is None:
                 return
             fx, fy, jx, jy = a
-            s = sensitivity1(jx, jy, self.opts.norm)
+            s = sensitivity1(jx.values(), jy.values(), self.opts.norm)
             pair = (-1, -1)
-            if self._rf is None:
-                var = [v if th_n == th_n else 0.0
-                       for v, th_n in zip(self._var1, th, strict=True)]
-                wx = [j * v for j, v in zip(jx, var, strict=True)]
-                wy = [j * v for j, v in zip(jy, var, strict=True)]
-                r00 = sum(a * b for a, b in zip(wx, jx, strict=True))
-                r01 = sum(a * b for a, b in zip(wx, jy, strict=True))
-                r10 = sum(a * b for a, b in zip(wy, jx, strict=True))
-                r11 = sum(a * b for a, b in zip(wy, jy, strict=True))
+            if self._rf is None:  # R = J Σθ Jᵀ over the bearings that took part
+                r00 = r01 = r10 = r11 = 0.0
+                for n in have:
+                    v, ax, ay = self._var1[n], jx[n], jy[n]
+                    wx, wy = ax * v, ay * v
+                    r00 += wx * ax
+                    r01 += wx * ay
+                    r10 += wy * ax
+                    r11 += wy * ay
                 r = (r00, r01, r10, r11)
             if lagged is not None:
                 _, age, grad = lagged
-                cx = [j * a for j, a in zip(jx, age, strict=True)]
-                cy = [j * a for j, a in zip(jy, age, strict=True)]
-                hv = (-sum(c * g[0] for c, g in zip(cx, grad, strict=True)),
-                      -sum(c * g[1] for c, g in zip(cx, grad, strict=True)),
-                      -sum(c * g[0] for c, g in zip(cy, grad, strict=True)),
-                      -sum(c * g[1] for c, g in zip(cy, grad, strict=True)))
+                h00 = h01 = h10 = h11 = 0.0
+                for n in have:
+                    cx, cy, (g0, g1) = jx[n] * age[n], jy[n] * age[n], grad[n]
+                    h00 += cx * g0
+                    h01 += cx * g1
+                    h10 += cy * g0
+                    h11 += cy * g1
+                hv = (-h00, -h01, -h10, -h11)
         else:
-            f = min_s1(th, self._g1, self.opts.norm, ref, self._bounded)
+            f = min_s1(th, have, self._g1, self.opts.norm, ref, self._bounded)
             if f is None:
                 return
             fx, fy, s, pair = f.x, f.y, f.s, (f.i, f.j)
@@ -316,22 +332,22 @@ class PairKF1(_Single, PairKF):
             self._start1(fx, fy, r)
         self._pair, self._S = pair, s
 
-    def _aligned1(self, th: Vec) -> tuple[Vec, Vec, list[tuple[float, float]]] | None:
+    def _aligned1(self, th: Vec, have: list[int]
+                  ) -> tuple[Vec, Vec, list[tuple[float, float]]] | None:
         """PairKF._aligned for one element: (bearings at the state's time, age, ∂θ/∂p)."""
         if not self._init:
             return None
         assert self.t is not None
         t = self.t
-        late = [th_n == th_n and t - s > 0.0 for th_n, s in zip(th, self._lat_t, strict=True)]
-        if not any(late):
+        lat_t = self._lat_t
+        late = [n for n in have if t - lat_t[n] > 0.0]
+        if not late:
             return None
         px, py, vx, vy = self._x[0], self._x[1], self._x[2], self._x[3]
         out = list(th)
         ages = [0.0] * self.n
         grads = [(0.0, 0.0)] * self.n  # a beacon without a bearing: age 0, so no term
-        for n, lt in enumerate(late):
-            if not lt:
-                continue
+        for n in late:
             bx, by = self._bxy[n]
             dx, dy = px - bx, py - by
             r2 = max(dx * dx + dy * dy, 1e-12)
@@ -360,8 +376,8 @@ class MLStatic1(_Single, MLStatic):
     _settle = PairKF1._settle
 
     def _flush(self, t: float) -> None:
-        th = self._fresh1(t)
-        f = ml_fix1(th, self._sig1, self._g1, self._ref1(), self._bounded)
+        th, have = self._fresh1(t)
+        f = ml_fix1(th, have, self._sig1, self._g1, self._ref1(), self._bounded)
         self.t = t
         if f is None:
             return
@@ -419,18 +435,17 @@ class BearingEKF1(_Single, BearingEKF):
         if self._init:
             return
         assert self.t is not None
-        th = self._fresh1(self.t)
+        th, have = self._fresh1(self.t)
         if self._wait_start != self._wait_start:
             self._wait_start = t
-        have = [n for n in range(self.n) if th[n] == th[n]]
         count = len(have)
         if self.best:
-            f = ml_fix1(th, self._sig1, self._g1, None, self._bounded)
+            f = ml_fix1(th, have, self._sig1, self._g1, None, self._bounded)
             if f is None:
                 return
             px, py, (c00, c01, c10, c11) = f
         else:
-            m = min_s1(th, self._g1, self.opts.norm, None, self._bounded)
+            m = min_s1(th, have, self._g1, self.opts.norm, None, self._bounded)
             if m is None:
                 return
             px, py = m.x, m.y
