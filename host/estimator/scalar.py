@@ -47,6 +47,7 @@ _INF = math.inf
 _isfinite = math.isfinite
 _sin, _cos, _atan2, _hypot, _sqrt = math.sin, math.cos, math.atan2, math.hypot, math.sqrt
 _STEPS = (1.0, 0.5, 0.25, 0.125)
+_BOUND_SLACK = 1.0 + 1e-9  # a lower bound beats the best S only beyond rounding
 
 
 def wrap1(a: float) -> float:
@@ -122,23 +123,50 @@ def tri1(th: Vec, p: tuple[int, int, float, float, float, float, float]
 
 def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
     """The min-S pair among the beacons `sel` (all with bearings), visited as pairsearch._best
-    visits slots (i < j in sel's order): the first minimum wins."""
+    visits slots (i < j in sel's order): the first minimum wins. tri1 inlined, with two savings
+    that leave the answer alone: cos/sin of each bearing once, and a pair whose lower bound
+    S ≥ max(t1, t2) / |sin(θ2 − θ1)| (both norms: the Jacobian's columns have those lengths)
+    already exceeds the best S (by more than rounding) is dropped before its Jacobian."""
     best = None
     best_s = _INF
-    best_m = -1
     pid, pairs = g.pid, g.pairs
-    k = 7 if fro else 6
+    cs = {i: (_cos(th[i]), _sin(th[i])) for i in sel}
     for a in range(len(sel)):
         row = pid[sel[a]]
         for b in range(a + 1, len(sel)):
-            m = row[sel[b]]
-            f = tri1(th, pairs[m])
-            if f is not None and f[k] < best_s:
-                best, best_s, best_m = f, f[k], m
+            p = pairs[row[sel[b]]]
+            i1, i2, _, _, d, phi, r_min = p
+            th1, th2 = th[i1], th[i2]
+            d21 = th2 - th1
+            s21 = _sin(d21)
+            if abs(s21) < _SIN_EPS:
+                continue
+            q = d / s21
+            t2 = _sin(th1 - phi) * q
+            t1 = _sin(th2 - phi) * q
+            if min(t1, t2) <= r_min:
+                continue
+            if max(t1, t2) > _BOUND_SLACK * best_s * abs(s21):
+                continue
+            c21 = _cos(d21)
+            c1, s1 = cs[i1]
+            k1 = t1 * c21 / s21
+            k2 = -t2 / s21
+            j00 = k1 * c1 - t1 * s1
+            j10 = k1 * s1 + t1 * c1
+            j01 = k2 * c1
+            j11 = k2 * s1
+            s_fro = _sqrt(j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11)
+            if not s_fro <= S_MAX:
+                continue
+            sv = s_fro if fro else _hypot(max(abs(j00), abs(j01)), max(abs(j10), abs(j11)))
+            if sv < best_s:
+                best_s = sv
+                best = (p, t1, c1, s1, j00, j01, j10, j11)
     if best is None:
         return None
-    p = pairs[best_m]
-    return Fix1(best[0], best[1], best[2:6], best_s, p[0], p[1])
+    p, t1, c1, s1, j00, j01, j10, j11 = best
+    return Fix1(p[2] + t1 * c1, p[3] + t1 * s1, (j00, j01, j10, j11), best_s, p[0], p[1])
 
 
 def _nearest_first1(have: list[int], g: Geom1, ref: tuple[float, float] | None

@@ -226,21 +226,25 @@ class _Single:
         """Estimator._package of the state (x, p) at t."""
         x4 = x[:4]
         p4 = [row[:4] for row in p[:4]]
-        ok = (self._init and p4[0][0] + p4[1][1] <= self.opts.lost_var
-              and math.isfinite(sum(x4) + sum(map(sum, p4))))
-        if not ok and self._init and p4[0][0] + p4[1][1] <= self.opts.lost_var:
+        ok = self._init and p4[0][0] + p4[1][1] <= self.opts.lost_var
+        if ok and not math.isfinite(sum(x4) + sum(map(sum, p4))):
             # the sum can overflow where every number is finite: ask each
             ok = all(map(math.isfinite, x4)) and all(math.isfinite(v) for r in p4 for v in r)
-        if ok:
-            xa, pa = np.array([x4]), np.array([p4])
-            pair, s = self._pair, self._S
-        else:
-            xa = np.zeros((1, 4))
-            pa = np.eye(4)[None] * P_INVALID
-            pair, s = (-1, -1), -1.0
-        return Estimate(t, _frozen(xa), _frozen(pa),
-                        _frozen(np.array([pair], dtype=np.int64)), _frozen(np.array([s])),
-                        _frozen(np.array([ok])))
+        if not ok:
+            return Estimate(t, *_INVALID)
+        pair = _PAIRS.get(self._pair)
+        if pair is None:
+            pair = _PAIRS.setdefault(self._pair, _frozen(np.array([self._pair], dtype=np.int64)))
+        return Estimate(t, _frozen(np.array([x4])), _frozen(np.array([p4])), pair,
+                        _frozen(np.array([self._S])), _VALID)
+
+
+#: Read-only arrays every estimate can share: the invalid answer, valid = [True], the pairs.
+_INVALID = (_frozen(np.zeros((1, 4))), _frozen(np.eye(4)[None] * P_INVALID),
+            _frozen(np.array([[-1, -1]], dtype=np.int64)), _frozen(np.array([-1.0])),
+            _frozen(np.array([False])))
+_VALID = _frozen(np.array([True]))
+_PAIRS: dict[tuple[int, int], np.ndarray] = {}
 
 
 class PairKF1(_Single, PairKF):

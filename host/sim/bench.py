@@ -5,7 +5,9 @@
    with the same F, Q, R and start; we check they agree to 1e-9 and print filter steps per
    second for each and their ratio.
 2. Every estimator's cost per epoch at batch 1 (the daemon's shape) on the paper's 3 beacons
-   and on the shipped 32-beacon warehouse (host/sites/warehouse.toml) with its visibility.
+   and on the shipped 32-beacon warehouse (host/sites/warehouse.toml) with its visibility: the
+   float path the daemon runs (host.estimator.single) and, when asked, the numpy path on the
+   same bearings in the same run (so their ratio does not depend on the machine's load).
 Figures, never assertions: this is a benchmark, not a test.
 """
 
@@ -124,6 +126,7 @@ class CostRow:
     p90_us: float
     epochs: int
     visible_mean: float
+    path: str = "floats"  # "floats" (make_estimator's batch-1 default) or "numpy" (scalar=False)
 
 
 def _cost_scene(layout: str) -> tuple[np.ndarray, object, float, object]:
@@ -140,23 +143,26 @@ def _cost_scene(layout: str) -> tuple[np.ndarray, object, float, object]:
 
 def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "avg-variable",
                                                "ekf-angle", "ml-static", "bearing-filter"),
-                   epochs: int = 1500, rate: float = 50.0, seed: int = 0) -> list[CostRow]:
+                   epochs: int = 1500, rate: float = 50.0, seed: int = 0,
+                   paths: tuple[str, ...] = ("floats",)) -> list[CostRow]:
     """Estimator cost per epoch as the daemon pays it (batch 1): one bearing in, one estimate
     out. The visible beacons are polled round-robin at `rate` per second each (the daemon's
     default); a beacon that loses sight is reported lost (Estimator.lost) and polled no more
     until it sees again. Timed: observe() + estimate() of each epoch, after 200 warm-up ones,
     in this thread's CPU time (time.thread_time_ns: what other processes on a loaded machine
-    take does not count, unlike wall time)."""
+    take does not count, unlike wall time; but on a machine with more runnable threads than
+    cores, caches and shared cores still slow it: compare with the numpy path of the same run).
+    paths: "floats" (the batch-1 float path) and/or "numpy" (the batched path at B = 1)."""
     from host.estimator import make_estimator
 
     rows = []
     for layout in ("paper", "warehouse"):
         beacons, path, speed, site = _cost_scene(layout)
         n = len(beacons)
-        rng = np.random.default_rng(seed)
         sigma = np.radians(1.0)
-        for method in methods:
-            est = make_estimator(method, beacons, sigma, batch=1)
+        for method, path_name in ((m, q) for m in methods for q in paths):
+            rng = np.random.default_rng(seed)  # the same bearings for both paths
+            est = make_estimator(method, beacons, sigma, batch=1, scalar=path_name == "floats")
             theta = np.zeros(1)
             t, k, vis_prev = 0.0, 0, np.zeros(n, dtype=bool)
             times, counts = [], []
@@ -184,25 +190,54 @@ def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "a
             us = np.array(times[200:]) * 1e-3
             rows.append(CostRow(layout, n, method, float(np.median(us)),
                                 float(np.percentile(us, 90)), len(us),
-                                float(np.mean(counts[200:]))))
+                                float(np.mean(counts[200:])), path_name))
     return rows
 
 
-def format_cost(rows: list[CostRow]) -> str:
-    """The cost table: each method at N = 3 beside N = 32, and the target."""
-    by = {(r.layout, r.method): r for r in rows}
+def python_speed_ms(repeat: int = 5) -> float:
+    """Thread CPU ms of a fixed pure-Python loop (the best of `repeat`): printed beside the cost
+    table, so runs on a quiet and on a loaded machine can be told apart."""
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.thread_time_ns()
+        acc = 0.0
+        for k in range(100_000):
+            acc += k * 0.5
+        best = min(best, (time.thread_time_ns() - t0) * 1e-6)
+    return best
+
+
+def format_cost(rows: list[CostRow], target_us: float = 200.0) -> str:
+    """The cost table: each method at N = 3 beside N = 32 (and the numpy path's N = 32 with the
+    ratio, where it was timed), and the verdict on the target."""
+    by = {(r.layout, r.method, r.path): r for r in rows}
     methods = list(dict.fromkeys(r.method for r in rows))
-    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
+    numpy_too = any(r.path == "numpy" for r in rows)
+    load = os.getloadavg()
+    cores = os.cpu_count() or 1
     out = ["estimator cost per epoch (one bearing in, one estimate out; batch 1, the daemon's "
-           f"shape), median (p90) µs of thread CPU time; load average {load}",
-           f"  {'method':<15} {'N=3 paper':>18} {'N=32 warehouse':>18}   target N=32 <= 200 µs"]
+           "shape), median (p90) µs of thread CPU time; load average "
+           + " ".join(f"{v:.2f}" for v in load)
+           + f" on {cores} cores; a fixed Python loop took {python_speed_ms():.2f} ms",
+           f"  {'method':<15} {'N=3 paper':>16} {'N=32 warehouse':>16}"
+           + (f" {'N=32 numpy path':>16} {'numpy/floats':>12}" if numpy_too else "")
+           + f"   target N=32 <= {target_us:.0f} µs"]
     for m in methods:
-        a, b = by.get(("paper", m)), by.get(("warehouse", m))
-        cells = [f"{r.median_us:8.0f} ({r.p90_us:5.0f})" if r else f"{'—':>18}" for r in (a, b)]
-        verdict = "" if b is None else ("met" if b.median_us <= 200 else "MISSED")
-        out.append(f"  {m:<15} {cells[0]:>18} {cells[1]:>18}   {verdict}")
+        a, b = by.get(("paper", m, "floats")), by.get(("warehouse", m, "floats"))
+        cells = [f"{r.median_us:6.0f} ({r.p90_us:5.0f})" if r else f"{'—':>16}" for r in (a, b)]
+        line = f"  {m:<15} {cells[0]:>16} {cells[1]:>16}"
+        if numpy_too:
+            c = by.get(("warehouse", m, "numpy"))
+            line += (f" {c.median_us:6.0f} ({c.p90_us:5.0f})" if c else f" {'—':>16}")
+            line += (f" {c.median_us / b.median_us:11.1f}x" if c and b else f" {'—':>12}")
+        verdict = "" if b is None else ("met" if b.median_us <= target_us else
+                                        f"MISSED by {b.median_us - target_us:.0f} µs")
+        out.append(f"{line}   {verdict}")
     w = next((r for r in rows if r.layout == "warehouse"), None)
     if w is not None:
         out.append(f"  (warehouse: {w.visible_mean:.1f} of 32 beacons see the robot on average "
                    f"along its route; {w.epochs} epochs timed per method)")
+    if load[0] > cores:
+        out.append(f"  (load {load[0]:.1f} > {cores} cores: every figure is inflated by the "
+                   "machine's other work; the ratio to the numpy path is not)")
     return "\n".join(out)

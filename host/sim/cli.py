@@ -4,7 +4,7 @@
                    [--rate HZ] [--laps N] [--sigma-deg LIST] [--trials N] [--seed N]
                    [--methods LIST] [--async] [--json PATH] [--plots DIR]
     host-sim sensitivity-map [--beacons ...] --out PNG
-    host-sim bench [--trials N] [--steps N] [--cost-epochs N]
+    host-sim bench [--trials N] [--steps N] [--cost-epochs N] [--cost-numpy]
 
 User errors print one line on stderr and exit with status 2.
 """
@@ -162,6 +162,8 @@ def _build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--cost-epochs", type=int, default=1500,
                    help="epochs timed per method in the estimator cost table (0: skip it)")
+    b.add_argument("--cost-numpy", action="store_true",
+                   help="also time the numpy path at batch 1 on the same bearings (the ratio)")
     return p
 
 
@@ -373,7 +375,8 @@ def _cmd_bench(a: argparse.Namespace) -> int:
         from host.sim.bench import format_cost, run_cost_bench
 
         print()
-        print(format_cost(run_cost_bench(epochs=a.cost_epochs, seed=a.seed)))
+        paths = ("floats", "numpy") if a.cost_numpy else ("floats",)
+        print(format_cost(run_cost_bench(epochs=a.cost_epochs, seed=a.seed, paths=paths)))
     return 0 if res.agree else 1
 
 
