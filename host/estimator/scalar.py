@@ -266,14 +266,14 @@ def predict1(x: Vec, p: Mat, dt: float, q: float) -> tuple[Vec, Mat]:
     if dt == 0.0:
         return x, p
     a, b, c = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
-    p0, p1, p2, p3 = p
-    # G = F P: rows 0, 1 gain dt × rows 2, 3
-    g0 = [p0[j] + dt * p2[j] for j in range(4)]
-    g1 = [p1[j] + dt * p3[j] for j in range(4)]
-    pn = [[r[0] + dt * r[2] + qa, r[1] + dt * r[3] + qb, r[2] + qc, r[3] + qd]
-          for r, (qa, qb, qc, qd) in zip((g0, g1, p2, p3),
-                                         ((a, 0.0, b, 0.0), (0.0, a, 0.0, b),
-                                          (b, 0.0, c, 0.0), (0.0, b, 0.0, c)), strict=True)]
+    (p00, p01, p02, p03), (p10, p11, p12, p13), (p20, p21, p22, p23), (p30, p31, p32, p33) = p
+    # G = F P: rows 0, 1 gain dt × rows 2, 3; then G Fᵀ: columns 0, 1 gain dt × columns 2, 3
+    g00, g01, g02, g03 = p00 + dt * p20, p01 + dt * p21, p02 + dt * p22, p03 + dt * p23
+    g10, g11, g12, g13 = p10 + dt * p30, p11 + dt * p31, p12 + dt * p32, p13 + dt * p33
+    pn = [[g00 + dt * g02 + a, g01 + dt * g03, g02 + b, g03],
+          [g10 + dt * g12, g11 + dt * g13 + a, g12, g13 + b],
+          [p20 + dt * p22 + b, p21 + dt * p23, p22 + c, p23],
+          [p30 + dt * p32, p31 + dt * p33 + b, p32, p33 + c]]
     return [x[0] + dt * x[2], x[1] + dt * x[3], x[2], x[3]], pn
 
 
@@ -335,42 +335,34 @@ def update_position1(x: Vec, p: Mat, zx: float, zy: float, r: tuple[float, float
     The products are written with H's shape (columns 2, 3 of H are hv, or zero):
     A = (I − KH) P = P − K (HP), then A (I − KH)ᵀ + K R Kᵀ = A + (K R − A Hᵀ) Kᵀ.
     """
+    h00, h01, h10, h11 = (0.0, 0.0, 0.0, 0.0) if hv is None else hv
+    r00, r01, r10, r11 = r
     p0, p1, p2, p3 = p
-    if hv is None:
-        ph = [(row[0], row[1]) for row in p]  # P Hᵀ
-        hp0, hp1 = p0, p1  # H P
-    else:
-        h00, h01, h10, h11 = hv
-        ph = [(row[0] + row[2] * h00 + row[3] * h01, row[1] + row[2] * h10 + row[3] * h11)
-              for row in p]
-        hp0 = [a + h00 * c + h01 * d for a, c, d in zip(p0, p2, p3, strict=True)]
-        hp1 = [a + h10 * c + h11 * d for a, c, d in zip(p1, p2, p3, strict=True)]
-    # S = H P Hᵀ + R: rows 0, 1 of P Hᵀ, plus hv times its rows 2, 3
-    if hv is None:
-        s00, s01 = ph[0][0] + r[0], ph[0][1] + r[1]
-        s10, s11 = ph[1][0] + r[2], ph[1][1] + r[3]
-    else:
-        s00 = ph[0][0] + h00 * ph[2][0] + h01 * ph[3][0] + r[0]
-        s01 = ph[0][1] + h00 * ph[2][1] + h01 * ph[3][1] + r[1]
-        s10 = ph[1][0] + h10 * ph[2][0] + h11 * ph[3][0] + r[2]
-        s11 = ph[1][1] + h10 * ph[2][1] + h11 * ph[3][1] + r[3]
+    # H P (rows) and P Hᵀ (columns)
+    e0, e1, e2, e3 = (a + h00 * c + h01 * d for a, c, d in zip(p0, p2, p3, strict=True))
+    f0, f1, f2, f3 = (a + h10 * c + h11 * d for a, c, d in zip(p1, p2, p3, strict=True))
+    ph = [(q0 + q2 * h00 + q3 * h01, q1 + q2 * h10 + q3 * h11) for q0, q1, q2, q3 in p]
+    (a00, a01), (a10, a11), (a20, a21), (a30, a31) = ph
+    s00 = a00 + h00 * a20 + h01 * a30 + r00
+    s01 = a01 + h00 * a21 + h01 * a31 + r01
+    s10 = a10 + h10 * a20 + h11 * a30 + r10
+    s11 = a11 + h10 * a21 + h11 * a31 + r11
     i00, i01, i10, i11, _ = inv2x2_1(s00, s01, s10, s11)
     k = [(a * i00 + b * i10, a * i01 + b * i11) for a, b in ph]
+    (k00, k01), (k10, k11), (k20, k21), (k30, k31) = k
     y0, y1 = zx - x[0], zy - x[1]
-    xn = [x[j] + (k[j][0] * y0 + k[j][1] * y1) for j in range(4)]
-    amat = [[v - (ka * a + kb * b) for v, a, b in zip(row, hp0, hp1, strict=True)]
-            for row, (ka, kb) in zip(p, k, strict=True)]
-    r00, r01, r10, r11 = r
+    xn = [x[0] + (k00 * y0 + k01 * y1), x[1] + (k10 * y0 + k11 * y1),
+          x[2] + (k20 * y0 + k21 * y1), x[3] + (k30 * y0 + k31 * y1)]
     pn = []
-    for row, (ka, kb) in zip(amat, k, strict=True):
-        if hv is None:
-            ah0, ah1 = row[0], row[1]
-        else:
-            ah0 = row[0] + row[2] * h00 + row[3] * h01
-            ah1 = row[1] + row[2] * h10 + row[3] * h11
-        u0 = (ka * r00 + kb * r10) - ah0
-        u1 = (ka * r01 + kb * r11) - ah1
-        pn.append([v + (u0 * c0 + u1 * c1) for v, (c0, c1) in zip(row, k, strict=True)])
+    for (q0, q1, q2, q3), (ka, kb) in zip(p, k, strict=True):
+        b0 = q0 - (ka * e0 + kb * f0)
+        b1 = q1 - (ka * e1 + kb * f1)
+        b2 = q2 - (ka * e2 + kb * f2)
+        b3 = q3 - (ka * e3 + kb * f3)
+        u0 = (ka * r00 + kb * r10) - (b0 + b2 * h00 + b3 * h01)
+        u1 = (ka * r01 + kb * r11) - (b1 + b2 * h10 + b3 * h11)
+        pn.append([b0 + (u0 * k00 + u1 * k01), b1 + (u0 * k10 + u1 * k11),
+                   b2 + (u0 * k20 + u1 * k21), b3 + (u0 * k30 + u1 * k31)])
     return xn, pn
 
 
