@@ -298,15 +298,21 @@ def ct_predict1(x: Vec, p: Mat, dt: float, q: float, q_w: float) -> tuple[Vec, M
     w, vx, vy = x[4], x[2], x[3]
     s, c, a, b, da, db = _turn_terms1(w, dt)
     svx, svy, cvx, cvy = s * vx, s * vy, c * vx, c * vy
-    f = [[1.0, 0.0, a, -b, da * vx - db * vy],
-         [0.0, 1.0, b, a, db * vx + da * vy],
-         [0.0, 0.0, c, -s, -dt * (svx + cvy)],
-         [0.0, 0.0, s, c, dt * (cvx - svy)],
-         [0.0, 0.0, 0.0, 0.0, 1.0]]
+    f04, f14 = da * vx - db * vy, db * vx + da * vy
+    f24, f34 = -dt * (svx + cvy), dt * (cvx - svy)
+    mb, ms = -b, -s
     xn = [x[0] + a * vx - b * vy, x[1] + b * vx + a * vy, cvx - svy, svx + cvy, w]
-    # G = F P, then G Fᵀ
-    g = [[sum(map(mul, fr, col)) for col in zip(*p, strict=True)] for fr in f]
-    pn = [[sum(map(mul, gr, fr)) for fr in f] for gr in g]
+    # F = [[1, 0, a, −b, f04], [0, 1, b, a, f14], [0, 0, c, −s, f24], [0, 0, s, c, f34],
+    # [0, 0, 0, 0, 1]]: G = F P by rows, then G Fᵀ by columns, F's zeros left out
+    p0, p1, p2, p3, p4 = p
+    g = [[u + a * v + mb * y + f04 * z for u, v, y, z in zip(p0, p2, p3, p4, strict=True)],
+         [u + b * v + a * y + f14 * z for u, v, y, z in zip(p1, p2, p3, p4, strict=True)],
+         [c * v + ms * y + f24 * z for v, y, z in zip(p2, p3, p4, strict=True)],
+         [s * v + c * y + f34 * z for v, y, z in zip(p2, p3, p4, strict=True)],
+         p4]
+    pn = [[g0 + a * g2 + mb * g3 + f04 * g4, g1 + b * g2 + a * g3 + f14 * g4,
+           c * g2 + ms * g3 + f24 * g4, s * g2 + c * g3 + f34 * g4, g4]
+          for g0, g1, g2, g3, g4 in g]
     qa, qb, qc = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
     pn[0][0] += qa
     pn[1][1] += qa
@@ -422,8 +428,8 @@ def update_bearing1(x: Vec, p: Mat, z: float, bx: float, by: float, var: float, 
 
 def _sym1(p: Mat) -> Mat:
     """kalman.symmetrize for one matrix."""
-    n = len(p)
-    return [[0.5 * (p[i][j] + p[j][i]) for j in range(n)] for i in range(n)]
+    return [[0.5 * (a + b) for a, b in zip(row, col, strict=True)]
+            for row, col in zip(p, zip(*p, strict=True), strict=True)]
 
 
 # ------------------------------------------------------------------------------ the ML fix
