@@ -456,7 +456,7 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
                 w = wb
             else:
                 r2, w = 1.0, 0.0
-            res = wrap1(z - _atan2(dy, dx))
+            res = (z - _atan2(dy, dx) + _PI) % _TWO_PI - _PI  # wrap1, inlined
             hx, hy = -dy / r2, dx / r2
             whx, why = w * hx, w * hy
             i00 += whx * hx
@@ -479,7 +479,7 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
             cx, cy = px + a * sx, py + a * sy
             cost = 0.0
             for z, wb, bx, by in obs:
-                res = wrap1(z - _atan2(cy - by, cx - bx))
+                res = (z - _atan2(cy - by, cx - bx) + _PI) % _TWO_PI - _PI
                 cost += wb * (res * res)
             if cost != cost:
                 best = None
