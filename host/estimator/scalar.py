@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
-from operator import mul
 
 from host.estimator.geometry import _SIN_EPS, S_MAX, PairGeometry
 from host.estimator.mlfix import FLAT
@@ -219,10 +218,16 @@ def min_s1(th: Vec, have: list[int], g: Geom1, norm: str, ref: tuple[float, floa
 
 
 def average1(th: Vec, have: list[int], g: Geom1, ref: tuple[float, float] | None,
-             bounded: bool) -> tuple[float, float, dict[int, float], dict[int, float]] | None:
+             bounded: bool, cache: dict[int, tuple] | None = None
+             ) -> tuple[float, float, dict[int, float], dict[int, float]] | None:
     """calibration.pair_average_fix (full) or pairsearch.subset_average (bounded) for one
     element: (x, y, ∂x/∂θ, ∂y/∂θ) of the mean of the non-singular pair fixes; the Jacobian
-    rows as {beacon: value} over the beacons of `have` (every other column is zero)."""
+    rows as {beacon: value} over the beacons of `have` (every other column is zero).
+
+    cache: pair → (θ1, θ2, its tri1) kept between calls; a pair whose two bearings are the
+    ones it was triangulated from is not triangulated again (an epoch brings one new bearing,
+    so only that beacon's pairs are).
+    """
     if bounded:
         sel = _nearest_first1(have, g, ref)[0][:min(K_AVG, g.n)]
     else:
@@ -235,8 +240,18 @@ def average1(th: Vec, have: list[int], g: Geom1, ref: tuple[float, float] | None
     for a in range(len(sel)):
         row = pid[sel[a]]
         for b in range(a + 1, len(sel)):
-            p = pairs[row[sel[b]]]
-            f = tri1(th, p)
+            m = row[sel[b]]
+            p = pairs[m]
+            if cache is None:
+                f = tri1(th, p)
+            else:
+                th1, th2 = th[p[0]], th[p[1]]
+                c = cache.get(m)
+                if c is not None and c[0] == th1 and c[1] == th2:
+                    f = c[2]
+                else:
+                    f = tri1(th, p)
+                    cache[m] = (th1, th2, f)
             if f is None:
                 continue
             count += 1

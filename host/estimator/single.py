@@ -235,8 +235,10 @@ class _Single:
         pair = _PAIRS.get(self._pair)
         if pair is None:
             pair = _PAIRS.setdefault(self._pair, _frozen(np.array([self._pair], dtype=np.int64)))
-        return Estimate(t, _frozen(np.array([x4])), _frozen(np.array([p4])), pair,
-                        _frozen(np.array([self._S])), _VALID)
+        # one array, three read-only views: x (1, 4), P (1, 4, 4), S (1,)
+        buf = _frozen(np.array(x4 + p4[0] + p4[1] + p4[2] + p4[3] + [self._S]))
+        return Estimate(t, buf[:4].reshape(1, 4), buf[4:20].reshape(1, 4, 4), pair, buf[20:],
+                        _VALID)
 
 
 #: Read-only arrays every estimate can share: the invalid answer, valid = [True], the pairs.
@@ -259,6 +261,7 @@ class PairKF1(_Single, PairKF):
     def reset(self) -> None:
         self._reset1()
         self._pending: float | None = None
+        self._tri_cache: dict[int, tuple] = {}
 
     def _on_bearing1(self, t: float, i: int, th: float) -> None:
         if self._pending is not None and t > self._pending:
@@ -282,7 +285,7 @@ class PairKF1(_Single, PairKF):
         ref = self._ref1()
         hv = None
         if self.average:
-            a = average1(th, have, self._g1, ref, self._bounded)
+            a = average1(th, have, self._g1, ref, self._bounded, self._tri_cache)
             if a is None:
                 return
             fx, fy, jx, jy = a
