@@ -224,19 +224,22 @@ class _Single:
 
     def _package1(self, t: float, x: Vec, p: Mat) -> Estimate:
         """Estimator._package of the state (x, p) at t."""
-        x4 = x[:4]
-        p4 = [row[:4] for row in p[:4]]
-        ok = self._init and p4[0][0] + p4[1][1] <= self.opts.lost_var
-        if ok and not math.isfinite(sum(x4) + sum(map(sum, p4))):
+        if len(x) == 4:
+            flat = x + p[0] + p[1] + p[2] + p[3]
+        else:
+            flat = x[:4] + p[0][:4] + p[1][:4] + p[2][:4] + p[3][:4]
+        ok = self._init and p[0][0] + p[1][1] <= self.opts.lost_var
+        if ok and not math.isfinite(sum(flat)):
             # the sum can overflow where every number is finite: ask each
-            ok = all(map(math.isfinite, x4)) and all(math.isfinite(v) for r in p4 for v in r)
+            ok = all(map(math.isfinite, flat))
         if not ok:
             return Estimate(t, *_INVALID)
         pair = _PAIRS.get(self._pair)
         if pair is None:
             pair = _PAIRS.setdefault(self._pair, _frozen(np.array([self._pair], dtype=np.int64)))
         # one array, three read-only views: x (1, 4), P (1, 4, 4), S (1,)
-        buf = _frozen(np.array(x4 + p4[0] + p4[1] + p4[2] + p4[3] + [self._S]))
+        flat.append(self._S)
+        buf = _frozen(np.array(flat))
         return Estimate(t, buf[:4].reshape(1, 4), buf[4:20].reshape(1, 4, 4), pair, buf[20:],
                         _VALID)
 
@@ -312,7 +315,8 @@ class PairKF1(_Single, PairKF):
                     h11 += cy * g1
                 hv = (-h00, -h01, -h10, -h11)
         else:
-            f = min_s1(th, have, self._g1, self.opts.norm, ref, self._bounded)
+            f = min_s1(th, have, self._g1, self.opts.norm, ref, self._bounded,
+                       self._pair if self._pair[0] >= 0 else None)
             if f is None:
                 return
             fx, fy, s, pair = f.x, f.y, f.s, (f.i, f.j)
