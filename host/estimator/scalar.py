@@ -367,29 +367,38 @@ def update_position1(x: Vec, p: Mat, zx: float, zy: float, r: tuple[float, float
                      hv: tuple[float, float, float, float] | None = None) -> tuple[Vec, Mat]:
     """kalman.update_position for one element (state of 4): Joseph form, H = [I, hv].
 
-    The products are written with H's shape (columns 2, 3 of H are hv, or zero):
+    The products are written with H's shape (columns 2, 3 of H are hv, or zero), every entry a
+    local (a loop or a comprehension costs more than this arithmetic in CPython):
     A = (I − KH) P = P − K (HP), then A (I − KH)ᵀ + K R Kᵀ = A + (K R − A Hᵀ) Kᵀ.
     """
     h00, h01, h10, h11 = (0.0, 0.0, 0.0, 0.0) if hv is None else hv
     r00, r01, r10, r11 = r
-    p0, p1, p2, p3 = p
-    # H P (rows) and P Hᵀ (columns)
-    e0, e1, e2, e3 = (a + h00 * c + h01 * d for a, c, d in zip(p0, p2, p3, strict=True))
-    f0, f1, f2, f3 = (a + h10 * c + h11 * d for a, c, d in zip(p1, p2, p3, strict=True))
-    ph = [(q0 + q2 * h00 + q3 * h01, q1 + q2 * h10 + q3 * h11) for q0, q1, q2, q3 in p]
-    (a00, a01), (a10, a11), (a20, a21), (a30, a31) = ph
+    (p00, p01, p02, p03), (p10, p11, p12, p13), (p20, p21, p22, p23), (p30, p31, p32, p33) = p
+    # H P: two rows
+    e0, e1 = p00 + h00 * p20 + h01 * p30, p01 + h00 * p21 + h01 * p31
+    e2, e3 = p02 + h00 * p22 + h01 * p32, p03 + h00 * p23 + h01 * p33
+    f0, f1 = p10 + h10 * p20 + h11 * p30, p11 + h10 * p21 + h11 * p31
+    f2, f3 = p12 + h10 * p22 + h11 * p32, p13 + h10 * p23 + h11 * p33
+    # P Hᵀ: two columns
+    a00, a01 = p00 + p02 * h00 + p03 * h01, p01 + p02 * h10 + p03 * h11
+    a10, a11 = p10 + p12 * h00 + p13 * h01, p11 + p12 * h10 + p13 * h11
+    a20, a21 = p20 + p22 * h00 + p23 * h01, p21 + p22 * h10 + p23 * h11
+    a30, a31 = p30 + p32 * h00 + p33 * h01, p31 + p32 * h10 + p33 * h11
     s00 = a00 + h00 * a20 + h01 * a30 + r00
     s01 = a01 + h00 * a21 + h01 * a31 + r01
     s10 = a10 + h10 * a20 + h11 * a30 + r10
     s11 = a11 + h10 * a21 + h11 * a31 + r11
     i00, i01, i10, i11, _ = inv2x2_1(s00, s01, s10, s11)
-    k = [(a * i00 + b * i10, a * i01 + b * i11) for a, b in ph]
-    (k00, k01), (k10, k11), (k20, k21), (k30, k31) = k
+    k00, k01 = a00 * i00 + a01 * i10, a00 * i01 + a01 * i11
+    k10, k11 = a10 * i00 + a11 * i10, a10 * i01 + a11 * i11
+    k20, k21 = a20 * i00 + a21 * i10, a20 * i01 + a21 * i11
+    k30, k31 = a30 * i00 + a31 * i10, a30 * i01 + a31 * i11
     y0, y1 = zx - x[0], zy - x[1]
     xn = [x[0] + (k00 * y0 + k01 * y1), x[1] + (k10 * y0 + k11 * y1),
           x[2] + (k20 * y0 + k21 * y1), x[3] + (k30 * y0 + k31 * y1)]
     pn = []
-    for (q0, q1, q2, q3), (ka, kb) in zip(p, k, strict=True):
+    for q0, q1, q2, q3, ka, kb in ((p00, p01, p02, p03, k00, k01), (p10, p11, p12, p13, k10, k11),
+                                   (p20, p21, p22, p23, k20, k21), (p30, p31, p32, p33, k30, k31)):
         b0 = q0 - (ka * e0 + kb * f0)
         b1 = q1 - (ka * e1 + kb * f1)
         b2 = q2 - (ka * e2 + kb * f2)
