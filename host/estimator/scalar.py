@@ -120,62 +120,55 @@ def tri1(th: Vec, p: tuple[int, int, float, float, float, float, float]
     return p[2] + t1 * c1, p[3] + t1 * s1, j00, j01, j10, j11, s_inf, s_fro
 
 
-def _s_of(th: Vec, p: tuple[int, int, float, float, float, float, float], fro: bool) -> float:
-    """The S (the chosen norm) tri1 gives pair p, inf where singular."""
-    f = tri1(th, p)
-    return _INF if f is None else f[7 if fro else 6]
-
-
-def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int],
-           hint: tuple[int, int] | None = None) -> Fix1 | None:
+def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
     """The min-S pair among the beacons `sel` (all with bearings), visited as pairsearch._best
     visits slots (i < j in sel's order): the first minimum wins. tri1 inlined, with savings
     that leave the answer alone: cos/sin of each bearing once, and a pair whose lower bound
     S ≥ max(t1, t2) / |sin(θ2 − θ1)| (both norms: the Jacobian's columns have those lengths)
-    already exceeds a known S (by more than rounding) is dropped before its Jacobian. The known
-    S starts at the `hint` pair's (the last epoch's choice, usually this one's too) where both
-    its beacons are in `sel`: it is one of the pairs visited, so the minimum is not above it."""
-    best = None
-    best_s = _INF
+    already exceeds the best S so far (by more than rounding) is dropped before its Jacobian.
+    Written for CPython's costs: locals, no builtin calls where a comparison does."""
+    sin, cos, sqrt, hypot, eps = _sin, _cos, _sqrt, _hypot, _SIN_EPS
     pid, pairs = g.pid, g.pairs
-    bound = _INF
-    if hint is not None and hint[0] in sel and hint[1] in sel:
-        bound = _s_of(th, pairs[pid[hint[0]][hint[1]]], fro)
-    cs = {i: (_cos(th[i]), _sin(th[i])) for i in sel}
-    for a in range(len(sel)):
-        row = pid[sel[a]]
-        for b in range(a + 1, len(sel)):
-            p = pairs[row[sel[b]]]
-            i1, i2, _, _, d, phi, r_min = p
-            th1, th2 = th[i1], th[i2]
-            d21 = th2 - th1
-            s21 = _sin(d21)
-            if abs(s21) < _SIN_EPS:
-                continue
-            q = d / s21
-            t2 = _sin(th1 - phi) * q
-            t1 = _sin(th2 - phi) * q
-            if min(t1, t2) <= r_min:
-                continue
-            if max(t1, t2) > _BOUND_SLACK * bound * abs(s21):
-                continue
-            c21 = _cos(d21)
-            c1, s1 = cs[i1]
-            k1 = t1 * c21 / s21
-            k2 = -t2 / s21
-            j00 = k1 * c1 - t1 * s1
-            j10 = k1 * s1 + t1 * c1
-            j01 = k2 * c1
-            j11 = k2 * s1
-            s_fro = _sqrt(j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11)
-            if not s_fro <= S_MAX:
-                continue
-            sv = s_fro if fro else _hypot(max(abs(j00), abs(j01)), max(abs(j10), abs(j11)))
-            if sv < best_s:
-                best_s = sv
-                best = (p, t1, c1, s1, j00, j01, j10, j11)
-                if sv < bound:
-                    bound = sv
+    cs = {i: (cos(th[i]), sin(th[i])) for i in sel}
+    todo = [pairs[pid[i][j]] for a, i in enumerate(sel) for j in sel[a + 1:]]
+    best = None
+    best_s = lim = _INF
+    for p in todo:
+        i1, i2, _, _, d, phi, r_min = p
+        th1, th2 = th[i1], th[i2]
+        d21 = th2 - th1
+        s21 = sin(d21)
+        a21 = s21 if s21 >= 0.0 else -s21
+        if a21 < eps:
+            continue
+        q = d / s21
+        t2 = sin(th1 - phi) * q
+        t1 = sin(th2 - phi) * q
+        if t1 <= r_min or t2 <= r_min:
+            continue
+        if (t1 if t1 > t2 else t2) > lim * a21:
+            continue
+        c21 = cos(d21)
+        c1, s1 = cs[i1]
+        k1 = t1 * c21 / s21
+        k2 = -t2 / s21
+        j00 = k1 * c1 - t1 * s1
+        j10 = k1 * s1 + t1 * c1
+        j01 = k2 * c1
+        j11 = k2 * s1
+        s_fro = sqrt(j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11)
+        if not s_fro <= S_MAX:
+            continue
+        if fro:
+            sv = s_fro
+        else:
+            m0, m1 = abs(j00), abs(j01)
+            n0, n1 = abs(j10), abs(j11)
+            sv = hypot(m0 if m0 > m1 else m1, n0 if n0 > n1 else n1)
+        if sv < best_s:
+            best_s = sv
+            lim = _BOUND_SLACK * sv
+            best = (p, t1, c1, s1, j00, j01, j10, j11)
     if best is None:
         return None
     p, t1, c1, s1, j00, j01, j10, j11 = best
@@ -197,7 +190,7 @@ def _nearest_first1(have: list[int], g: Geom1, ref: tuple[float, float] | None
 
 
 def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
-              ref: tuple[float, float] | None, hint: tuple[int, int] | None) -> Fix1 | None:
+              ref: tuple[float, float] | None) -> Fix1 | None:
     """pairsearch.bounded_min_s for one element."""
     n = g.n
     if ref is None:  # a rough reference: the best pair among the first K0 beacons with bearings
@@ -205,7 +198,7 @@ def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
         ref = None if f1 is None else (f1.x, f1.y)
     order, rs = _nearest_first1(have, g, ref)
     k = min(K0, n)
-    best = _best1(th, g, fro, order[:k], hint)
+    best = _best1(th, g, fro, order[:k])
     while k < n:
         if k >= len(rs):  # every beacon with a bearing is in already (the next range is inf)
             break
@@ -213,22 +206,22 @@ def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
         if ref is not None and s <= MARGIN * rs[k]:  # the bound: nothing farther can beat it
             break
         k = min(2 * k, n)
-        best = _best1(th, g, fro, order[:k], hint)
+        best = _best1(th, g, fro, order[:k])
     return best
 
 
 def min_s1(th: Vec, have: list[int], g: Geom1, norm: str, ref: tuple[float, float] | None,
-           bounded: bool, hint: tuple[int, int] | None = None) -> Fix1 | None:
+           bounded: bool) -> Fix1 | None:
     """mlfix.min_s_fix for one element: the min-S pair's fix, None where no pair is usable.
 
     th (N,) bearings, NaN where missing; have: the beacons with one, ascending. bounded: the
     range-bounded search (mlfix.use_bounded decides), else the full one (every pair among
-    `have`, in lexicographic order). hint: a pair likely to win (it only saves work).
+    `have`, in lexicographic order).
     """
     fro = norm != "inf"
     if bounded:
-        return _bounded1(th, have, g, fro, ref, hint)
-    return _best1(th, g, fro, have, hint)
+        return _bounded1(th, have, g, fro, ref)
+    return _best1(th, g, fro, have)
 
 
 def average1(th: Vec, have: list[int], g: Geom1, ref: tuple[float, float] | None,

@@ -315,8 +315,7 @@ class PairKF1(_Single, PairKF):
                     h11 += cy * g1
                 hv = (-h00, -h01, -h10, -h11)
         else:
-            f = min_s1(th, have, self._g1, self.opts.norm, ref, self._bounded,
-                       self._pair if self._pair[0] >= 0 else None)
+            f = min_s1(th, have, self._g1, self.opts.norm, ref, self._bounded)
             if f is None:
                 return
             fx, fy, s, pair = f.x, f.y, f.s, (f.i, f.j)
