@@ -44,6 +44,7 @@ from host.estimator.scalar import (
 __all__ = ["PairKF1", "MLStatic1", "BearingEKF1"]
 
 _NAN = math.nan
+_NO_LAG = (0.0, 0.0, 0.0)  # age and ∂θ/∂p of a bearing of the state's own time
 _INF = math.inf
 
 
@@ -240,8 +241,7 @@ class _Single:
         # one array, three read-only views: x (1, 4), P (1, 4, 4), S (1,)
         flat.append(self._S)
         buf = _frozen(np.array(flat))
-        return Estimate(t, buf[:4].reshape(1, 4), buf[4:20].reshape(1, 4, 4), pair, buf[20:],
-                        _VALID)
+        return Estimate(t, buf[None, :4], buf[4:20].reshape(1, 4, 4), pair, buf[20:], _VALID)
 
 
 #: Read-only arrays every estimate can share: the invalid answer, valid = [True], the pairs.
@@ -282,9 +282,7 @@ class PairKF1(_Single, PairKF):
         self._advance1(t)
         assert self.t is not None
         th, have = self._fresh1(self.t)
-        lagged = self._aligned1(th, have) if self.align else None
-        if lagged is not None:
-            th = lagged[0]
+        late = self._aligned1(th, have) if self.align else None  # (th moved in place)
         ref = self._ref1()
         hv = None
         if self.average:
@@ -304,11 +302,10 @@ class PairKF1(_Single, PairKF):
                     r10 += wy * ax
                     r11 += wy * ay
                 r = (r00, r01, r10, r11)
-            if lagged is not None:
-                _, age, grad = lagged
+            if late is not None:
                 h00 = h01 = h10 = h11 = 0.0
-                for n in have:
-                    cx, cy, (g0, g1) = jx[n] * age[n], jy[n] * age[n], grad[n]
+                for n, (age, g0, g1) in late.items():
+                    cx, cy = jx[n] * age, jy[n] * age
                     h00 += cx * g0
                     h01 += cx * g1
                     h10 += cy * g0
@@ -325,13 +322,13 @@ class PairKF1(_Single, PairKF):
                 a0, a1, b0, b1 = j00 * v0, j01 * v1, j10 * v0, j11 * v1
                 r = (a0 * j00 + a1 * j01, a0 * j10 + a1 * j11,
                      b0 * j00 + b1 * j01, b0 * j10 + b1 * j11)
-            if lagged is not None:
-                _, age, grad = lagged
-                g0, g1 = grad[f.i], grad[f.j]
-                a0, a1 = j00 * age[f.i], j01 * age[f.j]
-                b0, b1 = j10 * age[f.i], j11 * age[f.j]
-                hv = (-(a0 * g0[0] + a1 * g1[0]), -(a0 * g0[1] + a1 * g1[1]),
-                      -(b0 * g0[0] + b1 * g1[0]), -(b0 * g0[1] + b1 * g1[1]))
+            if late is not None:  # a bearing of the state's time: age 0, no term
+                age0, g00, g01 = late.get(f.i, _NO_LAG)
+                age1, g10, g11 = late.get(f.j, _NO_LAG)
+                a0, a1 = j00 * age0, j01 * age1
+                b0, b1 = j10 * age0, j11 * age1
+                hv = (-(a0 * g00 + a1 * g10), -(a0 * g01 + a1 * g11),
+                      -(b0 * g00 + b1 * g10), -(b0 * g01 + b1 * g11))
         if self._rf is not None:
             r = self._rf
         if not s <= S_MAX:
@@ -342,31 +339,29 @@ class PairKF1(_Single, PairKF):
             self._start1(fx, fy, r)
         self._pair, self._S = pair, s
 
-    def _aligned1(self, th: Vec, have: list[int]
-                  ) -> tuple[Vec, Vec, list[tuple[float, float]]] | None:
-        """PairKF._aligned for one element: (bearings at the state's time, age, ∂θ/∂p)."""
+    def _aligned1(self, th: Vec, have: list[int]) -> dict[int, tuple[float, float, float]] | None:
+        """PairKF._aligned for one element: moves the late bearings of `th` to the state's time
+        in place and returns {beacon: (age, ∂θ/∂x, ∂θ/∂y)} of those; None where none is late
+        (or there is no track)."""
         if not self._init:
             return None
         assert self.t is not None
         t = self.t
-        lat_t = self._lat_t
-        late = [n for n in have if t - lat_t[n] > 0.0]
-        if not late:
-            return None
+        lat_t, bxy = self._lat_t, self._bxy
         px, py, vx, vy = self._x[0], self._x[1], self._x[2], self._x[3]
-        out = list(th)
-        ages = [0.0] * self.n
-        grads = [(0.0, 0.0)] * self.n  # a beacon without a bearing: age 0, so no term
-        for n in late:
-            bx, by = self._bxy[n]
-            dx, dy = px - bx, py - by
-            r2 = max(dx * dx + dy * dy, 1e-12)
-            g = (dy * (-1.0 / r2), dx * (1.0 / r2))
-            age = t - self._lat_t[n]
-            out[n] = th[n] + age * (g[0] * vx + g[1] * vy)
-            ages[n] = age
-            grads[n] = g
-        return out, ages, grads
+        late = {}
+        for n in have:
+            age = t - lat_t[n]
+            if age > 0.0:
+                bx, by = bxy[n]
+                dx, dy = px - bx, py - by
+                r2 = dx * dx + dy * dy
+                if r2 < 1e-12:
+                    r2 = 1e-12
+                g0, g1 = dy * (-1.0 / r2), dx * (1.0 / r2)
+                th[n] += age * (g0 * vx + g1 * vy)
+                late[n] = (age, g0, g1)
+        return late or None
 
 
 class MLStatic1(_Single, MLStatic):
