@@ -448,13 +448,20 @@ def update_bearing1(x: Vec, p: Mat, z: float, bx: float, by: float, var: float, 
     if not ok:
         return x0, _sym1(p), False, d2
     hp = [h0 * a + h1 * b + h2 * c + h3 * d for a, b, c, d in zip(p0, p1, p2, p3, strict=True)]
-    amat = [[v - kj * w for v, w in zip(row, hp, strict=True)]
-            for row, kj in zip(p, k, strict=True)]
-    pn = []
-    for row, kj in zip(amat, k, strict=True):
-        u = var * kj - (row[0] * h0 + row[1] * h1 + row[2] * h2 + row[3] * h3)
-        pn.append([v + u * kc for v, kc in zip(row, k, strict=True)])
-    return xi, _sym1(pn), True, d2
+    e0, e1, e2, e3 = hp[0], hp[1], hp[2], hp[3]
+    # u = var k − A h, A = P − k hᵀP; then Joseph = A + u kᵀ, symmetrised: both (i, j) and
+    # (j, i) of the upper triangle at once
+    u = [var * kj - ((q[0] - kj * e0) * h0 + (q[1] - kj * e1) * h1 + (q[2] - kj * e2) * h2
+                     + (q[3] - kj * e3) * h3) for q, kj in zip(p, k, strict=True)]
+    pn = [[0.0] * dim for _ in range(dim)]
+    for i in range(dim):
+        qi, ki, ui, hi, ri = p[i], k[i], u[i], hp[i], pn[i]
+        for j in range(i, dim):
+            kj = k[j]
+            v = 0.5 * (((qi[j] - ki * hp[j]) + ui * kj) + ((p[j][i] - kj * hi) + u[j] * ki))
+            ri[j] = v
+            pn[j][i] = v
+    return xi, pn, True, d2
 
 
 def _sym1(p: Mat) -> Mat:
