@@ -45,7 +45,6 @@ _TWO_PI = 2.0 * math.pi
 _INF = math.inf
 _isfinite = math.isfinite
 _sin, _cos, _atan2, _hypot, _sqrt = math.sin, math.cos, math.atan2, math.hypot, math.sqrt
-_STEPS = (1.0, 0.5, 0.25, 0.125)
 _BOUND_SLACK = 1.0 + 1e-9  # a lower bound beats the best S only beyond rounding
 
 
@@ -485,6 +484,7 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
     px, py = f0.x, f0.y
     r_min2 = r_min**2
     i00 = i01 = i11 = 0.0
+    atan2, pi, two_pi = _atan2, _PI, _TWO_PI
     for it in range(iterations + 1):
         i00 = i01 = i11 = g0 = g1 = c0 = 0.0
         for z, wb, bx, by in obs:
@@ -494,7 +494,7 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
                 w = wb
             else:
                 r2, w = 1.0, 0.0
-            res = (z - _atan2(dy, dx) + _PI) % _TWO_PI - _PI  # wrap1, inlined
+            res = (z - atan2(dy, dx) + pi) % two_pi - pi  # wrap1, inlined
             hx, hy = -dy / r2, dx / r2
             whx, why = w * hx, w * hy
             i00 += whx * hx
@@ -512,19 +512,31 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
         if g0 * sx + g1 * sy <= FLAT * c0:  # below what the cost resolves: the whole step
             px, py = px + sx, py + sy
             continue
-        best_c, best = _INF, None
-        for a in _STEPS:  # backtracking: the first of the least costs (argmin), NaN first
-            cx, cy = px + a * sx, py + a * sy
-            cost = 0.0
-            for z, wb, bx, by in obs:
-                res = (z - _atan2(cy - by, cx - bx) + _PI) % _TWO_PI - _PI
-                cost += wb * (res * res)
-            if cost != cost:
-                best = None
-                break
-            if cost < best_c:
-                best_c, best = cost, (cx, cy)
-        if best is not None and best_c < c0:
+        # backtracking: the first of the least costs (numpy's argmin; a NaN cost: no move)
+        x0, y0 = px + sx, py + sy
+        x1, y1 = px + 0.5 * sx, py + 0.5 * sy
+        x2, y2 = px + 0.25 * sx, py + 0.25 * sy
+        x3, y3 = px + 0.125 * sx, py + 0.125 * sy
+        k0 = k1 = k2 = k3 = 0.0
+        for z, wb, bx, by in obs:  # the four costs in one pass, each summed in obs order
+            r = (z - atan2(y0 - by, x0 - bx) + pi) % two_pi - pi
+            k0 += wb * (r * r)
+            r = (z - atan2(y1 - by, x1 - bx) + pi) % two_pi - pi
+            k1 += wb * (r * r)
+            r = (z - atan2(y2 - by, x2 - bx) + pi) % two_pi - pi
+            k2 += wb * (r * r)
+            r = (z - atan2(y3 - by, x3 - bx) + pi) % two_pi - pi
+            k3 += wb * (r * r)
+        if k0 != k0 or k1 != k1 or k2 != k2 or k3 != k3:
+            continue
+        best_c, best = k0, (x0, y0)
+        if k1 < best_c:
+            best_c, best = k1, (x1, y1)
+        if k2 < best_c:
+            best_c, best = k2, (x2, y2)
+        if k3 < best_c:
+            best_c, best = k3, (x3, y3)
+        if best_c < c0:
             px, py = best
     c00, c01, c10, c11, det = inv2x2_1(i00, i01, i01, i11)
     scale = max(i00 * i11, 1e-300)
