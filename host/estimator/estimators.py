@@ -20,7 +20,9 @@ The mins-* methods first refer older bearings to the epoch's time along the trac
 estimate(t) settles the pending epoch, then only predicts; its answer is cached until the next
 observation. Everything runs on the batch axis; at B = 1 the cost is the number of numpy calls,
 so tiny-array forms are chosen to keep that small (no einsum / stack / broadcast_to, selects
-skipped when every element is in).
+skipped when every element is in). The daemon's batch of one runs instead the same strategies
+in Python floats (host.estimator.single, chosen by make_estimator unless scalar=False), held to
+this path's estimates to 1e-9 by tests.
 Nothing non-finite leaves an estimator: S is −1 where undefined, invalid states are zero.
 """
 
