@@ -30,10 +30,12 @@ def _events(layout: str, epochs: int, seed: int, rate: float = 50.0):
     if layout == "paper":
         beacons = np.array(PAPER_BEACONS, dtype=float)
         path, speed, site = parse_path(DEFAULT_PATH), DEFAULT_SPEED, None
-    else:
+    else:  # "warehouse" with its walls and fields of view, "open": every beacon sees
         site = load_site(WAREHOUSE)
         beacons = site.positions
         path, speed = parse_path(site.path), float(site.speed or 1.0)
+        if layout == "open":
+            site = None
     n = len(beacons)
     ev: list[tuple] = []
     t, k, vis_prev = 0.0, 0, np.zeros(n, dtype=bool)
@@ -95,20 +97,21 @@ def _same(a, b, where: str) -> None:
     np.testing.assert_allclose(a.S, b.S, rtol=1e-9, atol=TOL, err_msg=where)
 
 
-@pytest.mark.parametrize("layout", ["paper", "warehouse"])
+@pytest.mark.parametrize("layout", ["paper", "warehouse", "open"])
 @pytest.mark.parametrize("method", METHODS)
 def test_batch_one_floats_match_numpy(method: str, layout: str) -> None:
-    beacons, ev = _events(layout, 400, seed=7)
+    """Also "open": 32 beacons all with bearings, so the bounded search widens past K0."""
+    beacons, ev = _events(layout, 400 if layout != "open" else 150, seed=7)
     fast = make_estimator(method, beacons, SIG, batch=1)
     slow = make_estimator(method, beacons, SIG, batch=1, scalar=False)
     assert isinstance(fast, (PairKF1, MLStatic1, BearingEKF1))
     assert not isinstance(slow, (PairKF1, MLStatic1, BearingEKF1))
     a, b = _play(fast, ev), _play(slow, ev)
-    assert len(a) == len(b) == 400
+    assert len(a) == len(b) == len(ev and [e for e in ev if e[0] == "est"])
     for k, (ea, eb) in enumerate(zip(a, b, strict=True)):
         _same(ea, eb, f"{method} on {layout}, epoch {k}")
     valid = sum(bool(e.valid[0]) for e in b)
-    assert valid > 200, f"only {valid} valid epochs: the comparison would prove little"
+    assert valid > len(b) // 2, f"only {valid} valid epochs: the comparison would prove little"
     np.testing.assert_array_equal(fast.latest_t, slow.latest_t)
     np.testing.assert_allclose(fast.x, slow.x, rtol=0, atol=TOL)
     assert fast.init.tolist() == slow.init.tolist()
@@ -161,3 +164,54 @@ def test_batch_one_bad_input_is_refused_as_by_numpy() -> None:
     assert not e.valid[0] and e.S[0] == -1.0 and e.pair.tolist() == [[-1, -1]]
     with pytest.raises(ValueError):
         e.x[0, 0] = 1.0  # read-only, as the numpy path's
+
+
+_LINE = np.array([[float(x), 0.0] for x in range(16)]
+                 + [[float(x), 9.0 if x % 2 else -9.0] for x in range(0, 32, 2)])
+
+
+def _on_the_line(estimators, epochs: int = 150, nudge: bool = False):
+    """The robot moves along a line of 16 beacons (their pairs near-singular from there), with
+    16 more far off it; bearings round-robin. Yields each epoch's estimates (and the robot's
+    position); with nudge the second estimator gets every bearing 1 ulp up."""
+    rng = np.random.default_rng(5)
+    for k in range(epochs):
+        t = k * 0.01
+        pos = np.array([2.0 + 0.03 * k, 0.05 + 0.05 * math.sin(0.05 * k)])
+        i = k % len(_LINE)
+        d = pos - _LINE[i]
+        th = math.atan2(d[1], d[0]) + SIG * rng.standard_normal()
+        for j, est in enumerate(estimators):
+            est.observe(t, i, np.array([np.nextafter(th, 9.0) if nudge and j else th]))
+        yield [est.estimate(t) for est in estimators], pos
+
+
+def test_batch_one_floats_match_numpy_where_the_search_widens() -> None:
+    """The bounded search must widen past its first 8 beacons here: ml-static's starting pair
+    (the bounded min-S search, widening included) and its fix agree to 1e-9 every epoch."""
+    fast = make_estimator("ml-static", _LINE, SIG, batch=1)
+    slow = make_estimator("ml-static", _LINE, SIG, batch=1, scalar=False)
+    pairs = make_estimator("mins-fixed", _LINE, SIG, batch=1, scalar=False)
+    far = 0
+    for k, ((a, b, c), pos) in enumerate(_on_the_line([fast, slow, pairs])):
+        _same(a, b, f"ml-static, epoch {k}")
+        near8 = set(np.argsort(np.hypot(*(_LINE - pos).T))[:8].tolist())
+        far += bool(c.valid[0]) and not set(c.pair[0].tolist()) <= near8
+    assert far > 20, f"a pair beyond the nearest 8 beacons won in only {far} epochs"
+
+
+def test_where_rounding_decides_the_floats_part_no_more_than_numpy_from_itself() -> None:
+    """On the line the pair KF is ill-conditioned (S in the hundreds): the two paths' rounding
+    differences grow to ~1e-4 there. The numpy path parts as far from itself when every bearing
+    moves by 1 ulp, so this is the geometry's doing, not the float path's; the test holds the
+    float path within 2x of that."""
+    def worst(nudge: bool, scalar: bool) -> float:
+        ests = [make_estimator("mins-variable", _LINE, SIG, batch=1, scalar=scalar),
+                make_estimator("mins-variable", _LINE, SIG, batch=1, scalar=False)]
+        return max(float(np.abs(a.x - b.x).max()) for (a, b), _ in _on_the_line(ests, nudge=nudge))
+    ulp = worst(nudge=True, scalar=False)
+    floats = worst(nudge=False, scalar=True)
+    assert ulp > 1e-6  # the geometry is as ill-conditioned as claimed
+    assert floats <= 2.0 * ulp, (floats, ulp)
+
+
