@@ -150,9 +150,10 @@ def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "a
     default); a beacon that loses sight is reported lost (Estimator.lost) and polled no more
     until it sees again. Timed: observe() + estimate() of each epoch, after 200 warm-up ones,
     in this thread's CPU time (time.thread_time_ns: what other processes on a loaded machine
-    take does not count, unlike wall time; but on a machine with more runnable threads than
-    cores, caches and shared cores still slow it: compare with the numpy path of the same run).
-    paths: "floats" (the batch-1 float path) and/or "numpy" (the batched path at B = 1)."""
+    take does not count, unlike wall time; but a loaded machine's shared cores and caches still
+    slow it). paths: "floats" (the batch-1 float path) and/or "numpy" (the batched path at
+    B = 1); with both, each epoch is timed on one then the other, on the same bearings, so the
+    machine's load weighs on both alike and their ratio holds."""
     from host.estimator import make_estimator
 
     rows = []
@@ -160,18 +161,21 @@ def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "a
         beacons, path, speed, site = _cost_scene(layout)
         n = len(beacons)
         sigma = np.radians(1.0)
-        for method, path_name in ((m, q) for m in methods for q in paths):
-            rng = np.random.default_rng(seed)  # the same bearings for both paths
-            est = make_estimator(method, beacons, sigma, batch=1, scalar=path_name == "floats")
+        for method in methods:
+            rng = np.random.default_rng(seed)
+            ests = [make_estimator(method, beacons, sigma, batch=1, scalar=q == "floats")
+                    for q in paths]
             theta = np.zeros(1)
             t, k, vis_prev = 0.0, 0, np.zeros(n, dtype=bool)
-            times, counts = [], []
+            times: list[list[int]] = [[] for _ in paths]
+            counts = []
             start = 0.37 * path.lap_time(speed) if path.length else 0.0
-            while len(times) < epochs + 200:
+            while len(counts) < epochs + 200:
                 pos = path.position(start + t, speed)
                 vis = site.visible(pos) if site is not None else np.ones(n, dtype=bool)
                 for i in np.flatnonzero(vis_prev & ~vis):
-                    est.lost(int(i))
+                    for est in ests:
+                        est.lost(int(i))
                 vis_prev = vis
                 seen = np.flatnonzero(vis)
                 if len(seen) == 0:
@@ -181,16 +185,18 @@ def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "a
                 k += 1
                 d = pos - beacons[i]
                 theta[0] = math.atan2(d[1], d[0]) + sigma * rng.standard_normal()
-                t0 = time.thread_time_ns()
-                est.observe(t, i, theta)
-                est.estimate(t)
-                times.append(time.thread_time_ns() - t0)
+                for est, out in zip(ests, times, strict=True):
+                    t0 = time.thread_time_ns()
+                    est.observe(t, i, theta)
+                    est.estimate(t)
+                    out.append(time.thread_time_ns() - t0)
                 counts.append(len(seen))
                 t += 1.0 / (rate * len(seen))
-            us = np.array(times[200:]) * 1e-3
-            rows.append(CostRow(layout, n, method, float(np.median(us)),
-                                float(np.percentile(us, 90)), len(us),
-                                float(np.mean(counts[200:])), path_name))
+            for path_name, ts in zip(paths, times, strict=True):
+                us = np.array(ts[200:]) * 1e-3
+                rows.append(CostRow(layout, n, method, float(np.median(us)),
+                                    float(np.percentile(us, 90)), len(us),
+                                    float(np.mean(counts[200:])), path_name))
     return rows
 
 
