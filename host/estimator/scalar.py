@@ -6,12 +6,17 @@ Jacobian (geometry.triangulate_gathered), the min-S searches (mlfix.min_s_fix, f
 pairsearch.bounded_min_s), the pair averages (calibration.pair_average_fix,
 pairsearch.subset_average), the CV and CT Kalman steps (kalman.predict, ct_predict,
 update_position, update_bearing) and the ML fix (mlfix.ml_fix). Each function names the batched
-one it follows, operation for operation where the rounding could matter; tests hold the two
-paths to 1e-9 over whole tracks (tests/host/estimator/test_scalar.py).
+one it follows. The searches and the ML fix repeat its operations in its order (their discrete
+choices, argmin and backtracking, must come out the same); the KF products are written with
+the matrices' zeros left out and reassociated, so they round differently by an ulp or so. Tests
+hold the two paths to 1e-9 over whole tracks (tests/host/estimator/test_scalar.py).
 
 Pairs a missing bearing makes singular are skipped rather than formed (a singular pair is never
 chosen and adds nothing to a mean), so a search visits only the pairs of the beacons that see
-the robot. States are lists: x [x, y, vx, vy(, ω)], P a list of rows.
+the robot. States are lists: x [x, y, vx, vy(, ω)], P a list of rows. The hot functions are
+written for CPython's costs (measured: an unrolled 4-state update 46 -> 19 µs, the pair search
+24 -> 11 µs on this machine): locals rather than loops over indices, comparisons rather than
+builtin calls.
 """
 
 from __future__ import annotations
