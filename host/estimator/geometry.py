@@ -30,6 +30,7 @@ from host.estimator.masks import every, some
 
 __all__ = [
     "S_MAX",
+    "SIN_EPS",
     "PairFixes",
     "PairGeometry",
     "pair_geometry",
@@ -49,7 +50,8 @@ __all__ = [
 
 #: Above this S (grid units per radian of angle error) a pair counts as singular.
 S_MAX = 1e6
-_SIN_EPS = 1e-12
+#: Rays whose angle has |sin| below this are parallel (the pair is singular).
+SIN_EPS = 1e-12
 _R_MIN_REL = 1e-9
 _ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
 
@@ -203,7 +205,7 @@ def triangulate_gathered(
     d21 = th2 - th1
     s21 = np.sin(d21)
     c21 = np.cos(d21)
-    parallel = np.abs(s21) < _SIN_EPS
+    parallel = np.abs(s21) < SIN_EPS
     if some(parallel):
         s21 = np.where(parallel, 1.0, s21)
     else:

@@ -25,7 +25,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from host.estimator.geometry import _SIN_EPS, S_MAX, PairGeometry
+from host.estimator.geometry import S_MAX, SIN_EPS, PairGeometry
 from host.estimator.mlfix import FLAT
 from host.estimator.pairsearch import K0, K_AVG, MARGIN
 
@@ -101,7 +101,7 @@ def tri1(th: Vec, p: tuple[int, int, float, float, float, float, float]
         return None
     d21 = th2 - th1
     s21 = _sin(d21)
-    if abs(s21) < _SIN_EPS:
+    if abs(s21) < SIN_EPS:
         return None
     c21 = _cos(d21)
     phi = p[5]
@@ -131,7 +131,7 @@ def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
     S ≥ max(t1, t2) / |sin(θ2 − θ1)| (both norms: the Jacobian's columns have those lengths)
     already exceeds the best S so far (by more than rounding) is dropped before its Jacobian.
     Written for CPython's costs: locals, no builtin calls where a comparison does."""
-    sin, cos, sqrt, hypot, eps = _sin, _cos, _sqrt, _hypot, _SIN_EPS
+    sin, cos, sqrt, hypot, eps = _sin, _cos, _sqrt, _hypot, SIN_EPS
     pid, pairs = g.pid, g.pairs
     cs = {i: (cos(th[i]), sin(th[i])) for i in sel}
     todo = [pairs[pid[i][j]] for a, i in enumerate(sel) for j in sel[a + 1:]]
@@ -188,9 +188,9 @@ def _nearest_first1(have: list[int], g: Geom1, ref: tuple[float, float] | None
         return have, [float(i) for i in have]
     rx, ry = ref
     bs = g.beacons
-    r = {i: _hypot(rx - bs[i][0], ry - bs[i][1]) for i in have}
-    order = sorted(have, key=r.__getitem__)
-    return order, [r[i] for i in order]
+    # (range, index) pairs sort as a stable sort by range of the ascending `have` does
+    ranked = sorted([(_hypot(rx - bs[i][0], ry - bs[i][1]), i) for i in have])
+    return [i for _, i in ranked], [r for r, _ in ranked]
 
 
 def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
