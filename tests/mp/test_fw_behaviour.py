@@ -314,6 +314,28 @@ def test_a_sample_every_second_step_keeps_the_accuracy_and_the_rate():
     assert b.node.err["lost"] == 0
 
 
+def test_split_passes_change_no_bearing():
+    # the Pico's board samples in one pass and refills the step queue in the next
+    # (split_passes, firmware/sweeps.py): the steps' times and the samples are the same, so
+    # the bearings are too, to the bit, with 20 dB noise
+    rng = 3.0
+    sigma = SimBoard.noise_for_snr(20.0, 3000.0 / (rng * rng))
+    got = []
+    for split in (False, True):
+        b = Bench(seed=23, target=_static(0.4321, rng), noise=sigma, sample_stride=2,
+                  split_passes=split)
+        assert b.tracking()
+        n0 = b.node.bearings
+        b.run(1000000)
+        nd = b.node
+        got.append((nd.bearings - n0, (nd.b_angle, nd.b_t, nd.b_amp, nd.b_width), b.polls,
+                    nd.sweeper.underruns))
+    print("split passes: %d bearings/s, %d polls (unsplit %d)" % (got[1][0], got[1][2], got[0][2]))
+    assert got[1][2] > got[0][2]  # the passes were split: more of them
+    assert got[1][:2] == got[0][:2] and got[1][0] >= 50
+    assert got[1][3] == got[0][3] == 0
+
+
 def test_tracks_a_moving_target_and_timestamps_the_lobe_centre():
     # 20 deg/s, the bearing rate of a robot at 0.5 unit/s seen from 1.4 units
     w = math.radians(20.0)
@@ -1007,8 +1029,12 @@ def test_a_poll_read_a_pass_late_skips_its_slots_never_shifts_them():
         t_end = b.t + wire_us
         st = b.board.rx_idle
         if stamp:  # what Board's interrupt writes, 32 bit times after the last byte
-            st[0] = (b.offset + t_end + b.board.rx_idle_us + 3) & MASK
-            st[1] = (st[2] + len(wire) + stamp_bytes) & 0xFFFFF
+            st[2] = (b.offset + t_end + b.board.rx_idle_us + 3) & MASK
+            st[3] = (st[0] + len(wire) + stamp_bytes) & 0xFFFFF
+            # then a neighbour's reply's end: the POLL's entry is still there
+            st[4] = (b.offset + t_end + 1000) & MASK
+            st[5] = (st[0] + len(wire) + 32) & 0xFFFFF
+            st[1] = 6
         t_read = t_end + delay_us  # the loop reads it delay_us after its last byte
         b.t = t_read
         b._poll()
