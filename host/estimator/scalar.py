@@ -1,0 +1,552 @@
+"""The estimators' math for one element (batch 1, the daemon's shape) in Python floats.
+
+At B = 1 a numpy call costs more than its arithmetic (~1 µs each, hundreds per epoch), so the
+daemon's path runs the same equations on floats and small lists: pair triangulation and its
+Jacobian (geometry.triangulate_gathered), the min-S searches (mlfix.min_s_fix, full and
+pairsearch.bounded_min_s), the pair averages (calibration.pair_average_fix,
+pairsearch.subset_average), the CV and CT Kalman steps (kalman.predict, ct_predict,
+update_position, update_bearing) and the ML fix (mlfix.ml_fix). Each function names the batched
+one it follows. The searches and the ML fix repeat its operations in its order (their discrete
+choices, argmin and backtracking, must come out the same); the KF products are written with
+the matrices' zeros left out and reassociated, so they round differently by an ulp or so. Tests
+hold the two paths to 1e-9 over whole tracks (tests/host/estimator/test_scalar.py).
+
+Pairs a missing bearing makes singular are skipped rather than formed (a singular pair is never
+chosen and adds nothing to a mean), so a search visits only the pairs of the beacons that see
+the robot. States are lists: x [x, y, vx, vy(, ω)], P a list of rows. The hot functions are
+written for CPython's costs (measured: an unrolled 4-state update 46 -> 19 µs, the pair search
+24 -> 11 µs on this machine): locals rather than loops over indices, comparisons rather than
+builtin calls.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from host.estimator.geometry import S_MAX, SIN_EPS, PairGeometry
+from host.estimator.mlfix import FLAT
+from host.estimator.pairsearch import K0, K_AVG, MARGIN
+
+__all__ = [
+    "Geom1",
+    "geom1",
+    "Fix1",
+    "min_s1",
+    "average1",
+    "predict1",
+    "ct_predict1",
+    "update_position1",
+    "update_bearing1",
+    "ml_fix1",
+    "wrap1",
+]
+
+Vec = list[float]
+Mat = list[list[float]]
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_INF = math.inf
+_isfinite = math.isfinite
+_sin, _cos, _atan2, _hypot, _sqrt = math.sin, math.cos, math.atan2, math.hypot, math.sqrt
+_BOUND_SLACK = 1.0 + 1e-9  # a lower bound beats the best S only beyond rounding
+
+
+def wrap1(a: float) -> float:
+    """geometry.wrap_angle of one angle: [−π, π)."""
+    return (a + _PI) % _TWO_PI - _PI
+
+
+@dataclass(frozen=True)
+class Geom1:
+    """PairGeometry as tuples of floats: per pair (first, second, b1x, b1y, d, phi, r_min);
+    pid[i][j] the pair of beacons i and j; beacons (N,) of (x, y)."""
+
+    n: int
+    pairs: tuple[tuple[int, int, float, float, float, float, float], ...]
+    pid: tuple[tuple[int, ...], ...]
+    beacons: tuple[tuple[float, float], ...]
+
+
+def geom1(g: PairGeometry) -> Geom1:
+    """The float form of `g` (every pair of its beacons, as pair_geometry makes by default)."""
+    pairs = tuple(
+        (int(i), int(j), float(b[0]), float(b[1]), float(d), float(phi), float(rm))
+        for (i, j), b, d, phi, rm in zip(g.pairs.tolist(), g.b1, g.d, g.phi, g.r_min,
+                                         strict=True))
+    pid = tuple(tuple(int(v) for v in row) for row in g.pid.tolist())
+    beacons = tuple((float(x), float(y)) for x, y in g.beacons.tolist())
+    return Geom1(len(beacons), pairs, pid, beacons)
+
+
+@dataclass(slots=True)
+class Fix1:
+    """One pair's (or one mean's) fix: position, Jacobian rows, S and the pair (−1 for a mean)."""
+
+    x: float
+    y: float
+    jac: tuple[float, float, float, float]  # j00 j01 j10 j11: ∂n_r/∂θ_c, c = 0 the first beacon
+    s: float
+    i: int = -1
+    j: int = -1
+
+
+def tri1(th: Vec, p: tuple[int, int, float, float, float, float, float]
+         ) -> tuple[float, float, float, float, float, float, float, float] | None:
+    """triangulate_gathered for one pair: (x, y, j00, j01, j10, j11, s_inf, s_fro), None where
+    singular (a missing bearing, parallel rays, a fix behind or on a beacon, S > S_MAX)."""
+    th1, th2 = th[p[0]], th[p[1]]
+    if th1 != th1 or th2 != th2:  # NaN: missing (the only non-finite a bearing list holds)
+        return None
+    d21 = th2 - th1
+    s21 = _sin(d21)
+    if abs(s21) < SIN_EPS:
+        return None
+    c21 = _cos(d21)
+    phi = p[5]
+    q = p[4] / s21
+    t2 = _sin(th1 - phi) * q
+    t1 = _sin(th2 - phi) * q
+    if min(t1, t2) <= p[6]:
+        return None
+    c1, s1 = _cos(th1), _sin(th1)
+    k1 = t1 * c21 / s21
+    k2 = -t2 / s21
+    j00 = k1 * c1 - t1 * s1
+    j10 = k1 * s1 + t1 * c1
+    j01 = k2 * c1
+    j11 = k2 * s1
+    s_fro = _sqrt(j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11)
+    if not s_fro <= S_MAX:  # also catches a non-finite S, hence a non-finite t1, t2 or fix
+        return None
+    s_inf = _hypot(max(abs(j00), abs(j01)), max(abs(j10), abs(j11)))
+    return p[2] + t1 * c1, p[3] + t1 * s1, j00, j01, j10, j11, s_inf, s_fro
+
+
+def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
+    """The min-S pair among the beacons `sel` (all with bearings), visited as pairsearch._best
+    visits slots (i < j in sel's order): the first minimum wins. tri1 inlined, with savings
+    that leave the answer alone: cos/sin of each bearing once, and a pair whose lower bound
+    S ≥ max(t1, t2) / |sin(θ2 − θ1)| (both norms: the Jacobian's columns have those lengths)
+    already exceeds the best S so far (by more than rounding) is dropped before its Jacobian.
+    Written for CPython's costs: locals, no builtin calls where a comparison does."""
+    sin, cos, sqrt, hypot, eps = _sin, _cos, _sqrt, _hypot, SIN_EPS
+    pid, pairs = g.pid, g.pairs
+    cs = {i: (cos(th[i]), sin(th[i])) for i in sel}
+    todo = [pairs[pid[i][j]] for a, i in enumerate(sel) for j in sel[a + 1:]]
+    best = None
+    best_s = lim = _INF
+    for p in todo:
+        i1, i2, _, _, d, phi, r_min = p
+        th1, th2 = th[i1], th[i2]
+        d21 = th2 - th1
+        s21 = sin(d21)
+        a21 = s21 if s21 >= 0.0 else -s21
+        if a21 < eps:
+            continue
+        q = d / s21
+        t2 = sin(th1 - phi) * q
+        t1 = sin(th2 - phi) * q
+        if t1 <= r_min or t2 <= r_min:
+            continue
+        if (t1 if t1 > t2 else t2) > lim * a21:
+            continue
+        c21 = cos(d21)
+        c1, s1 = cs[i1]
+        k1 = t1 * c21 / s21
+        k2 = -t2 / s21
+        j00 = k1 * c1 - t1 * s1
+        j10 = k1 * s1 + t1 * c1
+        j01 = k2 * c1
+        j11 = k2 * s1
+        s_fro = sqrt(j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11)
+        if not s_fro <= S_MAX:
+            continue
+        if fro:
+            sv = s_fro
+        else:
+            m0, m1 = abs(j00), abs(j01)
+            n0, n1 = abs(j10), abs(j11)
+            sv = hypot(m0 if m0 > m1 else m1, n0 if n0 > n1 else n1)
+        if sv < best_s:
+            best_s = sv
+            lim = _BOUND_SLACK * sv
+            best = (p, t1, c1, s1, j00, j01, j10, j11)
+    if best is None:
+        return None
+    p, t1, c1, s1, j00, j01, j10, j11 = best
+    return Fix1(p[2] + t1 * c1, p[3] + t1 * s1, (j00, j01, j10, j11), best_s, p[0], p[1])
+
+
+def _nearest_first1(have: list[int], g: Geom1, ref: tuple[float, float] | None
+                    ) -> tuple[list[int], list[float]]:
+    """pairsearch._nearest_first over the beacons with bearings `have` (ascending): by range
+    from ref, stably (index order without one); and their ranges. The beacons without a
+    bearing, which _nearest_first puts last at range inf, are left out."""
+    if ref is None:
+        return have, [float(i) for i in have]
+    rx, ry = ref
+    bs = g.beacons
+    # (range, index) pairs sort as a stable sort by range of the ascending `have` does
+    ranked = sorted([(_hypot(rx - bs[i][0], ry - bs[i][1]), i) for i in have])
+    return [i for _, i in ranked], [r for r, _ in ranked]
+
+
+def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
+              ref: tuple[float, float] | None) -> Fix1 | None:
+    """pairsearch.bounded_min_s for one element."""
+    n = g.n
+    if ref is None:  # a rough reference: the best pair among the first K0 beacons with bearings
+        f1 = _best1(th, g, fro, have[:K0])
+        ref = None if f1 is None else (f1.x, f1.y)
+    order, rs = _nearest_first1(have, g, ref)
+    k = min(K0, n)
+    best = _best1(th, g, fro, order[:k])
+    while k < n:
+        if k >= len(rs):  # every beacon with a bearing is in already (the next range is inf)
+            break
+        s = _INF if best is None else best.s
+        if ref is not None and s <= MARGIN * rs[k]:  # the bound: nothing farther can beat it
+            break
+        k = min(2 * k, n)
+        best = _best1(th, g, fro, order[:k])
+    return best
+
+
+def min_s1(th: Vec, have: list[int], g: Geom1, norm: str, ref: tuple[float, float] | None,
+           bounded: bool) -> Fix1 | None:
+    """mlfix.min_s_fix for one element: the min-S pair's fix, None where no pair is usable.
+
+    th (N,) bearings, NaN where missing; have: the beacons with one, ascending. bounded: the
+    range-bounded search (mlfix.use_bounded decides), else the full one (every pair among
+    `have`, in lexicographic order).
+    """
+    fro = norm != "inf"
+    if bounded:
+        return _bounded1(th, have, g, fro, ref)
+    return _best1(th, g, fro, have)
+
+
+def average1(th: Vec, have: list[int], g: Geom1, ref: tuple[float, float] | None,
+             bounded: bool, cache: dict[int, tuple] | None = None
+             ) -> tuple[float, float, dict[int, float], dict[int, float]] | None:
+    """calibration.pair_average_fix (full) or pairsearch.subset_average (bounded) for one
+    element: (x, y, ∂x/∂θ, ∂y/∂θ) of the mean of the non-singular pair fixes; the Jacobian
+    rows as {beacon: value} over the beacons of `have` (every other column is zero).
+
+    cache: pair → (θ1, θ2, its tri1) kept between calls; a pair whose two bearings are the
+    ones it was triangulated from is not triangulated again (an epoch brings one new bearing,
+    so only that beacon's pairs are).
+    """
+    if bounded:
+        sel = _nearest_first1(have, g, ref)[0][:min(K_AVG, g.n)]
+    else:
+        sel = have
+    sx = sy = 0.0
+    count = 0
+    jx = dict.fromkeys(have, 0.0)
+    jy = dict.fromkeys(have, 0.0)
+    pid, pairs = g.pid, g.pairs
+    for a in range(len(sel)):
+        row = pid[sel[a]]
+        for b in range(a + 1, len(sel)):
+            m = row[sel[b]]
+            p = pairs[m]
+            if cache is None:
+                f = tri1(th, p)
+            else:
+                th1, th2 = th[p[0]], th[p[1]]
+                c = cache.get(m)
+                if c is not None and c[0] == th1 and c[1] == th2:
+                    f = c[2]
+                else:
+                    f = tri1(th, p)
+                    cache[m] = (th1, th2, f)
+            if f is None:
+                continue
+            count += 1
+            sx += f[0]
+            sy += f[1]
+            jx[p[0]] += f[2]
+            jy[p[0]] += f[4]
+            jx[p[1]] += f[3]
+            jy[p[1]] += f[5]
+    if count == 0:
+        return None
+    inv_n = 1.0 / count
+    return (sx * inv_n, sy * inv_n, {i: v * inv_n for i, v in jx.items()},
+            {i: v * inv_n for i, v in jy.items()})
+
+
+def sensitivity1(jx: Iterable[float], jy: Iterable[float], norm: str) -> float:
+    """geometry.sensitivity of one (2, K) Jacobian given as its two rows' nonzero entries."""
+    if norm == "inf":
+        return _hypot(max(map(abs, jx), default=0.0), max(map(abs, jy), default=0.0))
+    return _sqrt(sum(v * v for v in jx) + sum(v * v for v in jy))
+
+
+# ------------------------------------------------------------------------------ Kalman steps
+def predict1(x: Vec, p: Mat, dt: float, q: float) -> tuple[Vec, Mat]:
+    """kalman.predict for one element: F P Fᵀ + Q, F = [[I, dt I], [0, I]] written out."""
+    if dt == 0.0:
+        return x, p
+    a, b, c = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
+    (p00, p01, p02, p03), (p10, p11, p12, p13), (p20, p21, p22, p23), (p30, p31, p32, p33) = p
+    # G = F P: rows 0, 1 gain dt × rows 2, 3; then G Fᵀ: columns 0, 1 gain dt × columns 2, 3
+    g00, g01, g02, g03 = p00 + dt * p20, p01 + dt * p21, p02 + dt * p22, p03 + dt * p23
+    g10, g11, g12, g13 = p10 + dt * p30, p11 + dt * p31, p12 + dt * p32, p13 + dt * p33
+    pn = [[g00 + dt * g02 + a, g01 + dt * g03, g02 + b, g03],
+          [g10 + dt * g12, g11 + dt * g13 + a, g12, g13 + b],
+          [p20 + dt * p22 + b, p21 + dt * p23, p22 + c, p23],
+          [p30 + dt * p32, p31 + dt * p33 + b, p32, p33 + c]]
+    return [x[0] + dt * x[2], x[1] + dt * x[3], x[2], x[3]], pn
+
+
+def _turn_terms1(w: float, dt: float) -> tuple[float, float, float, float, float, float]:
+    """kalman._turn_terms for one ω."""
+    wt = w * dt
+    s, c = _sin(wt), _cos(wt)
+    if abs(wt) < 1e-4:
+        w2 = w * w
+        return (s, c, dt - w2 * dt**3 / 6.0, w * dt * dt / 2.0 - w2 * w * dt**4 / 24.0,
+                -w * dt**3 / 3.0, dt * dt / 2.0 - w2 * dt**4 / 8.0)
+    inv_w = 1.0 / w
+    a = s * inv_w
+    b = (1.0 - c) * inv_w
+    return s, c, a, b, (dt * c - a) * inv_w, (dt * s - b) * inv_w
+
+
+def ct_predict1(x: Vec, p: Mat, dt: float, q: float, q_w: float) -> tuple[Vec, Mat]:
+    """kalman.ct_predict for one element (state [x, y, vx, vy, ω], P 5 × 5)."""
+    if dt == 0.0:
+        return x, p
+    w, vx, vy = x[4], x[2], x[3]
+    s, c, a, b, da, db = _turn_terms1(w, dt)
+    svx, svy, cvx, cvy = s * vx, s * vy, c * vx, c * vy
+    f04, f14 = da * vx - db * vy, db * vx + da * vy
+    f24, f34 = -dt * (svx + cvy), dt * (cvx - svy)
+    mb, ms = -b, -s
+    xn = [x[0] + a * vx - b * vy, x[1] + b * vx + a * vy, cvx - svy, svx + cvy, w]
+    # F = [[1, 0, a, −b, f04], [0, 1, b, a, f14], [0, 0, c, −s, f24], [0, 0, s, c, f34],
+    # [0, 0, 0, 0, 1]]: G = F P by rows, then G Fᵀ by columns, F's zeros left out
+    p0, p1, p2, p3, p4 = p
+    g = [[u + a * v + mb * y + f04 * z for u, v, y, z in zip(p0, p2, p3, p4, strict=True)],
+         [u + b * v + a * y + f14 * z for u, v, y, z in zip(p1, p2, p3, p4, strict=True)],
+         [c * v + ms * y + f24 * z for v, y, z in zip(p2, p3, p4, strict=True)],
+         [s * v + c * y + f34 * z for v, y, z in zip(p2, p3, p4, strict=True)],
+         p4]
+    pn = [[g0 + a * g2 + mb * g3 + f04 * g4, g1 + b * g2 + a * g3 + f14 * g4,
+           c * g2 + ms * g3 + f24 * g4, s * g2 + c * g3 + f34 * g4, g4]
+          for g0, g1, g2, g3, g4 in g]
+    qa, qb, qc = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
+    pn[0][0] += qa
+    pn[1][1] += qa
+    pn[0][2] += qb
+    pn[2][0] += qb
+    pn[1][3] += qb
+    pn[3][1] += qb
+    pn[2][2] += qc
+    pn[3][3] += qc
+    pn[4][4] += q_w * dt
+    return xn, pn
+
+
+def inv2x2_1(a00: float, a01: float, a10: float, a11: float
+             ) -> tuple[float, float, float, float, float]:
+    """geometry.inv2x2 of one matrix: (i00, i01, i10, i11, det); 0 where det is 0 or NaN."""
+    det = a00 * a11 - a01 * a10
+    inv_det = 1.0 / det if abs(det) > 0.0 else 0.0
+    return a11 * inv_det, a01 * -inv_det, a10 * -inv_det, a00 * inv_det, det
+
+
+def update_position1(x: Vec, p: Mat, zx: float, zy: float, r: tuple[float, float, float, float],
+                     hv: tuple[float, float, float, float] | None = None) -> tuple[Vec, Mat]:
+    """kalman.update_position for one element (state of 4): Joseph form, H = [I, hv].
+
+    The products are written with H's shape (columns 2, 3 of H are hv, or zero), every entry a
+    local (a loop or a comprehension costs more than this arithmetic in CPython):
+    A = (I − KH) P = P − K (HP), then A (I − KH)ᵀ + K R Kᵀ = A + (K R − A Hᵀ) Kᵀ.
+    """
+    h00, h01, h10, h11 = (0.0, 0.0, 0.0, 0.0) if hv is None else hv
+    r00, r01, r10, r11 = r
+    (p00, p01, p02, p03), (p10, p11, p12, p13), (p20, p21, p22, p23), (p30, p31, p32, p33) = p
+    # H P: two rows
+    e0, e1 = p00 + h00 * p20 + h01 * p30, p01 + h00 * p21 + h01 * p31
+    e2, e3 = p02 + h00 * p22 + h01 * p32, p03 + h00 * p23 + h01 * p33
+    f0, f1 = p10 + h10 * p20 + h11 * p30, p11 + h10 * p21 + h11 * p31
+    f2, f3 = p12 + h10 * p22 + h11 * p32, p13 + h10 * p23 + h11 * p33
+    # P Hᵀ: two columns
+    a00, a01 = p00 + p02 * h00 + p03 * h01, p01 + p02 * h10 + p03 * h11
+    a10, a11 = p10 + p12 * h00 + p13 * h01, p11 + p12 * h10 + p13 * h11
+    a20, a21 = p20 + p22 * h00 + p23 * h01, p21 + p22 * h10 + p23 * h11
+    a30, a31 = p30 + p32 * h00 + p33 * h01, p31 + p32 * h10 + p33 * h11
+    s00 = a00 + h00 * a20 + h01 * a30 + r00
+    s01 = a01 + h00 * a21 + h01 * a31 + r01
+    s10 = a10 + h10 * a20 + h11 * a30 + r10
+    s11 = a11 + h10 * a21 + h11 * a31 + r11
+    i00, i01, i10, i11, _ = inv2x2_1(s00, s01, s10, s11)
+    k00, k01 = a00 * i00 + a01 * i10, a00 * i01 + a01 * i11
+    k10, k11 = a10 * i00 + a11 * i10, a10 * i01 + a11 * i11
+    k20, k21 = a20 * i00 + a21 * i10, a20 * i01 + a21 * i11
+    k30, k31 = a30 * i00 + a31 * i10, a30 * i01 + a31 * i11
+    y0, y1 = zx - x[0], zy - x[1]
+    xn = [x[0] + (k00 * y0 + k01 * y1), x[1] + (k10 * y0 + k11 * y1),
+          x[2] + (k20 * y0 + k21 * y1), x[3] + (k30 * y0 + k31 * y1)]
+    pn = []
+    for q0, q1, q2, q3, ka, kb in ((p00, p01, p02, p03, k00, k01), (p10, p11, p12, p13, k10, k11),
+                                   (p20, p21, p22, p23, k20, k21), (p30, p31, p32, p33, k30, k31)):
+        b0 = q0 - (ka * e0 + kb * f0)
+        b1 = q1 - (ka * e1 + kb * f1)
+        b2 = q2 - (ka * e2 + kb * f2)
+        b3 = q3 - (ka * e3 + kb * f3)
+        u0 = (ka * r00 + kb * r10) - (b0 + b2 * h00 + b3 * h01)
+        u1 = (ka * r01 + kb * r11) - (b1 + b2 * h10 + b3 * h11)
+        pn.append([b0 + (u0 * k00 + u1 * k01), b1 + (u0 * k10 + u1 * k11),
+                   b2 + (u0 * k20 + u1 * k21), b3 + (u0 * k30 + u1 * k31)])
+    return xn, pn
+
+
+def update_bearing1(x: Vec, p: Mat, z: float, bx: float, by: float, var: float, *,
+                    lag: float = 0.0, iterations: int = 1, gate: float = _INF,
+                    r_min: float = 1e-6) -> tuple[Vec, Mat, bool, float]:
+    """kalman.update_bearing for one element (state of D ≥ 4): (x, P, applied, d2).
+
+    h has four nonzero entries at most ([∂/∂x, ∂/∂y, −lag ∂/∂x, −lag ∂/∂y]); the Joseph form is
+    A = P − k (hᵀP), then A (I − k hᵀ)ᵀ + var k kᵀ = A + (var k − A h) kᵀ.
+    """
+    dim = len(x)
+    x0 = x
+    xi = x
+    ok = True
+    d2 = 0.0
+    k: Vec = [0.0] * dim
+    h0 = h1 = h2 = h3 = 0.0
+    p0, p1, p2, p3 = p[0], p[1], p[2], p[3]
+    for it in range(max(1, iterations)):
+        if lag == 0.0:
+            dx, dy = xi[0] - bx, xi[1] - by
+        else:
+            dx, dy = xi[0] - lag * xi[2] - bx, xi[1] - lag * xi[3] - by
+        r2 = dx * dx + dy * dy
+        near = r2 < r_min**2
+        if near:
+            r2 = 1.0
+        h0 = -dy / r2
+        h1 = dx / r2
+        if lag != 0.0:
+            h2, h3 = -lag * h0, -lag * h1
+        nu = wrap1(z - _atan2(dy, dx))
+        if it > 0:  # Gauss–Newton: linearised about xi, not the prior
+            nu = nu - (h0 * (x0[0] - xi[0]) + h1 * (x0[1] - xi[1])
+                       + h2 * (x0[2] - xi[2]) + h3 * (x0[3] - xi[3]))
+        ph = [row[0] * h0 + row[1] * h1 + row[2] * h2 + row[3] * h3 for row in p]
+        s = (h0 * ph[0] + h1 * ph[1] + h2 * ph[2] + h3 * ph[3]) + var
+        k = [v / s for v in ph]
+        if it == 0:
+            d2 = nu**2 / s
+            ok = (not near) and d2 <= gate and _isfinite(z)
+            if not ok:
+                break
+        xi = [a + b * nu for a, b in zip(x0, k, strict=True)]
+    if not ok:
+        return x0, _sym1(p), False, d2
+    hp = [h0 * a + h1 * b + h2 * c + h3 * d for a, b, c, d in zip(p0, p1, p2, p3, strict=True)]
+    e0, e1, e2, e3 = hp[0], hp[1], hp[2], hp[3]
+    # u = var k − A h, A = P − k hᵀP; then Joseph = A + u kᵀ, symmetrised: both (i, j) and
+    # (j, i) of the upper triangle at once
+    u = [var * kj - ((q[0] - kj * e0) * h0 + (q[1] - kj * e1) * h1 + (q[2] - kj * e2) * h2
+                     + (q[3] - kj * e3) * h3) for q, kj in zip(p, k, strict=True)]
+    pn = [[0.0] * dim for _ in range(dim)]
+    for i in range(dim):
+        qi, ki, ui, hi, ri = p[i], k[i], u[i], hp[i], pn[i]
+        for j in range(i, dim):
+            kj = k[j]
+            v = 0.5 * (((qi[j] - ki * hp[j]) + ui * kj) + ((p[j][i] - kj * hi) + u[j] * ki))
+            ri[j] = v
+            pn[j][i] = v
+    return xi, pn, True, d2
+
+
+def _sym1(p: Mat) -> Mat:
+    """kalman.symmetrize for one matrix."""
+    return [[0.5 * (a + b) for a, b in zip(row, col, strict=True)]
+            for row, col in zip(p, zip(*p, strict=True), strict=True)]
+
+
+# ------------------------------------------------------------------------------ the ML fix
+def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, float] | None,
+            bounded: bool,
+            iterations: int = 6, r_min: float = 1e-6, tol: float = 1e-13
+            ) -> tuple[float, float, tuple[float, float, float, float]] | None:
+    """mlfix.ml_fix for one element, started from min_s1: (x, y, cov (c00, c01, c10, c11)) or
+    None where it is not ok (fewer than two bearings, no pair, a singular information)."""
+    f0 = min_s1(th, have, g, "inf", ref, bounded)
+    if f0 is None or len(have) < 2:
+        return None
+    bs = g.beacons
+    obs = [(th[i], 1.0 / sigma[i] ** 2, bs[i][0], bs[i][1]) for i in have]
+    px, py = f0.x, f0.y
+    r_min2 = r_min**2
+    i00 = i01 = i11 = 0.0
+    atan2, pi, two_pi = _atan2, _PI, _TWO_PI
+    for it in range(iterations + 1):
+        i00 = i01 = i11 = g0 = g1 = c0 = 0.0
+        for z, wb, bx, by in obs:
+            dx, dy = px - bx, py - by
+            r2 = dx * dx + dy * dy
+            if r2 > r_min2:
+                w = wb
+            else:
+                r2, w = 1.0, 0.0
+            res = (z - atan2(dy, dx) + pi) % two_pi - pi  # wrap1, inlined
+            hx, hy = -dy / r2, dx / r2
+            whx, why = w * hx, w * hy
+            i00 += whx * hx
+            i01 += whx * hy
+            i11 += why * hy
+            g0 += whx * res
+            g1 += why * res
+            c0 += w * (res * res)
+        if it == iterations:
+            break
+        v00, v01, v10, v11, _ = inv2x2_1(i00, i01, i01, i11)
+        sx, sy = v00 * g0 + v01 * g1, v10 * g0 + v11 * g1
+        if abs(sx) <= tol and abs(sy) <= tol:  # converged: stays put (a NaN step does not)
+            break
+        if g0 * sx + g1 * sy <= FLAT * c0:  # below what the cost resolves: the whole step
+            px, py = px + sx, py + sy
+            continue
+        # backtracking: the first of the least costs (numpy's argmin; a NaN cost: no move)
+        x0, y0 = px + sx, py + sy
+        x1, y1 = px + 0.5 * sx, py + 0.5 * sy
+        x2, y2 = px + 0.25 * sx, py + 0.25 * sy
+        x3, y3 = px + 0.125 * sx, py + 0.125 * sy
+        k0 = k1 = k2 = k3 = 0.0
+        for z, wb, bx, by in obs:  # the four costs in one pass, each summed in obs order
+            r = (z - atan2(y0 - by, x0 - bx) + pi) % two_pi - pi
+            k0 += wb * (r * r)
+            r = (z - atan2(y1 - by, x1 - bx) + pi) % two_pi - pi
+            k1 += wb * (r * r)
+            r = (z - atan2(y2 - by, x2 - bx) + pi) % two_pi - pi
+            k2 += wb * (r * r)
+            r = (z - atan2(y3 - by, x3 - bx) + pi) % two_pi - pi
+            k3 += wb * (r * r)
+        if k0 != k0 or k1 != k1 or k2 != k2 or k3 != k3:
+            continue
+        best_c, best = k0, (x0, y0)
+        if k1 < best_c:
+            best_c, best = k1, (x1, y1)
+        if k2 < best_c:
+            best_c, best = k2, (x2, y2)
+        if k3 < best_c:
+            best_c, best = k3, (x3, y3)
+        if best_c < c0:
+            px, py = best
+    c00, c01, c10, c11, det = inv2x2_1(i00, i01, i01, i11)
+    scale = max(i00 * i11, 1e-300)
+    if not (det > 1e-12 * scale and _isfinite(px) and _isfinite(py)):
+        return None
+    if not (_isfinite(c00) and _isfinite(c01) and _isfinite(c10) and _isfinite(c11)):
+        return None
+    return px, py, (c00, c01, c10, c11)
