@@ -19,12 +19,10 @@ URL = "sim://?nodes=3&seed=3&rp2040=1&baud=230400"
 
 # Session 3's regression (all three Picos offline) had two causes, fixed in session 4: every
 # POLL slot was missed on the real port, and an 83-byte PONG lost its last byte (DE fell before
-# its last stop bit), so no node came online. Tracking through the daemon passes again; the bus
-# is not yet clean: one run had 13 node-node collisions and 341 deaf bytes in the POLL slots
-# (bearings 9/10/45 per node in the window): a node that takes a POLL late (a pass under way
-# when it arrives) shifts its slots against a neighbour's. Non-strict until that is fixed.
-COLLIDES = pytest.mark.xfail(strict=False, reason="13 node-node collisions in the POLL slots "
-                             "(session 4): slot shift from late POLL reads, not yet fixed")
+# its last stop bit), so no node came online. Session 4's runs then had 13 node-node collisions
+# and 341 deaf bytes in the POLL slots: a node that read a POLL a pass late shifted its slots
+# onto a neighbour's. Session 5: slots timed from the UART's receive-idle interrupt, late_us
+# counted from the earliest the POLL can have ended: 0 collisions, 0 deaf bytes in three runs.
 POSES = 20  # fresh poses once every node delivers bearings
 MAX_EMULATED_S = 12.0  # for every node to deliver bearings
 
@@ -53,10 +51,11 @@ def _nodes(s: dict) -> list:
             for n in s["nodes"]]
 
 
-# Passed in one run after the fixes; the fresh-clone CI's run got 17 of the 20 poses in 3
-# emulated s (the bearing rate is low while POLL slots collide): non-strict with that reason.
-@pytest.mark.xfail(strict=False, reason="one run passed, the fresh-clone CI's got 17 of 20 "
-                   "poses in 3 emulated s (low bearing rate while POLL slots collide)")
+# Passed in one run of session 4; the fresh-clone CI's run and session 5's got 17 of the 20
+# poses in 3 emulated s: non-strict with that reason.
+@pytest.mark.xfail(strict=False, reason="session 5: 17 of 20 poses in 3 emulated s: a sweeping "
+                   "Pico skips many POLL slots it cannot make (slot_late, counted) and the daemon "
+                   "marks it offline after 3 empty POLLs")
 def test_daemon_tracks_a_robot_through_three_emulated_picos(session):
     s = session
     assert s["up"], f"not every node delivers bearings after {s['t_up']:.1f} emulated s: " \
@@ -78,7 +77,6 @@ def test_daemon_tracks_a_robot_through_three_emulated_picos(session):
 # every node answered at once the PINGs that had waited in its UART through main.py's grace
 # time (firmware: now discarded, SPEC 1.1), and the loopback wrote a quantum's bytes before
 # publishing its time, so the daemon's guard counted from before the reply's end.
-@COLLIDES
 def test_the_bus_stays_clean_while_the_daemon_polls_the_picos(session):
     st = session["lb"].final_stats
     assert session["up"]

@@ -17,15 +17,12 @@ from tests.rp2040.hostless_run import daemon_on_the_same_run, hostless_session, 
 pytestmark = pytest.mark.timeout(1500)
 
 SECONDS = 6.5  # from power-on: bring-up ~4 s, then 2 s of tracking
-# Known failure, seen once (8 emulated s, seed 3, firmware merged with main 91028cf, the PIO
-# step generator): every beacon reported FAULT / E_HOMING_FAILED ("homing": 1) about 5 s after
-# power-on, so no bearings and no poses; the master itself brought the bus up cleanly (3 PINGs
-# and 138 STATUS answered, 0 timeouts, 0 collisions, no reset). Not the master's doing: one
-# beacon alone on the emulated bus (the same image, a host probing STATUS) makes 8 steps (the
-# step generator's queue) at 2.6-3.0 s and then none, HOMING until it faults. Strict: a pass
-# is noticed.
-HOMING = pytest.mark.xfail(strict=False, reason="session 4: poses come, but the tracking window "
-                           "is too short to measure (was: beacons FAULT in homing, 0 poses)")
+# Session 3: every beacon faulted in homing (a step-generator bug, fixed); session 4: poses came
+# but the window was too short. Session 5 (6.5 s, two runs, the same figures: emulated time is
+# deterministic): 43.6 poses/s, mean error 0.0136 gu, 1.00x the daemon on the same frames, but
+# every pose "degraded" (not all three beacons live): the tracking check's ok-share fails.
+DEGRADED = pytest.mark.xfail(strict=False, reason="session 5: 43.6 poses/s, error 1.00x the "
+                             "daemon's, but 0 of 54 poses 'ok' (a beacon not live in the window)")
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +30,7 @@ def run():
     return hostless_session(seconds=SECONDS, rotor0=[1560, 1560, 1560])
 
 
-@HOMING
+@DEGRADED
 def test_master_tracks_the_robot_on_the_emulated_bus(run):
     s = summary(run)
     assert s.get("poses"), f"no poses; the master printed: {run.master_out[-1500:]!r}"
@@ -56,8 +53,7 @@ def test_master_tracks_the_robot_on_the_emulated_bus(run):
 
 # Passed at the end of session 3; after session 4's firmware changes the master's requests went
 # unanswered (its 83-byte PONGs lost their last byte: DE fell early). With the DE fix it passed
-# again once (and so did the pose-line check); non-strict until a second run confirms it.
-@pytest.mark.xfail(strict=False, reason="passed once after session 4's DE fix; to confirm")
+# again in session 4 and in session 5's two runs.
 def test_master_brings_the_bus_up_cleanly(run):
     lines = [json.loads(x) for x in run.master_out.splitlines()
              if x.startswith("{") and x not in run.broken]
@@ -70,7 +66,6 @@ def test_master_brings_the_bus_up_cleanly(run):
     assert st["master_boots"] == 1  # no watchdog reset, no crash
 
 
-@HOMING
 def test_master_prints_the_daemons_pose_lines(run):
     lines = [json.loads(x) for x in run.master_out.splitlines()
              if x.startswith("{") and x not in run.broken]
@@ -79,7 +74,6 @@ def test_master_prints_the_daemons_pose_lines(run):
                                          "method", "status", "age", "beacons", "pair", "S"}
 
 
-@HOMING
 def test_master_is_as_good_as_the_daemon_on_the_same_bearings(run):
     """Issue 17: the hostless master's mean error within 1.2x of the host daemon's (its bus
     core and fusion, mins-fixed in floats, fed the very frames of this run, the master's R_c
