@@ -176,7 +176,7 @@ class Board:
     def __init__(self, pins=None, baud=_DEFAULT_BAUD, full_steps=200, microsteps=8,
                  driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
                  step_pio=True, slot_first_us=2000, slot_late_us=1000, slot_lead_us=1200,
-                 sample_stride=2):
+                 sample_stride=2, split_passes=False):
         import time
 
         import machine
@@ -216,9 +216,11 @@ class Board:
         # this loop may be a pass late reading a POLL: its slots count their lateness from
         # the earliest the POLL can have ended (firmware.commands, SPEC 4.10)
         self.rx_bound = True
-        # a sweep pass samples or refills the step queue, not both (firmware.sweeps): a pass
-        # (~0.7 ms each here, ~1.5 ms both) then fits slot_lead_us
-        self.split_passes = True
+        # split_passes: a sweep pass samples or refills the step queue, not both
+        # (firmware.sweeps), so a pass fits slot_lead_us. Off: measured on 3 emulated Picos it
+        # kept no more POLL slots, and with foreign frames read between the two halves the
+        # queue ran dry (a step held 988 µs, tests/rp2040/test_rp2040_defects.py)
+        self.split_passes = split_passes
         # a sample slot every this many steps: one sample pass (three ADC readings, the
         # detector, the refill) costs more than a step at 2400 steps/s on the emulated Pico
         # (firmware/README.md "The sample slot"); 2 keeps ~5 samples across the lobe
