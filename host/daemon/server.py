@@ -283,6 +283,9 @@ class ClientConnection(asyncio.BufferedProtocol):
                              self.peer, asyncio.get_running_loop().time() - self.paused_since)
             self.server.dropped_clients += 1
             self._clear_queue()
+            # forgotten now, not when connection_lost runs a loop turn later: the stats (and
+            # the next pose's fan-out) never count a client that has already been dropped
+            self.server._forget(self)
             self.transport.abort()
 
     # -- input: a bounded amount of work per loop turn
