@@ -102,7 +102,7 @@ class Daemon:
             replay = self.settings.replay
             if replay is not None:
                 replay.bind(cfg.beacons, on_bearing=self._bearing, sink=self.sinks,
-                            on_input=self._robot_input)
+                            on_input=self._robot_input, on_cycle=self.fusion.cycle)
             else:
                 for i, bcfg in enumerate(cfg.buses):
                     given = self.settings.backend if i == 0 else None
@@ -116,6 +116,7 @@ class Daemon:
                 for mb in self.masters:
                     mb.tag_bus = len(self.masters) > 1
                     mb.on_lost = self.fusion.lost
+                    mb.on_cycle = self.fusion.cycle
                 self.backend = self.backends[0]
                 self.bus = self.masters[0]
             if self.settings.serve:

@@ -214,6 +214,8 @@ class BusMaster:
         self.backend = backend
         self.on_bearing = on_bearing
         self.hint_source = hint
+        #: told when a POLL begins (True) and is over (False): Fusion.cycle
+        self.on_cycle: Callable[[bool], Any] | None = None
         self.sink = sink or Sink()
         self.clock = clock or HostClock()
         self.core = BusCore(beacons, self.clock, backend.byte_time_s,
@@ -629,6 +631,9 @@ class BusMaster:
         t_tx = loop.time()
         matcher.expect_poll(sched.addresses, seq, t_tx, len(data),
                             sched.first_us * 1e-6, sched.slot_us * 1e-6, sched.rounds)
+        on_cycle = self.on_cycle
+        if on_cycle is not None:
+            on_cycle(True)
         try:
             self._send(data, t_tx)
             self.polls += 1
@@ -641,6 +646,8 @@ class BusMaster:
             self._cycle_fut = None
             counts = matcher.poll_counts()
             self.poll_bad_frames += matcher.settle()
+            if on_cycle is not None:
+                on_cycle(False)
         for n in nodes:
             got = counts[n.address]
             n.stats.frames += got

@@ -91,6 +91,10 @@ class BusConfig:
     slot_margin_s: float = 500e-6
 
 
+#: estimator.publish: when poses go out (EstimatorConfig.publish)
+PUBLISH = ("cycle", "bearing")
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Which estimator, its Q/R, other make_estimator options, and staleness."""
@@ -105,6 +109,9 @@ class EstimatorConfig:
     stale_after_s: float = 1.0  # no bearing for this long: poses are `stale`
     reset_after_s: float = 5.0  # no bearing for this long: the track restarts from scratch
     options: dict[str, Any] = field(default_factory=dict)  # more make_estimator options
+    #: "cycle": one pose per POLL (its bearings fused as they come, the newest estimate out
+    #: when the POLL is over); "bearing": one pose per bearing (v1 nodes always)
+    publish: str = "cycle"
 
 
 @dataclass(frozen=True)
@@ -438,8 +445,12 @@ def _estimator(raw: dict[str, Any], rate_hz: float) -> EstimatorConfig:
         reset_after_s=_num(raw, "reset_after_s", p, d.reset_after_s, lo=0.0, hi=86400.0,
                            lo_open=True),
         options=options,
+        publish=_str(raw, "publish", p, d.publish),
     )
     _no_extra(raw, p)
+    if cfg.publish not in PUBLISH:
+        raise ConfigError("estimator.publish",
+                          f"unknown {cfg.publish!r}; one of: {', '.join(PUBLISH)}")
     if cfg.reset_after_s < cfg.stale_after_s:
         raise ConfigError("estimator.reset_after_s", "must be >= estimator.stale_after_s")
     if cfg.max_age_s <= 1.0 / rate_hz:

@@ -118,6 +118,12 @@ class Fusion:
         self.resets = 0
         self.out_of_sight = 0  # hints withheld: the site says the beacon cannot see the robot
         self.lost_sight = 0  # bearings voided because their beacon lost sight
+        # estimator.publish = "cycle": a POLL's bearings make one pose, published when the
+        # POLL is over (cycle(False)); a newer bearing's estimate replaces the one waiting
+        self.per_cycle = cfg.estimator.publish == "cycle"
+        self._cycles = 0  # POLLs under way (one per bus at most)
+        self._pending: tuple[Any, float] | None = None  # (estimate, rx_mono) waiting
+        self.superseded = 0  # estimates a newer one in the same POLL replaced, never published
         self._void = [False] * n  # the beacon's last bearing is voided (until its next one)
         self.last_input = -math.inf  # host time odometry was last fused
         self._theta = np.zeros(1)
@@ -152,10 +158,32 @@ class Fusion:
         # Settle every bearing's epoch now, published or not: a pair estimator flushing an old
         # epoch later would take newer bearings into it (and update twice on the same ones).
         e = self.est.estimate(self.t_est)
+        if self.per_cycle and self._cycles:
+            if self._pending is not None:
+                self.superseded += 1
+            self._pending = (e, b.rx_mono)
+            return None
         return self._publish(e, b.rx_mono)
+
+    def cycle(self, begins: bool) -> Pose | None:
+        """A bus master's POLL begins (True) or is over (False). With ``estimator.publish =
+        "cycle"`` the bearings that arrive while a POLL is under way are fused as they come,
+        and the newest estimate is published once, when a POLL is over (gpsd's end of cycle):
+        the same pose the last of them would have published, without the ones it supersedes.
+        Returns the pose published, if any."""
+        if begins:
+            self._cycles += 1
+            return None
+        if self._cycles:
+            self._cycles -= 1
+        pending = self._pending
+        if pending is None:
+            return None
+        return self._publish(*pending)
 
     def _publish(self, e: Any, rx_mono: float) -> Pose | None:
         """Make the estimate e (at self.t_est) a Pose for the sinks, if there is one to give."""
+        self._pending = None
         now = self.now()
         live = self._live(now)
         fused = getattr(e, "fused", None)
@@ -286,7 +314,11 @@ class Fusion:
         return p.restamped(seq=p.seq, status=st, age=max(0.0, now - p.time))
 
     def tick(self) -> Pose | None:
-        """Called periodically: while stale, re-issue the last pose as a ``stale`` heartbeat."""
+        """Called periodically: while stale, re-issue the last pose as a ``stale`` heartbeat.
+        An estimate held for a POLL's end goes out now if it is still waiting (a POLL lasts a
+        few ms: this only bounds what a bus master that never said "over" could hold)."""
+        if self._pending is not None:
+            return self._publish(*self._pending)
         p = self.latest
         if p is None:
             return None
@@ -336,6 +368,7 @@ class Fusion:
     def reset(self) -> None:
         """Forget the track (e.g. after a long outage)."""
         self.est.reset()
+        self._pending = None
         n = len(self.addresses)
         self.last_t = [-math.inf] * n
         self.t_est = -math.inf

@@ -89,18 +89,25 @@ class ReplaySource:
         self.core: BusCore | None = None
         self._on_bearing: Callable[[Bearing], Any] = lambda b: None
         self._on_input: Callable[[Any], Any] = lambda i: None
+        self._on_cycle: Callable[[bool], Any] | None = None
+        self._in_cycle = False  # a POLL is under way (said to on_cycle)
+        self._cycle_left = 0  # replies it still owes
         self._sink: Any = None
         self._tx_decoder = FrameDecoder()
         if not recording.topic(S.T_FRAMES):
             raise RecordingError(f"{recording.path}: no bus frames recorded: nothing to replay")
 
     def bind(self, beacons: Iterable[Any], on_bearing: Callable[[Bearing], Any],
-             sink: Any, on_input: Callable[[Any], Any] | None = None) -> BusCore:
+             sink: Any, on_input: Callable[[Any], Any] | None = None,
+             on_cycle: Callable[[bool], Any] | None = None) -> BusCore:
         """Build the bus core for ``beacons`` (the recorded config's); bearings go to
         ``on_bearing``, the raw frames to ``sink.wire`` as live, recorded odometry / gyro
-        samples (host.daemon.inputs Odometry / GyroRate) to ``on_input``. Returns the core."""
+        samples (host.daemon.inputs Odometry / GyroRate) to ``on_input``, a POLL's beginning
+        and end to ``on_cycle`` (Fusion.cycle) as the live bus master says them: the POLL's
+        last reply in (or its last slot's), else the next request. Returns the core."""
         self.core = BusCore(beacons, self.clock, self.byte_time_s)
         self._on_bearing = on_bearing
+        self._on_cycle = on_cycle
         if on_input is not None:
             self._on_input = on_input
         self._sink = sink
@@ -121,8 +128,13 @@ class ReplaySource:
     def _tx(self, t: float, data: bytes) -> None:
         assert self.core is not None
         for f in self._tx_decoder.feed(data):
+            self._cycle_over()  # any request: the POLL before it is over (it timed out)
             if f.kind == m.POLL and isinstance(f.payload, list):  # protocol v2: its slots
                 p = f.payload
+                if self._on_cycle is not None:
+                    self._on_cycle(True)
+                    self._in_cycle = True
+                    self._cycle_left = max(1, len(p) - m.P_ADDRS) * max(1, p[m.P_ROUNDS])
                 self.core.matcher.settle()
                 self.core.matcher.expect_poll(p[m.P_ADDRS:], f.seq, t, len(data),
                                               p[m.P_FIRST] * 1e-6, p[m.P_SLOT] * 1e-6,
@@ -150,8 +162,17 @@ class ReplaySource:
             if isinstance(b, Bearing):
                 self.stats.bearings += 1
                 self._on_bearing(b)
+            if reply.kind == m.POLL and self._in_cycle:
+                self._cycle_left -= 1
+                if self._cycle_left <= 0 or self.core.matcher.poll_over():
+                    self._cycle_over()
         elif frame.kind == m.PONG and self.core.pong(frame.src, frame.payload):
             self.stats.reboots += 1
+
+    def _cycle_over(self) -> None:
+        if self._in_cycle and self._on_cycle is not None:
+            self._in_cycle = False
+            self._on_cycle(False)
 
     async def run(self) -> ReplayStats:
         """Feed every recorded frame; returns when the recording is exhausted."""
@@ -190,6 +211,7 @@ class ReplaySource:
                 self.stats.rx += 1
                 self._rx(t, data)
             self.stats.messages += 1
+        self._cycle_over()
         self.stats.wall_s = loop.time() - wall0
         self.stats.bad_frames = self.core.matcher.bad_frames()
         return self.stats
@@ -221,6 +243,6 @@ async def replay_poses(recording: Recording, *, speed: float | None = None,
     fusion = Fusion(cfg, out, now=src.clock.now)
 
     src.bind(cfg.beacons, on_bearing=fusion.bearing, sink=out,
-             on_input=lambda inp: feed_input(fusion, inp))
+             on_input=lambda inp: feed_input(fusion, inp), on_cycle=fusion.cycle)
     stats = await src.run()
     return got.poses, stats

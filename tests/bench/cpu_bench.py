@@ -37,7 +37,8 @@ higher than without. ``daemon CPU without the estimator`` is the total less the 
 share (to show the rest independently of the estimator's own speed).
 
 ``--coalesce S`` runs with ``server.coalesce_s = S`` (default 0, the daemon's default);
-``--unix`` has the clients connect to the unix socket instead of TCP (a send to a unix socket
+``--publish bearing`` runs with ``estimator.publish = "bearing"`` (a pose per bearing;
+the default, the daemon's, is ``cycle``: a pose per POLL); ``--unix`` has the clients connect to the unix socket instead of TCP (a send to a unix socket
 costs about half a loopback TCP send here).
 """
 
@@ -88,10 +89,11 @@ def site_32x2(clock: str = "", time_scale: float = 0.0) -> tuple[list[dict], lis
 
 
 def config_for(case: str, tmp: str, port: int, time_scale: float = 0.0,
-               coalesce_s: float = 0.0) -> dict:
+               coalesce_s: float = 0.0, publish: str = "cycle") -> dict:
     data: dict = {"server": {"listen": f"127.0.0.1:{port}", "unix": os.path.join(tmp, "s"),
                              "coalesce_s": coalesce_s},
-                  "log_level": "warning", "bus": {"rate_hz": 50.0}}
+                  "log_level": "warning", "bus": {"rate_hz": 50.0},
+                  "estimator": {"publish": publish}}
     if case == "3":
         data["bus"]["url"] = f"sim://?nodes=3&seed=1&baud={BAUD}"
         if time_scale:
@@ -182,8 +184,6 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
     port = int(cfg.server.listen.rpartition(":")[2])
     tmp = os.path.dirname(cfg.server.unix)
     loop = asyncio.get_running_loop()
-    poses = [0]
-    d.bearing_hooks.append(lambda b, p: p is not None and poses.__setitem__(0, poses[0] + 1))
     await d.start()
     if shares is not None:
         instrument(d, shares)
@@ -205,7 +205,7 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
         await asyncio.get_running_loop().run_in_executor(None, proc.stdout.readline)
         await asyncio.sleep(1.0)
         b0 = d.fusion.bearings
-        p0 = poses[0]
+        p0 = d.fusion.seq  # every pose published, heartbeats included
         if shares is not None:
             shares.start()
         prof = None
@@ -221,7 +221,7 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
         if prof is not None:
             prof.disable()
             prof.dump_stats(profile)
-        b1, p1 = d.fusion.bearings, poses[0]
+        b1, p1 = d.fusion.bearings, d.fusion.seq
         watchers = d.server.stats()["watchers"] if d.server else 0
         lag = []
         for be in d.backends:
@@ -243,13 +243,13 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
 
 def run_case(case: str, seconds: float, clients: int, time_scale: float,
              shares: bool = False, profile: str = "", coalesce_s: float = 0.0,
-             unix: bool = False) -> dict:
+             unix: bool = False, publish: str = "cycle") -> dict:
     """One case on the wall clock, or (one bus, ``time_scale`` > 0) on the emulated clock."""
     split = CpuShares() if shares else None
     tmp = tempfile.mkdtemp(prefix="optiloc-cpu-")
     emulated = time_scale > 0
     cfg = config_from_dict(config_for(case, tmp, _free_port(), time_scale if emulated else 0.0,
-                                      coalesce_s))
+                                      coalesce_s, publish))
     if not emulated:
         return asyncio.run(run(case, seconds, clients, cfg, shares=split,
                                profile=profile, unix=unix))
@@ -282,6 +282,8 @@ def main(argv: list[str] | None = None) -> int:
                          "profiler's own cost inflates the CPU figure: read the split)")
     ap.add_argument("--coalesce", type=float, default=0.0,
                     help="server.coalesce_s (default 0: the daemon's default, every turn)")
+    ap.add_argument("--publish", choices=("cycle", "bearing"), default="cycle",
+                    help="estimator.publish (default cycle, the daemon's: a pose per POLL)")
     ap.add_argument("--unix", action="store_true",
                     help="the clients connect to the unix socket (default: TCP on 127.0.0.1)")
     args = ap.parse_args(argv)
@@ -289,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     for case in args.cases.split(","):
         r = run_case(case, args.seconds, args.clients, args.time_scale, args.shares,
                      f"{args.profile}.{case}.pstats" if args.profile else "", args.coalesce,
-                     args.unix)
+                     args.unix, args.publish)
         cpu = 100 * r["cpu"]
         per_k = cpu / (r["bearings"] / 1000) if r["bearings"] else float("nan")
         load = " ".join(f"{v:.2f}" for v in os.getloadavg())
@@ -301,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
               f"(target <= {targets.get(case, float('nan')):g}%); {r['bearings']:.0f} "
               f"bearings/s, {r['poses']:.0f} poses/s; {per_k:.1f}% per 1000 bearings/s; "
               f"{r['online']} online at the end; loopback max lag {r['lag']} ms; "
-              f"server.coalesce_s {args.coalesce:g}; "
+              f"server.coalesce_s {args.coalesce:g}; estimator.publish {args.publish}; "
               f"load average {load}")
         if r["shares"]:
             print_shares(r)

@@ -78,6 +78,8 @@ gate = 9.0
     ({"bus": {"reprobe_min_s": 2, "reprobe_max_s": 1}}, "bus.reprobe_max_s"),
     ({"bus": 3}, "bus"),
     ({"estimator": {"method": "magic"}}, "estimator.method"),
+    ({"estimator": {"publish": "often"}}, "estimator.publish"),
+    ({"estimator": {"publish": 1}}, "estimator.publish"),
     ({"estimator": {"R": [[1, 2], [3, 4]]}}, "estimator.R"),
     ({"estimator": {"R": [1, 2]}}, "estimator.R"),
     ({"server": {"listen": "localhost"}}, "server.listen"),

@@ -209,3 +209,82 @@ def test_with_a_site_ok_means_every_beacon_that_sees_is_live():
     f.hint(2, clock.t)  # the hint finds it cannot see: it is not expected to be live
     feed(f, clock, 101.0, 101.5, beacons=(0, 1))
     assert sink.poses[-1].status == "ok" and f.status(clock.t) == "ok"
+
+
+# ---------------------------------------------------------------- one pose per POLL
+
+def _bearings(t0: float, n: int, rate: float = 150.0) -> list[Bearing]:
+    out = []
+    for k in range(n):
+        t = t0 + k / rate
+        i = k % 3
+        x, y = truth(t)
+        bx, by = BEACONS[i]
+        out.append(Bearing(address=i + 1, index=i, t=t, theta=math.atan2(y - by, x - bx)))
+    return out
+
+
+def test_cycle_mode_publishes_the_last_bearings_pose_once_per_poll():
+    """publish = "cycle": the bearings of a POLL are fused as they come, and one pose goes out
+    when the POLL is over -- the very pose that publish = "bearing" gives after the POLL's
+    last bearing, with the seqs still counting 1, 2, 3 ..."""
+    fc, cc, sc = make(**{"estimator.publish": "cycle"})
+    fb, cb, sb = make(**{"estimator.publish": "bearing"})
+    assert fc.per_cycle and not fb.per_cycle
+    bs = _bearings(100.0, 300)
+    last_of_cycle = []
+    for k in range(0, len(bs), 3):
+        fc.cycle(True)
+        for b in bs[k:k + 3]:
+            cc.t = cb.t = b.t + 0.002
+            assert fc.bearing(b) is None  # held for the POLL's end
+            pb = fb.bearing(b)
+        last_of_cycle.append(pb)
+        fc.cycle(False)
+    want = [p for p in last_of_cycle if p is not None]
+    assert len(want) > 90
+    assert len(sc.poses) == len(want)
+    assert [p.seq for p in sc.poses] == list(range(1, len(want) + 1))
+    for got, ref in zip(sc.poses, want, strict=True):
+        assert (got.time, got.x, got.y, got.vx, got.vy) == (ref.time, ref.x, ref.y, ref.vx,
+                                                             ref.vy)
+        assert got.cov == ref.cov and got.pair == ref.pair and got.S == ref.S
+        assert got.status == ref.status and got.beacons == ref.beacons
+        assert got.age == pytest.approx(0.002, abs=1e-9)
+    assert len(sb.poses) > 2.5 * len(sc.poses)  # what the cycle saves the sinks
+    assert fc.superseded == 2 * len(last_of_cycle)  # 3 estimates a POLL, 1 published
+    assert len(sc.bearings) == len(bs)  # every bearing still reaches the sinks
+
+
+def test_cycle_mode_outside_a_poll_and_across_two_buses():
+    f, clock, sink = make(**{"estimator.publish": "cycle"})
+    feed(f, clock, 100.0, 101.0)  # no POLL under way (v1 nodes): a pose per bearing
+    n = len(sink.poses)
+    assert n > 100
+    b1, b2, b3 = _bearings(101.0, 3)
+    clock.t = 101.1
+    f.cycle(True)   # bus 0's POLL
+    f.bearing(b1)
+    f.cycle(True)   # bus 1's POLL, overlapping
+    f.bearing(b2)
+    assert len(sink.poses) == n
+    f.cycle(False)  # the first to end publishes what is waiting
+    assert len(sink.poses) == n + 1 and sink.poses[-1].time == b2.t
+    f.bearing(b3)
+    assert len(sink.poses) == n + 1  # bus 1's POLL is still under way
+    assert f.tick() is sink.poses[-1] and sink.poses[-1].time == b3.t  # tick: nothing stays
+    f.cycle(False)
+    assert len(sink.poses) == n + 2  # nothing waiting at bus 1's end: no repeat
+    assert f.cycle(False) is None and f._cycles == 0  # an unmatched end is harmless
+
+
+def test_a_reset_drops_the_estimate_waiting_for_the_polls_end():
+    f, clock, sink = make(**{"estimator.publish": "cycle"})
+    feed(f, clock, 100.0, 101.0)
+    n = len(sink.poses)
+    f.cycle(True)
+    b = _bearings(101.0, 1)[0]
+    clock.t = b.t + 0.002
+    f.bearing(b)
+    f.reset()
+    assert f.cycle(False) is None and len(sink.poses) == n

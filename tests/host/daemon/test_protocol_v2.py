@@ -288,9 +288,16 @@ def test_a_v2_session_records_and_replays_from_its_bus_bytes(tmp_path):
         assert await _wait(lambda: d.fusion.bearings > 150)
         return d.fusion.bearings
 
+    live_poses = []
+
+    class KeepPoses(Sink):
+        def pose(self, p):
+            if not p.reissue:
+                live_poses.append(p)
+
     def add_recorder(cfg):
         return [Recorder(str(path), session_from_config(cfg, byte_time_s=10 / 115200),
-                         chunk_size=4096)]
+                         chunk_size=4096), KeepPoses()]
 
     live = _emulated(tmp_path, "sim://?nodes=3&seed=8", body, sinks=add_recorder)
     rec = read_recording(str(path))
@@ -312,7 +319,13 @@ def test_a_v2_session_records_and_replays_from_its_bus_bytes(tmp_path):
         # replay's clock maps see the same numbers: the same bearings, to the bit
         assert (b.address, b.index, b.theta, b.t) == (r["node"], r["beacon"], r["theta"],
                                                        r["t"])
-    assert len(poses) > 50
+    # one pose per POLL (estimator.publish = "cycle"), live and replayed alike: the replay
+    # ends each POLL where the live bus master did, so the poses are the live ones
+    fresh = [p for p in poses if not p.reissue]
+    assert len(live_poses) > 25 and stats.bearings > 2 * len(fresh)
+    n = len(live_poses)
+    assert [(p.seq, p.time, p.x, p.y, p.pair) for p in fresh[:n]] == \
+        [(p.seq, p.time, p.x, p.y, p.pair) for p in live_poses]
 
 
 # ------------------------------------------------------------------ several buses
