@@ -38,8 +38,9 @@ share (to show the rest independently of the estimator's own speed).
 
 ``--coalesce S`` runs with ``server.coalesce_s = S`` (default 0, the daemon's default);
 ``--publish bearing`` runs with ``estimator.publish = "bearing"`` (a pose per bearing;
-the default, the daemon's, is ``cycle``: a pose per POLL); ``--unix`` has the clients connect to the unix socket instead of TCP (a send to a unix socket
-costs about half a loopback TCP send here).
+the default, the daemon's, is ``cycle``: a pose per POLL); ``--unix`` has the clients
+connect to the unix socket instead of TCP (a send to a unix socket costs about half a
+loopback TCP send here).
 """
 
 from __future__ import annotations
