@@ -136,6 +136,7 @@ class NodeLink:
     t_late_s: float = 0.0  # PONG tlate: the POLL late_us the node needs
     spt: int | None = None
     missed: int = 0
+    last_ok: float = -math.inf  # loop time of its last answer (a reply, or coming online)
     next_due: float = 0.0  # loop time: next poll / probe / homing check
     backoff: float = 0.0
     homing_since: float = 0.0
@@ -456,9 +457,17 @@ class BusMaster:
             log.warning("node %d offline: %s", n.address, why)
             self._event("node_offline", {"address": n.address, "why": why})
 
+    def _gone(self, n: NodeLink) -> bool:
+        """Offline: ``bus.offline_after`` polls in a row missed, and none answered for
+        ``bus.offline_after_s`` (a sweeping node on a slow loop can miss a few POLL slots in
+        a row -- an emulated Pico takes ~20-60% of them -- and still be answering)."""
+        return (n.missed >= self.cfg.offline_after
+                and self._mono() - n.last_ok >= self.cfg.offline_after_s)
+
     def _online(self, n: NodeLink) -> None:
         n.phase = ONLINE
         n.missed = 0
+        n.last_ok = self._mono()
         n.backoff = 0.0
         n.next_due = self._mono()
         n.last_error = None
@@ -567,7 +576,7 @@ class BusMaster:
             reply = await self.request(n, m.GET_BEARING, {}, m.BEARING)
         except NodeTimeout:
             n.missed += 1
-            if n.missed >= self.cfg.offline_after:
+            if self._gone(n):
                 self._offline(n, f"missed {n.missed} polls")
             return
         except NodeError as err:
@@ -576,6 +585,7 @@ class BusMaster:
                 n.next_due = self._mono()
             return
         n.missed = 0
+        n.last_ok = self._mono()
         n.stats.reports += 1
         self._bearing(n, reply)
         if self.hint_source is not None and n.state in TRACKING_STATES:
@@ -655,9 +665,10 @@ class BusMaster:
             n.stats.slot_misses += sched.rounds - got
             if got:
                 n.missed = 0
+                n.last_ok = self._mono()
             elif n.phase == ONLINE:
                 n.missed += 1
-                if n.missed >= self.cfg.offline_after:
+                if self._gone(n):
                     self._offline(n, f"missed {n.missed} POLLs")
         if self.hint_source is None:
             return

@@ -77,7 +77,8 @@ class BusConfig:
     rate_hz: float = 50.0  # GET_BEARING polls per node per second
     timeout_s: float = 0.03  # per request attempt
     retries: int = 2  # extra attempts after the first
-    offline_after: int = 3  # consecutive failed polls before a node is offline
+    offline_after: int = 3  # consecutive failed polls before a node is offline ...
+    offline_after_s: float = 0.25  # ... and no answer from it for this long
     reprobe_min_s: float = 0.2
     reprobe_max_s: float = 5.0
     home_timeout_s: float = 10.0  # how long a node may stay HOMING
@@ -347,6 +348,7 @@ def _bus(raw: dict[str, Any], p: str = "bus.", d: BusConfig | None = None) -> Bu
         timeout_s=_num(raw, "timeout_ms", p, d.timeout_s * 1e3, lo=0.1, hi=60_000.0) / 1e3,
         retries=_int(raw, "retries", p, d.retries, lo=0, hi=100),
         offline_after=_int(raw, "offline_after", p, d.offline_after, lo=1, hi=10_000),
+        offline_after_s=_num(raw, "offline_after_s", p, d.offline_after_s, lo=0.0, hi=3600.0),
         # timers: at least 10 ms (a shorter one is a busy loop), at most an hour
         reprobe_min_s=_num(raw, "reprobe_min_s", p, d.reprobe_min_s, lo=0.01, hi=3600.0),
         reprobe_max_s=_num(raw, "reprobe_max_s", p, d.reprobe_max_s, lo=0.01, hi=3600.0),

@@ -125,7 +125,12 @@ async def test_node_killed_degraded_then_restored_ok(rig):
     assert all(p.status == "degraded" for p in late)
     assert all(p.beacons == (1, 2) for p in late)
     assert max(err(d, bus, p) for p in late) < 0.08
-    assert ("node_offline", {"address": 3, "why": "missed 3 polls"}) in sink.events
+    offline = [info for name, info in sink.events if name == "node_offline"]
+    assert [i["address"] for i in offline] == [3]
+    # offline_after (3) polls missed and bus.offline_after_s since its last answer: how many
+    # polls that takes depends on how long each waited
+    why = offline[0]["why"]
+    assert why.startswith("missed ") and why.endswith(" polls") and int(why.split()[1]) >= 3
     bus.nodes[3].silent = False
     assert await wait_for(lambda: sink.poses[-1].status == "ok", timeout=5)
     info = d.nodes_info()[2]

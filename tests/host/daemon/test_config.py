@@ -72,6 +72,7 @@ gate = 9.0
     ({"bus": {"rate_hz": 0}}, "bus.rate_hz"),
     ({"bus": {"rate_hz": "fast"}}, "bus.rate_hz"),
     ({"bus": {"retries": -1}}, "bus.retries"),
+    ({"bus": {"offline_after_s": -0.1}}, "bus.offline_after_s"),
     ({"bus": {"baud": 1.5}}, "bus.baud"),
     ({"bus": {"url": ""}}, "bus.url"),
     ({"bus": {"speed": 3}}, "bus.speed"),

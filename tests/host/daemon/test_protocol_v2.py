@@ -252,6 +252,30 @@ def test_a_silent_v2_node_leaves_its_slots_empty_and_goes_offline(tmp_path):
     _emulated(tmp_path, "sim://?nodes=3&seed=7", body)
 
 
+def test_a_node_that_misses_slots_for_less_than_offline_after_s_stays_online(tmp_path):
+    """bus.offline_after_s (0.4 s here): a node silent for 0.2 s (~5 POLLs, more than
+    offline_after: each POLL then waits out bus.timeout_ms for its last slot) is still
+    online when it answers again -- a sweeping Pico on a slow loop misses runs of slots like
+    this -- and one silent for longer goes offline, with the time said in ?NODES."""
+    async def body(d):
+        assert await _wait(lambda: _tracking(d))
+        lb = d.backend.loopback
+        n3 = d.bus.by_addr[3]
+        misses0 = n3.stats.slot_misses
+        lb.kill_node(3)
+        await asyncio.sleep(0.2)
+        lb.restore_node(3)
+        assert await _wait(lambda: n3.track.stats.bearings > 0 and n3.missed == 0)
+        assert n3.stats.slot_misses - misses0 > d.cfg.bus.offline_after
+        assert n3.phase == "online" and n3.stats.offline_count == 0
+        lb.kill_node(3)
+        t0 = asyncio.get_running_loop().time()
+        assert await _wait(lambda: n3.phase == "offline")
+        assert asyncio.get_running_loop().time() - t0 >= d.cfg.bus.offline_after_s
+        assert n3.stats.offline_count == 1
+    _emulated(tmp_path, "sim://?nodes=3&seed=9", body, **{"bus.offline_after_s": 0.4})
+
+
 def test_a_poll_with_an_empty_slot_ends_at_its_last_slots_reply(tmp_path):
     """Node 1 (slot 0) is silent but kept online: each POLL still ends when node 3's reply (the
     last slot) is in, not bus.timeout_ms after the schedule (before: every such POLL timed
