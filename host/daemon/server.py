@@ -257,12 +257,6 @@ class ClientConnection(asyncio.BufferedProtocol):
         self.queued_bytes += n
         self.server.queued_bytes += n
 
-    def send_lines(self, blob: bytes, n: int) -> None:
-        """Write ``n`` lines joined in ``blob`` in one write (the client is reading)."""
-        if self._writable():
-            self.transport.write(blob)  # type: ignore[union-attr]
-            self.sent += n
-
     def _unqueued(self, n: int) -> None:
         self.queued_bytes -= n
         self.server.queued_bytes -= n
@@ -639,7 +633,12 @@ class PoseServer(Sink):
         n = len(lines)
         for c in self.watchers:
             if c.paused_since is None:
-                c.send_lines(blob, n)
+                # one write of the joined lines (_writable() and the write inlined: this
+                # runs once per pose per watcher, the daemon's hottest Python loop)
+                t = c.transport
+                if t is not None and not t.is_closing():
+                    t.write(blob)
+                    c.sent += n
             else:
                 for line in lines:
                     c.send(line)
