@@ -124,7 +124,7 @@ def track(eng, seconds: float, foreign: bool = False) -> dict:
 
 
 _POLL_SCRIPT = """
-import time, gc
+import time, gc, sys, micropython
 from array import array
 import node_config as cfg
 from firmware.board import Board
@@ -133,7 +133,7 @@ kw = dict(getattr(cfg, 'BOARD', {}))
 kw['step_pio'] = STEP_PIO
 b = Board(**kw)
 n = Node(b, cfg.ADDRESS, getattr(cfg, 'SETTINGS', None))
-H = 1000  # 4 µs bins up to 4 ms (the native firmware leaves less heap than 8 x 4 KB)
+H = 500  # 8 µs bins up to 4 ms (the native firmware leaves less heap than 8 x 2 KB)
 gc.collect()
 SLOT = {2: 0, 3: 1, 4: 2, 5: 3}
 hist = []
@@ -146,6 +146,9 @@ heap = array('l', bytes(4 * 64))
 idle = array('l', bytes(4 * 8))
 work = array('l', bytes(4 * 8))
 hk = 0
+lock = array('l', [-1, 0, -1])  # heap_lock: from (µs into the run), until, MemoryError at
+lock_err = None
+TRK = 4  # ST_TRACKING: the heap is locked from the first poll in TRACKING to the end
 gc.collect()
 tk = time.ticks_us
 td = time.ticks_diff
@@ -158,7 +161,15 @@ while True:
     if el > DUR:
         break
     w = n.due_in_us()
-    poll(t)
+    if lock[0] < 0 and n.state == TRK:
+        lock[0] = el
+        micropython.heap_lock()
+    try:
+        poll(t)
+    except MemoryError as e:  # an allocation in the locked steady state: where, then go on
+        micropython.heap_unlock()
+        lock[2] = el
+        lock_err = e
     d = td(tk(), t)
     s = SLOT.get(n.state, -1)
     if s >= 0:
@@ -170,7 +181,7 @@ while True:
         cnt[k] += 1
         if d > mx[k]:
             mx[k] = d
-        j = d >> 2
+        j = d >> 3
         if j >= H:
             j = H - 1
         hist[k][j] += 1
@@ -178,7 +189,13 @@ while True:
         heap[hk] = gc.mem_free()
         hk += 1
         nxt += DUR // 32
+if lock[0] >= 0 and lock[2] < 0:
+    micropython.heap_unlock()
+lock[1] = el
 b.de.value(0)
+if lock_err is not None:
+    sys.print_exception(lock_err)
+print('@@lock', lock[0], lock[1], lock[2])
 def pc(h, q):
     tot = 0
     for v in h:
@@ -188,7 +205,7 @@ def pc(h, q):
     for i in range(len(h)):
         acc += h[i]
         if acc > lim:
-            return 4 * i + 2
+            return 8 * i + 4
     return -1
 gcp = 0
 for _ in range(3):
@@ -308,6 +325,10 @@ def poll_costs(seconds: float) -> dict:
             res["idle"] = ast.literal_eval(line[7:])
         elif line.startswith("@@gen "):
             res["gen"] = line[6:].split()
+        elif line.startswith("@@lock "):
+            res["lock"] = [int(v) for v in line[7:].split()]
+            # a MemoryError's traceback, printed just before, says where it allocated
+            res["lock_trace"] = text[:text.find("@@lock ")].rsplit("@@", 1)[-1].strip()
         elif line.startswith("@@heap "):
             heap, every_us, gcp, free = _heap_line(line[7:])
             res["heap"], res["heap_every_us"], res["gc_pause_us"], res["free"] = \
@@ -342,14 +363,14 @@ def main() -> int:
     pc = poll_costs(max(2.0, 2 * _RUN_S))
     print(f"(instrumented loop: {time.perf_counter() - t0:.0f} s wall)")
     names = m.STATE_NAMES
-    print("per poll() cost, µs (median / p99 / max, polls; 4 µs bins), "
+    print("per poll() cost, µs (median / p99 / max, polls; 8 µs bins), "
           "without | with other nodes' traffic:")
     by = {k: (n, p50, p99, mx) for k, n, p50, p99, mx in pc.get("poll", [])}
     for st in (m.ST_IDLE, m.ST_SCANNING, m.ST_TRACKING):
         cells = []
         for ph in (0, 1):
             v = by.get(st * 2 + ph)
-            p99 = ">4000" if v is not None and v[2] >= 3998 else (v[2] if v else 0)
+            p99 = ">4000" if v is not None and v[2] >= 3996 else (v[2] if v else 0)
             cells.append("-" if v is None else f"{v[1]} / {p99} / {v[3]} ({v[0]})")
         print(f"  {names[st]:9s} {cells[0]:>26s} | {cells[1]}")
     if "hot" in pc:
@@ -384,6 +405,17 @@ def main() -> int:
         print(f"free heap over {xs[-1]:.1f} emulated s (not an hour: emulation runs ~0.02-0.07x "
               f"real time here): {heap[0]} -> {heap[-1]} bytes, slope {slope:+.0f} bytes/s "
               f"(min {min(heap)}); worst gc.collect() pause {pc['gc_pause_us']} µs")
+    if "lock" in pc:
+        a, b, at = pc["lock"]
+        if a < 0:
+            print("heap_lock in TRACKING: never TRACKING in the instrumented run")
+        elif at < 0:
+            print(f"heap_lock in TRACKING on the rp2 port (Board: PIO steps, UART IRQ, ADC; the "
+                  f"host's STATUS, HINT, GET_BEARING and the neighbours' frames): "
+                  f"{(b - a) / 1e6:.2f} emulated s locked, no allocation")
+        else:
+            print(f"heap_lock in TRACKING: MemoryError {(at - a) / 1e6:.2f} emulated s after the "
+                  f"lock: an allocation in the steady state\n{pc.get('lock_trace', '')}")
     for nodes, baud in ((1, 115200), (3, 115200), (3, 230400)):
         t1 = time.perf_counter()
         eng = _engine(nodes, baud)
