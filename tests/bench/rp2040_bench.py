@@ -12,7 +12,9 @@ STEP period error while answering requests (p50/p99/max µs, cruise steps of ful
 request -> reply (last stop bit of the request to the first start bit of the reply, p50/p99);
 DE release after the reply's last stop bit (p50/p99/max); bearings/s per node (one node alone,
 3 nodes at 115200 and 230400, a host polling GET_BEARING round robin with a HINT every 5th
-poll); free heap over the instrumented run (its slope) and the worst gc.collect() pause.
+poll); free heap over the instrumented run (its slope) and the worst gc.collect() pause; the
+instrumented loop's TRACKING under micropython.heap_lock() (how long, and where it allocated
+if it did).
 Targets: no step delayed > 50 µs by UART traffic; DE released <= 1 byte time after the last
 stop bit; request -> reply p99 <= 2 ms; >= 40 bearings/s per node for 3 nodes at 230400.
 Issue 13: steps from the PIO step generator (the harness's PIO timing model): no underrun,
