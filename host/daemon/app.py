@@ -102,7 +102,8 @@ class Daemon:
             replay = self.settings.replay
             if replay is not None:
                 replay.bind(cfg.beacons, on_bearing=self._bearing, sink=self.sinks,
-                            on_input=self._robot_input, on_cycle=self.fusion.cycle)
+                            on_input=self._robot_input, on_cycle=self.fusion.cycle,
+                            on_lost=self.fusion.lost)
             else:
                 for i, bcfg in enumerate(cfg.buses):
                     given = self.settings.backend if i == 0 else None

@@ -315,10 +315,8 @@ class Fusion:
 
     def tick(self) -> Pose | None:
         """Called periodically: while stale, re-issue the last pose as a ``stale`` heartbeat.
-        An estimate held for a POLL's end goes out now if it is still waiting (a POLL lasts a
-        few ms: this only bounds what a bus master that never said "over" could hold)."""
-        if self._pending is not None:
-            return self._publish(*self._pending)
+        (An estimate held for a POLL's end waits for it: BusMaster says "over" in a
+        ``finally``, so every POLL ends, and a replay ends them where the live run did.)"""
         p = self.latest
         if p is None:
             return None

@@ -90,8 +90,11 @@ class ReplaySource:
         self._on_bearing: Callable[[Bearing], Any] = lambda b: None
         self._on_input: Callable[[Any], Any] = lambda i: None
         self._on_cycle: Callable[[bool], Any] | None = None
+        self._on_lost: Callable[[int], Any] | None = None
+        self._states: dict[int, Any] = {}  # node address -> the state it last reported
         self._in_cycle = False  # a POLL is under way (said to on_cycle)
         self._cycle_left = 0  # replies it still owes
+        self._cycle_done = False  # its last reply is in: over once the chunk is taken
         self._sink: Any = None
         self._tx_decoder = FrameDecoder()
         if not recording.topic(S.T_FRAMES):
@@ -99,15 +102,19 @@ class ReplaySource:
 
     def bind(self, beacons: Iterable[Any], on_bearing: Callable[[Bearing], Any],
              sink: Any, on_input: Callable[[Any], Any] | None = None,
-             on_cycle: Callable[[bool], Any] | None = None) -> BusCore:
+             on_cycle: Callable[[bool], Any] | None = None,
+             on_lost: Callable[[int], Any] | None = None) -> BusCore:
         """Build the bus core for ``beacons`` (the recorded config's); bearings go to
         ``on_bearing``, the raw frames to ``sink.wire`` as live, recorded odometry / gyro
         samples (host.daemon.inputs Odometry / GyroRate) to ``on_input``, a POLL's beginning
         and end to ``on_cycle`` (Fusion.cycle) as the live bus master says them: the POLL's
-        last reply in (or its last slot's), else the next request. Returns the core."""
+        last reply in (or its last slot's), else the next request; a tracking node's
+        bearing reply saying it no longer tracks to ``on_lost`` (Fusion.lost), as live.
+        Returns the core."""
         self.core = BusCore(beacons, self.clock, self.byte_time_s)
         self._on_bearing = on_bearing
         self._on_cycle = on_cycle
+        self._on_lost = on_lost
         if on_input is not None:
             self._on_input = on_input
         self._sink = sink
@@ -150,6 +157,11 @@ class ReplaySource:
         assert self.core is not None
         for reply in self.core.matcher.feed_all(data, t):
             self._reply(reply)
+        if self._cycle_done:
+            # as live: the bus master's POLL ends when its coroutine resumes, after every
+            # reply of the chunk that completed it has been taken
+            self._cycle_done = False
+            self._cycle_over()
 
     def _reply(self, reply: Reply) -> None:
         """A matched reply, processed as the live master would."""
@@ -158,18 +170,35 @@ class ReplaySource:
         frame = reply.frame
         if (frame.kind == m.BEARING and reply.kind == m.GET_BEARING) or (
                 frame.kind == m.BEARING2 and reply.kind == m.POLL):
+            # the state the node reports, as BusMaster._bearing keeps it: leaving TRACKING
+            # voids its last bearing (Fusion.lost) before this reply is taken
+            p = frame.payload
+            prev = self._states.get(frame.src)
+            if isinstance(p, dict):
+                self._states[frame.src] = p.get(m.F_STATE)
+            elif isinstance(p, list) and len(p) == m.B2_LEN:
+                self._states[frame.src] = p[m.B2_STATE]
+            now = self._states.get(frame.src)
+            if prev == m.ST_TRACKING and now != m.ST_TRACKING and self._on_lost is not None:
+                self._on_lost(self.core.tracks[frame.src].index)
             b = self.core.bearing(reply)
             if isinstance(b, Bearing):
                 self.stats.bearings += 1
                 self._on_bearing(b)
-            if reply.kind == m.POLL and self._in_cycle:
-                self._cycle_left -= 1
-                if self._cycle_left <= 0 or self.core.matcher.poll_over():
-                    self._cycle_over()
         elif frame.kind == m.PONG and self.core.pong(frame.src, frame.payload):
             self.stats.reboots += 1
+        elif frame.kind == m.STATUS_REPLY and reply.kind == m.STATUS:  # BusMaster._status
+            p = frame.payload
+            self._states[frame.src] = p.get(m.F_STATE) if isinstance(p, dict) else None
+        elif frame.kind == m.SCAN_ACK and reply.kind == m.SCAN:  # BusMaster._advance_init
+            self._states[frame.src] = m.ST_SCANNING
+        if reply.kind == m.POLL and self._in_cycle:  # BusMaster._cycle_reply: any reply
+            self._cycle_left -= 1
+            if self._cycle_left <= 0 or self.core.matcher.poll_over():
+                self._cycle_done = True
 
     def _cycle_over(self) -> None:
+        self._cycle_done = False
         if self._in_cycle and self._on_cycle is not None:
             self._in_cycle = False
             self._on_cycle(False)
@@ -243,6 +272,7 @@ async def replay_poses(recording: Recording, *, speed: float | None = None,
     fusion = Fusion(cfg, out, now=src.clock.now)
 
     src.bind(cfg.beacons, on_bearing=fusion.bearing, sink=out,
-             on_input=lambda inp: feed_input(fusion, inp), on_cycle=fusion.cycle)
+             on_input=lambda inp: feed_input(fusion, inp), on_cycle=fusion.cycle,
+             on_lost=fusion.lost)
     stats = await src.run()
     return got.poses, stats

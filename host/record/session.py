@@ -55,6 +55,8 @@ def config_from_session(session: dict[str, Any]) -> Config:
     est_raw = _pick(EstimatorConfig, raw.get("estimator"))
     if est_raw.get("R") is not None:
         est_raw["R"] = _tuples(est_raw["R"])
+    # recordings made before estimator.publish existed published a pose per bearing
+    est_raw.setdefault("publish", "bearing")
     return Config(
         **{k: v for k, v in _pick(Config, raw).items()
            if k not in ("beacons", "bus", "estimator", "server", "inputs", "ros2",

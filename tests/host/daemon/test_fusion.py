@@ -272,10 +272,11 @@ def test_cycle_mode_outside_a_poll_and_across_two_buses():
     assert len(sink.poses) == n + 1 and sink.poses[-1].time == b2.t
     f.bearing(b3)
     assert len(sink.poses) == n + 1  # bus 1's POLL is still under way
-    assert f.tick() is sink.poses[-1] and sink.poses[-1].time == b3.t  # tick: nothing stays
-    f.cycle(False)
-    assert len(sink.poses) == n + 2  # nothing waiting at bus 1's end: no repeat
+    assert f.tick() is None and len(sink.poses) == n + 1  # the heartbeat leaves it waiting
+    p = f.cycle(False)
+    assert p is sink.poses[-1] and p.time == b3.t and len(sink.poses) == n + 2
     assert f.cycle(False) is None and f._cycles == 0  # an unmatched end is harmless
+    assert len(sink.poses) == n + 2  # and repeats nothing
 
 
 def test_a_reset_drops_the_estimate_waiting_for_the_polls_end():
