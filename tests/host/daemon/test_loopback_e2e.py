@@ -89,7 +89,9 @@ async def settle(sink, n=100, timeout=20.0):
 async def test_poses_arrive_over_the_socket_and_track_truth(live):
     d, lb, sink = await live()
     await settle(sink, 150)
-    late = sink.poses[-100:]
+    # the last 0.7 s of poses (a pose per POLL, ~50/s; 100 poses when a pose came per bearing)
+    late = [p for p in sink.poses if p.time >= sink.poses[-1].time - 0.7]
+    assert len(late) >= 25
     assert all(p.status == "ok" for p in late)
     assert mean(errors(lb, late)) < 0.15
     host, port = d.server.tcp_address
