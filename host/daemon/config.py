@@ -78,7 +78,7 @@ class BusConfig:
     timeout_s: float = 0.03  # per request attempt
     retries: int = 2  # extra attempts after the first
     offline_after: int = 3  # consecutive failed polls before a node is offline ...
-    offline_after_s: float = 0.25  # ... and no answer from it for this long
+    offline_after_s: float = 0.0  # ... and no answer from it for this long (0: no floor)
     reprobe_min_s: float = 0.2
     reprobe_max_s: float = 5.0
     home_timeout_s: float = 10.0  # how long a node may stay HOMING

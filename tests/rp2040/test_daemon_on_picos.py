@@ -52,12 +52,12 @@ def _nodes(s: dict) -> list:
 
 
 # Passed in one run of session 4; the fresh-clone CI's run and session 5's got 17 of the 20
-# poses in 3 emulated s. Session 6 (a node goes offline only after bus.offline_after_s, 0.25 s,
-# without an answer; one pose per POLL): still 17 -- the Picos left 7-9 POLLs in a row
-# unanswered, more than 0.25 s. Non-strict with that reason.
+# poses in 3 emulated s. Session 6 tried bus.offline_after_s = 0.25 (offline only after that
+# long without an answer too; the default is 0): still 17 -- the Picos left 7-9 POLLs in a
+# row unanswered, more than 0.25 s. Non-strict with that reason.
 @pytest.mark.xfail(strict=False, reason="session 6: 17 of 20 poses in 3 emulated s: a sweeping "
                    "Pico skips many POLL slots it cannot make (slot_late, counted), at times "
-                   "7-9 in a row (> bus.offline_after_s), and the daemon marks it offline")
+                   "7-9 in a row (> 0.25 s), and the daemon marks it offline")
 def test_daemon_tracks_a_robot_through_three_emulated_picos(session):
     s = session
     assert s["up"], f"not every node delivers bearings after {s['t_up']:.1f} emulated s: " \
