@@ -417,6 +417,16 @@ class BusCore:
         return [tr.info(now_mono) for tr in self.tracks.values()]
 
 
+def reported_state(p: Any, prev: Any) -> Any:
+    """The state a BEARING (dict) or BEARING2 (list) payload reports; ``prev`` if it is
+    neither (the bus master and the replay keep a node's state by this one rule)."""
+    if isinstance(p, dict):
+        return p.get(m.F_STATE)
+    if isinstance(p, list) and len(p) == m.B2_LEN:
+        return p[m.B2_STATE]
+    return prev
+
+
 def bearing2_fields(p: Any) -> dict[str, Any] | None:
     """A BEARING2 payload (SPEC 4.11) as BEARING's fields (``t`` from ``now`` - ``age``;
     ``n`` modulo 256), or None if it is not one."""

@@ -53,6 +53,7 @@ from host.daemon.buscore import (
     BusCore,
     NodeTrack,
     Reply,
+    reported_state,
     wire_text,
 )
 from host.daemon.clock import DEFAULT_WRAP_BITS, HostClock
@@ -725,13 +726,8 @@ class BusMaster:
                 fut.set_result(None)
 
     def _bearing(self, n: NodeLink, reply: Reply) -> None:
-        p = reply.frame.payload
-        if isinstance(p, dict):
-            prev, n.state = n.state, p.get(m.F_STATE)
-        elif isinstance(p, list) and len(p) == m.B2_LEN:
-            prev, n.state = n.state, p[m.B2_STATE]
-        else:
-            prev = n.state
+        prev = n.state
+        n.state = reported_state(reply.frame.payload, prev)
         if prev == m.ST_TRACKING and n.state != m.ST_TRACKING and self.on_lost is not None:
             self.on_lost(n.index)
         b = self.core.bearing(reply)

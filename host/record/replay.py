@@ -23,7 +23,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from host.daemon.buscore import Bearing, BusCore, Reply
+from host.daemon.buscore import Bearing, BusCore, Reply, reported_state
 from host.record import schemas as S
 from host.record.check import robot_input
 from host.record.reader import Recording, RecordingError
@@ -172,13 +172,8 @@ class ReplaySource:
                 frame.kind == m.BEARING2 and reply.kind == m.POLL):
             # the state the node reports, as BusMaster._bearing keeps it: leaving TRACKING
             # voids its last bearing (Fusion.lost) before this reply is taken
-            p = frame.payload
             prev = self._states.get(frame.src)
-            if isinstance(p, dict):
-                self._states[frame.src] = p.get(m.F_STATE)
-            elif isinstance(p, list) and len(p) == m.B2_LEN:
-                self._states[frame.src] = p[m.B2_STATE]
-            now = self._states.get(frame.src)
+            now = self._states[frame.src] = reported_state(frame.payload, prev)
             if prev == m.ST_TRACKING and now != m.ST_TRACKING and self._on_lost is not None:
                 self._on_lost(self.core.tracks[frame.src].index)
             b = self.core.bearing(reply)
