@@ -46,7 +46,8 @@
 //   join bits say: a TX join (SHIFTCTRL.FJOIN_TX) makes it 8 here, as on silicon.
 // Events (record:true): [t_us, board, kind, value]; kinds: "S" step edge (value: rotor),
 // "D" DE level, "T" UART byte start (value byte) and "E" its stop bit's end, "H" host byte
-// start, "h" its end, "R" byte delivered to the board's RX, "X" boot/reset.
+// start, "h" its end, "R" byte delivered to the board's RX, "X" boot/reset, "A" a photodiode
+// ADC conversion (value: its 12-bit count), "L" the LED pin's level.
 
 import { readFileSync, writeFileSync } from "node:fs";
 import path from "node:path";
@@ -344,7 +345,11 @@ class Board {
     this.de = 0; this.led = 0; this.dir = 0; this.en = 1;
     this.driver = null;
     g[PIN.de].addListener((v) => this.setDE(v === 1 ? 1 : 0));
-    g[PIN.led].addListener((v) => { this.led = v === 1 ? 1 : 0; });
+    g[PIN.led].addListener((v) => {
+      const l = v === 1 ? 1 : 0;
+      if (l !== this.led) rec(this.now, this.index, "L", l);
+      this.led = l;
+    });
     g[PIN.dir].addListener((v) => { this.dir = v === 1 ? 1 : 0; });
     g[PIN.en].addListener((v) => { this.en = v === 0 ? 0 : 1; });
     g[PIN.step].addListener((v, old) => { if (v === 1 && old !== 1) this.onStep(); });
@@ -495,6 +500,7 @@ class Board {
     let c = Math.floor(x + 0.5);
     if (c < 0) c = 0; else if (c > 4095) c = 4095;
     count("adc_reads");
+    rec(t, this.index, "A", c);
     return c;
   }
 
