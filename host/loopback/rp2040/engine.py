@@ -20,8 +20,8 @@ The interface (the same as Engine's; the daemon-clock and pty layers are built o
     eng.close()                      # stop the Node.js process
     eng.group.addresses, eng.group.quantum_us
 
-Beyond Engine: ``events`` (with ``record=True``: STEP, DE, UART start/stop edges with exact
-emulated times, see pico.mjs), ``cdc_write``/``cdc_take`` (a board's USB serial port),
+Beyond Engine: ``events`` (with ``record=True``: STEP, DE, UART start/stop edges, ADC
+conversions and LED edges with exact emulated times, see pico.mjs), ``cdc_write``/``cdc_take`` (a board's USB serial port),
 ``exec(addr, code)`` (raw REPL), ``reset_node(addr)`` (the reset button), ``state(addr)``,
 ``motor_angle(addr)`` (ground truth).
 
