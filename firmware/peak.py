@@ -59,7 +59,9 @@ Quality flags (protocol.messages Q_*), over the centroid's window: WEAK if the p
 it may be below the ADC's top), AMBIENT if an LED-off reading did, or read 0 (ambient light
 saturates, or a flicker deeper than the light's mean: the difference is clipped there),
 DISTURBED if two or more samples were interpolated
-(one may be the noise's ~0.15 % false alarm rate of the 3.2-sigma test), MULTIPLE if
+(one may be the noise's ~0.15 % false alarm rate of the 3.2-sigma test), MISSED if a sample
+was never read (``add(0, t, F_MISS)``: the node was busy at that step; interpolated like a
+disturbed one, but neither counted as disturbed nor in the disturbance statistics), MULTIPLE if
 another lobe (not the same target seen again where a full sweep overlaps itself) reaches
 half the chosen peak.
 
@@ -73,7 +75,15 @@ try:
 except ImportError:  # pragma: no cover
     array = None
 
-from protocol.messages import Q_AMBIENT, Q_DISTURBED, Q_MULTIPLE, Q_NONE, Q_SATURATED, Q_WEAK
+from protocol.messages import (
+    Q_AMBIENT,
+    Q_DISTURBED,
+    Q_MISSED,
+    Q_MULTIPLE,
+    Q_NONE,
+    Q_SATURATED,
+    Q_WEAK,
+)
 from protocol.ticks import TICKS_MASK, const, ticks_diff
 
 GAP = const(2)            # samples a lobe may dip below the threshold without ending
@@ -93,6 +103,8 @@ ITERATIONS = const(4)
 F_SAT = const(1)    # the LED-on reading was at the rail
 F_AMB = const(2)    # an LED-off reading was at a rail (sat_level or 0)
 F_DIST = const(4)   # disturbed: the ambient light jumped within the triplet (interpolated)
+F_MISS = const(8)   # missed: no readings at this step, the node was busy (interpolated)
+F_GONE = const(12)  # F_DIST | F_MISS: no reading to use here
 
 
 def _zeros(code, n):
@@ -109,8 +121,8 @@ class PeakDetector:
     * 256), ``t`` (ticks at the centre), ``amp`` (counts), ``width`` (FWHM, samples),
     ``flags`` (Q_*), ``steer_q8`` (centre of the strongest lobe even if it was cut by the
     sweep's end, -1 if none), ``clipped`` (the strongest lobe touched the sweep's end).
-    Per sweep: ``saturated_samples``, ``amb_samples``, ``disturbed`` (counts of flagged
-    samples). ``sat_level``: a reading at or above it is at the rail (counts).
+    Per sweep: ``saturated_samples``, ``amb_samples``, ``disturbed``, ``missed`` (counts of
+    flagged samples). ``sat_level``: a reading at or above it is at the rail (counts).
     """
 
     def __init__(self, capacity):
@@ -141,6 +153,7 @@ class PeakDetector:
         self.amb_samples = 0
         self.disturbed = 0
         self.disturbed_total = 0  # since boot
+        self.missed = 0  # samples of this sweep added as F_MISS
         self._xhalf = XHALF
         self._osum = 0  # results of _outside_sum (attributes, not a tuple: no allocation)
         self._ocnt = 0
@@ -206,6 +219,7 @@ class PeakDetector:
         self.saturated_samples = 0
         self.amb_samples = 0
         self.disturbed = 0
+        self.missed = 0
         self._good = -1   # index of the last good (not disturbed) sample
         self._imax = -1   # index of the largest good sample
         self._vmax = -32768
@@ -223,23 +237,29 @@ class PeakDetector:
         k = self.n
         pe = self._pe
         ps = self._ps
-        for i in range(k):  # insertion sort of PRIME values, once per boot
+        flg = self.flg
+        m = 0  # the triplets read (a missed sample has no change to sort)
+        for i in range(k):  # insertion sort of up to PRIME values, once per boot
+            if flg[i] & F_MISS:
+                continue
             v = pe[i]
-            j = i
+            j = m
             while j > 0 and ps[j - 1] > v:
                 ps[j] = ps[j - 1]
                 j -= 1
             ps[j] = v
+            m += 1
         # median |x| * 1.18 = mean |x| (Gaussian), * 0.82: against the average reference
         # (sqrt(1 + 1/3) / sqrt(2) of the spread against the last triplet)
-        self.jmad16 = (ps[k >> 1] * 16 * 247) >> 8
+        self.jmad16 = (ps[m >> 1] * 16 * 247) >> 8 if m else 0
         h = self.jmad16 >> 2
         if h < JFLOOR:
             h = JFLOOR
         self._jsum = 0
         self._jcnt = 0
-        flg = self.flg
         for i in range(k):
+            if flg[i] & F_MISS:
+                continue
             if pe[i] > h:
                 flg[i] |= F_DIST
                 self.disturbed += 1
@@ -264,7 +284,7 @@ class PeakDetector:
         self._vmax = -32768
         self._imax = -1
         for i in range(self.n):
-            if flg[i] & F_DIST:
+            if flg[i] & F_GONE:
                 continue
             d = val[i]
             if g < i - 1:
@@ -322,9 +342,12 @@ class PeakDetector:
                 self.saturated_samples += 1
             if f & F_AMB:
                 self.amb_samples += 1
-            if f & F_DIST:
-                self.disturbed += 1
-                self.disturbed_total += 1
+            if f & F_GONE:
+                if f & F_DIST:
+                    self.disturbed += 1
+                    self.disturbed_total += 1
+                else:
+                    self.missed += 1
                 val[i] = self._base  # a placeholder until the next good sample
                 if i == PRIME - 1 and self.mad16 < 0:
                     self._prime()
@@ -483,6 +506,7 @@ class PeakDetector:
             flags |= Q_MULTIPLE
         flg = self.flg
         nd = 0
+        nm = 0
         for k in range(self._wkf, self._wkl + 1):
             f = flg[k]
             if f:
@@ -492,8 +516,12 @@ class PeakDetector:
                     flags |= Q_AMBIENT
                 if f & F_DIST:
                     nd += 1
+                if f & F_MISS:
+                    nm += 1
         if nd >= 2:  # one is the noise's ~0.15 % false alarm, interpolated at no cost
             flags |= Q_DISTURBED
+        if nm:
+            flags |= Q_MISSED
         if self.mad16 > 0 and (self.amp << 4) < 10 * self.mad16:  # < 8 sigma
             flags |= Q_WEAK
         bp = self._rp[best]
@@ -528,7 +556,7 @@ class PeakDetector:
             stop = 0
         while k >= stop:
             v = val[k]
-            if v <= thr and not flg[k] & F_DIST:
+            if v <= thr and not flg[k] & F_GONE:
                 sl += v
                 cl += 1
             k -= 1
@@ -540,7 +568,7 @@ class PeakDetector:
             stop = self.n - 1
         while k <= stop:
             v = val[k]
-            if v <= thr and not flg[k] & F_DIST:
+            if v <= thr and not flg[k] & F_GONE:
                 sr += v
                 cr += 1
             k += 1
@@ -568,7 +596,7 @@ class PeakDetector:
                 i = hi + 1
                 continue
             v = val[i]
-            if v <= thr and not flg[i] & F_DIST:
+            if v <= thr and not flg[i] & F_GONE:
                 s += v
                 cnt += 1
             i += step
@@ -601,7 +629,7 @@ class PeakDetector:
                 continue
             v = val[i]
             w = val[i + 1]
-            if v <= thr and w <= thr and not (flg[i] | flg[i + 1]) & F_DIST:
+            if v <= thr and w <= thr and not (flg[i] | flg[i + 1]) & F_GONE:
                 dv = w - v
                 a += dv if dv >= 0 else -dv
                 na += 1

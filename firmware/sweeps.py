@@ -15,7 +15,7 @@ cut by the sweep's end) or hinted, whichever is newer, moved on by the HINT's ra
 ``hint_max_age_ms``. A full sweep that has seen a whole lobe stops early and tracks it.
 """
 
-from firmware.peak import F_DIST, PeakDetector
+from firmware.peak import F_MISS, PeakDetector
 from protocol import messages as M
 from protocol.ticks import TICKS_MASK, const, ticks_diff
 
@@ -103,7 +103,7 @@ class Sweeper:
         off2 = adc() >> 4
         pk = self.peak
         while missed > 0:  # (no range object: allocation-free on MicroPython)
-            pk.add(0, t, F_DIST)
+            pk.add(0, t, F_MISS)
             missed -= 1
         pk.add3(off1, on, off2, t)
 

@@ -75,6 +75,7 @@ Q_MULTIPLE = const(4)
 Q_NONE = const(8)  # no bearing measured yet / since LOST
 Q_AMBIENT = const(16)  # an LED-off reading in the lobe was at the rail: ambient light saturates
 Q_DISTURBED = const(32)  # samples in the lobe were dropped: the ambient light jumped (PWM)
+Q_MISSED = const(64)  # samples in the lobe were never read: the node was busy (interpolated)
 
 # Error codes (ERROR "c").
 E_UNKNOWN_KIND = const(1)

@@ -7,7 +7,7 @@ import random
 
 import pytest
 
-from firmware.peak import PeakDetector
+from firmware.peak import F_MISS, PRIME, PeakDetector
 from protocol import messages as M
 
 SIGMA = 2.67  # beam sigma in samples (the SimBoard default at 1600 steps/turn)
@@ -171,8 +171,9 @@ def test_integers_stay_small_for_the_widest_lobe() -> None:
 
 def sweep3(det: PeakDetector, n: int, lobe=(40.3, 300.0), noise: float = 0.0, seed: int = 0,
            ambient=lambda t: 400.0, dt: int = 417, gap: int = 50, background=lambda i: 0.0,
-           rail: float = 4095.0) -> bool:
-    """A sweep of off-on-off triplets: readings ``gap`` µs apart, ambient(t_us) light."""
+           rail: float = 4095.0, miss=frozenset()) -> bool:
+    """A sweep of off-on-off triplets: readings ``gap`` µs apart, ambient(t_us) light; the
+    samples in ``miss`` are never read (the node was busy: ``add(0, t, F_MISS)``)."""
     rng = random.Random(seed)
     det.begin()
 
@@ -181,6 +182,9 @@ def sweep3(det: PeakDetector, n: int, lobe=(40.3, 300.0), noise: float = 0.0, se
 
     for i in range(n):
         t = 1000 + i * dt
+        if i in miss:
+            det.add(0, (t + gap) & M.TICKS_MASK, F_MISS)
+            continue
         s = background(i)
         if lobe is not None:
             s += lobe[1] * math.exp(-((i - lobe[0]) ** 2) / (2 * SIGMA * SIGMA))
@@ -299,3 +303,65 @@ def test_pwm_locked_to_the_step_rate_is_never_a_lobe() -> None:
         assert det.disturbed >= 110
         assert max(abs(det.val[i]) for i in range(det.n)) < 20
     assert det.mad16 / 16 * 1.2533 < 4.0 and det.threshold() - (det.base16 >> 4) < 20
+
+
+def test_samples_never_read_are_interpolated_and_flagged_missed_not_disturbed() -> None:
+    # a node too busy for some of its sample slots (the Pico's loop): those samples are
+    # interpolated like disturbed ones, but the bearing says MISSED, not DISTURBED (which
+    # says the light jumped), and they do not count as disturbed
+    det = primed3(noise=1.0)
+    assert sweep3(det, 80, noise=1.0, seed=3, miss={38, 40, 41})
+    assert det.flags & M.Q_MISSED and not det.flags & M.Q_DISTURBED
+    assert det.missed == 3 and det.disturbed == 0
+    assert abs(det.centre_q8 / 256 - 40.3) < 0.3
+    # far from the lobe they leave its flags alone
+    assert sweep3(det, 80, noise=1.0, seed=4, miss={5, 6, 70})
+    assert det.flags == M.Q_OK and det.missed == 3
+
+
+def test_pwm_with_missed_samples_is_flagged_for_each_cause() -> None:
+    # 20 % 1 kHz PWM (its phase against the sweep differs from sweep to sweep) and every 3rd
+    # slot missed (the Pico at stride 2 misses about that many): the lobe is still found and
+    # centred; the PWM edges count as disturbed, the missed slots as missed, and a sweep with
+    # more than half its samples unusable that way is not taken for "mostly disturbed"
+    # (which would restart the reference)
+    def pwm(phase: float):
+        return lambda t: 400.0 + (1000.0 if ((t + phase) % 1000.0) < 200.0 else 0.0)
+
+    det = primed3(noise=2.0, ambient=pwm(0.0))
+    miss = frozenset(range(1, 80, 3))
+    errs = []
+    disturbed = 0
+    for k in range(20):
+        assert sweep3(det, 80, noise=2.0, ambient=pwm(137.0 * k), seed=20 + k, dt=833,
+                      miss=miss)
+        assert det.missed == len(miss)
+        assert det.disturbed < 80 - len(miss)
+        disturbed += det.disturbed
+        errs.append(det.centre_q8 / 256 - 40.3)
+    assert disturbed > 20 * 5  # about a fifth of the triplets read hold an edge
+    # the same sweeps without the missed slots: sd 0.05 sample; with them 0.13 (interpolated)
+    assert abs(sum(errs) / len(errs)) < 0.1
+    assert math.sqrt(sum(e * e for e in errs) / len(errs)) < 0.25, errs
+
+
+def test_priming_takes_the_median_change_of_the_triplets_read_only() -> None:
+    # the first sweep's disturbance threshold is the median |change of off2 - off1| of its
+    # first PRIME triplets; a missed sample has no change and must not enter the median as 0
+    # (with a third of them missed, the threshold would sit too low)
+    rng = random.Random(5)
+    det = PeakDetector(200)
+    det.begin()
+    js = []
+    for i in range(PRIME):
+        if i % 3 == 1:
+            det.add(0, i, F_MISS)
+            continue
+        off1 = 400 + round(rng.gauss(0.0, 6.0))
+        on = 400 + round(rng.gauss(0.0, 6.0))
+        off2 = 400 + round(rng.gauss(0.0, 6.0))
+        js.append(off2 - off1)
+        det.add3(off1, on, off2, i)
+    changes = sorted([0] + [abs(b - a) for a, b in zip(js[:-1], js[1:], strict=True)])
+    assert det.jmad16 == (changes[len(changes) >> 1] * 16 * 247) >> 8
+    assert det.missed == PRIME - len(js)

@@ -21,9 +21,10 @@ The interface (the same as Engine's; the daemon-clock and pty layers are built o
     eng.group.addresses, eng.group.quantum_us
 
 Beyond Engine: ``events`` (with ``record=True``: STEP, DE, UART start/stop edges, ADC
-conversions and LED edges with exact emulated times, see pico.mjs), ``cdc_write``/``cdc_take`` (a board's USB serial port),
-``exec(addr, code)`` (raw REPL), ``reset_node(addr)`` (the reset button), ``state(addr)``,
-``motor_angle(addr)`` (ground truth).
+conversions and LED edges with exact emulated times, see pico.mjs), ``cdc_write``/
+``cdc_take`` (a board's USB serial port), ``exec(addr, code)`` (raw REPL),
+``reset_node(addr)`` (the reset button), ``state(addr)``, ``motor_angle(addr)`` (ground
+truth).
 
 The bus: bytes take the UART's programmed frame time each way; a node drives the line while
 its DE pin is high and hears nothing then; two drivers at once collide (counted, garbled).
