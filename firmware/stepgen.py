@@ -38,30 +38,36 @@ class StepQueue:
     def __init__(self, depth=DEPTH):
         self.depth = depth
         self._edge = array("l", [0] * depth) if array is not None else [0] * depth
-        self._after = array("l", [0] * depth) if array is not None else [0] * depth
         self._dir = bytearray(depth)
         self.head = 0
         self.n = 0
         self.free_at = 0
         self._busy = False  # free_at is still ahead (else the generator idles at its pull)
         self.last_edge = 0
-        self.pushed = 0  # steps queued since start, modulo 2**30
 
     def push(self, now, dir_level, after_us):
-        """Queue a step pushed at ``now``; returns its edge time."""
-        f = self.free_at
-        d = ticks_diff(f, now)
-        edge = f if self._busy and 0 < d < _HORIZON_US else now
-        i = self.head + self.n
+        """Queue a step pushed at ``now``; returns its edge time.
+
+        Two steps a sample slot on the Pico's hot path (rp2040_bench step_costs): no call
+        and the fewest attribute accesses (each costs µs in native code on the rp2 port)."""
+        edge = now
+        if self._busy:
+            f = self.free_at
+            # ticks_diff(f, now) in (0, HORIZON): the same as f - now wrapped to [0, 2**30)
+            # being there, as HORIZON < 2**29 (no call: a Python call costs ~20 µs there)
+            d = (f - now) & TICKS_MASK
+            if 0 < d < _HORIZON_US:
+                edge = f
+        else:
+            self._busy = True
+        n = self.n
+        i = self.head + n
         if i >= self.depth:
             i -= self.depth
         self._edge[i] = edge
-        self._after[i] = after_us
         self._dir[i] = dir_level
-        self.n += 1
+        self.n = n + 1
         self.free_at = (edge + after_us) & TICKS_MASK
-        self._busy = True
-        self.pushed = (self.pushed + 1) & TICKS_MASK
         return edge
 
     def head_edge(self):

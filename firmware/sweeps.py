@@ -43,6 +43,7 @@ class Sweeper:
         self.peak.fixed_thr = s["thr"]
         self.peak.sat_level = s["sat_level"]
         self._stepper = node.stepper
+        self._step = node.stepper.step  # bound once: the refill calls it (no allocation)
         self._board = board
         # the board's step generator (firmware/README.md "Stepping in hardware"), if any
         self._stepgen = getattr(board, "stepgen", None)
@@ -208,13 +209,14 @@ class Sweeper:
 
     def _refill(self, pending):
         """Queue the planner's next steps, up to LEAD in the generator."""
-        st = self._stepper
+        step = self._step
         room = LEAD - pending
         while room > 0:
-            st.step()
-            room -= 1
-            if st.moving == 0 and st.pos == st.target:
+            # 0: at rest, no step taken (one call more at a sweep's end, instead of reading
+            # the stepper's state after every step: attribute reads cost µs on the Pico)
+            if step() == 0:
                 break
+            room -= 1
 
     # ------------------------------------------------------------------ sweep's end
     def done(self, now):

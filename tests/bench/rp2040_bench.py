@@ -338,6 +338,81 @@ def poll_costs(seconds: float) -> dict:
     return res
 
 
+_STEP_SCRIPT = """
+import time
+from firmware.board import Board
+from firmware.stepgen import StepQueue
+from firmware.stepper import Stepper
+tk = time.ticks_us
+td = time.ticks_diff
+class P:
+    def on(self): pass
+    def off(self): pass
+    def value(self, v=None): pass
+def noop(a, b):
+    pass
+def noop0():
+    pass
+def per(f, n):
+    t = tk()
+    for _ in range(n):
+        f()
+    return td(tk(), t) / n
+p = P()
+empty = per(noop0, 200)
+st = Stepper(p, p, None, pulse=noop)
+st.move_to(1 << 28)
+plan = per(st.step, 200)
+q = StepQueue(8)
+def push():
+    q.push(tk(), 1, 417)
+    q.retire()
+push_retire = per(push, 200) - empty
+ticks = per(tk, 200)
+b = Board()
+g = b.stepgen
+sm = g.sm
+put = per(lambda: sm.put(2), 200) - empty
+sync = per(g.sync, 200)
+st2 = Stepper(p, p, None, pulse=g.pulse)
+st2.move_to(1 << 28)
+tot = 0
+for _ in range(100):
+    while g.step_room() < 2:
+        pass
+    t = tk()
+    st2.step()
+    st2.step()
+    tot += td(tk(), t)
+print('@@step', plan, push_retire, ticks, put, sync, tot / 200, empty)
+"""
+
+
+def step_costs() -> dict:
+    """What one step costs the node's loop on the emulated Pico (native code, µs a call, as
+    the loop calls them): the planner (Stepper.step with a no-op pulse), the queue's push +
+    retire, ticks_us(), the PIO FIFO put, a sync, and a whole step through the PIO generator
+    (Stepper.step -> StepGen.pulse -> StepQueue.push -> sm.put). Push + retire and the put are
+    timed inside a Python function, whose empty call ("empty") is taken off."""
+    from host.loopback.rp2040.repl import raw_finish, raw_start
+
+    eng = _engine(1, 115200, record=False)
+    try:
+        buf = bytearray()
+        while b"starting in" not in buf and eng.t < 6_000_000:
+            eng.advance_to(eng.t + 20_000)
+            buf += eng.cdc_take(1)
+        deadline = eng.t + 30_000_000
+        text = raw_finish(eng, 1, raw_start(eng, 1, _STEP_SCRIPT, deadline), deadline)
+    finally:
+        eng.close()
+    for line in text.splitlines():
+        if line.startswith("@@step "):
+            keys = ("plan", "push_retire", "ticks", "put", "sync", "step", "empty")
+            return dict(zip(keys, (float(v) for v in line[7:].split()), strict=True))
+    raise RuntimeError(f"no step costs from the emulated Pico: {text[-400:]!r}")
+
+
 def _heap_line(text: str) -> tuple:
     import ast
 
@@ -418,6 +493,12 @@ def main() -> int:
         else:
             print(f"heap_lock in TRACKING: MemoryError {(at - a) / 1e6:.2f} emulated s after the "
                   f"lock: an allocation in the steady state\n{pc.get('lock_trace', '')}")
+    sc = step_costs()
+    print(f"one step, µs a call (native; an empty Python call costs {sc['empty']:.0f}): planner "
+          f"(Stepper.step) {sc['plan']:.0f}, queue push + retire {sc['push_retire']:.0f}, "
+          f"ticks_us {sc['ticks']:.0f}, PIO put {sc['put']:.0f}, sync {sc['sync']:.0f}; a whole "
+          f"step through the PIO generator {sc['step']:.0f} = {sc['step'] * 0.24:.0f}% of the "
+          f"CPU at 2400 steps/s")
     for nodes, baud in ((1, 115200), (3, 115200), (3, 230400)):
         t1 = time.perf_counter()
         eng = _engine(nodes, baud)
