@@ -132,6 +132,7 @@ class PeakDetector:
         self.flg = bytearray(capacity)
         self._pe = _zeros("h", PRIME)  # first sweep: |change of off2 - off1| per sample
         self._ps = _zeros("h", PRIME)  # and a copy to sort (its median)
+        self._pj = _zeros("h", PRIME)  # and off2 - off1 itself (the reference's start)
         self._rs = _zeros("h", MAX_RUNS)   # run start index
         self._re = _zeros("h", MAX_RUNS)   # run end index (last sample above threshold)
         self._rp = _zeros("h", MAX_RUNS)   # run peak value
@@ -231,9 +232,10 @@ class PeakDetector:
 
     def _prime(self):
         # first sweep ever: the disturbance threshold from the median change of off2 - off1
-        # (PWM edges among the first samples must not set it), those samples over it marked
-        # disturbed; then baseline and MAD from the rest, then again without the samples
-        # above 10 sigma (a lobe among them would inflate the noise)
+        # and the reference from the median off2 - off1 (PWM edges among the first samples
+        # must set neither), the samples whose off2 - off1 is over the threshold from the
+        # reference marked disturbed; then baseline and MAD from the rest, then again
+        # without the samples above 10 sigma (a lobe among them would inflate the noise)
         k = self.n
         pe = self._pe
         ps = self._ps
@@ -252,20 +254,42 @@ class PeakDetector:
         # median |x| * 1.18 = mean |x| (Gaussian), * 0.82: against the average reference
         # (sqrt(1 + 1/3) / sqrt(2) of the spread against the last triplet)
         self.jmad16 = (ps[m >> 1] * 16 * 247) >> 8 if m else 0
+        # the reference from the median off2 - off1, not the last triplet's: a PWM edge in
+        # the last one would make its +-J the reference, every steady triplet after it
+        # "disturbed" and the edges' +-J/2 the accepted samples (false lobes)
+        pj = self._pj
+        m = 0
+        for i in range(k):
+            if flg[i] & F_MISS:
+                continue
+            v = pj[i]
+            j = m
+            while j > 0 and ps[j - 1] > v:
+                ps[j] = ps[j - 1]
+                j -= 1
+            ps[j] = v
+            m += 1
+        self._jref4 = ps[m >> 1] << 2 if m else 0
         h = self.jmad16 >> 2
         if h < JFLOOR:
             h = JFLOOR
         self._jsum = 0
         self._jcnt = 0
+        ref = self._jref4 >> 2
         for i in range(k):
             if flg[i] & F_MISS:
                 continue
-            if pe[i] > h:
+            # each triplet against the reference (a change against the one before would
+            # flag the steady triplet after an edge, and never an edge in the first one)
+            e = pj[i] - ref
+            if e < 0:
+                e = -e
+            if e > h:
                 flg[i] |= F_DIST
                 self.disturbed += 1
                 self.disturbed_total += 1
-            if i and pe[i] <= h << 1:
-                self._jsum += pe[i]
+            if e <= h << 1:
+                self._jsum += e
                 self._jcnt += 1
         self._refill()
         self._update_noise(-1, -1, 32767, True)
@@ -315,6 +339,7 @@ class PeakDetector:
             i = self.n      # against the last triplet only (an edge spoils two, not more)
             if i < PRIME:
                 self._pe[i] = e
+                self._pj[i] = j
             self._jref4 = j << 2
         else:
             if e <= self._jcut:  # the statistics: cut at 2 jthr (~6 sigma), not biased

@@ -365,3 +365,27 @@ def test_priming_takes_the_median_change_of_the_triplets_read_only() -> None:
     changes = sorted([0] + [abs(b - a) for a, b in zip(js[:-1], js[1:], strict=True)])
     assert det.jmad16 == (changes[len(changes) >> 1] * 16 * 247) >> 8
     assert det.missed == PRIME - len(js)
+
+
+@pytest.mark.parametrize("phase", [0.0, 100.0, 175.0, 350.0, 375.0, 600.0])
+def test_a_pwm_edge_in_the_last_priming_triplet_is_not_the_reference(phase: float) -> None:
+    # a fresh node's first sweep under 20 % 1 kHz PWM, a slot every 833 µs (the Pico at
+    # stride 2): at these phases the 32nd triplet holds an edge. Its off2 - off1 (+-1000)
+    # once became the reference: every steady triplet after it "disturbed", the edges' +-500
+    # accepted, and a false lobe found with no target at all (the emulated Pico's first
+    # bearings under PWM were 100-600 steps off). The reference now starts from the median.
+    def pwm(t: float) -> float:
+        return 400.0 + (1000.0 if ((t + phase) % 1000.0) < 200.0 else 0.0)
+
+    det = PeakDetector(2000)
+    assert not sweep3(det, 400, lobe=None, noise=2.0, ambient=pwm, seed=1, dt=833)
+    assert det.disturbed < 0.35 * det.n  # the edges' share of the triplets (~0.24 here)
+    assert abs(det._jref4 >> 2) < 20
+    # and it still sees a lobe (the PWM's phase against the sweep moves on from sweep to
+    # sweep; at some phases every lobe sample near the top holds an edge)
+    found = []
+    for k in range(4):
+        if sweep3(det, 80, noise=2.0, seed=2 + k, dt=833,
+                  ambient=lambda t, k=k: pwm(t + 211.0 * (k + 1))):
+            found.append(det.centre_q8 / 256 - 40.3)
+    assert len(found) >= 3 and max(abs(e) for e in found) < 0.5, found
