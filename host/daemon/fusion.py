@@ -190,15 +190,16 @@ class Fusion:
         fused_ok = fused is not None and bool(fused[0])
         if len(live) < MIN_BEACONS and not fused_ok:
             return None  # one bearing cannot fix a position; tick() reports the pose stale
-        if not e.valid[0]:
+        f = e.floats()  # element 0 in Python numbers (no numpy call on the float path)
+        if not f.valid:
             return None
         status = STATUS_OK if self._all_seeing_live(live) else STATUS_DEGRADED
         pair = None
-        i1, i2 = e.pair[0].tolist()
+        i1, i2 = f.pair
         if i1 >= 0 and i2 >= 0:
             pair = (self.addresses[i1], self.addresses[i2])
-        s = float(e.S[0])
-        x, y, vx, vy = e.x[0, :4].tolist()
+        s = f.S
+        x, y, vx, vy = f.x
         heading = heading_sigma = w = None
         heading_cov = None
         if fused_ok:
@@ -209,7 +210,7 @@ class Fusion:
             w = float(full[4])
         self.seq += 1
         pose = Pose(seq=self.seq, time=self.t_est, x=x, y=y, vx=vx, vy=vy,
-                    cov=e.P[0, :4, :4].tolist(), method=self.method,
+                    cov=f.P, method=self.method,
                     status=status, age=max(0.0, now - self.t_est), pair=pair,
                     S=s if s >= 0 else None, beacons=live, rx_mono=rx_mono,
                     heading=heading, heading_sigma=heading_sigma, heading_cov=heading_cov, w=w)
@@ -337,9 +338,10 @@ class Fusion:
         if self.latest is None or self.status(t) == STATUS_STALE:
             return None
         e = self.est.estimate(t)  # one prediction for both (predict_bearings + _rates: two)
-        if not bool(e.valid[0]):
+        f = e.floats()
+        if not f.valid:
             return None
-        x, y, vx, vy = (float(v) for v in e.x[0, :4])
+        x, y, vx, vy = f.x
         if self.visible is not None and not self.visible(index, x, y):
             self.out_of_sight += 1
             self.lost(index)

@@ -32,6 +32,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -47,7 +48,8 @@ from host.estimator.geometry import (
 from host.estimator.masks import every, some
 from host.estimator.mlfix import SEARCHES, min_s_fix, ml_fix
 
-__all__ = ["METHODS", "Estimate", "Estimator", "EstimatorOptions", "make_estimator"]
+__all__ = ["METHODS", "Estimate", "EstimateFloats", "Estimator", "EstimatorOptions",
+           "make_estimator"]
 
 Array = NDArray[np.float64]
 
@@ -130,6 +132,17 @@ class EstimatorOptions:
     scalar: bool = True
 
 
+class EstimateFloats(NamedTuple):
+    """Element 0 of an Estimate in Python numbers: what a batch-1 reader (the daemon, per
+    bearing) takes, without a numpy call. x [x, y, vx, vy]; P 4 rows of 4; fresh lists."""
+
+    valid: bool
+    x: list[float]
+    P: list[list[float]]  # noqa: N815 - the filter's name for it
+    pair: tuple[int, int]
+    S: float  # noqa: N815 - the estimate's name for it
+
+
 @dataclass
 class Estimate:
     """One estimate per batch element at time t.
@@ -144,6 +157,12 @@ class Estimate:
     pair: NDArray[np.int64]
     S: Array
     valid: NDArray[np.bool_]
+
+    def floats(self) -> EstimateFloats:
+        """Element 0 as Python numbers (the batch-1 float path's Estimate has them already)."""
+        i, j = self.pair[0].tolist()
+        return EstimateFloats(bool(self.valid[0]), self.x[0, :4].tolist(),
+                              self.P[0, :4, :4].tolist(), (i, j), float(self.S[0]))
 
 
 class Estimator(ABC):

@@ -2,9 +2,13 @@
 
 Minimises Σ_i wrap(θ_i − atan2(p − B_i))² / σ_i² over p, batched over a leading axis, started
 from the minimum-sensitivity pair fix. Each step solves the 2×2 normal equations in closed form
-and backtracks (1, ½, ¼, ⅛) when the cost does not fall (a step too small for the cost to
-resolve is taken whole). The returned covariance is the inverse
-Fisher information at the fix (the Cramér–Rao bound there).
+and backtracks when the cost does not fall: the first of the steps 1, ½, ¼, ⅛ (times the
+Gauss–Newton step) whose cost is below the current one is taken, none if none is (a step too
+small for the cost to resolve is taken whole). The first that falls, not the least of the four:
+the full step almost always falls (it was also the least of the four in all but 5 of 8 777
+backtracking steps on the cost bench's two tracks), so the batch-1 float path
+(host.estimator.scalar.ml_fix1) evaluates one cost where it evaluated four. The returned
+covariance is the inverse Fisher information at the fix (the Cramér–Rao bound there).
 """
 
 from __future__ import annotations
@@ -142,13 +146,14 @@ def ml_fix(
         c0 = (w * res**2).sum(axis=-1)
         cand = p[:, None, :] + _STEPS[None, :, None] * step[:, None, :]
         costs = _cost(cand, th[:, None, :], w_base[:, None, :], beacons)
-        best = costs.argmin(axis=-1)
+        below = costs < c0[:, None]  # a NaN cost never is
+        first = below.argmax(axis=-1)  # the first step whose cost falls (0 where none does)
         # The full step where its predicted decrease gᵀ·step is below what the cost can
         # resolve (FLAT × c0): there a cost test would be decided by rounding, leaving the fix
         # defined only to ~1e-8 (the float path and the batch would part there).
         flat = (g * step).sum(axis=-1) <= FLAT * c0
-        better = active & ((costs[rows, best] < c0) | flat)
-        p = np.where(better[:, None], np.where(flat[:, None], cand[:, 0], cand[rows, best]), p)
+        better = active & (below[rows, first] | flat)
+        p = np.where(better[:, None], np.where(flat[:, None], cand[:, 0], cand[rows, first]), p)
     cov, det = inv2x2(info)
     scale = np.maximum(info[:, 0, 0] * info[:, 1, 1], 1e-300)
     ok = ok0 & (have.sum(axis=-1) >= 2) & (det > 1e-12 * scale) & np.isfinite(p).all(axis=-1)

@@ -51,6 +51,7 @@ _INF = math.inf
 _isfinite = math.isfinite
 _sin, _cos, _atan2, _hypot, _sqrt = math.sin, math.cos, math.atan2, math.hypot, math.sqrt
 _BOUND_SLACK = 1.0 + 1e-9  # a lower bound beats the best S only beyond rounding
+_STEPS = (1.0, 0.5, 0.25, 0.125)  # mlfix._STEPS: the ML fix's backtracking
 
 
 def wrap1(a: float) -> float:
@@ -488,28 +489,47 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
     obs = [(th[i], 1.0 / sigma[i] ** 2, bs[i][0], bs[i][1]) for i in have]
     px, py = f0.x, f0.y
     r_min2 = r_min**2
-    i00 = i01 = i11 = 0.0
     atan2, pi, two_pi = _atan2, _PI, _TWO_PI
+    # The residuals at (px, py) where the step's cost left them: the accepted candidate's
+    # residuals are the next pass's (the same floats, the same atan2), so each Gauss–Newton
+    # step costs one atan2 per bearing rather than two (measured: ml-static at N = 32 ...).
+    res: list[float] | None = None
+    i00 = i01 = i11 = 0.0
     for it in range(iterations + 1):
-        i00 = i01 = i11 = g0 = g1 = c0 = 0.0
-        for z, wb, bx, by in obs:
+        i00 = i01 = i11 = 0.0
+        if it == iterations:  # the information at the fix: no residuals needed
+            for _, wb, bx, by in obs:
+                dx, dy = px - bx, py - by
+                r2 = dx * dx + dy * dy
+                if r2 > r_min2:
+                    w = wb
+                else:
+                    r2, w = 1.0, 0.0
+                hx, hy = -dy / r2, dx / r2
+                whx = w * hx
+                i00 += whx * hx
+                i01 += whx * hy
+                i11 += (w * hy) * hy
+            break
+        if res is None:  # wrap1 inlined
+            res = [(z - atan2(py - by, px - bx) + pi) % two_pi - pi for z, _, bx, by in obs]
+        g0 = g1 = c0 = 0.0
+        for (_, wb, bx, by), r in zip(obs, res, strict=True):
             dx, dy = px - bx, py - by
             r2 = dx * dx + dy * dy
             if r2 > r_min2:
                 w = wb
             else:
                 r2, w = 1.0, 0.0
-            res = (z - atan2(dy, dx) + pi) % two_pi - pi  # wrap1, inlined
             hx, hy = -dy / r2, dx / r2
             whx, why = w * hx, w * hy
             i00 += whx * hx
             i01 += whx * hy
             i11 += why * hy
-            g0 += whx * res
-            g1 += why * res
-            c0 += w * (res * res)
-        if it == iterations:
-            break
+            g0 += whx * r
+            g1 += why * r
+            c0 += w * (r * r)
+        res = None
         v00, v01, v10, v11, _ = inv2x2_1(i00, i01, i01, i11)
         sx, sy = v00 * g0 + v01 * g1, v10 * g0 + v11 * g1
         if abs(sx) <= tol and abs(sy) <= tol:  # converged: stays put (a NaN step does not)
@@ -517,32 +537,17 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
         if g0 * sx + g1 * sy <= FLAT * c0:  # below what the cost resolves: the whole step
             px, py = px + sx, py + sy
             continue
-        # backtracking: the first of the least costs (numpy's argmin; a NaN cost: no move)
-        x0, y0 = px + sx, py + sy
-        x1, y1 = px + 0.5 * sx, py + 0.5 * sy
-        x2, y2 = px + 0.25 * sx, py + 0.25 * sy
-        x3, y3 = px + 0.125 * sx, py + 0.125 * sy
-        k0 = k1 = k2 = k3 = 0.0
-        for z, wb, bx, by in obs:  # the four costs in one pass, each summed in obs order
-            r = (z - atan2(y0 - by, x0 - bx) + pi) % two_pi - pi
-            k0 += wb * (r * r)
-            r = (z - atan2(y1 - by, x1 - bx) + pi) % two_pi - pi
-            k1 += wb * (r * r)
-            r = (z - atan2(y2 - by, x2 - bx) + pi) % two_pi - pi
-            k2 += wb * (r * r)
-            r = (z - atan2(y3 - by, x3 - bx) + pi) % two_pi - pi
-            k3 += wb * (r * r)
-        if k0 != k0 or k1 != k1 or k2 != k2 or k3 != k3:
-            continue
-        best_c, best = k0, (x0, y0)
-        if k1 < best_c:
-            best_c, best = k1, (x1, y1)
-        if k2 < best_c:
-            best_c, best = k2, (x2, y2)
-        if k3 < best_c:
-            best_c, best = k3, (x3, y3)
-        if best_c < c0:
-            px, py = best
+        # backtracking: the first of the steps 1, ½, ¼, ⅛ whose cost falls (a NaN cost does
+        # not); none falls: no move. Costs summed in obs order.
+        for f in _STEPS:
+            cx, cy = px + f * sx, py + f * sy
+            rs = [(z - atan2(cy - by, cx - bx) + pi) % two_pi - pi for z, _, bx, by in obs]
+            k = 0.0
+            for (_, wb, _, _), r in zip(obs, rs, strict=True):
+                k += wb * (r * r)
+            if k < c0:
+                px, py, res = cx, cy, rs
+                break
     c00, c01, c10, c11, det = inv2x2_1(i00, i01, i01, i11)
     scale = max(i00 * i11, 1e-300)
     if not (det > 1e-12 * scale and _isfinite(px) and _isfinite(py)):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import struct
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,6 +22,7 @@ from host.estimator.estimators import (
     SCALAR_CLASSES,
     BearingEKF,
     Estimate,
+    EstimateFloats,
     Estimator,
     MLStatic,
     PairKF,
@@ -41,7 +43,7 @@ from host.estimator.scalar import (
     update_position1,
 )
 
-__all__ = ["PairKF1", "MLStatic1", "BearingEKF1"]
+__all__ = ["PairKF1", "MLStatic1", "BearingEKF1", "Estimate1"]
 
 _NAN = math.nan
 _NO_LAG = (0.0, 0.0, 0.0)  # age and ∂θ/∂p of a bearing of the state's own time
@@ -225,31 +227,75 @@ class _Single:
 
     def _package1(self, t: float, x: Vec, p: Mat) -> Estimate:
         """Estimator._package of the state (x, p) at t."""
-        if len(x) == 4:
-            flat = x + p[0] + p[1] + p[2] + p[3]
-        else:
-            flat = x[:4] + p[0][:4] + p[1][:4] + p[2][:4] + p[3][:4]
+        if len(x) != 4:  # the CT state: the estimate is its [x, y, vx, vy] part
+            x, p = x[:4], [row[:4] for row in p[:4]]
         ok = self._init and p[0][0] + p[1][1] <= self.opts.lost_var
-        if ok and not math.isfinite(sum(flat)):
-            # the sum can overflow where every number is finite: ask each
-            ok = all(map(math.isfinite, flat))
+        if ok:
+            p0, p1, p2, p3 = p
+            if not math.isfinite(x[0] + x[1] + x[2] + x[3] + sum(p0) + sum(p1) + sum(p2)
+                                 + sum(p3)):
+                # the sum can overflow where every number is finite: ask each
+                ok = all(map(math.isfinite, x + p0 + p1 + p2 + p3))
         if not ok:
-            return Estimate(t, *_INVALID)
-        pair = _PAIRS.get(self._pair)
-        if pair is None:
-            pair = _PAIRS.setdefault(self._pair, _frozen(np.array([self._pair], dtype=np.int64)))
-        # one array, three read-only views: x (1, 4), P (1, 4, 4), S (1,)
-        flat.append(self._S)
-        buf = _frozen(np.array(flat))
-        return Estimate(t, buf[None, :4], buf[4:20].reshape(1, 4, 4), pair, buf[20:], _VALID)
+            return Estimate1(t, None, None, (-1, -1), -1.0)
+        return Estimate1(t, x, p, self._pair, self._S)
+
+
+class Estimate1(Estimate):
+    """The float path's Estimate: element 0 kept as floats, handed out by floats() without a
+    numpy call; the (1, ...) arrays (read-only, as the numpy path's) are made when first read.
+    One is made per bearing, and making its arrays cost more than some methods' whole epoch
+    (measured in the cost bench: _package1 ~26 µs of wall time per epoch, most of it numpy
+    calls, against ~4 µs now). x, p: the state's lists (the estimator makes new ones at
+    every step and never changes one in place), None where the estimate is invalid."""
+
+    def __init__(self, t: float, x: Vec | None, p: Mat | None, pair: tuple[int, int],
+                 s: float) -> None:
+        self.t = t
+        self._x4, self._p4, self._pair1, self._s1 = x, p, pair, s
+        self._arrays: tuple[np.ndarray, ...] | None = None
+
+    def floats(self) -> EstimateFloats:
+        x, p = self._x4, self._p4
+        if x is None or p is None:
+            return EstimateFloats(False, [0.0] * 4, [row[:] for row in _P_INVALID1],
+                                  (-1, -1), -1.0)
+        return EstimateFloats(True, x[:], [p[0][:], p[1][:], p[2][:], p[3][:]], self._pair1,
+                              self._s1)
+
+    def _made(self) -> tuple[np.ndarray, ...]:
+        """(x, P, pair, S, valid) as (1, ...) arrays, made once."""
+        a = self._arrays
+        if a is None:
+            x, p = self._x4, self._p4
+            if x is None or p is None:
+                a = _INVALID
+            else:
+                pair = _PAIRS.get(self._pair1)
+                if pair is None:
+                    pair = _PAIRS.setdefault(
+                        self._pair1, _frozen(np.array([self._pair1], dtype=np.int64)))
+                # one buffer of bytes (so read-only), three views: x (1, 4), P (1, 4, 4), S (1,)
+                buf = np.frombuffer(_PACK21.pack(*x, *p[0], *p[1], *p[2], *p[3], self._s1))
+                a = (buf[None, :4], buf[4:20].reshape(1, 4, 4), pair, buf[20:], _VALID)
+            self._arrays = a
+        return a
+
+    x = property(lambda self: self._made()[0])
+    P = property(lambda self: self._made()[1])  # noqa: N815 - the filter's name for it
+    pair = property(lambda self: self._made()[2])
+    S = property(lambda self: self._made()[3])  # noqa: N815 - the estimate's name for it
+    valid = property(lambda self: self._made()[4])
 
 
 #: Read-only arrays every estimate can share: the invalid answer, valid = [True], the pairs.
 _INVALID = (_frozen(np.zeros((1, 4))), _frozen(np.eye(4)[None] * P_INVALID),
             _frozen(np.array([[-1, -1]], dtype=np.int64)), _frozen(np.array([-1.0])),
             _frozen(np.array([False])))
+_P_INVALID1 = _INVALID[1][0].tolist()
 _VALID = _frozen(np.array([True]))
 _PAIRS: dict[tuple[int, int], np.ndarray] = {}
+_PACK21 = struct.Struct("=21d")
 
 
 class PairKF1(_Single, PairKF):

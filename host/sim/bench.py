@@ -148,7 +148,8 @@ def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "a
     """Estimator cost per epoch as the daemon pays it (batch 1): one bearing in, one estimate
     out. The visible beacons are polled round-robin at `rate` per second each (the daemon's
     default); a beacon that loses sight is reported lost (Estimator.lost) and polled no more
-    until it sees again. Timed: observe() + estimate() of each epoch, after 200 warm-up ones,
+    until it sees again. Timed: observe() + estimate() of each epoch and the estimate read as
+    the daemon reads it (Estimate.floats(): Python numbers), after 200 warm-up epochs,
     in this thread's CPU time (time.thread_time_ns: what other processes on a loaded machine
     take does not count, unlike wall time; but a loaded machine's shared cores and caches still
     slow it). paths: "floats" (the batch-1 float path) and/or "numpy" (the batched path at
@@ -188,7 +189,7 @@ def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "a
                 for est, out in zip(ests, times, strict=True):
                     t0 = time.thread_time_ns()
                     est.observe(t, i, theta)
-                    est.estimate(t)
+                    est.estimate(t).floats()  # read as the daemon reads it (fusion.py)
                     out.append(time.thread_time_ns() - t0)
                 counts.append(len(seen))
                 t += 1.0 / (rate * len(seen))
