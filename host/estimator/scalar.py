@@ -127,14 +127,13 @@ def tri1(th: Vec, p: tuple[int, int, float, float, float, float, float]
 
 def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
     """The min-S pair among the beacons `sel` (all with bearings), visited as pairsearch._best
-    visits slots (i < j in sel's order): the first minimum wins. tri1 inlined, with savings
-    that leave the answer alone: cos/sin of each bearing once, and a pair whose lower bound
+    visits slots (i < j in sel's order): the first minimum wins. tri1 inlined, with a saving
+    that leaves the answer alone: a pair whose lower bound
     S ≥ max(t1, t2) / |sin(θ2 − θ1)| (both norms: the Jacobian's columns have those lengths)
     already exceeds the best S so far (by more than rounding) is dropped before its Jacobian.
     Written for CPython's costs: locals, no builtin calls where a comparison does."""
     sin, cos, sqrt, hypot, eps = _sin, _cos, _sqrt, _hypot, SIN_EPS
     pid, pairs = g.pid, g.pairs
-    cs = {i: (cos(th[i]), sin(th[i])) for i in sel}
     todo = [pairs[pid[i][j]] for a, i in enumerate(sel) for j in sel[a + 1:]]
     best = None
     best_s = lim = _INF
@@ -154,7 +153,7 @@ def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
         if (t1 if t1 > t2 else t2) > lim * a21:
             continue
         c21 = cos(d21)
-        c1, s1 = cs[i1]
+        c1, s1 = cos(th1), sin(th1)  # here, not per beacon: most pairs fail the bound first
         k1 = t1 * c21 / s21
         k2 = -t2 / s21
         j00 = k1 * c1 - t1 * s1
@@ -181,17 +180,16 @@ def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
 
 
 def _nearest_first1(have: list[int], g: Geom1, ref: tuple[float, float] | None
-                    ) -> tuple[list[int], list[float]]:
-    """pairsearch._nearest_first over the beacons with bearings `have` (ascending): by range
-    from ref, stably (index order without one); and their ranges. The beacons without a
-    bearing, which _nearest_first puts last at range inf, are left out."""
+                    ) -> list[tuple[float, int]]:
+    """pairsearch._nearest_first over the beacons with bearings `have` (ascending): (range,
+    beacon) by range from ref, stably (index order, range = index, without one). The beacons
+    without a bearing, which _nearest_first puts last at range inf, are left out."""
     if ref is None:
-        return have, [float(i) for i in have]
+        return [(float(i), i) for i in have]
     rx, ry = ref
     bs = g.beacons
     # (range, index) pairs sort as a stable sort by range of the ascending `have` does
-    ranked = sorted([(_hypot(rx - bs[i][0], ry - bs[i][1]), i) for i in have])
-    return [i for _, i in ranked], [r for r, _ in ranked]
+    return sorted([(_hypot(rx - bs[i][0], ry - bs[i][1]), i) for i in have])
 
 
 def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
@@ -201,14 +199,15 @@ def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
     if ref is None:  # a rough reference: the best pair among the first K0 beacons with bearings
         f1 = _best1(th, g, fro, have[:K0])
         ref = None if f1 is None else (f1.x, f1.y)
-    order, rs = _nearest_first1(have, g, ref)
+    ranked = _nearest_first1(have, g, ref)
+    order = [i for _, i in ranked]
     k = min(K0, n)
     best = _best1(th, g, fro, order[:k])
     while k < n:
-        if k >= len(rs):  # every beacon with a bearing is in already (the next range is inf)
+        if k >= len(ranked):  # every beacon with a bearing is in already (the next range: inf)
             break
         s = _INF if best is None else best.s
-        if ref is not None and s <= MARGIN * rs[k]:  # the bound: nothing farther can beat it
+        if ref is not None and s <= MARGIN * ranked[k][0]:  # the bound: nothing farther can beat it
             break
         k = min(2 * k, n)
         best = _best1(th, g, fro, order[:k])
@@ -241,7 +240,7 @@ def average1(th: Vec, have: list[int], g: Geom1, ref: tuple[float, float] | None
     so only that beacon's pairs are).
     """
     if bounded:
-        sel = _nearest_first1(have, g, ref)[0][:min(K_AVG, g.n)]
+        sel = [i for _, i in _nearest_first1(have, g, ref)[:min(K_AVG, g.n)]]
     else:
         sel = have
     sx = sy = 0.0
@@ -330,26 +329,43 @@ def ct_predict1(x: Vec, p: Mat, dt: float, q: float, q_w: float) -> tuple[Vec, M
     mb, ms = -b, -s
     xn = [x[0] + a * vx - b * vy, x[1] + b * vx + a * vy, cvx - svy, svx + cvy, w]
     # F = [[1, 0, a, −b, f04], [0, 1, b, a, f14], [0, 0, c, −s, f24], [0, 0, s, c, f34],
-    # [0, 0, 0, 0, 1]]: G = F P by rows, then G Fᵀ by columns, F's zeros left out
-    p0, p1, p2, p3, p4 = p
-    g = [[u + a * v + mb * y + f04 * z for u, v, y, z in zip(p0, p2, p3, p4, strict=True)],
-         [u + b * v + a * y + f14 * z for u, v, y, z in zip(p1, p2, p3, p4, strict=True)],
-         [c * v + ms * y + f24 * z for v, y, z in zip(p2, p3, p4, strict=True)],
-         [s * v + c * y + f34 * z for v, y, z in zip(p2, p3, p4, strict=True)],
-         p4]
-    pn = [[g0 + a * g2 + mb * g3 + f04 * g4, g1 + b * g2 + a * g3 + f14 * g4,
-           c * g2 + ms * g3 + f24 * g4, s * g2 + c * g3 + f34 * g4, g4]
-          for g0, g1, g2, g3, g4 in g]
-    qa, qb, qc = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
-    pn[0][0] += qa
-    pn[1][1] += qa
-    pn[0][2] += qb
-    pn[2][0] += qb
-    pn[1][3] += qb
-    pn[3][1] += qb
-    pn[2][2] += qc
-    pn[3][3] += qc
-    pn[4][4] += q_w * dt
+    # [0, 0, 0, 0, 1]]: F P Fᵀ + Q written out, every entry a local (measured 15 -> 7 µs per
+    # step on this machine against comprehensions over the rows)
+    qa, qb, qc, qw = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt, q_w * dt
+    ((p00, p01, p02, p03, p04), (p10, p11, p12, p13, p14), (p20, p21, p22, p23, p24),
+     (p30, p31, p32, p33, p34), (p40, p41, p42, p43, p44)) = p
+    # G = F P by rows, F's zeros left out (G's row 4 is P's)
+    g00 = p00 + a * p20 + mb * p30 + f04 * p40
+    g01 = p01 + a * p21 + mb * p31 + f04 * p41
+    g02 = p02 + a * p22 + mb * p32 + f04 * p42
+    g03 = p03 + a * p23 + mb * p33 + f04 * p43
+    g04 = p04 + a * p24 + mb * p34 + f04 * p44
+    g10 = p10 + b * p20 + a * p30 + f14 * p40
+    g11 = p11 + b * p21 + a * p31 + f14 * p41
+    g12 = p12 + b * p22 + a * p32 + f14 * p42
+    g13 = p13 + b * p23 + a * p33 + f14 * p43
+    g14 = p14 + b * p24 + a * p34 + f14 * p44
+    g20 = c * p20 + ms * p30 + f24 * p40
+    g21 = c * p21 + ms * p31 + f24 * p41
+    g22 = c * p22 + ms * p32 + f24 * p42
+    g23 = c * p23 + ms * p33 + f24 * p43
+    g24 = c * p24 + ms * p34 + f24 * p44
+    g30 = s * p20 + c * p30 + f34 * p40
+    g31 = s * p21 + c * p31 + f34 * p41
+    g32 = s * p22 + c * p32 + f34 * p42
+    g33 = s * p23 + c * p33 + f34 * p43
+    g34 = s * p24 + c * p34 + f34 * p44
+    # G Fᵀ + Q by columns
+    pn = [[g00 + a * g02 + mb * g03 + f04 * g04 + qa, g01 + b * g02 + a * g03 + f14 * g04,
+           c * g02 + ms * g03 + f24 * g04 + qb, s * g02 + c * g03 + f34 * g04, g04],
+          [g10 + a * g12 + mb * g13 + f04 * g14, g11 + b * g12 + a * g13 + f14 * g14 + qa,
+           c * g12 + ms * g13 + f24 * g14, s * g12 + c * g13 + f34 * g14 + qb, g14],
+          [g20 + a * g22 + mb * g23 + f04 * g24 + qb, g21 + b * g22 + a * g23 + f14 * g24,
+           c * g22 + ms * g23 + f24 * g24 + qc, s * g22 + c * g23 + f34 * g24, g24],
+          [g30 + a * g32 + mb * g33 + f04 * g34, g31 + b * g32 + a * g33 + f14 * g34 + qb,
+           c * g32 + ms * g33 + f24 * g34, s * g32 + c * g33 + f34 * g34 + qc, g34],
+          [p40 + a * p42 + mb * p43 + f04 * p44, p41 + b * p42 + a * p43 + f14 * p44,
+           c * p42 + ms * p43 + f24 * p44, s * p42 + c * p43 + f34 * p44, p44 + qw]]
     return xn, pn
 
 
@@ -411,62 +427,102 @@ def update_position1(x: Vec, p: Mat, zx: float, zy: float, r: tuple[float, float
 def update_bearing1(x: Vec, p: Mat, z: float, bx: float, by: float, var: float, *,
                     lag: float = 0.0, iterations: int = 1, gate: float = _INF,
                     r_min: float = 1e-6) -> tuple[Vec, Mat, bool, float]:
-    """kalman.update_bearing for one element (state of D ≥ 4): (x, P, applied, d2).
+    """kalman.update_bearing for one element (state of 4, or 5 with the turn rate): (x, P,
+    applied, d2).
 
     h has four nonzero entries at most ([∂/∂x, ∂/∂y, −lag ∂/∂x, −lag ∂/∂y]); the Joseph form is
-    A = P − k (hᵀP), then A (I − k hᵀ)ᵀ + var k kᵀ = A + (var k − A h) kᵀ.
+    A = P − k (hᵀP), then A (I − k hᵀ)ᵀ + var k kᵀ = A + (var k − A h) kᵀ, symmetrised: each
+    entry of the upper triangle from both (i, j) and (j, i). Written out, every entry a local
+    (the daemon pays this per bearing; loops and comprehensions over the state cost more than
+    its arithmetic in CPython: measured 18 -> 8 µs per update on this machine, 22 -> 10 µs with
+    5 states). A 5-state's fifth row and column (ω, which h does not touch) are the `five`
+    lines.
     """
-    dim = len(x)
-    x0 = x
-    xi = x
+    five = len(x) == 5
+    if five:
+        ((p00, p01, p02, p03, p04), (p10, p11, p12, p13, p14), (p20, p21, p22, p23, p24),
+         (p30, p31, p32, p33, p34), (p40, p41, p42, p43, p44)) = p
+    else:
+        (p00, p01, p02, p03), (p10, p11, p12, p13), (p20, p21, p22, p23), (p30, p31, p32, p33) = p
+        p04 = p14 = p24 = p34 = p40 = p41 = p42 = p43 = p44 = 0.0
+    x0 = xi = x
     ok = True
     d2 = 0.0
-    k: Vec = [0.0] * dim
     h0 = h1 = h2 = h3 = 0.0
-    p0, p1, p2, p3 = p[0], p[1], p[2], p[3]
+    k0 = k1 = k2 = k3 = k4 = 0.0
     for it in range(max(1, iterations)):
         if lag == 0.0:
             dx, dy = xi[0] - bx, xi[1] - by
         else:
             dx, dy = xi[0] - lag * xi[2] - bx, xi[1] - lag * xi[3] - by
         r2 = dx * dx + dy * dy
-        near = r2 < r_min**2
+        near = r2 < r_min * r_min
         if near:
             r2 = 1.0
         h0 = -dy / r2
         h1 = dx / r2
         if lag != 0.0:
             h2, h3 = -lag * h0, -lag * h1
-        nu = wrap1(z - _atan2(dy, dx))
+        nu = (z - _atan2(dy, dx) + _PI) % _TWO_PI - _PI  # wrap1
         if it > 0:  # Gauss–Newton: linearised about xi, not the prior
             nu = nu - (h0 * (x0[0] - xi[0]) + h1 * (x0[1] - xi[1])
                        + h2 * (x0[2] - xi[2]) + h3 * (x0[3] - xi[3]))
-        ph = [row[0] * h0 + row[1] * h1 + row[2] * h2 + row[3] * h3 for row in p]
-        s = (h0 * ph[0] + h1 * ph[1] + h2 * ph[2] + h3 * ph[3]) + var
-        k = [v / s for v in ph]
+        ph0 = p00 * h0 + p01 * h1 + p02 * h2 + p03 * h3  # P h
+        ph1 = p10 * h0 + p11 * h1 + p12 * h2 + p13 * h3
+        ph2 = p20 * h0 + p21 * h1 + p22 * h2 + p23 * h3
+        ph3 = p30 * h0 + p31 * h1 + p32 * h2 + p33 * h3
+        s = (h0 * ph0 + h1 * ph1 + h2 * ph2 + h3 * ph3) + var
+        k0, k1, k2, k3 = ph0 / s, ph1 / s, ph2 / s, ph3 / s
+        if five:
+            k4 = (p40 * h0 + p41 * h1 + p42 * h2 + p43 * h3) / s
         if it == 0:
             d2 = nu**2 / s
             ok = (not near) and d2 <= gate and _isfinite(z)
             if not ok:
                 break
-        xi = [a + b * nu for a, b in zip(x0, k, strict=True)]
+        xi = [x0[0] + k0 * nu, x0[1] + k1 * nu, x0[2] + k2 * nu, x0[3] + k3 * nu]
+        if five:
+            xi.append(x0[4] + k4 * nu)
     if not ok:
         return x0, _sym1(p), False, d2
-    hp = [h0 * a + h1 * b + h2 * c + h3 * d for a, b, c, d in zip(p0, p1, p2, p3, strict=True)]
-    e0, e1, e2, e3 = hp[0], hp[1], hp[2], hp[3]
-    # u = var k − A h, A = P − k hᵀP; then Joseph = A + u kᵀ, symmetrised: both (i, j) and
-    # (j, i) of the upper triangle at once
-    u = [var * kj - ((q[0] - kj * e0) * h0 + (q[1] - kj * e1) * h1 + (q[2] - kj * e2) * h2
-                     + (q[3] - kj * e3) * h3) for q, kj in zip(p, k, strict=True)]
-    pn = [[0.0] * dim for _ in range(dim)]
-    for i in range(dim):
-        qi, ki, ui, hi, ri = p[i], k[i], u[i], hp[i], pn[i]
-        for j in range(i, dim):
-            kj = k[j]
-            v = 0.5 * (((qi[j] - ki * hp[j]) + ui * kj) + ((p[j][i] - kj * hi) + u[j] * ki))
-            ri[j] = v
-            pn[j][i] = v
-    return xi, pn, True, d2
+    e0 = h0 * p00 + h1 * p10 + h2 * p20 + h3 * p30  # hᵀ P
+    e1 = h0 * p01 + h1 * p11 + h2 * p21 + h3 * p31
+    e2 = h0 * p02 + h1 * p12 + h2 * p22 + h3 * p32
+    e3 = h0 * p03 + h1 * p13 + h2 * p23 + h3 * p33
+    # u = var k − A h, A = P − k hᵀP
+    u0 = var * k0 - ((p00 - k0 * e0) * h0 + (p01 - k0 * e1) * h1 + (p02 - k0 * e2) * h2
+                     + (p03 - k0 * e3) * h3)
+    u1 = var * k1 - ((p10 - k1 * e0) * h0 + (p11 - k1 * e1) * h1 + (p12 - k1 * e2) * h2
+                     + (p13 - k1 * e3) * h3)
+    u2 = var * k2 - ((p20 - k2 * e0) * h0 + (p21 - k2 * e1) * h1 + (p22 - k2 * e2) * h2
+                     + (p23 - k2 * e3) * h3)
+    u3 = var * k3 - ((p30 - k3 * e0) * h0 + (p31 - k3 * e1) * h1 + (p32 - k3 * e2) * h2
+                     + (p33 - k3 * e3) * h3)
+    # Joseph = A + u kᵀ: (i, j) and (j, i) averaged (on the diagonal both are one number)
+    v00 = (p00 - k0 * e0) + u0 * k0
+    v01 = 0.5 * (((p01 - k0 * e1) + u0 * k1) + ((p10 - k1 * e0) + u1 * k0))
+    v02 = 0.5 * (((p02 - k0 * e2) + u0 * k2) + ((p20 - k2 * e0) + u2 * k0))
+    v03 = 0.5 * (((p03 - k0 * e3) + u0 * k3) + ((p30 - k3 * e0) + u3 * k0))
+    v11 = (p11 - k1 * e1) + u1 * k1
+    v12 = 0.5 * (((p12 - k1 * e2) + u1 * k2) + ((p21 - k2 * e1) + u2 * k1))
+    v13 = 0.5 * (((p13 - k1 * e3) + u1 * k3) + ((p31 - k3 * e1) + u3 * k1))
+    v22 = (p22 - k2 * e2) + u2 * k2
+    v23 = 0.5 * (((p23 - k2 * e3) + u2 * k3) + ((p32 - k3 * e2) + u3 * k2))
+    v33 = (p33 - k3 * e3) + u3 * k3
+    if not five:
+        return xi, [[v00, v01, v02, v03], [v01, v11, v12, v13], [v02, v12, v22, v23],
+                    [v03, v13, v23, v33]], True, d2
+    e4 = h0 * p04 + h1 * p14 + h2 * p24 + h3 * p34
+    u4 = var * k4 - ((p40 - k4 * e0) * h0 + (p41 - k4 * e1) * h1 + (p42 - k4 * e2) * h2
+                     + (p43 - k4 * e3) * h3)
+    v04 = 0.5 * (((p04 - k0 * e4) + u0 * k4) + ((p40 - k4 * e0) + u4 * k0))
+    v14 = 0.5 * (((p14 - k1 * e4) + u1 * k4) + ((p41 - k4 * e1) + u4 * k1))
+    v24 = 0.5 * (((p24 - k2 * e4) + u2 * k4) + ((p42 - k4 * e2) + u4 * k2))
+    v34 = 0.5 * (((p34 - k3 * e4) + u3 * k4) + ((p43 - k4 * e3) + u4 * k3))
+    v44 = (p44 - k4 * e4) + u4 * k4
+    return xi, [[v00, v01, v02, v03, v04], [v01, v11, v12, v13, v14],
+                [v02, v12, v22, v23, v24], [v03, v13, v23, v33, v34],
+                [v04, v14, v24, v34, v44]], True, d2
 
 
 def _sym1(p: Mat) -> Mat:
