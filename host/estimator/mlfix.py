@@ -2,13 +2,20 @@
 
 Minimises Σ_i wrap(θ_i − atan2(p − B_i))² / σ_i² over p, batched over a leading axis, started
 from the minimum-sensitivity pair fix. Each step solves the 2×2 normal equations in closed form
-and backtracks when the cost does not fall: the first of the steps 1, ½, ¼, ⅛ (times the
-Gauss–Newton step) whose cost is below the current one is taken, none if none is (a step too
-small for the cost to resolve is taken whole). The first that falls, not the least of the four:
-the full step almost always falls (it was also the least of the four in all but 5 of 8 777
-backtracking steps on the cost bench's two tracks), so the batch-1 float path
-(host.estimator.scalar.ml_fix1) evaluates one cost where it evaluated four. The returned
-covariance is the inverse Fisher information at the fix (the Cramér–Rao bound there).
+and backtracks when the cost does not fall: of the steps 1, ½, ¼, ⅛ (times the Gauss–Newton
+step) the first whose cost is below the current one is taken, none if none is. The first that
+falls, not the least of the four: the full step nearly always falls and was also the least of
+the four in all but 5 of 8 777 such steps on the cost bench's two tracks, and the batch-1 float
+path (host.estimator.scalar.ml_fix1) then evaluates one cost where it evaluated four.
+
+A step too small for the cost to resolve (predicted decrease below FLAT × the cost) is taken
+whole, untested, and is the last: Gauss–Newton converges here by a factor ~50–100 per step
+(σ = 1°, measured on the same tracks), so the next step would be ~1e-9 grid units or less, far
+below the fix's own precision. A fix so stops after 4 or 5 steps, not always at the 6th
+(`iterations`, the cap); one whose step is within `tol` stops there too.
+
+The returned covariance is the inverse Fisher information at the fix (the Cramér–Rao bound
+there).
 """
 
 from __future__ import annotations
@@ -100,7 +107,8 @@ def ml_fix(
     Missing bearings are NaN. Returns (p (B, 2), cov (B, 2, 2), ok (B,)); where ok is False
     (fewer than two usable bearings, or all collinear with the fix) p and cov are zero.
     At most `iterations` Gauss–Newton steps; an element stops once its step is within `tol`
-    grid units (the loop ends when every element has). `geom` = pair_geometry(beacons), for
+    grid units, or after a step below what the cost resolves (module doc; the loop ends when
+    every element has stopped). `geom` = pair_geometry(beacons), for
     the starting fix; `ref` and `search` choose its pair as in min_s_fix.
     """
     th = np.asarray(theta, dtype=float)
@@ -154,6 +162,9 @@ def ml_fix(
         flat = (g * step).sum(axis=-1) <= FLAT * c0
         better = active & (below[rows, first] | flat)
         p = np.where(better[:, None], np.where(flat[:, None], cand[:, 0], cand[rows, first]), p)
+        # and that step is the last: the next would be smaller by the convergence rate (module
+        # doc), below what the cost resolves and far below the fix's own precision
+        active &= ~flat
     cov, det = inv2x2(info)
     scale = np.maximum(info[:, 0, 0] * info[:, 1, 1], 1e-300)
     ok = ok0 & (have.sum(axis=-1) >= 2) & (det > 1e-12 * scale) & np.isfinite(p).all(axis=-1)

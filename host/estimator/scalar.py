@@ -532,12 +532,45 @@ def _sym1(p: Mat) -> Mat:
 
 
 # ------------------------------------------------------------------------------ the ML fix
+def _ml_terms1(obs: list[tuple[float, float, float, float]], px: float, py: float,
+               r_min2: float) -> tuple[float, float, float, float, float, float, float]:
+    """What mlfix.ml_fix computes at p = (px, py) from the bearings obs (θ, 1/σ², bx, by), in
+    its operations and order: the information (i00, i01, i11), the gradient (g0, g1) and the
+    cost c0 (weight 0 at a beacon), and the backtracking's cost k (mlfix._cost: every weight).
+    One pass serves both a candidate's cost test and, once it is taken, the next step."""
+    atan2, pi, two_pi = _atan2, _PI, _TWO_PI
+    i00 = i01 = i11 = g0 = g1 = c0 = k = 0.0
+    for z, wb, bx, by in obs:
+        dx, dy = px - bx, py - by
+        r = (z - atan2(dy, dx) + pi) % two_pi - pi  # wrap1, inlined
+        r2 = dx * dx + dy * dy
+        if r2 > r_min2:
+            w = wb
+        else:
+            r2, w = 1.0, 0.0
+        hx, hy = -dy / r2, dx / r2
+        whx, why = w * hx, w * hy
+        i00 += whx * hx
+        i01 += whx * hy
+        i11 += why * hy
+        g0 += whx * r
+        g1 += why * r
+        rr = r * r
+        c0 += w * rr
+        k += wb * rr
+    return i00, i01, i11, g0, g1, c0, k
+
+
 def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, float] | None,
             bounded: bool,
             iterations: int = 6, r_min: float = 1e-6, tol: float = 1e-13
             ) -> tuple[float, float, tuple[float, float, float, float]] | None:
     """mlfix.ml_fix for one element, started from min_s1: (x, y, cov (c00, c01, c10, c11)) or
-    None where it is not ok (fewer than two bearings, no pair, a singular information)."""
+    None where it is not ok (fewer than two bearings, no pair, a singular information).
+
+    Its steps and choices, each pass over the bearings done once: the pass at a candidate that
+    is taken is the next step's (ml_fix computes the same numbers again there), so a step
+    costs one pass, not two (measured on the cost bench: ~1.5 -> 1.1 passes per step)."""
     f0 = min_s1(th, have, g, "inf", ref, bounded)
     if f0 is None or len(have) < 2:
         return None
@@ -545,32 +578,33 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
     obs = [(th[i], 1.0 / sigma[i] ** 2, bs[i][0], bs[i][1]) for i in have]
     px, py = f0.x, f0.y
     r_min2 = r_min**2
-    atan2, pi, two_pi = _atan2, _PI, _TWO_PI
-    # The residuals at (px, py) where the step's cost left them: the accepted candidate's
-    # residuals are the next pass's (the same floats, the same atan2), so each Gauss–Newton
-    # step costs one atan2 per bearing rather than two (measured: ml-static at N = 32 ...).
-    res: list[float] | None = None
-    i00 = i01 = i11 = 0.0
-    for it in range(iterations + 1):
-        i00 = i01 = i11 = 0.0
-        if it == iterations:  # the information at the fix: no residuals needed
-            for _, wb, bx, by in obs:
-                dx, dy = px - bx, py - by
-                r2 = dx * dx + dy * dy
-                if r2 > r_min2:
-                    w = wb
-                else:
-                    r2, w = 1.0, 0.0
-                hx, hy = -dy / r2, dx / r2
-                whx = w * hx
-                i00 += whx * hx
-                i01 += whx * hy
-                i11 += (w * hy) * hy
+    terms = _ml_terms1(obs, px, py, r_min2)
+    fresh = True  # terms are those at (px, py)
+    for _ in range(iterations):
+        i00, i01, i11, g0, g1, c0, _ = terms
+        v00, v01, v10, v11, _ = inv2x2_1(i00, i01, i01, i11)
+        sx, sy = v00 * g0 + v01 * g1, v10 * g0 + v11 * g1
+        if abs(sx) <= tol and abs(sy) <= tol:  # converged: stays put (a NaN step does not)
             break
-        if res is None:  # wrap1 inlined
-            res = [(z - atan2(py - by, px - bx) + pi) % two_pi - pi for z, _, bx, by in obs]
-        g0 = g1 = c0 = 0.0
-        for (_, wb, bx, by), r in zip(obs, res, strict=True):
+        if g0 * sx + g1 * sy <= FLAT * c0:  # below what the cost resolves: whole, and last
+            px, py = px + sx, py + sy
+            fresh = False
+            break
+        # backtracking: the first of the steps 1, ½, ¼, ⅛ whose cost falls (a NaN cost does
+        # not)
+        for f in _STEPS:
+            cx, cy = px + f * sx, py + f * sy
+            cand = _ml_terms1(obs, cx, cy, r_min2)
+            if cand[6] < c0:
+                px, py, terms = cx, cy, cand
+                break
+        else:  # none falls: no move, and every later step would be this one again
+            break
+    if fresh:
+        i00, i01, i11 = terms[0], terms[1], terms[2]
+    else:  # the information at the fix (no residuals needed)
+        i00 = i01 = i11 = 0.0
+        for _, wb, bx, by in obs:
             dx, dy = px - bx, py - by
             r2 = dx * dx + dy * dy
             if r2 > r_min2:
@@ -578,32 +612,10 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
             else:
                 r2, w = 1.0, 0.0
             hx, hy = -dy / r2, dx / r2
-            whx, why = w * hx, w * hy
+            whx = w * hx
             i00 += whx * hx
             i01 += whx * hy
-            i11 += why * hy
-            g0 += whx * r
-            g1 += why * r
-            c0 += w * (r * r)
-        res = None
-        v00, v01, v10, v11, _ = inv2x2_1(i00, i01, i01, i11)
-        sx, sy = v00 * g0 + v01 * g1, v10 * g0 + v11 * g1
-        if abs(sx) <= tol and abs(sy) <= tol:  # converged: stays put (a NaN step does not)
-            break
-        if g0 * sx + g1 * sy <= FLAT * c0:  # below what the cost resolves: the whole step
-            px, py = px + sx, py + sy
-            continue
-        # backtracking: the first of the steps 1, ½, ¼, ⅛ whose cost falls (a NaN cost does
-        # not); none falls: no move. Costs summed in obs order.
-        for f in _STEPS:
-            cx, cy = px + f * sx, py + f * sy
-            rs = [(z - atan2(cy - by, cx - bx) + pi) % two_pi - pi for z, _, bx, by in obs]
-            k = 0.0
-            for (_, wb, _, _), r in zip(obs, rs, strict=True):
-                k += wb * (r * r)
-            if k < c0:
-                px, py, res = cx, cy, rs
-                break
+            i11 += (w * hy) * hy
     c00, c01, c10, c11, det = inv2x2_1(i00, i01, i01, i11)
     scale = max(i00 * i11, 1e-300)
     if not (det > 1e-12 * scale and _isfinite(px) and _isfinite(py)):
