@@ -120,19 +120,20 @@ class _Single:
     # -- interface ------------------------------------------------------------------------------
     def observe(self, t: float, i: int, theta: object) -> None:
         """Estimator.observe: one bearing (shape (1,) or a scalar) from beacon i at t s."""
-        if not (0 <= int(i) < self.n):
+        k = i if type(i) is int else int(i)  # (a type test costs a third of int())
+        if not 0 <= k < self.n:
             raise IndexError(f"beacon index {i} out of range 0..{self.n - 1}")
+        i = k
         t = float(t)
         if not math.isfinite(t):
             raise ValueError("observation time must be finite")
-        if type(theta) is np.ndarray and theta.shape == (1,):  # the daemon's call
-            v = float(theta[0])
+        if type(theta) is np.ndarray and theta.size == 1:  # the daemon's call: shape (1,)
+            v = float(theta.item())  # (item() and size: a fifth of th[0] and shape == (1,))
         else:
             th = np.asarray(theta, dtype=float).reshape(-1)
             if th.shape[0] != 1:
                 raise ValueError(f"theta must have shape (1,), got {th.shape}")
             v = float(th[0])
-        i = int(i)
         self._version += 1
         if math.isfinite(v) and t >= self._lat_t[i]:
             if self._lat[i] != self._lat[i]:
@@ -227,15 +228,14 @@ class _Single:
 
     def _package1(self, t: float, x: Vec, p: Mat) -> Estimate:
         """Estimator._package of the state (x, p) at t."""
-        if len(x) != 4:  # the CT state: the estimate is its [x, y, vx, vy] part
-            x, p = x[:4], [row[:4] for row in p[:4]]
         ok = self._init and p[0][0] + p[1][1] <= self.opts.lost_var
-        if ok:
-            p0, p1, p2, p3 = p
-            if not math.isfinite(x[0] + x[1] + x[2] + x[3] + sum(p0) + sum(p1) + sum(p2)
-                                 + sum(p3)):
+        if ok:  # [x, y, vx, vy] and its covariance finite (a CT state's ω is not asked)
+            (p00, p01, p02, p03), (p10, p11, p12, p13) = p[0][:4], p[1][:4]
+            (p20, p21, p22, p23), (p30, p31, p32, p33) = p[2][:4], p[3][:4]
+            if not math.isfinite(x[0] + x[1] + x[2] + x[3] + p00 + p01 + p02 + p03 + p10 + p11
+                                 + p12 + p13 + p20 + p21 + p22 + p23 + p30 + p31 + p32 + p33):
                 # the sum can overflow where every number is finite: ask each
-                ok = all(map(math.isfinite, x + p0 + p1 + p2 + p3))
+                ok = all(map(math.isfinite, x[:4] + p[0][:4] + p[1][:4] + p[2][:4] + p[3][:4]))
         if not ok:
             return Estimate1(t, None, None, (-1, -1), -1.0)
         return Estimate1(t, x, p, self._pair, self._S)
@@ -246,8 +246,9 @@ class Estimate1(Estimate):
     numpy call; the (1, ...) arrays (read-only, as the numpy path's) are made when first read.
     One is made per bearing, and making its arrays cost more than some methods' whole epoch
     (measured in the cost bench: _package1 ~26 µs of wall time per epoch, most of it numpy
-    calls, against ~4 µs now). x, p: the state's lists (the estimator makes new ones at
-    every step and never changes one in place), None where the estimate is invalid."""
+    calls, against ~4 µs now). x, p: the state's lists, of 4 or 5 (the estimator makes new
+    ones at every step and never changes one in place), None where the estimate is invalid;
+    the estimate is their [x, y, vx, vy] part."""
 
     def __init__(self, t: float, x: Vec | None, p: Mat | None, pair: tuple[int, int],
                  s: float) -> None:
@@ -260,8 +261,8 @@ class Estimate1(Estimate):
         if x is None or p is None:
             return EstimateFloats(False, [0.0] * 4, [row[:] for row in _P_INVALID1],
                                   (-1, -1), -1.0)
-        return EstimateFloats(True, x[:], [p[0][:], p[1][:], p[2][:], p[3][:]], self._pair1,
-                              self._s1)
+        return EstimateFloats(True, x[:4], [p[0][:4], p[1][:4], p[2][:4], p[3][:4]],
+                              self._pair1, self._s1)
 
     def _made(self) -> tuple[np.ndarray, ...]:
         """(x, P, pair, S, valid) as (1, ...) arrays, made once."""
@@ -276,7 +277,8 @@ class Estimate1(Estimate):
                     pair = _PAIRS.setdefault(
                         self._pair1, _frozen(np.array([self._pair1], dtype=np.int64)))
                 # one buffer of bytes (so read-only), three views: x (1, 4), P (1, 4, 4), S (1,)
-                buf = np.frombuffer(_PACK21.pack(*x, *p[0], *p[1], *p[2], *p[3], self._s1))
+                buf = np.frombuffer(_PACK21.pack(*x[:4], *p[0][:4], *p[1][:4], *p[2][:4],
+                                                 *p[3][:4], self._s1))
                 a = (buf[None, :4], buf[4:20].reshape(1, 4, 4), pair, buf[20:], _VALID)
             self._arrays = a
         return a
