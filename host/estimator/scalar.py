@@ -243,24 +243,26 @@ def average1(th: Vec, have: list[int], g: Geom1, ref: tuple[float, float] | None
     ones it was triangulated from is not triangulated again (an epoch brings one new bearing,
     so only that beacon's pairs are).
     """
-    if bounded:
-        sel = [i for _, i in _nearest_first1(have, g, ref)[:min(K_AVG, g.n)]]
-    else:
+    if bounded and len(have) > K_AVG:
+        sel = [i for _, i in _nearest_first1(have, g, ref)[:K_AVG]]
+    else:  # every beacon with a bearing: the same pairs as the nearest-first K_AVG, summed in
+        # index order (the mean differs by rounding only), with no ranges to sort
         sel = have
     sx = sy = 0.0
     count = 0
-    jx = dict.fromkeys(have, 0.0)
-    jy = dict.fromkeys(have, 0.0)
+    jx = [0.0] * g.n  # by beacon (a list: cheaper to index than a dict)
+    jy = [0.0] * g.n
     pid, pairs = g.pid, g.pairs
-    for a in range(len(sel)):
-        row = pid[sel[a]]
-        for b in range(a + 1, len(sel)):
-            m = row[sel[b]]
+    for a, i in enumerate(sel):
+        row = pid[i]
+        for j in sel[a + 1:]:
+            m = row[j]
             p = pairs[m]
+            i1, i2 = p[0], p[1]
             if cache is None:
                 f = tri1(th, p)
             else:
-                th1, th2 = th[p[0]], th[p[1]]
+                th1, th2 = th[i1], th[i2]
                 c = cache.get(m)
                 if c is not None and c[0] == th1 and c[1] == th2:
                     f = c[2]
@@ -272,15 +274,15 @@ def average1(th: Vec, have: list[int], g: Geom1, ref: tuple[float, float] | None
             count += 1
             sx += f[0]
             sy += f[1]
-            jx[p[0]] += f[2]
-            jy[p[0]] += f[4]
-            jx[p[1]] += f[3]
-            jy[p[1]] += f[5]
+            jx[i1] += f[2]
+            jy[i1] += f[4]
+            jx[i2] += f[3]
+            jy[i2] += f[5]
     if count == 0:
         return None
     inv_n = 1.0 / count
-    return (sx * inv_n, sy * inv_n, {i: v * inv_n for i, v in jx.items()},
-            {i: v * inv_n for i, v in jy.items()})
+    return (sx * inv_n, sy * inv_n, {i: jx[i] * inv_n for i in have},
+            {i: jy[i] * inv_n for i in have})
 
 
 def sensitivity1(jx: Iterable[float], jy: Iterable[float], norm: str) -> float:
