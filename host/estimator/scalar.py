@@ -125,9 +125,13 @@ def tri1(th: Vec, p: tuple[int, int, float, float, float, float, float]
     return p[2] + t1 * c1, p[3] + t1 * s1, j00, j01, j10, j11, s_inf, s_fro
 
 
-def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
+def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int],
+           ranked_from: tuple[float, float] | None = None) -> Fix1 | None:
     """The min-S pair among the beacons `sel` (all with bearings), visited as pairsearch._best
-    visits slots (i < j in sel's order): the first minimum wins. tri1 inlined, with a saving
+    visits slots (i < j in sel's order): the first minimum wins. With `ranked_from`, the pairs
+    are taken as if `sel` were ranked nearest first from there (_nearest_first1) without
+    ranking it: only the order decides between pairs of equal S, so an exact tie goes to the
+    pair whose slot that ranking puts first (_slot1). tri1 inlined, with a saving
     that leaves the answer alone: a pair whose lower bound
     S ≥ max(t1, t2) / |sin(θ2 − θ1)| ≥ d / (2 |sin(θ2 − θ1)|) (both norms: the Jacobian's
     columns have those lengths; t1 + t2 ≥ d) already exceeds the best S so far (by more than
@@ -173,7 +177,8 @@ def _best1(th: Vec, g: Geom1, fro: bool, sel: list[int]) -> Fix1 | None:
             m0, m1 = abs(j00), abs(j01)
             n0, n1 = abs(j10), abs(j11)
             sv = hypot(m0 if m0 > m1 else m1, n0 if n0 > n1 else n1)
-        if sv < best_s:
+        if sv < best_s or (sv == best_s and ranked_from is not None and best is not None
+                           and _slot1(p, g, ranked_from) < _slot1(best[0], g, ranked_from)):
             best_s = sv
             lim = _BOUND_SLACK * sv
             best = (p, t1, c1, s1, j00, j01, j10, j11)
@@ -196,10 +201,25 @@ def _nearest_first1(have: list[int], g: Geom1, ref: tuple[float, float] | None
     return sorted([(_hypot(rx - bs[i][0], ry - bs[i][1]), i) for i in have])
 
 
+def _slot1(p: tuple[int, int, float, float, float, float, float], g: Geom1,
+           ref: tuple[float, float]) -> tuple[tuple[float, int], tuple[float, int]]:
+    """Where pairsearch._best has pair p's slot among beacons ranked nearest first from ref:
+    (the nearer beacon's key, the farther's), a key (range, index) as _nearest_first1 sorts."""
+    rx, ry = ref
+    bs = g.beacons
+    a = (_hypot(rx - bs[p[0]][0], ry - bs[p[0]][1]), p[0])
+    b = (_hypot(rx - bs[p[1]][0], ry - bs[p[1]][1]), p[1])
+    return (a, b) if a <= b else (b, a)
+
+
 def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
               ref: tuple[float, float] | None) -> Fix1 | None:
     """pairsearch.bounded_min_s for one element."""
     n = g.n
+    if ref is not None and len(have) <= min(K0, n):
+        # the first round takes every beacon with a bearing and is the last: its pairs need no
+        # ranking but for a tie (~12 µs an epoch at N = 32 on this machine: hypot and sort)
+        return _best1(th, g, fro, have, ranked_from=ref)
     if ref is None:  # a rough reference: the best pair among the first K0 beacons with bearings
         f1 = _best1(th, g, fro, have[:K0])
         ref = None if f1 is None else (f1.x, f1.y)

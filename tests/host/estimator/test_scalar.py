@@ -215,3 +215,25 @@ def test_where_rounding_decides_the_floats_part_no_more_than_numpy_from_itself()
     assert floats <= 2.0 * ulp, (floats, ulp)
 
 
+
+
+def test_pair_search_without_ranking_breaks_an_exact_tie_as_the_ranked_one() -> None:
+    """With every beacon in the first round the bounded search skips ranking them; where two
+    pairs have exactly equal S (made equal here on purpose: the same constants, the same
+    bearings) the pair the nearest-first ranking visits first must still win."""
+    from host.estimator.scalar import Geom1, _best1, _nearest_first1
+
+    p01 = (0, 1, 0.0, 0.0, 10.0, 0.0, 1e-6)
+    p02 = (0, 2, 0.0, 0.0, 5.0, 0.3, 1e-6)
+    p12 = (1, 2, 0.0, 0.0, 5.0, 0.3, 1e-6)  # pair (0, 2)'s twin
+    g = Geom1(3, (p01, p02, p12), ((-1, 0, 1), (0, -1, 2), (1, 2, -1)),
+              ((10.0, 0.0), (0.0, 0.0), (4.0, 4.0)))
+    th, have = [1.2, 1.2, 2.5], [0, 1, 2]
+    for ref, winner in (((0.5, 0.2), (1, 2)), ((9.0, 0.5), (0, 2))):
+        ranked = _best1(th, g, False, [i for _, i in _nearest_first1(have, g, ref)])
+        fast = _best1(th, g, False, have, ranked_from=ref)
+        assert ranked is not None and fast is not None
+        assert (ranked.i, ranked.j) == (fast.i, fast.j) == winner
+        assert ranked.s == fast.s and (ranked.x, ranked.y) == (fast.x, fast.y)
+    plain = _best1(th, g, False, have)  # index order: the tie would go to (0, 2)
+    assert plain is not None and (plain.i, plain.j) == (0, 2)
