@@ -216,15 +216,18 @@ class _Single:
 
     def _start1(self, px: float, py: float, cov: tuple[float, float, float, float]) -> None:
         """Estimator._start: the state at (px, py) with cov, a zero-mean velocity."""
-        dim = self.dim
-        x = [0.0] * dim
-        x[0], x[1] = px, py
-        p = [[0.0] * dim for _ in range(dim)]
-        p[0][0], p[0][1], p[1][0], p[1][1] = cov
-        p[2][2] = p[3][3] = self.opts.v0_std**2
-        if dim == 5:
-            p[4][4] = self.opts.turn_std0**2
-        self._x, self._P, self._init = x, p, True
+        c00, c01, c10, c11 = cov
+        v = self.opts.v0_std**2
+        if self.dim == 4:  # (ml-static starts a state per bearing: written out)
+            self._x = [px, py, 0.0, 0.0]
+            self._P = [[c00, c01, 0.0, 0.0], [c10, c11, 0.0, 0.0], [0.0, 0.0, v, 0.0],
+                       [0.0, 0.0, 0.0, v]]
+        else:
+            self._x = [px, py, 0.0, 0.0, 0.0]
+            self._P = [[c00, c01, 0.0, 0.0, 0.0], [c10, c11, 0.0, 0.0, 0.0],
+                       [0.0, 0.0, v, 0.0, 0.0], [0.0, 0.0, 0.0, v, 0.0],
+                       [0.0, 0.0, 0.0, 0.0, self.opts.turn_std0**2]]
+        self._init = True
 
     def _package1(self, t: float, x: Vec, p: Mat) -> Estimate:
         """Estimator._package of the state (x, p) at t."""
