@@ -218,7 +218,7 @@ def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
     n = g.n
     if ref is not None and len(have) <= min(K0, n):
         # the first round takes every beacon with a bearing and is the last: its pairs need no
-        # ranking but for a tie (~12 µs an epoch at N = 32 on this machine: hypot and sort)
+        # ranking but for a tie (8–12 µs an epoch at N = 32 on this machine: hypot and sort)
         return _best1(th, g, fro, have, ranked_from=ref)
     if ref is None:  # a rough reference: the best pair among the first K0 beacons with bearings
         f1 = _best1(th, g, fro, have[:K0])
@@ -461,8 +461,8 @@ def update_bearing1(x: Vec, p: Mat, z: float, bx: float, by: float, var: float, 
     entry of the upper triangle from both (i, j) and (j, i). Written out, every entry a local
     (the daemon pays this per bearing; loops and comprehensions over the state cost more than
     its arithmetic in CPython: measured 18 -> 8 µs per update on this machine, 22 -> 10 µs with
-    5 states). A 5-state's fifth row and column (ω, which h does not touch) are the `five`
-    lines.
+    5 states, on the cost bench's calls replayed warm). A 5-state's fifth row and column (ω,
+    which h does not touch) are the `five` lines.
     """
     five = len(x) == 5
     if five:

@@ -248,8 +248,8 @@ class Estimate1(Estimate):
     """The float path's Estimate: element 0 kept as floats, handed out by floats() without a
     numpy call; the (1, ...) arrays (read-only, as the numpy path's) are made when first read.
     One is made per bearing, and making its arrays cost more than some methods' whole epoch
-    (measured in the cost bench: _package1 ~26 µs of wall time per epoch, most of it numpy
-    calls, against ~4 µs now). x, p: the state's lists, of 4 or 5 (the estimator makes new
+    (measured in the cost bench's epochs: _package1 ~26 µs of wall time, most of it numpy
+    calls, against 5–8 µs now). x, p: the state's lists, of 4 or 5 (the estimator makes new
     ones at every step and never changes one in place), None where the estimate is invalid;
     the estimate is their [x, y, vx, vy] part."""
 
