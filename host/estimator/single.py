@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import struct
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,6 +22,7 @@ from host.estimator.estimators import (
     SCALAR_CLASSES,
     BearingEKF,
     Estimate,
+    EstimateFloats,
     Estimator,
     MLStatic,
     PairKF,
@@ -41,7 +43,7 @@ from host.estimator.scalar import (
     update_position1,
 )
 
-__all__ = ["PairKF1", "MLStatic1", "BearingEKF1"]
+__all__ = ["PairKF1", "MLStatic1", "BearingEKF1", "Estimate1"]
 
 _NAN = math.nan
 _NO_LAG = (0.0, 0.0, 0.0)  # age and ∂θ/∂p of a bearing of the state's own time
@@ -118,19 +120,20 @@ class _Single:
     # -- interface ------------------------------------------------------------------------------
     def observe(self, t: float, i: int, theta: object) -> None:
         """Estimator.observe: one bearing (shape (1,) or a scalar) from beacon i at t s."""
-        if not (0 <= int(i) < self.n):
+        k = i if type(i) is int else int(i)  # (a type test costs a third of int())
+        if not 0 <= k < self.n:
             raise IndexError(f"beacon index {i} out of range 0..{self.n - 1}")
+        i = k
         t = float(t)
         if not math.isfinite(t):
             raise ValueError("observation time must be finite")
-        if type(theta) is np.ndarray and theta.shape == (1,):  # the daemon's call
-            v = float(theta[0])
+        if type(theta) is np.ndarray and theta.size == 1:  # the daemon's call: shape (1,)
+            v = float(theta.item())  # (item() and size: a fifth of th[0] and shape == (1,))
         else:
             th = np.asarray(theta, dtype=float).reshape(-1)
             if th.shape[0] != 1:
                 raise ValueError(f"theta must have shape (1,), got {th.shape}")
             v = float(th[0])
-        i = int(i)
         self._version += 1
         if math.isfinite(v) and t >= self._lat_t[i]:
             if self._lat[i] != self._lat[i]:
@@ -213,43 +216,91 @@ class _Single:
 
     def _start1(self, px: float, py: float, cov: tuple[float, float, float, float]) -> None:
         """Estimator._start: the state at (px, py) with cov, a zero-mean velocity."""
-        dim = self.dim
-        x = [0.0] * dim
-        x[0], x[1] = px, py
-        p = [[0.0] * dim for _ in range(dim)]
-        p[0][0], p[0][1], p[1][0], p[1][1] = cov
-        p[2][2] = p[3][3] = self.opts.v0_std**2
-        if dim == 5:
-            p[4][4] = self.opts.turn_std0**2
-        self._x, self._P, self._init = x, p, True
+        c00, c01, c10, c11 = cov
+        v = self.opts.v0_std**2
+        if self.dim == 4:  # (ml-static starts a state per bearing: written out)
+            self._x = [px, py, 0.0, 0.0]
+            self._P = [[c00, c01, 0.0, 0.0], [c10, c11, 0.0, 0.0], [0.0, 0.0, v, 0.0],
+                       [0.0, 0.0, 0.0, v]]
+        else:
+            self._x = [px, py, 0.0, 0.0, 0.0]
+            self._P = [[c00, c01, 0.0, 0.0, 0.0], [c10, c11, 0.0, 0.0, 0.0],
+                       [0.0, 0.0, v, 0.0, 0.0], [0.0, 0.0, 0.0, v, 0.0],
+                       [0.0, 0.0, 0.0, 0.0, self.opts.turn_std0**2]]
+        self._init = True
 
     def _package1(self, t: float, x: Vec, p: Mat) -> Estimate:
         """Estimator._package of the state (x, p) at t."""
-        if len(x) == 4:
-            flat = x + p[0] + p[1] + p[2] + p[3]
-        else:
-            flat = x[:4] + p[0][:4] + p[1][:4] + p[2][:4] + p[3][:4]
         ok = self._init and p[0][0] + p[1][1] <= self.opts.lost_var
-        if ok and not math.isfinite(sum(flat)):
-            # the sum can overflow where every number is finite: ask each
-            ok = all(map(math.isfinite, flat))
+        if ok:  # [x, y, vx, vy] and its covariance finite (a CT state's ω is not asked)
+            (p00, p01, p02, p03), (p10, p11, p12, p13) = p[0][:4], p[1][:4]
+            (p20, p21, p22, p23), (p30, p31, p32, p33) = p[2][:4], p[3][:4]
+            if not math.isfinite(x[0] + x[1] + x[2] + x[3] + p00 + p01 + p02 + p03 + p10 + p11
+                                 + p12 + p13 + p20 + p21 + p22 + p23 + p30 + p31 + p32 + p33):
+                # the sum can overflow where every number is finite: ask each
+                ok = all(map(math.isfinite, x[:4] + p[0][:4] + p[1][:4] + p[2][:4] + p[3][:4]))
         if not ok:
-            return Estimate(t, *_INVALID)
-        pair = _PAIRS.get(self._pair)
-        if pair is None:
-            pair = _PAIRS.setdefault(self._pair, _frozen(np.array([self._pair], dtype=np.int64)))
-        # one array, three read-only views: x (1, 4), P (1, 4, 4), S (1,)
-        flat.append(self._S)
-        buf = _frozen(np.array(flat))
-        return Estimate(t, buf[None, :4], buf[4:20].reshape(1, 4, 4), pair, buf[20:], _VALID)
+            return Estimate1(t, None, None, (-1, -1), -1.0)
+        return Estimate1(t, x, p, self._pair, self._S)
+
+
+class Estimate1(Estimate):
+    """The float path's Estimate: element 0 kept as floats, handed out by floats() without a
+    numpy call; the (1, ...) arrays (read-only, as the numpy path's) are made when first read.
+    One is made per bearing, and making its arrays cost more than some methods' whole epoch
+    (measured in the cost bench's epochs: _package1 ~26 µs of wall time, most of it numpy
+    calls, against 5–8 µs now). x, p: the state's lists, of 4 or 5 (the estimator makes new
+    ones at every step and never changes one in place), None where the estimate is invalid;
+    the estimate is their [x, y, vx, vy] part."""
+
+    def __init__(self, t: float, x: Vec | None, p: Mat | None, pair: tuple[int, int],
+                 s: float) -> None:
+        self.t = t
+        self._x4, self._p4, self._pair1, self._s1 = x, p, pair, s
+        self._arrays: tuple[np.ndarray, ...] | None = None
+
+    def floats(self) -> EstimateFloats:
+        x, p = self._x4, self._p4
+        if x is None or p is None:
+            return EstimateFloats(False, [0.0] * 4, [row[:] for row in _P_INVALID1],
+                                  (-1, -1), -1.0)
+        return EstimateFloats(True, x[:4], [p[0][:4], p[1][:4], p[2][:4], p[3][:4]],
+                              self._pair1, self._s1)
+
+    def _made(self) -> tuple[np.ndarray, ...]:
+        """(x, P, pair, S, valid) as (1, ...) arrays, made once."""
+        a = self._arrays
+        if a is None:
+            x, p = self._x4, self._p4
+            if x is None or p is None:
+                a = _INVALID
+            else:
+                pair = _PAIRS.get(self._pair1)
+                if pair is None:
+                    pair = _PAIRS.setdefault(
+                        self._pair1, _frozen(np.array([self._pair1], dtype=np.int64)))
+                # one buffer of bytes (so read-only), three views: x (1, 4), P (1, 4, 4), S (1,)
+                buf = np.frombuffer(_PACK21.pack(*x[:4], *p[0][:4], *p[1][:4], *p[2][:4],
+                                                 *p[3][:4], self._s1))
+                a = (buf[None, :4], buf[4:20].reshape(1, 4, 4), pair, buf[20:], _VALID)
+            self._arrays = a
+        return a
+
+    x = property(lambda self: self._made()[0])
+    P = property(lambda self: self._made()[1])  # noqa: N815 - the filter's name for it
+    pair = property(lambda self: self._made()[2])
+    S = property(lambda self: self._made()[3])  # noqa: N815 - the estimate's name for it
+    valid = property(lambda self: self._made()[4])
 
 
 #: Read-only arrays every estimate can share: the invalid answer, valid = [True], the pairs.
 _INVALID = (_frozen(np.zeros((1, 4))), _frozen(np.eye(4)[None] * P_INVALID),
             _frozen(np.array([[-1, -1]], dtype=np.int64)), _frozen(np.array([-1.0])),
             _frozen(np.array([False])))
+_P_INVALID1 = _INVALID[1][0].tolist()
 _VALID = _frozen(np.array([True]))
 _PAIRS: dict[tuple[int, int], np.ndarray] = {}
+_PACK21 = struct.Struct("=21d")
 
 
 class PairKF1(_Single, PairKF):
