@@ -173,6 +173,50 @@ def pico_sigma(flicker: float, n: int, pwm: float = 0.0) -> dict:
             "wall_s": time.perf_counter() - t0}
 
 
+def pico_hidden(pwm: float, seconds: float) -> dict:
+    """False bearings on the emulated Pico with the robot hidden (no LED return) under 20 %
+    1 kHz PWM light of ``pwm`` counts, over ``seconds`` emulated s of SCANNING: each bearing
+    the node publishes (a new measurement sequence number without Q_NONE) is false. Sweeps
+    counted as full turns of the rotor (its STEP edges / steps a turn)."""
+    from firmware.simboard import SimBoard
+    from host.loopback.config import LoopbackConfig
+    from host.loopback.probe import BusProbe
+    from host.loopback.rp2040.engine import Rp2040Engine
+    from host.loopback.rp2040.flashing import flash_image
+    from host.loopback.rp2040.link import EmuLink, boot_nodes, bring_up
+    from host.loopback.world import World
+    from protocol import messages as m
+
+    probe_cfg = LoopbackConfig(nodes=1, virtual_time=True, speed=0.0)
+    _, rng = World(probe_cfg).stepper_view(0, 0.0)
+    noise = SimBoard.noise_for_snr(20.0, 3000.0 / (rng * rng))
+    optics = {"ambient": 1500.0, "flicker": 0.0, "flicker_hz": 100.0, "pwm": pwm,
+              "pwm_duty": 0.2, "pwm_hz": 1000.0}
+    cfg = LoopbackConfig(nodes=1, virtual_time=True, speed=0.0, noise=noise, optics=optics)
+    eng = Rp2040Engine(cfg, images={1: str(flash_image(1))}, record=True, rotor0=[1560])
+    eng.world.hidden.add(0)
+    t0 = time.perf_counter()
+    try:
+        link = EmuLink(eng, step_us=200)
+        probe = BusProbe(link.transact)
+        boot_nodes(eng)
+        bring_up(eng, probe, link)
+        start = eng.t
+        steps = 0
+        false: set[int] = set()
+        while eng.t < start + seconds * 1e6:
+            f = probe.get_bearing(1)
+            link.wait(0.05)
+            if f is not None and f.kind == m.BEARING and not f.payload[m.F_QUAL] & m.Q_NONE:
+                false.add(f.payload[m.F_MSEQ])
+            steps += sum(1 for e in eng.events if e[2] == "S")
+            eng.events.clear()
+    finally:
+        eng.close()
+    return {"false": len(false), "sweeps": steps / SPT, "emu_s": seconds,
+            "wall_s": time.perf_counter() - t0}
+
+
 def pico_figures(n: int) -> dict | None:
     from host.loopback.rp2040.images import missing
 
