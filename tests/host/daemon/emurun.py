@@ -22,11 +22,12 @@ from host.loopback.transport import SimBackend
 
 
 class Collect:
-    """A sink keeping (pose, loop time) and every bearing."""
+    """A sink keeping (pose, loop time), every bearing and every event's name."""
 
     def __init__(self) -> None:
         self.poses: list[tuple[Any, float]] = []
         self.bearings: list[Any] = []
+        self.events: list[str] = []
 
     async def start(self) -> None: ...
 
@@ -40,7 +41,8 @@ class Collect:
 
     def wire(self, t: float, d: str, data: bytes) -> None: ...
 
-    def event(self, t: float, name: str, info: Any) -> None: ...
+    def event(self, t: float, name: str, info: Any) -> None:
+        self.events.append(name)
 
 
 def run_on_clock(url: str, body: Callable[[Daemon, Collect, EmulatedClockLoop], Awaitable[Any]],
