@@ -8,16 +8,20 @@ to keep up) and the daemon's event loop runs on that clock (host.daemon.emuloop,
 tests.host.daemon.emurun): the bus master's reply timeouts, the estimator's bearing ages and
 staleness, the port's reopen backoff, a vanished port's return and every ``wait_for`` below
 count the nodes' time. A loaded machine that delays the nodes then slows the run down instead
-of making the daemon see late replies and degraded poses (on the wall clock it did). What the
-clock cannot take back is the daemon itself being descheduled while the nodes run on; at
-SCALE = 0.5 each emulated second leaves the daemon two wall seconds, so a stall would have to
-last twice a reply timeout (bus.timeout_ms, 30 ms) of wall time to be seen, and a reply
-already in the pty when the daemon wakes is still read before its timer fires (asyncio runs
-I/O callbacks before the timers that fell due in the same turn).
+of making the daemon see late replies and degraded poses (on the wall clock it did).
 
-The TCP client is on the same loop, so its timeouts are emulated too; the only wall-clock
-waits are the loopback's control requests (kill, restore, vanish), which run in a thread so
-the daemon keeps serving meanwhile, and the pytest timeout (a hang guard, not a judgement)."""
+What the clock cannot take back is the daemon itself being descheduled while the nodes run on
+(beside two CPU hogs on 2 cores its loop woke up to 78 ms of emulated time late at SCALE 0.5).
+Such a stall does not turn a reply into a timeout: a reply already in the pty when the daemon
+wakes is read before the timers that fell due meanwhile (asyncio runs I/O callbacks first). It
+only delays the next POLL, and a pose turns degraded only when a beacon's bearing is older than
+estimator.max_age_s (0.4 s emulated here: 0.8 s of wall time at SCALE 0.5); SCALE = 0.5 is the
+margin for that, the same as the MicroPython nodes' test below.
+
+The TCP client is on the daemon's loop, so its timeouts are emulated too; the only wall-clock
+waits are the loopback's control requests (kill, restore, vanish: a round trip to its
+process, run in a thread so the daemon keeps serving meanwhile) and the pytest timeout (a hang
+guard, not a judgement)."""
 
 from __future__ import annotations
 
@@ -26,6 +30,7 @@ import json
 import math
 
 import pytest
+import serial_asyncio_fast
 
 from tests.host.daemon.emurun import run_on_clock
 from tests.host.daemon.emurun import wait_for as wait_emulated
@@ -90,6 +95,9 @@ def test_poses_arrive_over_the_socket_and_track_truth(tmp_path):
     async def body(d, lb, sink):
         await settle(sink, 150)
         got_poses = poses(sink)
+        # the bus is the loopback's pty, opened by pyserial-asyncio-fast
+        assert isinstance(d.bus.transport, serial_asyncio_fast.SerialTransport)
+        assert d.bus.transport.get_extra_info("serial").port == lb.port
         host, port = d.server.tcp_address
         r, w = await asyncio.open_connection(host, port)
         assert json.loads(await r.readline())["class"] == "VERSION"
