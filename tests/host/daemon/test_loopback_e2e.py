@@ -16,7 +16,9 @@ Such a stall does not turn a reply into a timeout: a reply already in the pty wh
 wakes is read before the timers that fell due meanwhile (asyncio runs I/O callbacks first). It
 only delays the next POLL, and a pose turns degraded only when a beacon's bearing is older than
 estimator.max_age_s (0.4 s emulated here: 0.8 s of wall time at SCALE 0.5); SCALE = 0.5 is the
-margin for that, the same as the MicroPython nodes' test below.
+margin for that, the same as the MicroPython nodes' test below. The first test stops the
+loopback's process for a second (SIGSTOP) to show the clock's side of this: its nodes' time
+stands still, then catches up faster than SCALE, and the daemon sees no timeout.
 
 The TCP client is on the daemon's loop, so its timeouts are emulated too; the only wall-clock
 waits are the loopback's control requests (kill, restore, vanish: a round trip to its
@@ -28,6 +30,9 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
+import signal
+import time
 
 import pytest
 import serial_asyncio_fast
@@ -91,9 +96,34 @@ async def settle(sink, n=100, timeout=20.0):
     assert await wait_for(lambda: len(sink.poses) >= n0 + n, timeout)
 
 
+async def pause_nodes(lb, seconds):
+    """Stop the loopback's process (the nodes) for ``seconds`` of wall time, as a machine too
+    loaded to run it would; the emulated time that passed meanwhile."""
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    os.kill(lb.server_pid, signal.SIGSTOP)
+    try:
+        await asyncio.to_thread(time.sleep, seconds)
+        return loop.time() - t0
+    finally:
+        os.kill(lb.server_pid, signal.SIGCONT)
+
+
+def timeouts(d):
+    return sum(n["timeouts"] for n in d.nodes_info()), d.bus.poll_timeouts
+
+
 def test_poses_arrive_over_the_socket_and_track_truth(tmp_path):
+    """... and a stalled loopback changes nothing: its process stopped for 1 s of wall time
+    (on the wall clock: 0.5 s gave 6 reply timeouts and degraded, then stale poses), then
+    catching up faster than SCALE, every pose stays ok and no request times out."""
+
     async def body(d, lb, sink):
         await settle(sink, 150)
+        n0, before = len(sink.poses), timeouts(d)
+        frozen = await pause_nodes(lb, 1.0)
+        assert await wait_for(lambda: len(sink.poses) > n0 + 60)
+        across = (poses(sink)[n0:], before, timeouts(d), frozen)
         got_poses = poses(sink)
         # the bus is the loopback's pty, opened by pyserial-asyncio-fast
         assert isinstance(d.bus.transport, serial_asyncio_fast.SerialTransport)
@@ -110,9 +140,9 @@ def test_poses_arrive_over_the_socket_and_track_truth(tmp_path):
             if obj["class"] == "NODES":
                 break
         w.close()
-        return got_poses, got, obj
+        return got_poses, got, obj, across
 
-    (ps, got, obj), lb = run(tmp_path, body)
+    (ps, got, obj, (paused, before, after, frozen)), lb = run(tmp_path, body)
     # the last 0.7 s of poses (a pose per POLL, ~50/s; 100 poses when a pose came per bearing)
     late = [p for p in ps if p.time >= ps[-1].time - 0.7]
     assert len(late) >= 25
@@ -123,6 +153,11 @@ def test_poses_arrive_over_the_socket_and_track_truth(tmp_path):
     assert math.hypot(got[-1]["x"] - x, got[-1]["y"] - y) < 0.3
     assert [n["address"] for n in obj["nodes"]] == [1, 2, 3]
     assert all(n["online"] and n["bearings"] > 0 for n in obj["nodes"])
+    # the stalled loopback: its clock stood still (a quantum or two: the stop is not instant;
+    # running, it would have moved on 0.5 s), and the daemon saw nothing of it
+    assert frozen < 0.01, frozen
+    assert all(p.status == "ok" for p in paused), sorted({p.status for p in paused})
+    assert after == before, (before, after)
 
 
 def test_kill_one_degraded_all_stale_restore_ok(tmp_path):
