@@ -12,11 +12,13 @@ of making the daemon see late replies and degraded poses (on the wall clock it d
 
 What the clock cannot take back is the daemon itself being descheduled while the nodes run on
 (beside two CPU hogs on 2 cores its loop woke up to 78 ms of emulated time late at SCALE 0.5).
-Such a stall does not turn a reply into a timeout: a reply already in the pty when the daemon
-wakes is read before the timers that fell due meanwhile (asyncio runs I/O callbacks first). It
-only delays the next POLL, and a pose turns degraded only when a beacon's bearing is older than
-estimator.max_age_s (0.4 s emulated here: 0.8 s of wall time at SCALE 0.5); SCALE = 0.5 is the
-margin for that, the same as the MicroPython nodes' test below. The first test stops the
+A stall while the daemon waits does not turn a reply into a timeout: a reply already in the
+pty when it wakes is read before the timers that fell due meanwhile (asyncio runs I/O
+callbacks first). A stall between arming a request's timer and writing the request can, if it
+outlasts bus.timeout_ms (30 ms emulated: 60 ms of wall time at SCALE 0.5); that costs one POLL.
+A pose turns degraded only when a beacon's bearing is older than estimator.max_age_s (0.4 s
+emulated here: 0.8 s of wall time at SCALE 0.5); SCALE = 0.5 is the margin for that, the same
+as the MicroPython nodes' test below. The first test stops the
 loopback's process for a second (SIGSTOP) to show the clock's side of this: its nodes' time
 stands still, then catches up faster than SCALE, and every pose stays ok.
 
