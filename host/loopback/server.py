@@ -170,7 +170,8 @@ class Server:
             self._control_input()
 
     def _serve_emulated(self) -> None:
-        """Advance in quanta of tick_ms emulated time, at most ``scale`` x wall time."""
+        """Advance in quanta of tick_ms emulated time, at most ``scale`` x wall time, and at
+        that rate at most also after a stall (no catching up)."""
         eng = self.engine
         clock = self.clock
         assert clock is not None
@@ -183,6 +184,13 @@ class Server:
                 allowed = lead.now_us() if not lead.stopped else eng.t + q
             else:
                 allowed = int(scale * (time.monotonic() - wall0) * 1e6)
+                if allowed > eng.t + 2 * q:
+                    # behind (the process was stopped, or the machine is slower than the
+                    # scale): time lost is lost, not caught up in a burst faster than the
+                    # scale, which would leave a daemon on this clock less wall time per
+                    # emulated second than the scale promises
+                    wall0 = time.monotonic() - (eng.t + q) / (scale * 1e6)
+                    allowed = eng.t + q
             target = eng.t + q
             wait = 0.0 if allowed >= target else (target - allowed) * 1e-6 / scale
             r, _, _ = select.select(self._fds(), [], [], wait)
