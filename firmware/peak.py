@@ -238,38 +238,15 @@ class PeakDetector:
         # without the samples above 10 sigma (a lobe among them would inflate the noise)
         k = self.n
         pe = self._pe
-        ps = self._ps
+        pj = self._pj
         flg = self.flg
-        m = 0  # the triplets read (a missed sample has no change to sort)
-        for i in range(k):  # insertion sort of up to PRIME values, once per boot
-            if flg[i] & F_MISS:
-                continue
-            v = pe[i]
-            j = m
-            while j > 0 and ps[j - 1] > v:
-                ps[j] = ps[j - 1]
-                j -= 1
-            ps[j] = v
-            m += 1
         # median |x| * 1.18 = mean |x| (Gaussian), * 0.82: against the average reference
         # (sqrt(1 + 1/3) / sqrt(2) of the spread against the last triplet)
-        self.jmad16 = (ps[m >> 1] * 16 * 247) >> 8 if m else 0
+        self.jmad16 = (self._median_read(pe, k) * 16 * 247) >> 8
         # the reference from the median off2 - off1, not the last triplet's: a PWM edge in
         # the last one would make its +-J the reference, every steady triplet after it
         # "disturbed" and the edges' +-J/2 the accepted samples (false lobes)
-        pj = self._pj
-        m = 0
-        for i in range(k):
-            if flg[i] & F_MISS:
-                continue
-            v = pj[i]
-            j = m
-            while j > 0 and ps[j - 1] > v:
-                ps[j] = ps[j - 1]
-                j -= 1
-            ps[j] = v
-            m += 1
-        self._jref4 = ps[m >> 1] << 2 if m else 0
+        self._jref4 = self._median_read(pj, k) << 2
         h = self.jmad16 >> 2
         if h < JFLOOR:
             h = JFLOOR
@@ -298,6 +275,24 @@ class PeakDetector:
         self.thr = self.threshold()
         self.jthr = self.jump_threshold()
         self._jcut = self.jthr << 1
+
+    def _median_read(self, src, k):
+        """Median of src[i] over the first k samples that were read (a missed sample has no
+        triplet); 0 if none was. Insertion sort into _ps, once per boot (priming)."""
+        ps = self._ps
+        flg = self.flg
+        m = 0
+        for i in range(k):
+            if flg[i] & F_MISS:
+                continue
+            v = src[i]
+            j = m
+            while j > 0 and ps[j - 1] > v:
+                ps[j] = ps[j - 1]
+                j -= 1
+            ps[j] = v
+            m += 1
+        return ps[m >> 1] if m else 0
 
     def _refill(self):
         """Interpolate every disturbed sample so far between its good neighbours (priming:

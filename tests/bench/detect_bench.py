@@ -122,10 +122,10 @@ def figures(quick: bool, sweeps: int) -> dict:
     return out
 
 
-def pico_sigma(flicker: float, n: int, pwm: float = 0.0) -> dict:
-    """The same on the emulated Pico (the firmware on MicroPython's rp2 port in rp2040js):
-    one node, a static robot, its photodiode under the room light; n bearings' errors
-    against the world's truth."""
+def _pico_node(flicker: float, pwm: float, record: bool = False, hidden: bool = False):
+    """One emulated Pico node (address 1) brought up to SCANNING under the room light (1500
+    counts ambient, 100 Hz flicker and 20 % 1 kHz PWM of the given heights), a static robot
+    at 20 dB SNR (or hidden): (engine, probe, link, the robot's true stepper angle)."""
     from firmware.simboard import SimBoard
     from host.loopback.config import LoopbackConfig
     from host.loopback.probe import BusProbe
@@ -133,7 +133,6 @@ def pico_sigma(flicker: float, n: int, pwm: float = 0.0) -> dict:
     from host.loopback.rp2040.flashing import flash_image
     from host.loopback.rp2040.link import EmuLink, boot_nodes, bring_up
     from host.loopback.world import World
-    from protocol import messages as m
 
     probe_cfg = LoopbackConfig(nodes=1, virtual_time=True, speed=0.0)
     ang, rng = World(probe_cfg).stepper_view(0, 0.0)
@@ -141,13 +140,29 @@ def pico_sigma(flicker: float, n: int, pwm: float = 0.0) -> dict:
     optics = {"ambient": 1500.0, "flicker": flicker, "flicker_hz": 100.0, "pwm": pwm,
               "pwm_duty": 0.2, "pwm_hz": 1000.0}
     cfg = LoopbackConfig(nodes=1, virtual_time=True, speed=0.0, noise=noise, optics=optics)
-    eng = Rp2040Engine(cfg, images={1: str(flash_image(1))}, record=False, rotor0=[1560])
-    t0 = time.perf_counter()
+    eng = Rp2040Engine(cfg, images={1: str(flash_image(1))}, record=record, rotor0=[1560])
     try:
+        if hidden:
+            eng.world.hidden.add(0)
         link = EmuLink(eng, step_us=200)
         probe = BusProbe(link.transact)
         boot_nodes(eng)
         bring_up(eng, probe, link)
+    except BaseException:
+        eng.close()
+        raise
+    return eng, probe, link, ang
+
+
+def pico_sigma(flicker: float, n: int, pwm: float = 0.0) -> dict:
+    """The same on the emulated Pico (the firmware on MicroPython's rp2 port in rp2040js):
+    one node, a static robot, its photodiode under the room light; n bearings' errors
+    against the world's truth."""
+    from protocol import messages as m
+
+    t0 = time.perf_counter()
+    eng, probe, link, ang = _pico_node(flicker, pwm)
+    try:
         errs: list[float] = []
         seen: set[int] = set()
         end = eng.t + 60_000_000
@@ -178,29 +193,11 @@ def pico_hidden(pwm: float, seconds: float) -> dict:
     1 kHz PWM light of ``pwm`` counts, over ``seconds`` emulated s of SCANNING: each bearing
     the node publishes (a new measurement sequence number without Q_NONE) is false. Sweeps
     counted as full turns of the rotor (its STEP edges / steps a turn)."""
-    from firmware.simboard import SimBoard
-    from host.loopback.config import LoopbackConfig
-    from host.loopback.probe import BusProbe
-    from host.loopback.rp2040.engine import Rp2040Engine
-    from host.loopback.rp2040.flashing import flash_image
-    from host.loopback.rp2040.link import EmuLink, boot_nodes, bring_up
-    from host.loopback.world import World
     from protocol import messages as m
 
-    probe_cfg = LoopbackConfig(nodes=1, virtual_time=True, speed=0.0)
-    _, rng = World(probe_cfg).stepper_view(0, 0.0)
-    noise = SimBoard.noise_for_snr(20.0, 3000.0 / (rng * rng))
-    optics = {"ambient": 1500.0, "flicker": 0.0, "flicker_hz": 100.0, "pwm": pwm,
-              "pwm_duty": 0.2, "pwm_hz": 1000.0}
-    cfg = LoopbackConfig(nodes=1, virtual_time=True, speed=0.0, noise=noise, optics=optics)
-    eng = Rp2040Engine(cfg, images={1: str(flash_image(1))}, record=True, rotor0=[1560])
-    eng.world.hidden.add(0)
     t0 = time.perf_counter()
+    eng, probe, link, _ = _pico_node(0.0, pwm, record=True, hidden=True)
     try:
-        link = EmuLink(eng, step_us=200)
-        probe = BusProbe(link.transact)
-        boot_nodes(eng)
-        bring_up(eng, probe, link)
         start = eng.t
         steps = 0
         false: set[int] = set()

@@ -259,6 +259,15 @@ print('@@gen', g is not None, sw.missed_slots, sw.underruns, sw.min_queued, sw.q
 """
 
 
+def _stop_main(eng) -> None:
+    """Run node 1 to main.py's grace period (before its watchdog starts), where raw_start
+    stops it and runs a script instead."""
+    buf = bytearray()
+    while b"starting in" not in buf and eng.t < 6_000_000:
+        eng.advance_to(eng.t + 20_000)
+        buf += eng.cdc_take(1)
+
+
 def poll_costs(seconds: float) -> dict:
     """The instrumented main loop on node 1 (115200) while the host drives it; the host puts
     other nodes' traffic (57-byte BEARINGs from nodes 9, 10 and 11 after each of its
@@ -273,11 +282,7 @@ def poll_costs(seconds: float) -> dict:
 
     eng = _engine(1, 115200, record=False)
     try:
-        # stop main.py in its grace period (before its watchdog starts), run the loop instead
-        buf = bytearray()
-        while b"starting in" not in buf and eng.t < 6_000_000:
-            eng.advance_to(eng.t + 20_000)
-            buf += eng.cdc_take(1)
+        _stop_main(eng)  # the instrumented loop runs instead
         dur_us = int(seconds * 1e6)
         phase_us = 200_000
         code = _POLL_SCRIPT.replace("DUR", str(dur_us)).replace("PHASE", str(phase_us)) \
@@ -398,10 +403,7 @@ def step_costs() -> dict:
 
     eng = _engine(1, 115200, record=False)
     try:
-        buf = bytearray()
-        while b"starting in" not in buf and eng.t < 6_000_000:
-            eng.advance_to(eng.t + 20_000)
-            buf += eng.cdc_take(1)
+        _stop_main(eng)
         deadline = eng.t + 30_000_000
         text = raw_finish(eng, 1, raw_start(eng, 1, _STEP_SCRIPT, deadline), deadline)
     finally:
