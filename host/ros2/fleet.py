@@ -117,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
         print("fleet: --domain must be 0..232, --seconds > 0 and --poses >= 0", file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory(prefix="optiloc-fleet-") as tmp:
-        echo_out = open(os.path.join(tmp, "echo.jsonl"), "w+")  # noqa: SIM115 - closed below
+        echo_out = open(os.path.join(tmp, "echo.jsonl"), "a+")  # noqa: SIM115 - closed below
+        # (append: the watcher shares this open file and its offset; our seek and read would
+        # move where its next line lands, over one already written)
         logs = open(os.path.join(tmp, "daemons.log"), "w+")  # noqa: SIM115 - closed below
         watcher = subprocess.Popen(
             [sys.executable, "-m", "host.ros2.echo",
