@@ -31,6 +31,7 @@ from host.estimator.masks import every, some
 __all__ = [
     "S_MAX",
     "SIN_EPS",
+    "R_MIN_REL",
     "PairFixes",
     "PairGeometry",
     "pair_geometry",
@@ -52,7 +53,8 @@ __all__ = [
 S_MAX = 1e6
 #: Rays whose angle has |sin| below this are parallel (the pair is singular).
 SIN_EPS = 1e-12
-_R_MIN_REL = 1e-9
+#: A fix closer than this × the baseline to either beacon (or behind one) is singular.
+R_MIN_REL = 1e-9
 _ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
 
 Array = NDArray[np.float64]
@@ -163,7 +165,7 @@ def pair_geometry(beacons: ArrayLike, pairs: NDArray[np.int64] | None = None) ->
     scatter = (pairs.reshape(-1)[:, None] == np.arange(b.shape[0])[None, :]).astype(float)
     pid = np.full((b.shape[0], b.shape[0]), -1, dtype=np.int64)
     pid[pairs[:, 0], pairs[:, 1]] = pid[pairs[:, 1], pairs[:, 0]] = np.arange(len(pairs))
-    return PairGeometry(pairs, idx, b1, d, phi, _R_MIN_REL * d, scatter, np.concatenate([phi, phi]),
+    return PairGeometry(pairs, idx, b1, d, phi, R_MIN_REL * d, scatter, np.concatenate([phi, phi]),
                         int(pairs.shape[0]), pid, b)
 
 

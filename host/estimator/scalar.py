@@ -24,8 +24,11 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import cached_property, lru_cache
 
-from host.estimator.geometry import S_MAX, SIN_EPS, PairGeometry
+import numpy as np
+
+from host.estimator.geometry import R_MIN_REL, S_MAX, SIN_EPS, PairGeometry
 from host.estimator.mlfix import FLAT
 from host.estimator.pairsearch import K0, K_AVG, MARGIN
 
@@ -68,6 +71,31 @@ class Geom1:
     pairs: tuple[tuple[int, int, float, float, float, float, float], ...]
     pid: tuple[tuple[int, ...], ...]
     beacons: tuple[tuple[float, float], ...]
+
+    @cached_property
+    def _slots(self) -> dict[tuple[int, ...], tuple[np.ndarray, ...]]:
+        return {}
+
+    def slots_of(self, order: list[int]) -> tuple[np.ndarray, ...]:
+        """For _svec1, the constants of the pairs of slots of the beacons `order` (_colex1's
+        order): (the beacons (k,), slot a (M,), slot b, the baselines' dx, dy from a to b,
+        r_min). Kept per order (the ranking by range changes seldom from one epoch to the
+        next), at most 256 of them."""
+        key = tuple(order)
+        hit = self._slots.get(key)
+        if hit is None:
+            if len(self._slots) >= 256:
+                self._slots.clear()
+            b = np.array(self.beacons, dtype=float).reshape(-1, 2)
+            idx = np.array(order, dtype=np.intp)
+            ia, ib = _colex1(len(order))
+            d = b[idx[ib]] - b[idx[ia]]
+            dx, dy = d[:, 0].copy(), d[:, 1].copy()
+            hit = (idx, ia, ib, dx, dy, R_MIN_REL * np.sqrt(dx * dx + dy * dy))
+            for a in hit:
+                a.flags.writeable = False
+            self._slots[key] = hit
+        return hit
 
 
 def geom1(g: PairGeometry) -> Geom1:
@@ -212,6 +240,82 @@ def _slot1(p: tuple[int, int, float, float, float, float, float], g: Geom1,
     return (a, b) if a <= b else (b, a)
 
 
+#: Pairs whose S² from _svec1 lies within this factor of the least are triangulated again by
+#: _best1 (the search's own arithmetic decides among them): far wider than _svec1's rounding.
+_SMAT_TIE2 = (1.0 + 1e-7) ** 2
+_S_MAX2 = S_MAX * S_MAX
+#: Beyond this many beacons with bearings the searches take their pairs from _svec1 (numpy,
+#: ~60 µs for 496 pairs here) rather than _best1's loop (~1 µs a pair that passes its bound).
+_SVEC_MIN = 16
+
+
+@lru_cache(maxsize=64)
+def _colex1(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs of slots a < b of k slots in colex order (b, then a): the first j(j−1)/2 are
+    the pairs among the first j slots, for every j."""
+    b, a = np.tril_indices(k, -1)
+    a, b = a.astype(np.intp), b.astype(np.intp)
+    a.flags.writeable = b.flags.writeable = False
+    return a, b
+
+
+def _svec1(th: Vec, g: Geom1, fro: bool, order: list[int]) -> np.ndarray:
+    """S² of every pair of slots of the beacons `order` (all with bearings), in _colex1's
+    order, inf where the pair is singular (tri1's tests): one numpy pass over all k(k−1)/2
+    pairs, for the bounded search's wider rounds at large N (a round of the first j slots is
+    a prefix). S > S_MAX is left in (as a finite S²): _pick1 tests the least.
+
+    No trigonometry per pair: with s, c the sine and cosine of each bearing and (dx, dy) the
+    baseline from beacon a to b, tri1's ranges are t_a = T_a / s_ab and t_b = T_b / s_ab with
+    T_a = s_b dx − c_b dy, T_b = s_a dx − c_a dy, s_ab = c_a s_b − s_a c_b = sin(θ_b − θ_a),
+    and its Jacobian is [[T_a c_b, −T_b c_a], [T_a s_b, −T_b s_a]] / s_ab² (columns of length
+    t_a / |s_ab| and t_b / |s_ab|), so S_fro² = (T_a² + T_b²) / s_ab⁴ and
+    S_inf² = (max(T_a² c_b², T_b² c_a²) + max(T_a² s_b², T_b² s_a²)) / s_ab⁴. Both are
+    symmetric in a and b, so the orientation of the baseline does not matter. The values
+    round differently from tri1's; _pick1 lets _best1 decide between near-equal ones.
+    Singular: t_a or t_b ≤ r_min (as T·s_ab ≤ r_min·s_ab², which also takes parallel rays,
+    s_ab = 0); |s_ab| < SIN_EPS with s_ab ≠ 0 gives S > S_MAX (S ≥ d / (2 |s_ab|))."""
+    idx, ia, ib, dx, dy, rs0 = g.slots_of(order)
+    t = np.array(th)[idx]
+    s, c = np.sin(t), np.cos(t)
+    sa, sb, ca, cb = s[ia], s[ib], c[ia], c[ib]
+    sab = ca * sb - sa * cb
+    ta = sb * dx - cb * dy
+    tb = sa * dx - ca * dy
+    s2 = sab * sab
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ta2, tb2 = ta * ta, tb * tb
+        if fro:
+            num = ta2 + tb2
+        else:
+            c2, n2 = c * c, s * s
+            num = (np.maximum(ta2 * c2[ib], tb2 * c2[ia])
+                   + np.maximum(ta2 * n2[ib], tb2 * n2[ia]))
+        sv = num / (s2 * s2)
+        ok = np.minimum(ta * sab, tb * sab) > rs0 * s2
+    return np.where(ok, sv, _INF)
+
+
+def _pick1(th: Vec, g: Geom1, fro: bool, order: list[int], sv: np.ndarray, k: int
+           ) -> Fix1 | None:
+    """What _best1(th, g, fro, order[:k]) returns, from _svec1's S² of `order`: the pairs of
+    order[:k] are its first k(k−1)/2; the ones within _SMAT_TIE2 of the least are triangulated
+    by _best1 itself, in its visiting order (slot a, then b: the first minimum wins), so its
+    arithmetic, not _svec1's, picks the pair."""
+    head = sv[:k * (k - 1) // 2]
+    m = float(head.min())
+    if not m <= _S_MAX2:
+        return None
+    ia, ib = _colex1(len(order))
+    near = np.flatnonzero(head <= m * _SMAT_TIE2).tolist()
+    best = None
+    for a, b in sorted((int(ia[f]), int(ib[f])) for f in near):
+        fx = _best1(th, g, fro, [order[a], order[b]])
+        if fx is not None and (best is None or fx.s < best.s):
+            best = fx
+    return best
+
+
 def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
               ref: tuple[float, float] | None) -> Fix1 | None:
     """pairsearch.bounded_min_s for one element."""
@@ -226,7 +330,11 @@ def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
     ranked = _nearest_first1(have, g, ref)
     order = [i for _, i in ranked]
     k = min(K0, n)
-    best = _best1(th, g, fro, order[:k])
+    # The rounds' pairs: with many beacons seeing the robot (a ring of 32 around it never cuts
+    # and takes every pair) all of them at once in numpy, each round a prefix (an epoch there
+    # 600 -> ~100 µs on this machine); with few, in Python, the first round alone if it cuts.
+    sv = _svec1(th, g, fro, order) if len(order) > _SVEC_MIN else None
+    best = _best1(th, g, fro, order[:k]) if sv is None else _pick1(th, g, fro, order, sv, k)
     while k < n:
         if k >= len(ranked):  # every beacon with a bearing is in already (the next range: inf)
             break
@@ -234,7 +342,9 @@ def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
         if ref is not None and s <= MARGIN * ranked[k][0]:  # the bound: nothing farther can beat it
             break
         k = min(2 * k, n)
-        best = _best1(th, g, fro, order[:k])
+        if sv is None:
+            sv = _svec1(th, g, fro, order)
+        best = _pick1(th, g, fro, order, sv, min(k, len(order)))
     return best
 
 
@@ -249,6 +359,8 @@ def min_s1(th: Vec, have: list[int], g: Geom1, norm: str, ref: tuple[float, floa
     fro = norm != "inf"
     if bounded:
         return _bounded1(th, have, g, fro, ref)
+    if len(have) > _SVEC_MIN:
+        return _pick1(th, g, fro, have, _svec1(th, g, fro, have), len(have))
     return _best1(th, g, fro, have)
 
 

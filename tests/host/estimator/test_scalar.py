@@ -237,3 +237,47 @@ def test_pair_search_without_ranking_breaks_an_exact_tie_as_the_ranked_one() -> 
         assert ranked.s == fast.s and (ranked.x, ranked.y) == (fast.x, fast.y)
     plain = _best1(th, g, False, have)  # index order: the tie would go to (0, 2)
     assert plain is not None and (plain.i, plain.j) == (0, 2)
+
+
+def test_the_numpy_pass_over_all_pairs_picks_what_the_loop_over_them_picks() -> None:
+    """The pair searches take their wider rounds from one numpy pass (_svec1: S without
+    trigonometry per pair) and let _best1 decide among the near-equal: every round (the first
+    8, 16, all beacons of a ranking) must give _best1's own pair, S and fix, bit for bit. Random
+    layouts and rings of 9–32 beacons, with noise-free bearings from the ring's centre (exact
+    ties between symmetric pairs that rounding splits), missing bearings, both norms."""
+    from host.estimator.geometry import pair_geometry
+    from host.estimator.scalar import _best1, _pick1, _svec1, geom1
+
+    rng = np.random.default_rng(11)
+    rounds = ties = 0
+    for trial in range(400):
+        n = int(rng.choice([9, 12, 17, 24, 32]))
+        ring = trial % 2 == 1
+        if ring:
+            a = 2 * math.pi * np.arange(n) / n
+            beacons = np.stack([5 * np.cos(a), 5 * np.sin(a)], axis=1)
+        else:
+            beacons = rng.uniform(-10, 10, (n, 2))
+        g = geom1(pair_geometry(beacons))
+        robot = np.zeros(2) if ring and trial % 4 == 1 else rng.uniform(-4, 4, 2)
+        sig = float(rng.choice([0.0, 1e-3, 0.02, 0.3]))
+        th = [math.atan2(robot[1] - by, robot[0] - bx) + sig * rng.standard_normal()
+              for bx, by in beacons]
+        if rng.random() < 0.3:
+            for i in rng.choice(n, n // 3, replace=False):
+                th[int(i)] = math.nan
+        order = [i for i in rng.permutation(n).tolist() if th[i] == th[i]]
+        for fro in (False, True):
+            sv = _svec1(th, g, fro, order)
+            for k in sorted({min(8, len(order)), min(16, len(order)), len(order)}):
+                want = _best1(th, g, fro, order[:k])
+                got = _pick1(th, g, fro, order, sv, k)
+                assert (want is None) == (got is None), (trial, fro, k)
+                if want is not None:
+                    assert (got.i, got.j, got.s, got.x, got.y) == (want.i, want.j, want.s,
+                                                                   want.x, want.y), (trial, k)
+                    head = sv[:k * (k - 1) // 2]
+                    ties += int(np.sum(head <= head.min() * (1 + 1e-12) ** 2)) > 1
+                rounds += 1
+    assert rounds > 1500
+    assert ties > 20, f"only {ties} rounds had an exact tie to break"
