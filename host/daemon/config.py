@@ -94,6 +94,8 @@ class BusConfig:
 
 #: estimator.publish: when poses go out (EstimatorConfig.publish)
 PUBLISH = ("cycle", "bearing")
+#: estimator.epochs: what one epoch of a pair method (or ml-static) holds (EstimatorConfig.epochs)
+EPOCHS = ("cycle", "bearing")
 
 
 @dataclass(frozen=True)
@@ -113,6 +115,11 @@ class EstimatorConfig:
     #: "cycle": one pose per POLL (its bearings fused as they come, the newest estimate out
     #: when the POLL is over); "bearing": one pose per bearing (v1 nodes always)
     publish: str = "cycle"
+    #: with publish = "cycle": "cycle" fuses a POLL's bearings as one epoch when it is over
+    #: (at the newest bearing's time, the others aligned along the track; README "One epoch
+    #: per POLL"), "bearing" each bearing as its own epoch; the bearing filters (ekf-angle,
+    #: bearing-filter) update on every bearing either way
+    epochs: str = "cycle"
 
 
 @dataclass(frozen=True)
@@ -448,11 +455,15 @@ def _estimator(raw: dict[str, Any], rate_hz: float) -> EstimatorConfig:
                            lo_open=True),
         options=options,
         publish=_str(raw, "publish", p, d.publish),
+        epochs=_str(raw, "epochs", p, d.epochs),
     )
     _no_extra(raw, p)
     if cfg.publish not in PUBLISH:
         raise ConfigError("estimator.publish",
                           f"unknown {cfg.publish!r}; one of: {', '.join(PUBLISH)}")
+    if cfg.epochs not in EPOCHS:
+        raise ConfigError("estimator.epochs",
+                          f"unknown {cfg.epochs!r}; one of: {', '.join(EPOCHS)}")
     if cfg.reset_after_s < cfg.stale_after_s:
         raise ConfigError("estimator.reset_after_s", "must be >= estimator.stale_after_s")
     if cfg.max_age_s <= 1.0 / rate_hz:

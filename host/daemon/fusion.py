@@ -121,6 +121,11 @@ class Fusion:
         # estimator.publish = "cycle": a POLL's bearings make one pose, published when the
         # POLL is over (cycle(False)); a newer bearing's estimate replaces the one waiting
         self.per_cycle = cfg.estimator.publish == "cycle"
+        # estimator.epochs = "cycle": a POLL's bearings are one epoch, fused when it is over
+        # (the estimator holds its epoch open across later bearings: Estimator.hold)
+        self.hold = self.per_cycle and cfg.estimator.epochs == "cycle"
+        base = getattr(self.est, "base", self.est)  # (FusedEstimator: the beacons' estimator)
+        base.hold = self.hold
         self._cycles = 0  # POLLs under way (one per bus at most)
         self._pending: tuple[Any, float] | None = None  # (estimate, rx_mono) waiting
         self.superseded = 0  # estimates a newer one in the same POLL replaced, never published
@@ -155,6 +160,12 @@ class Fusion:
         self.last_fused = self.now()
         if b.t > self.t_est:
             self.t_est = b.t
+        if self.hold and self._cycles:
+            # one epoch per POLL: the estimator keeps it open; the POLL's end fuses it
+            if self._pending is not None:
+                self.superseded += 1
+            self._pending = (None, b.rx_mono)
+            return None
         # Settle every bearing's epoch now, published or not: a pair estimator flushing an old
         # epoch later would take newer bearings into it (and update twice on the same ones).
         e = self.est.estimate(self.t_est)
@@ -179,7 +190,10 @@ class Fusion:
         pending = self._pending
         if pending is None:
             return None
-        return self._publish(*pending)
+        e, rx_mono = pending
+        if e is None:  # the POLL's epoch, held open (estimator.epochs = "cycle"): fuse it now
+            e = self.est.estimate(self.t_est)
+        return self._publish(e, rx_mono)
 
     def _publish(self, e: Any, rx_mono: float) -> Pose | None:
         """Make the estimate e (at self.t_est) a Pose for the sinks, if there is one to give."""

@@ -169,6 +169,12 @@ class Estimator(ABC):
     """Common state: beacons, per-element σ, latest bearings; a CV state at a shared time."""
 
     method = "base"
+    #: Epoch strategies (pair methods, ml-static): with ``hold`` a bearing of a later time does
+    #: not fuse the pending epoch; the next estimate() does, at the newest bearing's time, with
+    #: every bearing since in it (the older ones aligned along the track where the method
+    #: aligns). The daemon's ``estimator.epochs = "cycle"``: one epoch per POLL. Bearing
+    #: filters update on every bearing either way.
+    hold = False
 
     def __init__(self, beacons: Array, sigma: Array, batch: int, opts: EstimatorOptions) -> None:
         self.beacons = beacons
@@ -361,7 +367,7 @@ class EpochEstimator(Estimator):
         self._pending: float | None = None
 
     def _on_bearing(self, t: float, i: int, th: Array) -> None:
-        if self._pending is not None and t > self._pending:
+        if self._pending is not None and t > self._pending and not self.hold:
             self._flush(self._pending)
             self._pending = None
         self._pending = t if self._pending is None else max(self._pending, t)

@@ -318,7 +318,7 @@ class PairKF1(_Single, PairKF):
         self._tri_cache: dict[int, tuple] = {}
 
     def _on_bearing1(self, t: float, i: int, th: float) -> None:
-        if self._pending is not None and t > self._pending:
+        if self._pending is not None and t > self._pending and not self.hold:
             self._flush(self._pending)
             self._pending = None
         self._pending = t if self._pending is None else max(self._pending, t)

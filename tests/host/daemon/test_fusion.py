@@ -227,9 +227,11 @@ def _bearings(t0: float, n: int, rate: float = 150.0) -> list[Bearing]:
 def test_cycle_mode_publishes_the_last_bearings_pose_once_per_poll():
     """publish = "cycle": the bearings of a POLL are fused as they come, and one pose goes out
     when the POLL is over -- the very pose that publish = "bearing" gives after the POLL's
-    last bearing, with the seqs still counting 1, 2, 3 ..."""
-    fc, cc, sc = make(**{"estimator.publish": "cycle"})
+    last bearing, with the seqs still counting 1, 2, 3 ... (with estimator.epochs = "bearing":
+    each bearing its own epoch, as publish = "bearing" has them)."""
+    fc, cc, sc = make(**{"estimator.publish": "cycle", "estimator.epochs": "bearing"})
     fb, cb, sb = make(**{"estimator.publish": "bearing"})
+    assert not fc.hold and not fb.hold
     assert fc.per_cycle and not fb.per_cycle
     bs = _bearings(100.0, 300)
     last_of_cycle = []
@@ -254,6 +256,58 @@ def test_cycle_mode_publishes_the_last_bearings_pose_once_per_poll():
     assert len(sb.poses) > 2.5 * len(sc.poses)  # what the cycle saves the sinks
     assert fc.superseded == 2 * len(last_of_cycle)  # 3 estimates a POLL, 1 published
     assert len(sc.bearings) == len(bs)  # every bearing still reaches the sinks
+
+
+class _Counting:
+    """An estimator that counts its epochs (its _flush calls)."""
+
+    def __init__(self, est) -> None:
+        self.flushes = 0
+        inner = est._flush
+
+        def flush(t):
+            self.flushes += 1
+            inner(t)
+        est._flush = flush
+
+
+@pytest.mark.parametrize("method", ["mins-fixed", "ml-static", "bearing-filter"])
+def test_one_epoch_per_poll_is_the_estimators_epoch_of_the_polls_bearings(method):
+    """estimator.epochs = "cycle" (the default with publish = "cycle"): a POLL's bearings are
+    one epoch, fused once when the POLL is over at the newest bearing's time -- the pose an
+    estimator with hold gives when it is asked once after them. A bearing filter updates on
+    every bearing either way (the pose of publish = cycle with per-bearing epochs)."""
+    from host.daemon.fusion import build_estimator
+
+    fc, cc, sc = make(**{"estimator.method": method})
+    assert fc.hold and fc.cfg.estimator.epochs == "cycle"
+    ref_cfg = load_config(None, {"estimator.stale_after_s": 0.5, "estimator.max_age_s": 0.3,
+                                 "estimator.method": method})
+    ref = build_estimator(ref_cfg)
+    ref.hold = True
+    epochs = _Counting(fc.est) if method != "bearing-filter" else None
+    bs = _bearings(100.0, 300)
+    theta = [0.0]
+    cycles = 0
+    for k in range(0, len(bs), 3):
+        fc.cycle(True)
+        for b in bs[k:k + 3]:
+            cc.t = b.t + 0.002
+            assert fc.bearing(b) is None
+            theta[0] = b.theta
+            ref.observe(b.t, b.index, theta)
+        p = fc.cycle(False)
+        cycles += 1
+        want = ref.estimate(bs[min(k + 2, len(bs) - 1)].t).floats()
+        if p is None:
+            assert not want.valid or k < 6
+            continue
+        assert (p.x, p.y, p.vx, p.vy) == tuple(want.x)
+        assert p.time == bs[min(k + 2, len(bs) - 1)].t
+    assert len(sc.poses) > cycles - 5
+    if epochs is not None:
+        assert epochs.flushes == cycles  # one epoch per POLL, not one per bearing
+    assert fc.superseded == 2 * cycles
 
 
 def test_cycle_mode_outside_a_poll_and_across_two_buses():
