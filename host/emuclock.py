@@ -51,6 +51,9 @@ _U64 = struct.Struct("<Q")
 _I64 = struct.Struct("<q")
 _F64 = struct.Struct("<d")
 _U32 = struct.Struct("<I")
+# seq, t, (t0, wake, pid), flags, mono in one read: _SEQ .. _RATE (the reader's hot path)
+_STATE = struct.Struct("<Qq20xId")
+assert _STATE.size == _RATE - _SEQ
 STOPPED = 1
 GUARD_S = 0.25  # s (wall): the longest a reader sleeps without re-reading the clock
 
@@ -180,14 +183,10 @@ class EmulatedClock:
 
     def _read(self) -> tuple[int, float, int]:
         mm = self._mm
+        state, seq = _STATE.unpack_from, _U64.unpack_from
         while True:
-            s1 = _U64.unpack_from(mm, _SEQ)[0]
-            if s1 & 1:
-                continue
-            t = _I64.unpack_from(mm, _T)[0]
-            mono = _F64.unpack_from(mm, _MONO)[0]
-            flags = _U32.unpack_from(mm, _FLAGS)[0]
-            if _U64.unpack_from(mm, _SEQ)[0] == s1:
+            s1, t, flags, mono = state(mm, _SEQ)  # one copy of the block, then seq again
+            if not s1 & 1 and seq(mm, _SEQ)[0] == s1:
                 return t, mono, flags
 
     def now_us(self) -> int:
@@ -198,6 +197,14 @@ class EmulatedClock:
         if flags & STOPPED:
             return t + int((time.monotonic() - mono) * 1e6)
         return t
+
+    def now_stopped(self) -> tuple[int, bool]:
+        """(now_us(), stopped) from one read of the clock (the emulated loop's selector)."""
+        self.reads += 1
+        t, mono, flags = self._read()
+        if flags & STOPPED:
+            return t + int((time.monotonic() - mono) * 1e6), True
+        return t, False
 
     def seconds(self) -> float:
         return self.now_us() / 1e6

@@ -245,8 +245,10 @@ def validate(kind, payload):
         if not arr[0] <= len(payload) <= arr[1]:
             raise ShapeError("%s: %d elements, must be %d..%d" % (
                 kind_name(kind), len(payload), arr[0], arr[1]))
+        neg_ok = arr[2]
         for v in payload:
-            if not _type_ok(v, T_INT) or (v < 0 and not arr[2]):
+            # (type(v) is int first: a plain int, never a bool; the host checks 8 a bearing)
+            if (type(v) is not int and not _type_ok(v, T_INT)) or (v < 0 and not neg_ok):
                 raise ShapeError("%s: elements must be non-negative ints" % kind_name(kind))
         if kind == HINTS and len(payload) % H_STRIDE:
             raise ShapeError("HINTS: elements must come in threes (addr, a, r)")

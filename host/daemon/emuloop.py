@@ -57,15 +57,15 @@ class EmulatedTimeSelector(selectors.DefaultSelector):  # type: ignore[misc, val
         if timeout is not None and timeout <= 0:
             return self._filter(super().select(0))
         clock = self.clock
-        deadline = None if timeout is None else clock.now_us() + math.ceil(timeout * 1e6)
+        now, stopped = clock.now_stopped()  # one read of the clock a pass (each costs µs)
+        deadline = None if timeout is None else now + math.ceil(timeout * 1e6)
         clock.request_wake(-1 if deadline is None else deadline)
         while True:
-            stopped = clock.stopped
             if stopped:
                 self._drop_fifo()  # a FIFO without a writer reads as always ready
             wall: float | None = None  # no deadline: wait for I/O only
             if deadline is not None:
-                left = (deadline - clock.now_us()) * 1e-6
+                left = (deadline - now) * 1e-6
                 if left <= 0:
                     return self._filter(super().select(0))
                 if stopped:
@@ -79,6 +79,7 @@ class EmulatedTimeSelector(selectors.DefaultSelector):  # type: ignore[misc, val
             if out:
                 return out
             # the deadline's wake-up, a stale one, or the guard: re-read the clock
+            now, stopped = clock.now_stopped()
 
     def _filter(self, events: list[tuple[selectors.SelectorKey, int]]
                 ) -> list[tuple[selectors.SelectorKey, int]]:
