@@ -136,6 +136,10 @@ def _cost_scene(layout: str) -> tuple[np.ndarray, object, float, object]:
 
     if layout == "paper":
         return np.array(PAPER_BEACONS, dtype=float), parse_path(DEFAULT_PATH), DEFAULT_SPEED, None
+    if layout == "ring":  # tests/bench/cpu_bench's 32x2 site: every beacon sees the robot
+        a = 2 * math.pi * np.arange(32) / 32
+        ring = np.stack([5.0 * np.cos(a), -2.0 + 5.0 * np.sin(a)], axis=1)
+        return ring, parse_path("circle:0,-2,2"), DEFAULT_SPEED, None
     site = load_site(WAREHOUSE)
     assert site.path is not None
     return site.positions, parse_path(site.path), float(site.speed or 1.0), site
@@ -158,7 +162,7 @@ def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "a
     from host.estimator import make_estimator
 
     rows = []
-    for layout in ("paper", "warehouse"):
+    for layout in ("paper", "warehouse", "ring"):
         beacons, path, speed, site = _cost_scene(layout)
         n = len(beacons)
         sigma = np.radians(1.0)
@@ -226,24 +230,29 @@ def format_cost(rows: list[CostRow], target_us: float = 200.0) -> str:
            "shape), median (p90) µs of thread CPU time; load average "
            + " ".join(f"{v:.2f}" for v in load)
            + f" on {cores} cores; a fixed Python loop took {python_speed_ms():.2f} ms",
-           f"  {'method':<15} {'N=3 paper':>16} {'N=32 warehouse':>16}"
+           f"  {'method':<15} {'N=3 paper':>16} {'N=32 warehouse':>16} {'N=32 ring':>16}"
            + (f" {'N=32 numpy path':>16} {'numpy/floats':>12}" if numpy_too else "")
            + f"   target N=32 <= {target_us:.0f} µs"]
     for m in methods:
         a, b = by.get(("paper", m, "floats")), by.get(("warehouse", m, "floats"))
-        cells = [f"{r.median_us:6.0f} ({r.p90_us:5.0f})" if r else f"{'—':>16}" for r in (a, b)]
-        line = f"  {m:<15} {cells[0]:>16} {cells[1]:>16}"
+        ring = by.get(("ring", m, "floats"))
+        cells = [f"{r.median_us:6.0f} ({r.p90_us:5.0f})" if r else f"{'—':>16}"
+                 for r in (a, b, ring)]
+        line = f"  {m:<15} {cells[0]:>16} {cells[1]:>16} {cells[2]:>16}"
         if numpy_too:
             c = by.get(("warehouse", m, "numpy"))
             line += (f" {c.median_us:6.0f} ({c.p90_us:5.0f})" if c else f" {'—':>16}")
             line += (f" {c.median_us / b.median_us:11.1f}x" if c and b else f" {'—':>12}")
-        verdict = "" if b is None else ("met" if b.median_us <= target_us else
-                                        f"MISSED by {b.median_us - target_us:.0f} µs")
+        worst = max((r for r in (b, ring) if r is not None), key=lambda r: r.median_us,
+                    default=None)
+        verdict = "" if worst is None else ("met" if worst.median_us <= target_us else
+                                            f"MISSED by {worst.median_us - target_us:.0f} µs")
         out.append(f"{line}   {verdict}")
     w = next((r for r in rows if r.layout == "warehouse"), None)
     if w is not None:
         out.append(f"  (warehouse: {w.visible_mean:.1f} of 32 beacons see the robot on average "
-                   f"along its route; {w.epochs} epochs timed per method)")
+                   f"along its route; ring: the 32 of cpu_bench's 32x2 site around the robot's "
+                   f"circle, all seeing it; {w.epochs} epochs timed per method)")
     if load[0] > cores:
         out.append(f"  (load {load[0]:.1f} > {cores} cores: every figure is inflated by the "
                    "machine's other work; the ratio to the numpy path is not)")
