@@ -303,11 +303,14 @@ def _pick1(th: Vec, g: Geom1, fro: bool, order: list[int], sv: np.ndarray, k: in
     by _best1 itself, in its visiting order (slot a, then b: the first minimum wins), so its
     arithmetic, not _svec1's, picks the pair."""
     head = sv[:k * (k - 1) // 2]
-    m = float(head.min())
+    f0 = int(head.argmin())
+    m = float(head[f0])
     if not m <= _S_MAX2:
         return None
     ia, ib = _colex1(len(order))
-    near = np.flatnonzero(head <= m * _SMAT_TIE2).tolist()
+    close = head <= m * _SMAT_TIE2
+    # (mostly the least alone: one count instead of listing them)
+    near = [f0] if np.count_nonzero(close) == 1 else close.nonzero()[0].tolist()
     best = None
     for a, b in sorted((int(ia[f]), int(ib[f])) for f in near):
         fx = _best1(th, g, fro, [order[a], order[b]])
@@ -332,9 +335,21 @@ def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
     k = min(K0, n)
     # The rounds' pairs: with many beacons seeing the robot (a ring of 32 around it never cuts
     # and takes every pair) all of them at once in numpy, each round a prefix (an epoch there
-    # 600 -> ~100 µs on this machine); with few, in Python, the first round alone if it cuts.
-    sv = _svec1(th, g, fro, order) if len(order) > _SVEC_MIN else None
-    best = _best1(th, g, fro, order[:k]) if sv is None else _pick1(th, g, fro, order, sv, k)
+    # ~600 -> ~190 µs an epoch here); with few, in Python, the first round alone if it cuts.
+    if len(order) > _SVEC_MIN:
+        sv = _svec1(th, g, fro, order)
+        # the rounds' bound from _svec1's least S of each round; the last round's pair from
+        # _pick1 (its S rounds as _best1's does, within _SMAT_TIE2: the bound, whose margin
+        # is 10%, decides as it would on _best1's S but where they straddle it by 1e-7)
+        while k < n and k < len(ranked):
+            m = float(sv[:k * (k - 1) // 2].min())
+            s = math.sqrt(m) if m <= _S_MAX2 else _INF
+            if ref is not None and s <= MARGIN * ranked[k][0]:
+                break
+            k = min(2 * k, n)
+        return _pick1(th, g, fro, order, sv, min(k, len(order)))
+    sv = None
+    best = _best1(th, g, fro, order[:k])
     while k < n:
         if k >= len(ranked):  # every beacon with a bearing is in already (the next range: inf)
             break
