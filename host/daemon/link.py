@@ -18,6 +18,7 @@ import asyncio
 import io
 import logging
 import os
+import select
 import urllib.parse
 from collections.abc import Callable
 from importlib import metadata
@@ -32,6 +33,35 @@ log = logging.getLogger(__name__)
 
 #: Schemes pyserial's serial_for_url knows (plus plain device paths, scheme "").
 PYSERIAL_SCHEMES = ("", "socket", "rfc2217", "loop", "spy", "hwgrep", "alt", "cp2110")
+
+
+class DeviceSerial(serial.Serial):  # type: ignore[misc, valid-type]
+    """pyserial's port on a device path (a UART, a pty) as the event loop reads it.
+
+    The transport reads only when the loop says the descriptor is readable, with timeout 0;
+    pyserial's read() still selects on it first and loops (at 32 beacons, one read a reply,
+    ~5% of the daemon's CPU). With timeout 0 this is one ``os.read`` and what pyserial does
+    with its outcomes: nothing pending is b"", EOF the SerialException pyserial raises, an
+    error a SerialException. Any other timeout: pyserial's own read."""
+
+    def read(self, size: int = 1) -> bytes:
+        if self._timeout != 0 or not self.is_open:
+            return bytes(super().read(size))
+        try:
+            buf = os.read(self.fd, size)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError as err:
+            raise serial.SerialException(f"read failed: {err}") from err
+        if not buf:
+            # (pyserial sets VMIN 0: b"" is "nothing pending" unless the descriptor says it is
+            # readable, which is how pyserial tells a vanished device)
+            if not select.select([self.fd], [], [], 0)[0]:
+                return b""
+            raise serial.SerialException(
+                "device reports readiness to read but returned no data (device disconnected "
+                "or multiple access on port?)")
+        return buf
 
 
 class Backend:
@@ -57,8 +87,14 @@ class Backend:
         loop = asyncio.get_running_loop()
         url = self.port_url()
         try:
-            transport, protocol = await serial_asyncio_fast.create_serial_connection(
-                loop, protocol_factory, url, baudrate=self.baud, exclusive=True)
+            if "://" not in url and os.name == "posix":  # a device path: DeviceSerial reads it
+                ser = await loop.run_in_executor(None, lambda: DeviceSerial(
+                    url, baudrate=self.baud, exclusive=True))
+                transport, protocol = await serial_asyncio_fast.connection_for_serial(
+                    loop, protocol_factory, ser)
+            else:
+                transport, protocol = await serial_asyncio_fast.create_serial_connection(
+                    loop, protocol_factory, url, baudrate=self.baud, exclusive=True)
         except serial.SerialException as err:
             raise LinkError(f"cannot open bus {self.url}: {_why(err)}") from err
         except ValueError as err:  # pyserial: bad URL or settings

@@ -4,8 +4,11 @@ follow, and anything else is one clear error."""
 
 from __future__ import annotations
 
+import asyncio
+import os
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -54,3 +57,54 @@ def test_an_unknown_scheme_names_the_known_ones(url: str) -> None:
         link.open_backend(url, 9600)
     assert "unknown URL scheme" in str(err.value) and "sim" in str(err.value)
     assert "\n" not in str(err.value)
+
+
+@pytest.mark.skipif(os.name != "posix", reason="a pty needs a posix system")
+def test_a_device_path_is_read_with_one_os_read_as_pyserial_reads_it() -> None:
+    """DeviceSerial (a device path's port): with timeout 0, what pyserial's read gives --
+    the bytes pending, b"" when none are, SerialException when the other end is gone -- and
+    the transport the daemon opens on a device path reads through it."""
+    import pty
+
+    import serial
+
+    from host.daemon.link import DeviceSerial, SerialBackend
+
+    master, slave = pty.openpty()
+    try:
+        name = os.ttyname(slave)
+        ser = DeviceSerial(name, baudrate=115200, timeout=0)
+        ref = serial.Serial(name, baudrate=115200, timeout=0)
+        try:
+            assert ser.read(64) == b"" and ref.read(64) == b""
+            os.write(master, b"\x00\x01abc\x00")
+            deadline = time.monotonic() + 5.0
+            got = b""
+            while len(got) < 6 and time.monotonic() < deadline:
+                got += ser.read(64)
+            assert got == b"\x00\x01abc\x00"
+            ser.timeout = 0.05  # another timeout: pyserial's own read
+            assert ser.read(3) == b""
+            ser.timeout = 0
+
+            async def opened() -> type:
+                backend = SerialBackend(name, 115200)
+                transport, _ = await backend.open(lambda: asyncio.Protocol())
+                kind = type(transport.get_extra_info("serial"))
+                transport.abort()
+                return kind
+
+            assert asyncio.run(opened()) is DeviceSerial
+        finally:
+            ref.close()
+        os.close(master)
+        master = -1
+        with pytest.raises(serial.SerialException):
+            for _ in range(100):  # the pty's other end is gone: EIO (or EOF), never b"" forever
+                ser.read(64)
+                time.sleep(0.01)
+        ser.close()
+    finally:
+        if master >= 0:
+            os.close(master)
+        os.close(slave)
