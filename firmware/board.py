@@ -13,7 +13,14 @@ Reference pin map (GPn = the RP2040's GPIO n; see firmware/README.md for the wir
     "LED" status   onboard LED (GP25 on a Pico, the WLAN chip's pin on a Pico W)
 """
 
-from firmware.stepgen import StepQueue
+from firmware.stepgen import Q_BUSY, Q_HEAD, Q_N, Q_TAKEN, StepQueue
+from firmware.steprun import (
+    STEP_OVERHEAD,
+    retire_pulled,
+    retire_pulled_native,
+    run_steps,
+    run_steps_native,
+)
 from protocol.ticks import TICKS_MASK, const, ticks_add, ticks_diff
 
 PINS = {
@@ -52,7 +59,7 @@ _EARLY_US = const(160)
 # DIR changes 2 µs before STEP rises (setup: A4988 200 ns, DRV8825 650 ns). The opcodes, as
 # the datasheet encodes them (tests/firmware/test_step_pio.py runs them in a PIO model):
 STEP_PROGRAM = (0x80A0, 0x6001, 0x603F, 0xE101, 0xE000, 0x0045)
-STEP_OVERHEAD = const(7)  # cycles (µs) of a word besides its wait
+# STEP_OVERHEAD (firmware.steprun, which makes the words): 7 cycles (µs) besides the wait
 STEP_SM_HZ = const(1000000)
 STEP_FIFO = const(8)  # TX joined
 
@@ -77,8 +84,9 @@ def _step_program(rp2):
 class StepGen:
     """The PIO step generator (see STEP_PROGRAM): ``pulse`` puts one word in the FIFO (it
     never blocks: the node checks the room first; a full FIFO drops the step and counts it),
-    the edge times are predicted by firmware.stepgen.StepQueue and retired by ``sync()`` as
-    the state machine pulls its words (queued - tx_fifo() words have been pulled)."""
+    ``queue`` a batch of a Stepper's steps (firmware.steprun: the sweep's refill); the edge
+    times are predicted by firmware.stepgen.StepQueue and retired by ``sync()`` as the state
+    machine pulls its words (queued - tx_fifo() words have been pulled)."""
 
     def __init__(self, rp2, step_pin, dir_pin, ticks_us, sm_id=0):
         self.sm = rp2.StateMachine(sm_id, _step_program(rp2), freq=STEP_SM_HZ,
@@ -87,32 +95,58 @@ class StepGen:
         self._level = self.sm.tx_fifo
         self._ticks = ticks_us
         self.q = StepQueue(STEP_FIFO)
+        self._qs = self.q.s  # the queue's state array (hot paths index it)
+        self._ring = self.q.ring
+        # machine code (firmware.faststep) reads and writes the state machine's registers
+        # itself: TXF (PIOn base + 0x10 + 4 * sm) and FLEVEL's TX field (base + 0x0C, bit
+        # 8 * sm): the RP2040's and RP2350's map. 0: steprun's plain loops, through put()
+        # and tx_fifo()
+        self._run = run_steps_native
+        self._retire = retire_pulled_native
+        self._txf = 0
+        self._flevel = 0
+        self._fshift = 8 * (sm_id & 3)
+        if run_steps_native is not None:
+            base = 0x50200000 + 0x100000 * (sm_id >> 2)
+            self._txf = base + 0x10 + 4 * (sm_id & 3)
+            self._flevel = base + 0x0C
         self.depth = STEP_FIFO
         self.overflows = 0
-        self.taken = 0  # rising edges so far (modulo 2**30)
         self.sm.active(1)
+
+    @property
+    def taken(self):
+        """Rising edges so far (modulo 2**30): the queue's Q_TAKEN (the sweeper reads that)."""
+        return self._qs[Q_TAKEN]
 
     def sync(self):
         """Retire the queued steps the state machine has pulled (their edges are out);
         returns how many are still queued. One call a pass (the sweeper's hot path)."""
-        q = self.q
-        k = q.n - self._level()
-        if k > 0:
-            self.taken = (self.taken + k) & TICKS_MASK
-            q.retire_n(k)
-        if q.n == 0:
-            q.expire(self._ticks())
-        return q.n
+        qs = self._qs
+        if self._flevel:
+            n = self._retire(qs, self._ring, self._flevel, self._fshift)
+        else:
+            n = retire_pulled(qs, self._ring, self._level())
+        if n == 0 and qs[Q_BUSY]:
+            self.q.expire(self._ticks())
+        return n
+
+    def queue(self, s, table, room):
+        """Queue up to ``room`` steps of a Stepper's profile (its ``s`` and ramp ``table``)
+        in one call; returns how many (0: it is at rest). The caller has synced: room <=
+        the free entries."""
+        if self._txf:
+            return self._run(s, table, self._qs, self._ring, room, self._ticks(), self._txf)
+        return run_steps(s, table, self._qs, self._ring, room, self._ticks(), self._put)
 
     def pulse(self, dir_level, after_us):
         """Queue one step. The sweeper syncs once a pass; a caller that does not (homing)
         finds the queue full of pulled steps after 8 pulses: retire them here first."""
-        q = self.q
-        if q.n >= STEP_FIFO and self.sync() >= STEP_FIFO:
+        if self._qs[Q_N] >= STEP_FIFO and self.sync() >= STEP_FIFO:
             self.overflows += 1
             return
         x = after_us - STEP_OVERHEAD
-        q.push(self._ticks(), dir_level, after_us)
+        self.q.push(self._ticks(), dir_level, after_us)
         self._put(((x if x > 0 else 0) << 1) | dir_level)
 
     def steps_pending(self):
@@ -123,11 +157,10 @@ class StepGen:
 
     def steps_done(self):
         self.sync()
-        return self.taken
+        return self._qs[Q_TAKEN]
 
     def next_edge_us(self):
-        q = self.q
-        return q.head_edge() if self.sync() else -1
+        return self._ring[self._qs[Q_HEAD]] if self.sync() else -1
 
     def last_edge_us(self):
         return self.q.last_edge

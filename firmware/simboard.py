@@ -42,6 +42,7 @@ except ImportError:  # pragma: no cover
 import random as _random
 
 from firmware.stepgen import StepQueue
+from firmware.steprun import run_steps
 from protocol.ticks import TICKS_MASK, const, ticks_diff
 
 TWO_PI = 2.0 * math.pi
@@ -406,7 +407,6 @@ class SimStepGen:
         self._b = board
         self.q = StepQueue(depth)
         self.depth = depth
-        self.taken = 0       # rising edges so far (modulo 2**30)
         self.overflows = 0   # pushes into a full queue (dropped: the real put() would block)
 
     def pulse(self, dir_level, after_us):
@@ -419,6 +419,21 @@ class SimStepGen:
             return
         if q.push(now, dir_level, after_us) == now:
             self.run(now)
+
+    @property
+    def taken(self):
+        """Rising edges so far (modulo 2**30): the queue's Q_TAKEN (the sweeper reads that)."""
+        return self.q.taken
+
+    def queue(self, s, table, room):
+        """A batch of a Stepper's steps (firmware.steprun, as the Pico's StepGen.queue): the
+        same as ``room`` pulses at now (only the first can be due at once)."""
+        now = self._b.now_us
+        self.run(now)
+        k = run_steps(s, table, self.q.s, self.q.ring, room, now, None)
+        if k:
+            self.run(now)
+        return k
 
     def run(self, now):
         """Take every queued step whose edge is due by ``now``."""
@@ -438,7 +453,7 @@ class SimStepGen:
                 h = b.home
                 if h is not None and h.bounce_us:
                     h.moved(q.last_edge)  # the contact changes at the edge, not at a look
-            self.taken = (self.taken + 1) & TICKS_MASK
+            q.taken = (q.taken + 1) & TICKS_MASK
 
     # the board's interface (bound onto the board)
     def sync(self):

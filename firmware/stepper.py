@@ -25,7 +25,22 @@ try:
 except ImportError:  # pragma: no cover
     array = None
 
+from protocol.ticks import const
+
 MAX_LEVELS = 512  # longest ramp kept (a slower acceleration is refused by check_profile)
+
+# Stepper.s, the profile's state: position, target (steps), speed level of the next step,
+# motion (+1/-1/0), the DIR pin's direction (+1/-1) and level, the ramp's top level, DIR
+# inverted (0/1). firmware.steprun (and its viper twin, firmware.faststep) index it too.
+S_POS = const(0)
+S_TGT = const(1)
+S_LVL = const(2)
+S_MOV = const(3)
+S_DIR = const(4)
+S_DLV = const(5)
+S_TOP = const(6)
+S_INV = const(7)
+S_LEN = const(8)
 
 
 def check_profile(speed, accel, start_speed):
@@ -73,24 +88,58 @@ class Stepper:
         # pulse(dir_level, after_us): the board's step generator, or the pins right now
         self._pulse = pulse if pulse is not None else self._pins_pulse
         self._gen = pulse is not None
-        self._dir_level = 0
+        # the profile's state, in one int array (S_POS..S_INV): firmware.steprun's batch of
+        # steps reads and writes it from machine code on the Pico (no attribute traffic)
+        self.s = array("i", [0] * S_LEN) if array is not None else [0] * S_LEN
+        self.s[S_INV] = 1 if dir_invert else 0
         self._dir_pin = dir_pin
         self._en_pin = en_pin
-        self._dir_invert = 1 if dir_invert else 0
         self._en_active_low = en_active_low
-        self.pos = 0          # steps, the position the motor is at
-        self.target = 0       # steps, where it is going
-        self.level = 0        # speed level of the next step
-        self.moving = 0       # direction of the current motion: +1, -1 or 0 (at rest)
         self.enabled = False
         self.speed = 0
         self.accel = 0
         self.start_speed = 0
-        self._table = None
-        self._top = 0
+        self.table = None  # the ramp: µs per speed level (ramp_table)
         self._set_dir(1)
         self.configure(speed, accel, start_speed)
         self.enable(False)
+
+    # the state's fields by name (the hot paths index self.s)
+    @property
+    def pos(self):
+        """Steps, the position the motor is at (with a generator: the queued steps' end)."""
+        return self.s[S_POS]
+
+    @pos.setter
+    def pos(self, v):
+        self.s[S_POS] = v
+
+    @property
+    def target(self):
+        """Steps, where it is going."""
+        return self.s[S_TGT]
+
+    @target.setter
+    def target(self, v):
+        self.s[S_TGT] = v
+
+    @property
+    def level(self):
+        """Speed level of the next step."""
+        return self.s[S_LVL]
+
+    @level.setter
+    def level(self, v):
+        self.s[S_LVL] = v
+
+    @property
+    def moving(self):
+        """Direction of the current motion: +1, -1 or 0 (at rest)."""
+        return self.s[S_MOV]
+
+    @moving.setter
+    def moving(self, v):
+        self.s[S_MOV] = v
 
     def configure(self, speed, accel, start_speed):
         """New profile (steps/s, steps/s^2, steps/s). Allocates: call it at rest."""
@@ -100,28 +149,31 @@ class Stepper:
         self.speed = speed
         self.accel = accel
         self.start_speed = start_speed
-        self._table = ramp_table(speed, accel, start_speed)
-        self._top = len(self._table) - 1
-        if self.level > self._top:
-            self.level = self._top
+        self.table = ramp_table(speed, accel, start_speed)
+        top = len(self.table) - 1
+        self.s[S_TOP] = top
+        if self.s[S_LVL] > top:
+            self.s[S_LVL] = top
 
     def interval_us(self, level=0):
         """Step interval at a speed level (0 = start speed)."""
-        t = self._table
-        return t[level if level <= self._top else self._top]
+        t = self.table
+        top = self.s[S_TOP]
+        return t[level if level <= top else top]
 
     def match_interval(self, gap_us):
         """The last step came gap_us after the one before (the caller was late): drop to the
         speed level that interval corresponds to, so the profile resumes from there."""
-        t = self._table
-        lvl = self.level
+        t = self.table
+        s = self.s
+        lvl = s[S_LVL]
         while lvl > 0 and t[lvl] < gap_us:
             lvl -= 1
-        self.level = lvl
+        s[S_LVL] = lvl
 
     def braking_steps(self):
         """Steps the motor needs to come to rest from its current speed."""
-        return self.level
+        return self.s[S_LVL]
 
     def enable(self, on=True):
         self.enabled = bool(on)
@@ -129,9 +181,10 @@ class Stepper:
             self._en_pin.value(0 if (on == self._en_active_low) else 1)
 
     def _set_dir(self, d):
-        self._dir = d
-        lvl = (1 if d > 0 else 0) ^ self._dir_invert
-        self._dir_level = lvl
+        s = self.s
+        s[S_DIR] = d
+        lvl = (1 if d > 0 else 0) ^ s[S_INV]
+        s[S_DLV] = lvl
         if not self._gen:  # a generator sets DIR with the step it belongs to
             self._dir_pin.value(lvl)
 
@@ -141,33 +194,37 @@ class Stepper:
 
     def move_to(self, target):
         """Go to target (steps). Takes effect at the next step(); never blocks."""
-        self.target = target
+        self.s[S_TGT] = target
 
     def set_position(self, pos):
         """Declare the current position (homing). Only meaningful at rest."""
-        self.target = self.target - self.pos + pos
-        self.pos = pos
+        s = self.s
+        s[S_TGT] = s[S_TGT] - s[S_POS] + pos
+        s[S_POS] = pos
 
     def stop_here(self):
         """Brake to rest as soon as possible (the motor may run on for braking_steps())."""
-        d = self.moving
-        self.target = self.pos + d * self.level
+        s = self.s
+        s[S_TGT] = s[S_POS] + s[S_MOV] * s[S_LVL]
 
     def at_rest(self):
-        return self.moving == 0 and self.pos == self.target
+        s = self.s
+        return s[S_MOV] == 0 and s[S_POS] == s[S_TGT]
 
     def step(self):
-        """Take at most one step toward the target; return µs until the next (0: at rest)."""
-        pos = self.pos
-        d = self.target - pos
-        lvl = self.level
-        mv = self.moving
+        """Take at most one step toward the target; return µs until the next (0: at rest).
+        (firmware.steprun.run_steps is the same profile for a batch of queued steps.)"""
+        s = self.s
+        pos = s[S_POS]
+        d = s[S_TGT] - pos
+        lvl = s[S_LVL]
+        mv = s[S_MOV]
         if mv == 0:
             if d == 0:
                 return 0
             mv = 1 if d > 0 else -1
-            self.moving = mv
-            if mv != self._dir:
+            s[S_MOV] = mv
+            if mv != s[S_DIR]:
                 self._set_dir(mv)
             lvl = 0
         ahead = d if mv > 0 else -d  # steps to go in the direction of motion
@@ -175,29 +232,29 @@ class Stepper:
             # target reached or behind: brake through it, reverse at the start speed
             if lvl == 0:
                 if ahead == 0:
-                    self.moving = 0
-                    self.level = 0
+                    s[S_MOV] = 0
+                    s[S_LVL] = 0
                     return 0
                 mv = -mv
-                self.moving = mv
+                s[S_MOV] = mv
                 self._set_dir(mv)
                 ahead = -ahead
             else:
-                t = self._table[lvl]
-                self._pulse(self._dir_level, t)
-                self.pos = pos + mv
-                self.level = lvl - 1
+                t = self.table[lvl]
+                self._pulse(s[S_DLV], t)
+                s[S_POS] = pos + mv
+                s[S_LVL] = lvl - 1
                 return t
-        t = self._table[lvl]
-        self._pulse(self._dir_level, t)
-        self.pos = pos + mv
+        t = self.table[lvl]
+        self._pulse(s[S_DLV], t)
+        s[S_POS] = pos + mv
         if ahead == 1 and lvl == 0:
-            self.moving = 0  # arrived, at the start speed: at rest
-            self.level = 0
+            s[S_MOV] = 0  # arrived, at the start speed: at rest
+            s[S_LVL] = 0
             return t
         if ahead - 1 <= lvl:
             lvl = lvl - 1 if lvl > 0 else 0
-        elif lvl < self._top:
+        elif lvl < s[S_TOP]:
             lvl += 1
-        self.level = lvl
+        s[S_LVL] = lvl
         return t

@@ -16,6 +16,8 @@ cut by the sweep's end) or hinted, whichever is newer, moved on by the HINT's ra
 """
 
 from firmware.peak import F_MISS, PeakDetector
+from firmware.stepgen import Q_DEPTH, Q_HEAD, Q_LAST, Q_N, Q_TAKEN
+from firmware.stepper import S_LVL, S_MOV, S_POS, S_TGT
 from protocol import messages as M
 from protocol.ticks import TICKS_MASK, const, ticks_diff
 
@@ -43,11 +45,16 @@ class Sweeper:
         self.peak.fixed_thr = s["thr"]
         self.peak.sat_level = s["sat_level"]
         self._stepper = node.stepper
+        self._ss = node.stepper.s  # the profile's state array (S_*): read on every pass
         self._step = node.stepper.step  # bound once: the refill calls it (no allocation)
         self._board = board
         # the board's step generator (firmware/README.md "Stepping in hardware"), if any
         self._stepgen = getattr(board, "stepgen", None)
         self._gen = self._stepgen is not None
+        # its batch of steps (firmware.steprun: the refill in one call), if it has one
+        self._queue = getattr(self._stepgen, "queue", None)
+        self._qs = self._stepgen.q.s if self._gen else None  # its queue's state (Q_*)
+        self._ring = self._stepgen.q.ring if self._gen else None
         # one sample slot every ``stride`` steps (a board whose loop cannot sample every step
         # at the sweep speed: firmware/README.md "The sample slot"); with a generator only
         self._stride = getattr(board, "sample_stride", 1) if self._gen else 1
@@ -137,10 +144,12 @@ class Sweeper:
         pk = self.peak
         sd = self._stride
         pending = g.sync()
-        k = (g.taken - self._base) & TICKS_MASK  # steps of this sweep taken
+        qs = self._qs
+        k = (qs[Q_TAKEN] - self._base) & TICKS_MASK  # steps of this sweep taken
         # the slot the rotor has reached: slot j is at step j * stride
         j = k if sd == 1 else k // sd
-        at_rest = st.moving == 0 and st.pos == st.target
+        ss = self._ss
+        at_rest = ss[S_MOV] == 0 and ss[S_POS] == ss[S_TGT]
         if at_rest and pending == 0:
             # every step taken: the last position gets no slot (as without a generator);
             # the slots before it that passed unseen are filled
@@ -174,8 +183,8 @@ class Sweeper:
             if pending == 0 and self._slots > 1:
                 # underrun: the queue ran dry while moving; the motor has stood since its
                 # last edge, so resume from the speed that gap corresponds to
-                gap = ticks_diff(now, g.q.last_edge)
-                if gap > st.interval_us(st.level) + _LATE_US:
+                gap = ticks_diff(now, qs[Q_LAST])
+                if gap > st.interval_us(ss[S_LVL]) + _LATE_US:
                     self.node.err["late"] += 1
                     self.underruns += 1
                     st.match_interval(gap)
@@ -186,22 +195,25 @@ class Sweeper:
                 self.queued_sum += pending
                 self.refills += 1
             self._refill(pending)
-        q = g.q
-        if q.n == 0:
+        n = qs[Q_N]
+        if n == 0:
             return 1  # nothing queued: the last step's time runs out, then the sweep ends
         # wake at the edge of the next slot's step (the queue's i-th step), else the last
-        # queued one's
+        # queued one's (the ring indexed here: StepQueue.edge_at is a call)
         i = self._slots * sd - k - 1 if sd > 1 else 0
-        if i >= q.n:
-            i = q.n - 1
-        d = ticks_diff(q.edge_at(i) if i > 0 else q.head_edge(), now)
+        if i >= n:
+            i = n - 1
+        i += qs[Q_HEAD]
+        if i >= qs[Q_DEPTH]:
+            i -= qs[Q_DEPTH]
+        d = ticks_diff(self._ring[i], now)
         return d if d > 0 else 1
 
     def topup(self):
         """While the loop keeps itself free for a POLL slot: keep the step queue fed (no
         sample: its slot is filled in later as missed), so the motor does not starve."""
-        st = self._stepper
-        if st.moving == 0 and st.pos == st.target:
+        ss = self._ss
+        if ss[S_MOV] == 0 and ss[S_POS] == ss[S_TGT]:
             return
         pending = self._stepgen.sync()
         if pending < LEAD // 2:
@@ -209,8 +221,13 @@ class Sweeper:
 
     def _refill(self, pending):
         """Queue the planner's next steps, up to LEAD in the generator."""
-        step = self._step
         room = LEAD - pending
+        if self._queue is not None:
+            # one call for the batch (firmware.steprun; machine code on the Pico): a step
+            # through Stepper.step and the generator's pulse cost 118 µs there
+            self._queue(self._ss, self._stepper.table, room)
+            return
+        step = self._step
         while room > 0:
             # 0: at rest, no step taken (one call more at a sweep's end, instead of reading
             # the stepper's state after every step: attribute reads cost µs on the Pico)

@@ -389,7 +389,23 @@ for _ in range(100):
     st2.step()
     st2.step()
     tot += td(tk(), t)
-print('@@step', plan, push_retire, ticks, put, sync, tot / 200, empty)
+def batch(k):
+    # the refill's batch (StepGen.queue: firmware.steprun, viper on this port), k at a time
+    st3 = Stepper(p, p, None, pulse=g.pulse)
+    st3.move_to(1 << 28)
+    tt = 0
+    for _ in range(40):
+        while g.step_room() < k:
+            pass
+        t = tk()
+        g.queue(st3.s, st3.table, k)
+        tt += td(tk(), t)
+    return tt / (40 * k)
+b2 = batch(2)
+b8 = batch(8)
+from firmware import steprun
+print('@@step', plan, push_retire, ticks, put, sync, tot / 200, empty, b2, b8,
+      1 if steprun.run_steps_native is not None else 0)
 """
 
 
@@ -410,7 +426,8 @@ def step_costs() -> dict:
         eng.close()
     for line in text.splitlines():
         if line.startswith("@@step "):
-            keys = ("plan", "push_retire", "ticks", "put", "sync", "step", "empty")
+            keys = ("plan", "push_retire", "ticks", "put", "sync", "step", "empty",
+                    "batch2", "batch8", "native")
             return dict(zip(keys, (float(v) for v in line[7:].split()), strict=True))
     raise RuntimeError(f"no step costs from the emulated Pico: {text[-400:]!r}")
 
@@ -501,6 +518,10 @@ def main() -> int:
           f"ticks_us {sc['ticks']:.0f}, PIO put {sc['put']:.0f}, sync {sc['sync']:.0f}; a whole "
           f"step through the PIO generator {sc['step']:.0f} = {sc['step'] * 0.24:.0f}% of the "
           f"CPU at 2400 steps/s")
+    print(f"  the refill's batch (StepGen.queue, firmware.steprun; machine code loaded: "
+          f"{bool(sc['native'])}), µs a step: 2 at a time {sc['batch2']:.0f}, 8 at a time "
+          f"{sc['batch8']:.0f} = {sc['batch2'] * 0.24:.0f}% / {sc['batch8'] * 0.24:.0f}% of "
+          f"the CPU at 2400 steps/s")
     for nodes, baud in ((1, 115200), (3, 115200), (3, 230400)):
         t1 = time.perf_counter()
         eng = _engine(nodes, baud)

@@ -49,6 +49,10 @@ def test_every_module_is_compiled(built):
     # everything else bytecode (no arch: loads on the WebAssembly port too)
     assert (built / "protocol/fastloops.mpy").read_bytes()[2] == 0x13
     assert (built / "protocol/crc16.mpy").read_bytes()[2] == 0
+    # the refill's viper batch likewise; its plain twin and the stepper stay bytecode
+    assert (built / "firmware/faststep.mpy").read_bytes()[2] == 0x13
+    for rel in ("firmware/steprun.mpy", "firmware/stepper.mpy", "firmware/stepgen.mpy"):
+        assert (built / rel).read_bytes()[2] == 0, rel
 
 
 def test_manifest_matches_the_files(built):

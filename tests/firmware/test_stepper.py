@@ -66,11 +66,11 @@ def test_long_move_is_a_trapezoid_and_arrives_exactly() -> None:
     steps = run(s)
     assert s.pos == 500 and pin.rises == 500 and s.at_rest()
     intervals = [dt for _, dt, _ in steps]
-    top = len(s._table) - 1
+    top = len(s.table) - 1
     # accelerate through every level, cruise at the top, brake back to the start speed
-    assert intervals[:top + 1] == list(s._table)
-    assert intervals[-(top + 1):] == list(reversed(s._table))
-    assert set(intervals[top + 1:-(top + 1)]) == {s._table[top]}
+    assert intervals[:top + 1] == list(s.table)
+    assert intervals[-(top + 1):] == list(reversed(s.table))
+    assert set(intervals[top + 1:-(top + 1)]) == {s.table[top]}
     # the time is that of the trapezoid: ramps at constant acceleration plus a cruise
     t_ramp = (2400 - 1000) / 400000
     cruise = (500 - 2 * top - 2) / 2400
@@ -118,11 +118,11 @@ def test_target_behind_is_reached_by_braking_through() -> None:
     s.move_to(1000)
     for _ in range(50):
         s.step()
-    assert s.level == len(s._table) - 1
+    assert s.level == len(s.table) - 1
     s.move_to(0)
     positions = [p for p, _, _ in run(s)]
     peak = max(positions)
-    assert peak > 50 and peak <= 50 + len(s._table)  # overshoot of at most the braking distance
+    assert peak > 50 and peak <= 50 + len(s.table)  # overshoot of at most the braking distance
     assert s.pos == 0
 
 

@@ -856,7 +856,7 @@ def _cruising(b):
     """8 steps queued, the rotor's current step at top speed, the sweep's end far."""
     stp = b.node.stepper
     brd = b.board
-    top = len(stp._table) - 1
+    top = len(stp.table) - 1
     return (stp.level == top and brd.steps_pending() == 8 and abs(stp.target - stp.pos) > top
             and (brd.next_edge_us() - brd.last_edge_us()) & MASK == stp.interval_us(top))
 
@@ -868,7 +868,7 @@ def test_a_loop_held_up_less_than_the_step_queue_loses_no_step():
     assert b.tracking()
     node = b.node
     stp = node.stepper
-    top = len(stp._table) - 1
+    top = len(stp.table) - 1
     assert b.run(200000, lambda: _cruising(b))
     taken = b.board.steps_taken
     missed = node.sweeper.missed_slots
