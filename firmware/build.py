@@ -34,16 +34,18 @@ DEFAULT_PACKAGES = ("protocol", "firmware")
 HOST_ONLY = frozenset({"firmware/build.py", "firmware/flash.py"})
 # modules of native code only (viper): left out of a --march none build (the board then runs
 # the plain-Python loops that stand in for them)
-NATIVE_ONLY = frozenset({"protocol/fastloops.py", "firmware/faststep.py"})
+NATIVE_ONLY = frozenset({"protocol/fastloops.py", "firmware/faststep.py",
+                         "firmware/fastpeak.py"})
 # Plain Python compiled whole to machine code for the architecture (-X emit=native): the
 # integer estimator, the hostless master's loop, and the node's per-pass path (the sweep,
 # the peak detector, the node's poll, the board). The same source is bytecode elsewhere
 # (CPython, the WebAssembly port load the .py; with --march none they stay bytecode). One
 # epoch on the emulated Pico: 2722 µs as bytecode, 1707 µs native (intpose_pico_bench); one
-# sweep pass 4427 -> 2407 µs (instrumented, firmware/README.md). The stepper and its queue
-# are bytecode again: the sweep's steps go through firmware.faststep (viper) now, only
-# homing's one step at a time through Stepper.step, and their native code cost 9 KB of a
-# heap the node needs (firmware/README.md, "A refill in machine code").
+# sweep pass 4427 -> 2407 µs (instrumented, firmware/README.md). The stepper, its queue and
+# the detector's plain per-sample path (firmware.peakbase) are bytecode: the sweep's steps
+# and samples go through viper code now (firmware.faststep, firmware.fastpeak), these only
+# in homing and the first sweep, and as native code they cost the heap the KB a second node
+# needs in the emulated-Pico tests (firmware/README.md, "Steps and samples in viper").
 EMIT_NATIVE = frozenset({"firmware/intpose.py", "firmware/hostless.py", "firmware/peak.py",
                          "firmware/sweeps.py", "firmware/node.py", "firmware/board.py",
                          "firmware/wire.py", "firmware/commands.py"})

@@ -75,6 +75,25 @@ try:
 except ImportError:  # pragma: no cover
     array = None
 
+from firmware.peakbase import (  # the constants' home: firmware.peakbase
+    EDGE_EXTRA,
+    F_AMB,
+    F_DIST,
+    F_GONE,
+    F_MISS,
+    F_SAT,
+    FLANK,
+    FLOOR,
+    GAP,
+    ITERATIONS,
+    JFLOOR,
+    MAX_RUNS,
+    MAX_WINDOW,
+    NOISE_SAMPLES,
+    PRIME,
+    XHALF,
+    PeakSamples,
+)
 from protocol.messages import (
     Q_AMBIENT,
     Q_DISTURBED,
@@ -86,25 +105,44 @@ from protocol.messages import (
 )
 from protocol.ticks import TICKS_MASK, const, ticks_diff
 
-GAP = const(2)            # samples a lobe may dip below the threshold without ending
-MIN_RUN = const(2)        # shorter runs are spikes
-MAX_RUNS = const(8)       # runs remembered per sweep (the weakest is forgotten first)
-MAX_WINDOW = const(60)    # largest centroid half-width, samples
-EDGE_EXTRA = const(2)     # window half-width = half the run width + this
-FLOOR = const(6)          # lowest threshold height above the baseline, counts
-JFLOOR = const(8)         # lowest disturbance threshold (change of off2 - off1), counts
-FLANK = const(8)          # samples per flank for the local baseline
-XHALF = const(16)         # exclusion half-width around a sweep's maximum before any lobe
-NOISE_SAMPLES = const(64)  # samples used for the noise estimate per sweep
-PRIME = const(32)         # first sweep: samples that set the noise before detection starts
-ITERATIONS = const(4)
+# PeakDetector.h, the per-sample state of a primed sweep for firmware.fastpeak's machine code
+# (the attributes of the same names are the truth outside a sweep: begin() loads them,
+# finish() and the next begin() store them back)
+_H_N = const(0)
+_H_CAP = const(1)
+_H_GOOD = const(2)
+_H_VMAX = const(3)
+_H_IMAX = const(4)
+_H_OPEN = const(5)
+_H_BELOW = const(6)
+_H_CS = const(7)
+_H_CE = const(8)
+_H_CP = const(9)
+_H_CDIP = const(10)
+_H_CMUL = const(11)
+_H_BASE = const(12)
+_H_THR = const(13)
+_H_JTHR = const(14)
+_H_JCUT = const(15)
+_H_JREF4 = const(16)
+_H_JSUM = const(17)
+_H_JCNT = const(18)
+_H_SATL = const(19)
+_H_NSAT = const(20)
+_H_NAMB = const(21)
+_H_NDIST = const(22)
+_H_NDTOT = const(23)
+_H_NMISS = const(24)
+_H_LEN = const(25)
+_H_NAMES = ("n", "capacity", "_good", "_vmax", "_imax", "_open", "_below", "_cs", "_ce", "_cp",
+            "_cdip", "_cmul", "_base", "thr", "jthr", "_jcut", "_jref4", "_jsum", "_jcnt",
+            "sat_level", "saturated_samples", "amb_samples", "disturbed", "disturbed_total",
+            "missed")
 
-# per-sample flags (PeakDetector.flg)
-F_SAT = const(1)    # the LED-on reading was at the rail
-F_AMB = const(2)    # an LED-off reading was at a rail (sat_level or 0)
-F_DIST = const(4)   # disturbed: the ambient light jumped within the triplet (interpolated)
-F_MISS = const(8)   # missed: no readings at this step, the node was busy (interpolated)
-F_GONE = const(12)  # F_DIST | F_MISS: no reading to use here
+try:  # machine code where the port has a native emitter (never on CPython, WebAssembly)
+    from firmware.fastpeak import add_slot as _add_slot_native
+except (ImportError, SyntaxError, ValueError):
+    _add_slot_native = None
 
 
 def _zeros(code, n):
@@ -113,7 +151,7 @@ def _zeros(code, n):
     return [0] * n
 
 
-class PeakDetector:
+class PeakDetector(PeakSamples):
     """Detector state for sweeps of up to ``capacity`` samples; all buffers made here.
 
     Feed ``add3(off1, on, off2, t)`` per step (or ``add(d, t, flags)`` with a ready
@@ -160,6 +198,10 @@ class PeakDetector:
         self._ocnt = 0
         self._wkf = 0   # the centroid window's first and last sample
         self._wkl = -1
+        # the per-sample path in machine code (firmware.fastpeak), for primed sweeps
+        self._native = _add_slot_native
+        self.h = _zeros("i", _H_LEN)
+        self._fast = False  # this sweep's state is in h (begin() .. finish())
         self._reset_result()
         self.begin()
 
@@ -200,6 +242,8 @@ class PeakDetector:
 
     def begin(self):
         """Start a sweep."""
+        if self._fast:
+            self._store()  # a sweep dropped without finish(): its counts are the truth
         if self.n > 16 and self.disturbed * 2 > self.n:
             # most of the last sweep was disturbed: start the reference again from a steady
             # light's j (0), never from a measured one (PWM locked to the step rate would
@@ -229,227 +273,49 @@ class PeakDetector:
         self.thr = self.threshold() if self.mad16 >= 0 else 32767
         self.jthr = self.jump_threshold()
         self._jcut = self.jthr << 1
+        if self._native is not None and self.mad16 >= 0 and self._jvalid:
+            self._load()
 
-    def _prime(self):
-        # first sweep ever: the disturbance threshold from the median change of off2 - off1
-        # and the reference from the median off2 - off1 (PWM edges among the first samples
-        # must set neither), the samples whose off2 - off1 is over the threshold from the
-        # reference marked disturbed; then baseline and MAD from the rest, then again
-        # without the samples above 10 sigma (a lobe among them would inflate the noise)
-        k = self.n
-        pe = self._pe
-        pj = self._pj
-        flg = self.flg
-        # median |x| * 1.18 = mean |x| (Gaussian), * 0.82: against the average reference
-        # (sqrt(1 + 1/3) / sqrt(2) of the spread against the last triplet)
-        self.jmad16 = (self._median_read(pe, k) * 16 * 247) >> 8
-        # the reference from the median off2 - off1, not the last triplet's: a PWM edge in
-        # the last one would make its +-J the reference, every steady triplet after it
-        # "disturbed" and the edges' +-J/2 the accepted samples (false lobes)
-        self._jref4 = self._median_read(pj, k) << 2
-        h = self.jmad16 >> 2
-        if h < JFLOOR:
-            h = JFLOOR
-        self._jsum = 0
-        self._jcnt = 0
-        ref = self._jref4 >> 2
-        for i in range(k):
-            if flg[i] & F_MISS:
-                continue
-            # each triplet against the reference (a change against the one before would
-            # flag the steady triplet after an edge, and never an edge in the first one)
-            e = pj[i] - ref
-            if e < 0:
-                e = -e
-            if e > h:
-                flg[i] |= F_DIST
-                self.disturbed += 1
-                self.disturbed_total += 1
-            if e <= h << 1:
-                self._jsum += e
-                self._jcnt += 1
-        self._refill()
-        self._update_noise(-1, -1, 32767, True)
-        self.thr = (self.base16 >> 4) + ((self.mad16 * 25) >> 5) + FLOOR
-        self._update_noise(-1, -1, self.thr, True)
-        self.thr = self.threshold()
-        self.jthr = self.jump_threshold()
-        self._jcut = self.jthr << 1
+    def _load(self):
+        """This sweep's per-sample state into h, for the machine code (by name: the code of
+        25 attribute copies each way cost the heap 2.5 KB of native code, once a sweep)."""
+        h = self.h
+        for i in range(_H_LEN):
+            h[i] = getattr(self, _H_NAMES[i])
+        h[_H_OPEN] = 1 if self._open else 0
+        h[_H_CAP] = self.capacity
+        self._fast = True
 
-    def _median_read(self, src, k):
-        """Median of src[i] over the first k samples that were read (a missed sample has no
-        triplet); 0 if none was. Insertion sort into _ps, once per boot (priming)."""
-        ps = self._ps
-        flg = self.flg
-        m = 0
-        for i in range(k):
-            if flg[i] & F_MISS:
-                continue
-            v = src[i]
-            j = m
-            while j > 0 and ps[j - 1] > v:
-                ps[j] = ps[j - 1]
-                j -= 1
-            ps[j] = v
-            m += 1
-        return ps[m >> 1] if m else 0
+    def _store(self):
+        """h back into the attributes (the sweep's end, or the plain path takes over)."""
+        h = self.h
+        for i in range(_H_LEN):
+            if i < _H_BASE or i > _H_JCUT and i != _H_SATL:  # the rest are read only
+                setattr(self, _H_NAMES[i], h[i])
+        self._open = h[_H_OPEN] != 0
+        self._fast = False
 
-    def _refill(self):
-        """Interpolate every disturbed sample so far between its good neighbours (priming:
-        they were marked afterwards); the largest good sample found again."""
-        val = self.val
-        flg = self.flg
-        g = -1
-        self._vmax = -32768
-        self._imax = -1
-        for i in range(self.n):
-            if flg[i] & F_GONE:
-                continue
-            d = val[i]
-            if g < i - 1:
-                self._fill(g, i, d)
-            g = i
-            if d > self._vmax:
-                self._vmax = d
-                self._imax = i
-        self._good = g
+    def count(self):
+        """Samples of this sweep so far (n, wherever the sweep's state is)."""
+        return self.h[_H_N] if self._fast else self.n
 
-    def add3(self, off1, on, off2, t):
-        """One step's triplet of readings (counts): LED off, on, off; t = the on reading's
-        ticks. Flags the rail and a jump of the ambient light (see the module docstring)."""
-        f = 0
-        sl = self.sat_level
-        if on >= sl:
-            f = F_SAT
-        if off1 >= sl or off2 >= sl or off1 <= 0 or off2 <= 0:
-            f |= F_AMB  # at either rail: the difference is clipped
-        j = off2 - off1
-        if not self._jvalid:
-            self._jref4 = j << 2
-            self._jvalid = 1
-        e = j - (self._jref4 >> 2)
-        if e < 0:
-            e = -e
-        if self.mad16 < 0:  # priming: every change kept for the median (see _prime),
-            i = self.n      # against the last triplet only (an edge spoils two, not more)
-            if i < PRIME:
-                self._pe[i] = e
-                self._pj[i] = j
-            self._jref4 = j << 2
-        else:
-            if e <= self._jcut:  # the statistics: cut at 2 jthr (~6 sigma), not biased
-                self._jsum += e
-                self._jcnt += 1
-            if e > self.jthr:
-                f |= F_DIST  # the reference stays: a disturbed j never becomes it
-            else:
-                self._jref4 += ((j << 2) - self._jref4) >> 1
-        self.add((on + on - off1 - off2 + 1) >> 1, t, f)
-
-    def add(self, d, t, f=0):
-        """One sample: d = LED-on minus LED-off (counts), t = ticks, f = F_* flags (1: the
-        LED-on reading was at the rail)."""
-        i = self.n
-        if i >= self.capacity:
-            self.overflow = True
-            return
-        val = self.val
-        self.tim[i] = t
-        self.flg[i] = f
-        self.n = i + 1
-        if f:
-            if f & F_SAT:
-                self.saturated_samples += 1
-            if f & F_AMB:
-                self.amb_samples += 1
-            if f & F_GONE:
-                if f & F_DIST:
-                    self.disturbed += 1
-                    self.disturbed_total += 1
-                else:
-                    self.missed += 1
-                val[i] = self._base  # a placeholder until the next good sample
-                if i == PRIME - 1 and self.mad16 < 0:
-                    self._prime()
+    def add_slot(self, off1, on, off2, t, missed):
+        """A sample slot: ``missed`` slots that passed unseen (``add(0, t, F_MISS)`` each),
+        then the slot's triplet (``add3``). In machine code for a primed sweep where the port
+        has it (firmware.fastpeak: ~300 µs of native code a slot on the emulated Pico)."""
+        if self._fast:
+            r = self._native(self.h, self.val, self.tim, self.flg, off1, on, off2, t, missed)
+            if r == 0:
                 return
-        val[i] = d
-        g = self._good
-        if g < i - 1:
-            self._fill(g, i, d)
-        self._good = i
-        if d > self._vmax:
-            self._vmax = d
-            self._imax = i
-        if i == PRIME - 1 and self.mad16 < 0:
-            self._prime()
-        if d > self.thr:
-            if self._open:
-                self._below = 0
-                self._ce = i
-                if d > self._cp:
-                    self._cp = d
-                self._valley(d)
-            else:
-                self._open = True
-                self._below = 0
-                self._cs = i
-                self._ce = i
-                self._cp = d
-                self._cdip = 0
-                self._cmul = 0
-        elif self._open:
-            self._valley(d)
-            self._below += 1
-            if self._below > GAP:
-                self._close()
-
-    def _fill(self, g, i, d):
-        """Disturbed samples g+1 .. i-1: linear between the good samples g and i (value d);
-        before the first good sample, d itself."""
-        val = self.val
-        if g < 0:
-            for k in range(i):
-                val[k] = d
-            return
-        v0 = val[g]
-        span = i - g
-        dv = d - v0
-        for k in range(1, span):
-            val[g + k] = v0 + (dv * k) // span
-
-    def _valley(self, d):
-        # a fall below 30 % of the run's peak, then a rise above 70 % of it: two lobes
-        # merged into one run (hysteresis wide enough that noise on a skirt does not trip it)
-        h = d - self._base
-        p = self._cp - self._base
-        if self._cdip:
-            if 10 * h > 7 * p:
-                self._cmul = 1
-        elif 10 * h < 3 * p:
-            self._cdip = 1
-
-    def _close(self):
-        self._open = False
-        if self._ce - self._cs + 1 < MIN_RUN:
-            self.spikes += 1
-            return
-        self.last_end = self._ce
-        k = self._nruns
-        if k >= MAX_RUNS:
-            # full: replace the weakest if this one is stronger
-            w = 0
-            for j in range(1, MAX_RUNS):
-                if self._rp[j] < self._rp[w]:
-                    w = j
-            if self._rp[w] >= self._cp:
+            h = self.h
+            if r == 2:  # the open run ended with this sample
+                self._close_run(h[_H_CS], h[_H_CE], h[_H_CP], h[_H_CMUL])
                 return
-            k = w
-        else:
-            self._nruns = k + 1
-        self._rs[k] = self._cs
-        self._re[k] = self._ce
-        self._rp[k] = self._cp
-        self._rmul[k] = self._cmul
+            self._store()  # the sweep is full: the plain path (it counts the overflow)
+        while missed > 0:  # (no range object: allocation-free on MicroPython)
+            self.add(0, t, F_MISS)
+            missed -= 1
+        self.add3(off1, on, off2, t)
 
     def _update_jumps(self):
         """Smooth this sweep's mean |change of off2 - off1| into jmad16."""
@@ -468,6 +334,8 @@ class PeakDetector:
         period: samples per full turn when the sweep overlaps itself (a full scan), so that
         the same lobe seen at both ends is not taken for a second target; 0 otherwise.
         """
+        if self._fast:
+            self._store()
         if self._open:
             self._close()
         self._reset_result()

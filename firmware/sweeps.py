@@ -15,7 +15,7 @@ cut by the sweep's end) or hinted, whichever is newer, moved on by the HINT's ra
 ``hint_max_age_ms``. A full sweep that has seen a whole lobe stops early and tracks it.
 """
 
-from firmware.peak import F_MISS, PeakDetector
+from firmware.peak import PeakDetector
 from firmware.stepgen import Q_DEPTH, Q_HEAD, Q_LAST, Q_N, Q_TAKEN
 from firmware.stepper import S_LVL, S_MOV, S_POS, S_TGT
 from protocol import messages as M
@@ -109,11 +109,7 @@ class Sweeper:
         self._led_off()
         settle()
         off2 = adc() >> 4
-        pk = self.peak
-        while missed > 0:  # (no range object: allocation-free on MicroPython)
-            pk.add(0, t, F_MISS)
-            missed -= 1
-        pk.add3(off1, on, off2, t)
+        self.peak.add_slot(off1, on, off2, t, missed)
 
     def tick(self, now):
         """One pass of a sweep; returns µs until the next pass is due.
@@ -126,7 +122,7 @@ class Sweeper:
         self.sample(0)
         pk = self.peak
         st = self._stepper
-        if self.full and pk.last_end >= 0 and pk.n - pk.last_end > _EARLY \
+        if self.full and pk.last_end >= 0 and pk.count() - pk.last_end > _EARLY \
                 and not self.braking:
             # a full sweep has seen a whole lobe: stop here and track it (a second
             # lobe, if any, is found by the tracking sweeps' multiple-peak check)
@@ -166,7 +162,7 @@ class Sweeper:
             self.sample(missed)
             sampled = True
             self._slots = j + 1
-            if self.full and pk.last_end >= 0 and pk.n - pk.last_end > _EARLY \
+            if self.full and pk.last_end >= 0 and pk.count() - pk.last_end > _EARLY \
                     and not self.braking:
                 # a full sweep has seen a whole lobe: stop here and track it (a second
                 # lobe, if any, is found by the tracking sweeps' multiple-peak check)

@@ -404,8 +404,27 @@ def batch(k):
 b2 = batch(2)
 b8 = batch(8)
 from firmware import steprun
+from firmware.peak import PeakDetector
+def slot_cost(native):
+    # a sample slot's detector work (PeakDetector.add_slot, the triplet of a primed sweep;
+    # firmware.fastpeak's machine code or the plain add3), µs a call
+    pk = PeakDetector(1656)
+    if not native:
+        pk._native = None
+    for sw in range(2):
+        pk.begin()
+        tt = 0
+        for i in range(60):
+            on = 200 + (900 if 25 <= i < 31 else 0) + (i * 7) % 5
+            t = tk()
+            pk.add_slot(200 + i % 3, on, 201 + i % 2, t, 1 if i % 9 == 4 else 0)
+            tt += td(tk(), t)
+        pk.finish(0)
+    return tt / 60, pk._native is not None
+sp, _n = slot_cost(False)
+sf, nat_pk = slot_cost(True)
 print('@@step', plan, push_retire, ticks, put, sync, tot / 200, empty, b2, b8,
-      1 if steprun.run_steps_native is not None else 0)
+      1 if steprun.run_steps_native is not None else 0, sp, sf, 1 if nat_pk else 0)
 """
 
 
@@ -427,7 +446,7 @@ def step_costs() -> dict:
     for line in text.splitlines():
         if line.startswith("@@step "):
             keys = ("plan", "push_retire", "ticks", "put", "sync", "step", "empty",
-                    "batch2", "batch8", "native")
+                    "batch2", "batch8", "native", "slot_plain", "slot_fast", "native_pk")
             return dict(zip(keys, (float(v) for v in line[7:].split()), strict=True))
     raise RuntimeError(f"no step costs from the emulated Pico: {text[-400:]!r}")
 
@@ -522,6 +541,9 @@ def main() -> int:
           f"{bool(sc['native'])}), µs a step: 2 at a time {sc['batch2']:.0f}, 8 at a time "
           f"{sc['batch8']:.0f} = {sc['batch2'] * 0.24:.0f}% / {sc['batch8'] * 0.24:.0f}% of "
           f"the CPU at 2400 steps/s")
+    print(f"  a sample slot's detector work (PeakDetector.add_slot, µs a call): plain "
+          f"{sc['slot_plain']:.0f}, machine code (firmware.fastpeak, loaded: "
+          f"{bool(sc['native_pk'])}) {sc['slot_fast']:.0f}")
     for nodes, baud in ((1, 115200), (3, 115200), (3, 230400)):
         t1 = time.perf_counter()
         eng = _engine(nodes, baud)

@@ -51,7 +51,9 @@ def test_every_module_is_compiled(built):
     assert (built / "protocol/crc16.mpy").read_bytes()[2] == 0
     # the refill's viper batch likewise; its plain twin and the stepper stay bytecode
     assert (built / "firmware/faststep.mpy").read_bytes()[2] == 0x13
-    for rel in ("firmware/steprun.mpy", "firmware/stepper.mpy", "firmware/stepgen.mpy"):
+    assert (built / "firmware/fastpeak.mpy").read_bytes()[2] == 0x13
+    for rel in ("firmware/steprun.mpy", "firmware/stepper.mpy", "firmware/stepgen.mpy",
+                "firmware/peakbase.mpy"):
         assert (built / rel).read_bytes()[2] == 0, rel
 
 

@@ -1,0 +1,211 @@
+"""The viper modules' source (firmware.fastpeak, firmware.faststep) run on CPython with
+stand-ins for viper's typed pointers (ptr8/ptr16/ptr32: unsigned reads of 8/16 bits, the
+buffer's own integers written back) equals the plain paths they replace: the detector's
+add/add3 per slot over random sweeps (lobes, noise, ambient jumps, rails, missed slots, an
+overflow, a dropped sweep), and steprun's batch and sync over random step sequences. This
+checks the code's logic; the compiled machine code is held to the same plain paths on the
+emulated Pico (tests/rp2040/test_rp2040_fastpeak.py, tests/rp2040/test_rp2040_steprun.py)."""
+
+from __future__ import annotations
+
+import math
+import random
+import sys
+import types
+from array import array
+from pathlib import Path
+
+import pytest
+
+import firmware.peak as peak_mod
+from firmware.peak import PeakDetector
+from firmware.stepgen import StepQueue
+from firmware.stepper import Stepper
+from firmware.steprun import retire_pulled, run_steps
+from protocol.ticks import TICKS_MASK
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+class _Ptr:
+    """A viper pointer into a buffer: reads the element's low ``bits`` unsigned (ptr32: as
+    viper's signed int), writes the value's low bits in the buffer's own integer type."""
+
+    def __init__(self, buf, bits: int) -> None:
+        self.b = buf
+        self.bits = bits
+        self.signed = isinstance(buf, array) and buf.typecode in "bhil"
+
+    def _wrap(self, v: int, signed: bool) -> int:
+        v &= (1 << self.bits) - 1
+        if signed and v >= 1 << (self.bits - 1):
+            v -= 1 << self.bits
+        return v
+
+    def __getitem__(self, i: int) -> int:
+        return self._wrap(self.b[i], self.bits == 32)
+
+    def __setitem__(self, i: int, v: int) -> None:
+        self.b[i] = self._wrap(v, self.signed)
+
+
+class _Reg:
+    """ptr32(address): a hardware register; keeps what was written."""
+
+    def __init__(self) -> None:
+        self.words: list[int] = []
+
+    def __setitem__(self, i: int, v: int) -> None:
+        self.words.append(v)
+
+
+_REGS: dict[int, _Reg] = {}
+
+
+def _ptr(bits: int):
+    def make(x):
+        if isinstance(x, int):
+            return _REGS.setdefault(x, _Reg())
+        return _Ptr(x, bits)
+    return make
+
+
+def _load_viper(rel: str) -> dict:
+    """Execute a viper module's source as Python, its pointers the stand-ins above."""
+    mp = types.ModuleType("micropython")
+    mp.viper = lambda f: f
+    mp.const = lambda x: x
+    saved = sys.modules.get("micropython")
+    sys.modules["micropython"] = mp
+    try:
+        ns = {"ptr8": _ptr(8), "ptr16": _ptr(16), "ptr32": _ptr(32), "__name__": rel}
+        exec(compile((ROOT / rel).read_text(), rel, "exec"), ns)  # noqa: S102
+    finally:
+        if saved is None:
+            del sys.modules["micropython"]
+        else:
+            sys.modules["micropython"] = saved
+    return ns
+
+
+FASTPEAK = _load_viper("firmware/fastpeak.py")
+FASTSTEP = _load_viper("firmware/faststep.py")
+
+_STATE = ("n", "overflow", "last_end", "spikes", "saturated_samples", "amb_samples",
+          "disturbed", "disturbed_total", "missed", "base16", "mad16", "jmad16", "thr",
+          "jthr", "_jref4", "_nruns", "_good", "_imax", "_vmax", "found", "centre_q8", "t",
+          "amp", "width", "flags", "steer_q8", "clipped")
+
+
+def _snapshot(d: PeakDetector) -> tuple:
+    return (tuple(getattr(d, k) for k in _STATE), list(d.val[:d.n]), list(d.tim[:d.n]),
+            bytes(d.flg[:d.n]), list(d._rs), list(d._re), list(d._rp), bytes(d._rmul))
+
+
+def _slots(rng: random.Random, n: int, kind: int):
+    """A sweep's slots: (off1, on, off2, missed) — a lobe, noise, PWM-like jumps, rails."""
+    c = rng.uniform(5, n - 5)
+    amp = rng.choice((0.0, 40.0, 300.0, 3000.0))
+    amb = rng.uniform(5, 300)
+    for i in range(n):
+        lobe = amp * math.exp(-((i - c) ** 2) / (2 * 2.7 ** 2))
+        o1 = amb + rng.gauss(0, 3)
+        o2 = amb + rng.gauss(0, 3)
+        if kind and rng.random() < 0.08:  # an ambient edge inside the triplet
+            o2 += rng.choice((-1, 1)) * rng.uniform(20, 400)
+        on = amb + lobe + rng.gauss(0, 3)
+        vals = [max(0, min(4095, int(round(v)))) for v in (o1, on, o2)]
+        if kind == 2 and rng.random() < 0.03:
+            vals[rng.randrange(3)] = rng.choice((0, 4095))  # a rail
+        miss = rng.choice((0, 0, 0, 1, 2)) if rng.random() < 0.3 else 0
+        yield vals[0], vals[1], vals[2], miss
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_fastpeak_source_equals_the_detector_s_plain_path(seed: int) -> None:
+    rng = random.Random(seed)
+    plain = PeakDetector(120)
+    fast = PeakDetector(120)
+    fast._native = FASTPEAK["add_slot"]  # the viper source, on the pointer stand-ins
+    plain.sat_level = fast.sat_level = rng.choice((4087, 3700))
+    fasts = 0
+    t = rng.randrange(TICKS_MASK)
+    for sweep in range(60):
+        n = rng.choice((18, 36, 60, 130))  # 130: past the capacity (an overflow)
+        kind = rng.randrange(3)
+        for d in (plain, fast):
+            d.begin()
+        fasts += fast._fast
+        assert fast._fast == (plain.mad16 >= 0)  # the plain path only until primed
+        for off1, on, off2, miss in _slots(rng, n, kind):
+            t = (t + 834 * (1 + miss)) & TICKS_MASK
+            for _ in range(miss):
+                plain.add(0, t, peak_mod.F_MISS)
+            plain.add3(off1, on, off2, t)
+            fast.add_slot(off1, on, off2, t, miss)
+            assert fast.count() == plain.n
+        if rng.random() < 0.1:
+            continue  # a sweep dropped without finish() (an abort): begin() again
+        assert plain.finish(0) == fast.finish(0)
+        assert _snapshot(plain) == _snapshot(fast), f"sweep {sweep}"
+    assert fasts > 40  # the machine code's path was the one taken
+
+
+def _pair_steps(rng: random.Random):
+    inv = rng.random() < 0.5
+
+    class Pin:
+        def on(self):
+            pass
+
+        def off(self):
+            pass
+
+        def value(self, v=None):
+            pass
+
+    a = Stepper(Pin(), Pin(), None, dir_invert=inv, pulse=lambda d, t: None)
+    b = Stepper(Pin(), Pin(), None, dir_invert=inv, pulse=lambda d, t: None)
+    return a, b, StepQueue(8), StepQueue(8)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_faststep_source_equals_steprun(seed: int) -> None:
+    rng = random.Random(seed)
+    a, b, qa, qb = _pair_steps(rng)
+    now = TICKS_MASK - 30_000
+    words: list[int] = []
+    txf = 0x50200010
+    reg = _REGS.setdefault(txf, _Reg())
+    reg.words.clear()
+    flevel = array("i", [0])
+    steps = 0
+    for _ in range(3000):
+        r = rng.random()
+        if r < 0.12:
+            tgt = a.pos + rng.randint(-120, 120)
+            a.move_to(tgt)
+            b.move_to(tgt)
+        elif r < 0.16:
+            a.stop_here()
+            b.stop_here()
+        elif r < 0.19:
+            gap = rng.randint(300, 3000)
+            a.match_interval(gap)
+            b.match_interval(gap)
+        elif r < 0.6:
+            lvl = rng.randint(0, qa.n)
+            flevel[0] = (lvl << 8) | 0x7F0F5  # state machine 1's TX field, others' fields
+            assert retire_pulled(qa.s, qa.ring, lvl) == \
+                FASTSTEP["retire_pulled"](qb.s, qb.ring, flevel, 8)
+            now = (now + rng.randint(0, 3000)) & TICKS_MASK
+            qa.expire(now)
+            qb.expire(now)
+        else:
+            room = rng.randint(0, 10)
+            k = run_steps(a.s, a.table, qa.s, qa.ring, room, now, words.append)
+            assert FASTSTEP["run_steps"](b.s, b.table, qb.s, qb.ring, room, now, txf) == k
+            steps += k
+        assert list(a.s) == list(b.s) and list(qa.s) == list(qb.s)
+        assert list(qa.ring) == list(qb.ring) and reg.words == words
+    assert steps > 1500
