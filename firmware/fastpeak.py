@@ -4,9 +4,9 @@ fill of interpolated samples, the open lobe's run and valley), with typed pointe
 detector's buffers and its hot state (``PeakDetector.h``, the _H_* indices of firmware.peak).
 Only boards with a native emitter load this module (the rp2 port, from the ``-march=armv6m``
 .mpy that `make firmware` builds); everywhere else the import fails and the detector keeps its
-plain methods, which are the reference: tests/firmware/test_fastpeak.py runs this source on
-CPython (pointer stand-ins) and tests/rp2040/test_rp2040_fastpeak.py the machine code on the
-emulated Pico against them.
+plain methods (firmware.peakbase), which are the reference: tests/firmware/test_viper_twins.py
+runs this source on CPython (pointer stand-ins) and tests/rp2040/test_rp2040_fastpeak.py the
+machine code on the emulated Pico against them.
 
 Only a primed detector's sweep comes here (PeakDetector.begin: after the first sweep's
 priming), so neither the priming nor the reference's start is handled. Returns 0 (done),

@@ -302,7 +302,7 @@ class PeakDetector(PeakSamples):
     def add_slot(self, off1, on, off2, t, missed):
         """A sample slot: ``missed`` slots that passed unseen (``add(0, t, F_MISS)`` each),
         then the slot's triplet (``add3``). In machine code for a primed sweep where the port
-        has it (firmware.fastpeak: ~300 µs of native code a slot on the emulated Pico)."""
+        has it (firmware.fastpeak: 153 -> 56 µs a slot on the emulated Pico, firmware/README.md)."""
         if self._fast:
             r = self._native(self.h, self.val, self.tim, self.flg, off1, on, off2, t, missed)
             if r == 0:

@@ -16,7 +16,7 @@ are the same).
 
 Why: one step through Stepper.step -> StepGen.pulse -> StepQueue.push -> sm.put cost 118 µs of
 native code on the emulated Pico, nearly all attribute traffic and calls (firmware/README.md,
-"A refill in machine code"). On a port with a native emitter (rp2) ``run_steps_native`` is
+"Steps and samples in viper"). On a port with a native emitter (rp2) ``run_steps_native`` is
 firmware.faststep's viper twin of this loop (typed pointers into the same arrays, the FIFO
 register written directly); CPython, the WebAssembly port and SimBoard run this one, and
 tests/firmware/test_steprun.py holds it to Stepper.step, tests/rp2040 the twin to it.
