@@ -54,7 +54,9 @@ def _nodes(s: dict) -> list:
 # Passed in one run of session 4; the fresh-clone CI's run and session 5's got 17 of the 20
 # poses in 3 emulated s. Session 6 tried bus.offline_after_s = 0.25 (offline only after that
 # long without an answer too; the default is 0): still 17 -- the Picos left 7-9 POLLs in a
-# row unanswered, more than 0.25 s. Non-strict with that reason.
+# row unanswered, more than 0.25 s. Non-strict with that reason. Session 8 (the step path and
+# the detector's slot in viper): passed (XPASS) in the fresh-clone CI beside a CPU hog, with
+# nodes still going offline for a while ("missed 3 POLLs"); one run is not yet a pass.
 @pytest.mark.xfail(strict=False, reason="session 6: 17 of 20 poses in 3 emulated s: a sweeping "
                    "Pico skips many POLL slots it cannot make (slot_late, counted), at times "
                    "7-9 in a row (> 0.25 s), and the daemon marks it offline")
