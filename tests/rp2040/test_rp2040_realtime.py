@@ -8,11 +8,9 @@ from __future__ import annotations
 
 import pytest
 
-from host.loopback.config import LoopbackConfig
 from host.loopback.rp2040 import measure as M
-from host.loopback.rp2040.engine import Rp2040Engine
-from host.loopback.rp2040.flashing import flash_image
 from host.loopback.rp2040.repl import raw_finish, raw_start
+from tests.rp2040.grace import stopped_in_grace
 
 INTERVALS = (1000, 745, 620, 542, 488, 447, 417, 417, 417, 417, 417, 417, 488, 620, 1000)
 
@@ -52,17 +50,7 @@ b.bus_release()
 
 @pytest.fixture(scope="module")
 def board():
-    img = flash_image(1)
-    cfg = LoopbackConfig(nodes=1, virtual_time=True)
-    eng = Rp2040Engine(cfg, images={1: str(img)}, record=True, rotor0=[0])
-    try:
-        buf = bytearray()
-        while b"starting in" not in buf and eng.t < 6_000_000:  # stop main.py in its grace
-            eng.advance_to(eng.t + 20_000)
-            buf += eng.cdc_take(1)
-        yield eng
-    finally:
-        eng.close()
+    yield from stopped_in_grace(record=True)
 
 
 def _run(eng) -> tuple[list[str], list[list]]:
