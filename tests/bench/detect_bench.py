@@ -122,10 +122,12 @@ def figures(quick: bool, sweeps: int) -> dict:
     return out
 
 
-def _pico_node(flicker: float, pwm: float, record: bool = False, hidden: bool = False):
+def _pico_node(flicker: float, pwm: float, record: bool = False, hidden: bool = False,
+               rotor0: int = 1560):
     """One emulated Pico node (address 1) brought up to SCANNING under the room light (1500
     counts ambient, 100 Hz flicker and 20 % 1 kHz PWM of the given heights), a static robot
-    at 20 dB SNR (or hidden): (engine, probe, link, the robot's true stepper angle)."""
+    at 20 dB SNR (or hidden), its rotor starting at step ``rotor0``: (engine, probe, link, the
+    robot's true stepper angle)."""
     from firmware.simboard import SimBoard
     from host.loopback.config import LoopbackConfig
     from host.loopback.probe import BusProbe
@@ -140,7 +142,7 @@ def _pico_node(flicker: float, pwm: float, record: bool = False, hidden: bool = 
     optics = {"ambient": 1500.0, "flicker": flicker, "flicker_hz": 100.0, "pwm": pwm,
               "pwm_duty": 0.2, "pwm_hz": 1000.0}
     cfg = LoopbackConfig(nodes=1, virtual_time=True, speed=0.0, noise=noise, optics=optics)
-    eng = Rp2040Engine(cfg, images={1: str(flash_image(1))}, record=record, rotor0=[1560])
+    eng = Rp2040Engine(cfg, images={1: str(flash_image(1))}, record=record, rotor0=[rotor0])
     try:
         if hidden:
             eng.world.hidden.add(0)
@@ -188,29 +190,33 @@ def pico_sigma(flicker: float, n: int, pwm: float = 0.0) -> dict:
             "wall_s": time.perf_counter() - t0}
 
 
-def pico_hidden(pwm: float, seconds: float) -> dict:
+def pico_hidden(pwm: float, seconds: float, rotor0: int = 1560, wall_s: float = math.inf
+                ) -> dict:
     """False bearings on the emulated Pico with the robot hidden (no LED return) under 20 %
-    1 kHz PWM light of ``pwm`` counts, over ``seconds`` emulated s of SCANNING: each bearing
-    the node publishes (a new measurement sequence number without Q_NONE) is false. Sweeps
-    counted as full turns of the rotor (its STEP edges / steps a turn)."""
+    1 kHz PWM light of ``pwm`` counts, over ``seconds`` emulated s of SCANNING (or until
+    ``wall_s`` of wall time, whichever ends first): each bearing the node publishes (a new
+    measurement sequence number without Q_NONE) is false. Sweeps counted as full turns of the
+    rotor (its STEP edges / steps a turn). Another ``rotor0`` (the rotor's start) is another
+    trial: the PWM edges fall at other rotor angles (README: two runs, 1560 and 400)."""
     from protocol import messages as m
 
     t0 = time.perf_counter()
-    eng, probe, link, _ = _pico_node(0.0, pwm, record=True, hidden=True)
+    eng, probe, link, _ = _pico_node(0.0, pwm, record=True, hidden=True, rotor0=rotor0)
     try:
         start = eng.t
         steps = 0
         false: set[int] = set()
-        while eng.t < start + seconds * 1e6:
+        while eng.t < start + seconds * 1e6 and time.perf_counter() - t0 < wall_s:
             f = probe.get_bearing(1)
             link.wait(0.05)
             if f is not None and f.kind == m.BEARING and not f.payload[m.F_QUAL] & m.Q_NONE:
                 false.add(f.payload[m.F_MSEQ])
             steps += sum(1 for e in eng.events if e[2] == "S")
             eng.events.clear()
+        emu_s = (eng.t - start) / 1e6
     finally:
         eng.close()
-    return {"false": len(false), "sweeps": steps / SPT, "emu_s": seconds,
+    return {"false": len(false), "sweeps": steps / SPT, "emu_s": emu_s,
             "wall_s": time.perf_counter() - t0}
 
 
