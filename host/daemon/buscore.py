@@ -92,6 +92,11 @@ class Reply:
     #: POLL: seconds from the POLL's last byte to the start of this reply's slot (the node
     #: built it no earlier: a tighter lower bound for its clock map); 0 for other requests
     offset_s: float = 0.0
+    #: POLL: the POLL's late_us (s): by the timing contract (SPEC 1.1) the node's ``now`` is
+    #: its slot's start and it sends no later than this after it, so ``now`` is at most this
+    #: after the slot's start as the host reckons it (an upper bound for the clock map that
+    #: does not depend on when the host read the reply); inf for other requests
+    late_s: float = float("inf")
 
 
 @dataclass
@@ -110,6 +115,7 @@ class _Expected:
     rounds: int = 0
     got: Counter[int] | None = None
     last: int = -1  # the slot of the newest reply matched (slots run 0 .. rounds * N - 1)
+    late_s: float = float("inf")  # the POLL's late_us
 
     def poll_match(self, src: int) -> float | None:
         """The slot offset of ``src``'s next reply to this POLL, None if none is owed.
@@ -140,8 +146,9 @@ class ReplyMatcher:
     nothing in flight is ``late[address]`` (its request had timed out, or it answered twice).
     """
 
-    def __init__(self, addresses: Iterable[int]) -> None:
+    def __init__(self, addresses: Iterable[int], byte_time_s: float = 0.0) -> None:
         self.known = frozenset(addresses)
+        self.byte_time_s = byte_time_s  # wire time of one byte (0: unknown / not paced)
         self.decoder = FrameDecoder()
         self.echoes = 0
         self.unsolicited = 0
@@ -161,13 +168,15 @@ class ReplyMatcher:
         self._expected = _Expected(addr, seq, kind, t_tx, tx_len, self.bad_frames())
 
     def expect_poll(self, addrs: Iterable[int], seq: int, t_tx: float, tx_len: int,
-                    first_s: float, slot_s: float, rounds: int) -> None:
+                    first_s: float, slot_s: float, rounds: int,
+                    late_s: float = float("inf")) -> None:
         """A POLL (``tx_len`` bytes, sent at ``t_tx``) asks ``addrs`` for ``rounds`` replies
-        each, in slots ``slot_s`` apart from ``first_s`` after its last byte."""
+        each, in slots ``slot_s`` apart from ``first_s`` after its last byte, each begun at
+        most ``late_s`` (its late_us) after its slot's start."""
         a = tuple(addrs)
         self._expected = _Expected(m.ADDR_BROADCAST, seq, m.POLL, t_tx, tx_len,
                                    self.bad_frames(), addrs=a, first_s=first_s,
-                                   slot_s=slot_s, rounds=rounds, got=Counter())
+                                   slot_s=slot_s, rounds=rounds, got=Counter(), late_s=late_s)
 
     def poll_counts(self) -> Counter[int]:
         """Replies matched so far to the POLL in flight, per address."""
@@ -194,26 +203,35 @@ class ReplyMatcher:
 
     def feed_all(self, data: bytes, t_rx: float) -> list[Reply]:
         """Take one received chunk; every reply to the request in flight it completed (one,
-        or for a POLL as many as the slots whose frames ended in it)."""
-        # wire length of the newest complete frame (the clock's bound subtracts its duration)
-        rx_len = 0
+        or for a POLL as many as the slots whose frames ended in it).
+
+        Each reply's ``t_rx`` is when its own last byte can have arrived at the latest: the
+        chunk's time less the wire time of the bytes after it (they came over the line after
+        it, one byte time each, ``byte_time_s``), so a chunk holding a whole POLL's replies
+        still bounds each one's arrival; its ``rx_len`` is its own wire length."""
+        bt = self.byte_time_s
+        out: list[Reply] = []
         start = 0
-        while True:
+        end = len(data)
+        while start < end:
             z = data.find(0, start)
-            if z < 0:
+            if z < 0:  # the tail: a frame still being received
+                self.decoder.feed(data[start:] if start else data)
+                self._since_delim += end - start
                 break
+            # one delimiter at a time: the frame (if any) it completes is known by position
+            seg = data[start:z + 1] if start or z + 1 < end else data
             rx_len = self._since_delim + z - start + 1
             self._since_delim = 0
             start = z + 1
-        self._since_delim += len(data) - start
-        out: list[Reply] = []
-        for f in self.decoder.feed(data):
-            off = self._match(f)
-            if off is not None:
-                e = self._expected
-                assert e is not None
-                out.append(Reply(frame=f, kind=e.kind, t_tx=e.t_tx, tx_len=e.tx_len, t_rx=t_rx,
-                                 rx_len=rx_len, offset_s=off))
+            for f in self.decoder.feed(seg):
+                off = self._match(f)
+                if off is not None:
+                    e = self._expected
+                    assert e is not None
+                    out.append(Reply(frame=f, kind=e.kind, t_tx=e.t_tx, tx_len=e.tx_len,
+                                     t_rx=t_rx - (end - start) * bt, rx_len=rx_len,
+                                     offset_s=off, late_s=e.late_s))
         return out
 
     def _match(self, f: Frame) -> float | None:
@@ -326,7 +344,7 @@ class BusCore:
         idx = list(indices) if indices is not None else list(range(len(beacons)))
         self.tracks = {b.address: NodeTrack(b.address, i, b.heading_rad, wrap_bits)
                        for i, b in zip(idx, beacons, strict=True)}
-        self.matcher = ReplyMatcher(self.tracks)
+        self.matcher = ReplyMatcher(self.tracks, byte_time_s)
         self.clock = clock
         self.byte_time_s = byte_time_s
 
@@ -384,6 +402,8 @@ class BusCore:
         bt = self.byte_time_s
         lo = self.clock.from_mono(reply.t_tx) + reply.tx_len * bt + reply.offset_s
         hi = self.clock.from_mono(reply.t_rx) - reply.rx_len * bt
+        if hi > lo + reply.late_s:  # the timing contract bounds it tighter (a POLL's slot)
+            hi = lo + reply.late_s
         resets = tr.clock.resets
         h_now = tr.clock.observe(now_ticks, lo, hi)
         if tr.clock.resets != resets:

@@ -234,6 +234,7 @@ class BusMaster:
         self.guard_s = max(GUARD_BYTES * backend.byte_time_s, GUARD_MIN_S)
         self._quiet_until = -math.inf
         self._reply: asyncio.Future[Reply] | None = None
+        self._paused = False  # reading stopped while a POLL's slots run (bus.batch_reads)
         self._seq = 0
         self._stopping = False
         self._wake: asyncio.Future[None] | None = None
@@ -285,6 +286,7 @@ class BusMaster:
     async def open(self) -> None:
         """Open the link once; LinkError if it cannot be opened."""
         self.transport, self.protocol = await self.backend.open(lambda: _BusProtocol(self))
+        self._paused = False  # a fresh transport reads
         self.link_up = True
         self.link_opens += 1
         self.core.matcher.new_link()
@@ -641,19 +643,29 @@ class BusMaster:
         matcher = self.core.matcher
         t_tx = loop.time()
         matcher.expect_poll(sched.addresses, seq, t_tx, len(data),
-                            sched.first_us * 1e-6, sched.slot_us * 1e-6, sched.rounds)
+                            sched.first_us * 1e-6, sched.slot_us * 1e-6, sched.rounds,
+                            sched.late_us * 1e-6)
         on_cycle = self.on_cycle
         if on_cycle is not None:
             on_cycle(True)
+        resume = None
         try:
             self._send(data, t_tx)
             self.polls += 1
+            if self.cfg.batch_reads:
+                # read again when the last slot begins: its reply ends the POLL when it
+                # arrives, as it would reply by reply
+                resume = self._read_after(t_tx + len(data) * 10.0 / self.line_baud
+                                          + sched.slot_offset_s(sched.replies - 1))
             await fut
         except TimeoutError:
             self.poll_timeouts += 1
             self._quiet_until = loop.time() + self.guard_s
         finally:
             timer.cancel()
+            if resume is not None:
+                resume.cancel()
+                self._resume_reading()
             self._cycle_fut = None
             counts = matcher.poll_counts()
             self.poll_bad_frames += matcher.settle()
@@ -684,6 +696,30 @@ class BusMaster:
                 due.append(n)
         for k in range(0, len(due), m.HINTS_MAX_NODES):
             await self._hints(due[k:k + m.HINTS_MAX_NODES])
+
+    def _read_after(self, t_mono: float) -> asyncio.TimerHandle | None:
+        """Stop reading the port until ``t_mono`` (bus.batch_reads: the POLL's last slot
+        begins then, every earlier slot's reply waiting in the port's buffer, read in one
+        go: two wake-ups per POLL, not one per reply). Each reply's arrival is still bounded by the
+        bytes after it (ReplyMatcher.feed_all) and its clock map by the timing contract
+        (Reply.late_s). Returns the timer that resumes reading (None: cannot pause)."""
+        tr = self.transport
+        if tr is None or tr.is_closing():
+            return None
+        try:
+            tr.pause_reading()
+        except (NotImplementedError, AttributeError, RuntimeError):
+            return None  # a transport that cannot pause: read as the bytes come
+        self._paused = True
+        return asyncio.get_running_loop().call_at(t_mono, self._resume_reading)
+
+    def _resume_reading(self) -> None:
+        if not self._paused:
+            return
+        self._paused = False
+        tr = self.transport
+        if tr is not None and not tr.is_closing():
+            tr.resume_reading()
 
     async def _hints(self, nodes: list[NodeLink]) -> None:
         """One HINTS broadcast (v2, never answered) for ``nodes``: the line is then quiet

@@ -90,6 +90,8 @@ class BusConfig:
     poll_rounds: int = 1  # v2: each POLL asks every node for this many bearings
     #: v2: how late a node may start in its slot (its loop's jitter); widens every slot
     slot_margin_s: float = 500e-6
+    #: v2: read the port once a POLL's schedule is over, not as each reply arrives
+    batch_reads: bool = True
 
 
 #: estimator.publish: when poses go out (EstimatorConfig.publish)
@@ -368,6 +370,7 @@ def _bus(raw: dict[str, Any], p: str = "bus.", d: BusConfig | None = None) -> Bu
         poll_rounds=_int(raw, "poll_rounds", p, d.poll_rounds, lo=1, hi=255),
         slot_margin_s=_num(raw, "slot_margin_us", p, d.slot_margin_s * 1e6, lo=0.0,
                            hi=100_000.0) / 1e6,
+        batch_reads=_bool(raw, "batch_reads", p, d.batch_reads),
     )
     _no_extra(raw, p)
     if cfg.reprobe_max_s < cfg.reprobe_min_s:

@@ -145,7 +145,7 @@ class ReplaySource:
                 self.core.matcher.settle()
                 self.core.matcher.expect_poll(p[m.P_ADDRS:], f.seq, t, len(data),
                                               p[m.P_FIRST] * 1e-6, p[m.P_SLOT] * 1e-6,
-                                              p[m.P_ROUNDS])
+                                              p[m.P_ROUNDS], p[m.P_LATE] * 1e-6)
                 continue
             if f.dst == m.ADDR_BROADCAST or f.dst not in self.core.tracks:
                 continue

@@ -2,7 +2,7 @@
 
     python -m tests.bench.cpu_bench [--seconds 20] [--clients 50] [--cases 3,32x2]
                                     [--time-scale S] [--shares] [--profile PATH]
-                                    [--coalesce S] [--unix]
+                                    [--coalesce S] [--unix] [--per-reply]
 
 The daemon runs in this process; each bus is a CPython loopback (``sim://``, its own child
 process, the real firmware) at 230400 baud with protocol v2; the clients are one child process
@@ -40,7 +40,9 @@ share (to show the rest independently of the estimator's own speed).
 ``--publish bearing`` runs with ``estimator.publish = "bearing"`` (a pose per bearing;
 the default, the daemon's, is ``cycle``: a pose per POLL); ``--unix`` has the clients
 connect to the unix socket instead of TCP (a send to a unix socket costs about half a
-loopback TCP send here).
+loopback TCP send here); ``--per-reply`` runs with ``bus.batch_reads = false`` (the port read
+as each POLL reply arrives: one event-loop wake-up per reply; the default reads it once a
+POLL's slots are over).
 """
 
 from __future__ import annotations
@@ -90,10 +92,12 @@ def site_32x2(clock: str = "", time_scale: float = 0.0) -> tuple[list[dict], lis
 
 
 def config_for(case: str, tmp: str, port: int, time_scale: float = 0.0,
-               coalesce_s: float = 0.0, publish: str = "cycle") -> dict:
+               coalesce_s: float = 0.0, publish: str = "cycle",
+               batch_reads: bool = True) -> dict:
     data: dict = {"server": {"listen": f"127.0.0.1:{port}", "unix": os.path.join(tmp, "s"),
                              "coalesce_s": coalesce_s},
-                  "log_level": "warning", "bus": {"rate_hz": 50.0},
+                  "log_level": "warning",
+                  "bus": {"rate_hz": 50.0, "batch_reads": batch_reads},
                   "estimator": {"publish": publish}}
     if case == "3":
         data["bus"]["url"] = f"sim://?nodes=3&seed=1&baud={BAUD}"
@@ -244,13 +248,13 @@ async def run(case: str, seconds: float, clients: int, cfg: Any = None,
 
 def run_case(case: str, seconds: float, clients: int, time_scale: float,
              shares: bool = False, profile: str = "", coalesce_s: float = 0.0,
-             unix: bool = False, publish: str = "cycle") -> dict:
+             unix: bool = False, publish: str = "cycle", batch_reads: bool = True) -> dict:
     """One case on the wall clock, or (one bus, ``time_scale`` > 0) on the emulated clock."""
     split = CpuShares() if shares else None
     tmp = tempfile.mkdtemp(prefix="optiloc-cpu-")
     emulated = time_scale > 0
     cfg = config_from_dict(config_for(case, tmp, _free_port(), time_scale if emulated else 0.0,
-                                      coalesce_s, publish))
+                                      coalesce_s, publish, batch_reads))
     if not emulated:
         return asyncio.run(run(case, seconds, clients, cfg, shares=split,
                                profile=profile, unix=unix))
@@ -285,6 +289,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="server.coalesce_s (default 0: the daemon's default, every turn)")
     ap.add_argument("--publish", choices=("cycle", "bearing"), default="cycle",
                     help="estimator.publish (default cycle, the daemon's: a pose per POLL)")
+    ap.add_argument("--per-reply", action="store_true",
+                    help="bus.batch_reads = false: the port read as each POLL reply arrives "
+                         "(default: once a POLL's slots are over, the daemon's default)")
     ap.add_argument("--unix", action="store_true",
                     help="the clients connect to the unix socket (default: TCP on 127.0.0.1)")
     args = ap.parse_args(argv)
@@ -292,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     for case in args.cases.split(","):
         r = run_case(case, args.seconds, args.clients, args.time_scale, args.shares,
                      f"{args.profile}.{case}.pstats" if args.profile else "", args.coalesce,
-                     args.unix, args.publish)
+                     args.unix, args.publish, not args.per_reply)
         cpu = 100 * r["cpu"]
         per_k = cpu / (r["bearings"] / 1000) if r["bearings"] else float("nan")
         load = " ".join(f"{v:.2f}" for v in os.getloadavg())
@@ -305,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
               f"bearings/s, {r['poses']:.0f} poses/s; {per_k:.1f}% per 1000 bearings/s; "
               f"{r['online']} online at the end; loopback max lag {r['lag']} ms; "
               f"server.coalesce_s {args.coalesce:g}; estimator.publish {args.publish}; "
+              f"bus.batch_reads {str(not args.per_reply).lower()}; "
               f"load average {load}")
         if r["shares"]:
             print_shares(r)

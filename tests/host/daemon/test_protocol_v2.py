@@ -127,6 +127,48 @@ def test_a_reply_after_an_empty_slot_takes_its_own_rounds_slot_and_ends_the_poll
     assert rm.feed_all(b2(2, 4), 10.04) == [] and rm.late[2] == 1  # no slot left for it
 
 
+def test_a_chunk_of_several_replies_bounds_each_ones_arrival_by_the_bytes_after_it():
+    """Read in one go (bus.batch_reads), a POLL's replies each get the chunk's time less the
+    wire time of the bytes that came after them, and their own wire length."""
+    bt = 10 / 115200
+    rm = ReplyMatcher([1, 2, 3], byte_time_s=bt)
+    rm.expect_poll([1, 2, 3], 9, 10.0, 20, 1e-4, 3e-3, 1, late_s=5e-4)
+    f1, f2, f3 = b2(1, 9, n=70000), b2(2, 9), b2(3, 9, a=1 << 20)
+    got = rm.feed_all(b"\x00" + f1 + f2 + f3[:5], 10.01) + rm.feed_all(f3[5:], 10.02)
+    assert [r.frame.src for r in got] == [1, 2, 3]
+    assert [r.t_rx for r in got] == [pytest.approx(10.01 - (len(f2) + 5) * bt),
+                                     pytest.approx(10.01 - 5 * bt), 10.02]
+    assert [r.rx_len for r in got] == [len(f1), len(f2), len(f3)]  # (a leading 0x00: idle)
+    assert all(r.late_s == 5e-4 for r in got)
+
+
+def test_a_poll_replys_clock_bound_is_its_slots_start_plus_late_us():
+    """However late the host reads a POLL's reply, the node sent it at most late_us after its
+    slot's start (SPEC 1.1): the clock map gets that upper bound, not the read's time; a
+    reply read as it arrived keeps its own, tighter one."""
+    beacons = [BeaconConfig(1, (0.0, 0.0))]
+    bt = 10 / 115200
+    frame = b2(1, 3, now=7_000_000)
+    lo = 50.0 + 20 * bt + 2e-4  # the POLL's end + slot 0's offset
+    arrived = lo + 2e-4 + len(frame) * bt  # sent 0.2 ms into its slot
+    seen = []
+    for t_read in (arrived, arrived + 0.02):
+        core = BusCore(beacons, Clock(), byte_time_s=bt)
+        clock = core.tracks[1].clock
+        observe = clock.observe
+
+        def spy(ticks, lo_, hi_, observe=observe):
+            seen.append((lo_, hi_))
+            return observe(ticks, lo_, hi_)
+
+        clock.observe = spy
+        core.matcher.expect_poll([1], 3, 50.0, 20, 2e-4, 3e-3, 1, late_s=5e-4)
+        (r,) = core.matcher.feed_all(frame, t_read)
+        assert isinstance(core.bearing(r), Bearing)
+    assert seen[0] == (pytest.approx(lo), pytest.approx(lo + 2e-4))
+    assert seen[1] == (pytest.approx(lo), pytest.approx(lo + 5e-4))
+
+
 def test_bearing2_becomes_the_same_bearing_as_bearing():
     beacons = [BeaconConfig(1, (0.0, 0.0), heading_rad=0.5)]
     core = BusCore(beacons, Clock(), byte_time_s=10 / 115200)
@@ -148,10 +190,13 @@ def test_bearing2_becomes_the_same_bearing_as_bearing():
 
 def test_config_protocol_keys_are_checked():
     cfg = load_config(None, {"bus.protocol": 1, "bus.poll_rounds": 4,
-                             "bus.slot_margin_us": 0})
-    assert (cfg.bus.protocol, cfg.bus.poll_rounds, cfg.bus.slot_margin_s) == (1, 4, 0.0)
+                             "bus.slot_margin_us": 0, "bus.batch_reads": False})
+    assert (cfg.bus.protocol, cfg.bus.poll_rounds, cfg.bus.slot_margin_s,
+            cfg.bus.batch_reads) == (1, 4, 0.0, False)
+    assert load_config(None, {}).bus.batch_reads
     for key, bad in (("bus.protocol", 3), ("bus.protocol", 0), ("bus.poll_rounds", 0),
-                     ("bus.poll_rounds", 256), ("bus.slot_margin_us", -1)):
+                     ("bus.poll_rounds", 256), ("bus.slot_margin_us", -1),
+                     ("bus.batch_reads", "yes")):
         with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
             load_config(None, {key: bad})
 
@@ -293,6 +338,56 @@ def test_a_poll_with_an_empty_slot_ends_at_its_last_slots_reply(tmp_path):
         assert d.bus.bus_info()["poll_timeouts"] == d.bus.poll_timeouts
     _emulated(tmp_path, "sim://?nodes=3&seed=8", body,
               **{"bus.offline_after": 10_000, "bus.rate_hz": 2000.0})
+
+
+@pytest.mark.parametrize("batch", [True, False])
+def test_batch_reads_take_a_polls_replies_in_two_reads_and_keep_the_clock_bounds(tmp_path,
+                                                                                 batch):
+    """8 nodes at 115200: with bus.batch_reads the port is read when the last slot begins
+    (every earlier reply in one chunk) and when its reply is in, not once per reply; each
+    reply's clock-map bound lies within late_us (500 µs) of its slot's start, as when read
+    reply by reply. (Without the contract's bound, slot 0's reply, read ~7 ms after it
+    arrived, would put its node's clock ~3.5 ms late.)"""
+    class Chunks(Sink):
+        rx = 0
+
+        def wire(self, t, d, data):
+            self.rx += d == "rx"
+
+    chunks = Chunks()
+    samples = []
+
+    async def body(d):
+        assert await _wait(lambda: _tracking(d))
+        for tr in d.bus.core.tracks.values():
+            observe = tr.clock.observe
+
+            def spy(ticks, lo, hi, observe=observe):
+                samples.append((lo, hi - lo))
+                return observe(ticks, lo, hi)
+
+            tr.clock.observe = spy
+        await asyncio.sleep(0.5)  # the new samples settle the maps' buckets
+        samples.clear()
+        p0, c0 = d.bus.polls, chunks.rx
+        await asyncio.sleep(1.0)
+        return d.bus.polls - p0, chunks.rx - c0
+
+    ring = [(round(5 * math.cos(k * math.pi / 4), 4), round(-2 + 5 * math.sin(k * math.pi / 4),
+                                                              4)) for k in range(8)]
+    url = "sim://?nodes=8&seed=5&beacons=" + ";".join(f"{x},{y}" for x, y in ring)
+    polls, rx = _emulated(tmp_path, url, body, sinks=lambda cfg: [chunks],
+                          **{"bus.batch_reads": batch, "beacons": [
+                              {"address": k + 1, "position": list(p)}
+                              for k, p in enumerate(ring)]})
+    assert polls > 20 and len(samples) > 6 * polls
+    per_poll = rx / polls
+    assert per_poll <= 2.5 if batch else per_poll >= 6.0, per_poll
+    # every upper bound within late_us of the slot's start; read reply by reply, most are the
+    # replies' own arrivals (tighter), read late the contract bounds all but the last slot's
+    assert max(hi for _, hi in samples) <= 5e-4 + 1e-6  # (Unix seconds: 0.2 µs steps)
+    by_contract = sum(abs(hi - 5e-4) < 1e-6 for _, hi in samples) / len(samples)
+    assert by_contract >= 0.8 if batch else by_contract <= 0.5, by_contract
 
 
 def test_a_v2_session_records_and_replays_from_its_bus_bytes(tmp_path):

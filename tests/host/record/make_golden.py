@@ -148,14 +148,18 @@ async def record_loopback(name: str, out: Path, tmp: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--source", choices=("fake", "loopback"), default="loopback")
+    ap.add_argument("--replay-only", action="store_true",
+                    help="keep the recordings, write only the poses their replay gives (a "
+                         "change to how the daemon's input path reads the same bus bytes)")
     ap.add_argument("names", nargs="*", default=list(SCENARIOS))
     args = ap.parse_args(argv)
     GOLDEN.mkdir(exist_ok=True)
     for name in args.names:
         out = GOLDEN / f"{name}.mcap"
-        with tempfile.TemporaryDirectory() as tmp:
-            rec_fn = record_loopback if args.source == "loopback" else record_fake
-            asyncio.run(rec_fn(name, out, tmp))
+        if not args.replay_only:
+            with tempfile.TemporaryDirectory() as tmp:
+                rec_fn = record_loopback if args.source == "loopback" else record_fake
+                asyncio.run(rec_fn(name, out, tmp))
         rec = read_recording(out)
         poses, stats = asyncio.run(replay_poses(rec))
         write_poses(GOLDEN / f"{name}.poses.jsonl", poses)
