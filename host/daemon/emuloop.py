@@ -5,8 +5,7 @@ When the nodes are emulated slower than real time, the daemon runs in this loop:
 retries, and the host clock that stamps poses (Unix time = the clock's ``t0_unix`` + emulated
 seconds) then run on the nodes' time, whatever the wall clock does.
 
-The loop is the default selector loop with two changes: ``time()`` reads the clock (once
-before a pass's wait and once after it: that pass's callbacks share the second), and its
+The loop is the default selector loop with two changes: ``time()`` reads the clock, and its
 selector converts waits. asyncio hands the selector a timeout in loop seconds (here: emulated);
 waiting that long on the wall clock would wake far too early on a slow emulation and then spin
 with ever shorter waits. The selector instead asks the clock's writer to wake it at the
@@ -43,9 +42,6 @@ class EmulatedTimeSelector(selectors.DefaultSelector):  # type: ignore[misc, val
     def __init__(self, clock: EmulatedClock) -> None:
         super().__init__()
         self.clock = clock
-        #: the loop's time (emulated s) as first read in this pass of the loop, None: not yet
-        #: (EmulatedClockLoop.time); a pass's callbacks share it, as libuv's loop time
-        self.now_s: float | None = None
         self.waits = 0  # real select() calls that may sleep
         self.wakes = 0  # of which ended by the clock's FIFO
         self._fifo = clock.wake_fd
@@ -58,7 +54,6 @@ class EmulatedTimeSelector(selectors.DefaultSelector):  # type: ignore[misc, val
             self._fifo = None
 
     def select(self, timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
-        self.now_s = None  # the loop's time is read afresh after the wait
         if timeout is not None and timeout <= 0:
             return self._filter(super().select(0))
         clock = self.clock
@@ -109,24 +104,11 @@ class EmulatedClockLoop(asyncio.SelectorEventLoop):
     def __init__(self, clock: EmulatedClock) -> None:
         self.clock = clock
         self.unix_epoch = clock.t0_unix
-        self._sel = EmulatedTimeSelector(clock)
-        super().__init__(self._sel)
+        super().__init__(EmulatedTimeSelector(clock))
         self._clock_resolution = 1e-6  # the clock counts µs
 
     def time(self) -> float:
-        """The emulated time, read once before the pass's wait and once after it: the
-        callbacks of a pass all see the time the wait ended (as libuv's loop does; a read
-        costs µs, and the daemon asks ~7 times a bearing). Time does not stand still: the
-        next pass reads it again."""
-        sel = self._sel
-        t = sel.now_s
-        if t is None:
-            t = sel.now_s = self.clock.now_us() / 1e6
-        return t
-
-    def _run_once(self) -> None:
-        self._sel.now_s = None  # the pass's timeout is reckoned from the time now
-        super()._run_once()  # type: ignore[misc]
+        return self.clock.now_us() / 1e6
 
     def close(self) -> None:
         super().close()

@@ -128,16 +128,13 @@ def test_host_clock_on_the_emulated_loop_is_epoch_plus_emulated_seconds(writer):
     writer.publish(3_000_000)
     loop = EmulatedClockLoop(EmulatedClock(writer.path))
 
-    async def main() -> tuple[float, float, float]:
+    async def main() -> tuple[float, float]:
         c = HostClock()
         a = c.now()
         writer.publish(3_500_000)
-        same = c.now()  # a pass of the loop shares one reading of the clock (libuv's way)
-        await asyncio.sleep(0)  # the next pass reads it again
-        return a, same, c.now()
+        return a, c.now()
 
     with asyncio.Runner(loop_factory=lambda: loop) as runner:
-        a, same, b = runner.run(main())
+        a, b = runner.run(main())
     assert a == pytest.approx(1_700_000_003.0)
-    assert same == a
     assert b - a == pytest.approx(0.5)
