@@ -78,9 +78,9 @@ class Geom1:
 
     def slots_of(self, order: list[int]) -> tuple[np.ndarray, ...]:
         """For _svec1, the constants of the pairs of slots of the beacons `order` (_colex1's
-        order): (the beacons (k,), slot a (M,), slot b, the baselines' dx, dy from a to b,
+        order): (slot a's beacon (M,), slot b's beacon, the baselines' dx, dy from a to b,
         r_min). Kept per order (the ranking by range changes seldom from one epoch to the
-        next), at most 256 of them."""
+        next: 2% of the cost bench's ring epochs), at most 256 of them."""
         key = tuple(order)
         hit = self._slots.get(key)
         if hit is None:
@@ -89,13 +89,19 @@ class Geom1:
             b = np.array(self.beacons, dtype=float).reshape(-1, 2)
             idx = np.array(order, dtype=np.intp)
             ia, ib = _colex1(len(order))
-            d = b[idx[ib]] - b[idx[ia]]
+            ja, jb = idx[ia], idx[ib]
+            d = b[jb] - b[ja]
             dx, dy = d[:, 0].copy(), d[:, 1].copy()
-            hit = (idx, ia, ib, dx, dy, R_MIN_REL * np.sqrt(dx * dx + dy * dy))
+            hit = (ja, jb, dx, dy, R_MIN_REL * np.sqrt(dx * dx + dy * dy))
             for a in hit:
                 a.flags.writeable = False
             self._slots[key] = hit
         return hit
+
+    @cached_property
+    def xy(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The beacons' x and y apart (one index each instead of two in the loops over them)."""
+        return tuple(b[0] for b in self.beacons), tuple(b[1] for b in self.beacons)
 
 
 def geom1(g: PairGeometry) -> Geom1:
@@ -247,6 +253,8 @@ _S_MAX2 = S_MAX * S_MAX
 #: Beyond this many beacons with bearings the searches take their pairs from _svec1 (numpy,
 #: ~60 µs for 496 pairs here) rather than _best1's loop (~1 µs a pair that passes its bound).
 _SVEC_MIN = 16
+#: Above this s⁴ = sin⁴(θ_b − θ_a), num / s⁴ cannot overflow (num ≤ 8 d², d < 1e50).
+_S4_SAFE = 1e-200
 
 
 @lru_cache(maxsize=64)
@@ -275,25 +283,42 @@ def _svec1(th: Vec, g: Geom1, fro: bool, order: list[int]) -> np.ndarray:
     round differently from tri1's; _pick1 lets _best1 decide between near-equal ones.
     Singular: t_a or t_b ≤ r_min (as T·s_ab ≤ r_min·s_ab², which also takes parallel rays,
     s_ab = 0); |s_ab| < SIN_EPS with s_ab ≠ 0 gives S > S_MAX (S ≥ d / (2 |s_ab|))."""
-    idx, ia, ib, dx, dy, rs0 = g.slots_of(order)
-    t = np.array(th)[idx]
+    ja, jb, dx, dy, rs0 = g.slots_of(order)
+    t = np.array(th)  # every beacon's (NaN where none: no pair of `order` gathers those)
     s, c = np.sin(t), np.cos(t)
-    sa, sb, ca, cb = s[ia], s[ib], c[ia], c[ib]
-    sab = ca * sb - sa * cb
-    ta = sb * dx - cb * dy
-    tb = sa * dx - ca * dy
+    sa, sb, ca, cb = s[ja], s[jb], c[ja], c[jb]
+    # in place where a product is used once (each saves an array: ~2-3 µs an epoch in all)
+    sab = ca * sb
+    sab -= sa * cb
+    ta = sb * dx
+    ta -= cb * dy
+    tb = sa * dx
+    tb -= ca * dy
     s2 = sab * sab
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        ta2, tb2 = ta * ta, tb * tb
-        if fro:
-            num = ta2 + tb2
-        else:
-            c2, n2 = c * c, s * s
-            num = (np.maximum(ta2 * c2[ib], tb2 * c2[ia])
-                   + np.maximum(ta2 * n2[ib], tb2 * n2[ia]))
-        sv = num / (s2 * s2)
-        ok = np.minimum(ta * sab, tb * sab) > rs0 * s2
-    return np.where(ok, sv, _INF)
+    ta2, tb2 = ta * ta, tb * tb
+    if fro:
+        num = ta2 + tb2
+    else:
+        c2, n2 = c * c, s * s
+        num = np.maximum(ta2 * c2[jb], tb2 * c2[ja])
+        num += np.maximum(ta2 * n2[jb], tb2 * n2[ja])
+    s4 = s2 * s2
+    # Only the division by s⁴ can raise (zero for parallel rays, or an overflow): numpy's
+    # errstate costs ~8 µs an epoch here, so it is entered only where s⁴ comes near that
+    # (the products above are bounded: |sin|, |cos| ≤ 1 times baselines).
+    if np.minimum.reduce(s4) > _S4_SAFE:
+        sv = np.divide(num, s4, out=num)
+    else:
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            sv = np.divide(num, s4, out=num)
+    # singular where min(t_a, t_b) · s_ab ≤ r_min · s_ab² (every number here is finite, so
+    # ≤ is the complement of the > a pair must pass)
+    ta *= sab
+    tb *= sab
+    np.minimum(ta, tb, out=ta)
+    s2 *= rs0
+    np.putmask(sv, ta <= s2, _INF)
+    return sv
 
 
 def _pick1(th: Vec, g: Geom1, fro: bool, order: list[int], sv: np.ndarray, k: int
@@ -330,24 +355,11 @@ def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
     if ref is None:  # a rough reference: the best pair among the first K0 beacons with bearings
         f1 = _best1(th, g, fro, have[:K0])
         ref = None if f1 is None else (f1.x, f1.y)
+    if len(have) > _SVEC_MIN:
+        return _wide1(th, have, g, fro, ref)
     ranked = _nearest_first1(have, g, ref)
     order = [i for _, i in ranked]
     k = min(K0, n)
-    # The rounds' pairs: with many beacons seeing the robot (a ring of 32 around it never cuts
-    # and takes every pair) all of them at once in numpy, each round a prefix (an epoch there
-    # ~600 -> ~190 µs an epoch here); with few, in Python, the first round alone if it cuts.
-    if len(order) > _SVEC_MIN:
-        sv = _svec1(th, g, fro, order)
-        # the rounds' bound from _svec1's least S of each round; the last round's pair from
-        # _pick1 (its S rounds as _best1's does, within _SMAT_TIE2: the bound, whose margin
-        # is 10%, decides as it would on _best1's S but where they straddle it by 1e-7)
-        while k < n and k < len(ranked):
-            m = float(sv[:k * (k - 1) // 2].min())
-            s = math.sqrt(m) if m <= _S_MAX2 else _INF
-            if ref is not None and s <= MARGIN * ranked[k][0]:
-                break
-            k = min(2 * k, n)
-        return _pick1(th, g, fro, order, sv, min(k, len(order)))
     sv = None
     best = _best1(th, g, fro, order[:k])
     while k < n:
@@ -361,6 +373,47 @@ def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
             sv = _svec1(th, g, fro, order)
         best = _pick1(th, g, fro, order, sv, min(k, len(order)))
     return best
+
+
+def _wide1(th: Vec, have: list[int], g: Geom1, fro: bool, ref: tuple[float, float] | None
+           ) -> Fix1 | None:
+    """_bounded1's rounds where more than _SVEC_MIN beacons have bearings (a ring of 32 around
+    the robot never cuts and takes every pair): all the pairs at once from _svec1, each round a
+    prefix of them (an epoch there ~600 -> ~190 µs here). The rounds' bound comes from _svec1's
+    least S of each round, the last round's pair from _pick1 (its S rounds as _best1's does,
+    within _SMAT_TIE2: the bound, whose margin is 10%, decides as it would on _best1's S but
+    where they straddle it by 1e-7). The ranking is _nearest_first1's (a stable sort by range
+    of the ascending `have`), sorted by key rather than as (range, beacon) tuples, and the
+    rounds' least S come from one reduceat over their new pairs, not a min per round."""
+    n = g.n
+    if ref is None:  # no ranking: index order, and no bound
+        order, rs, ix = have, None, None
+    else:
+        rx, ry = ref
+        bx, by = g.xy
+        rs = [_hypot(rx - bx[i], ry - by[i]) for i in have]
+        ix = sorted(range(len(have)), key=rs.__getitem__)
+        order = [have[j] for j in ix]
+    sv = _svec1(th, g, fro, order)
+    k = min(K0, n)
+    ks = []  # the rounds whose bound is asked: k beacons in, the (k+1)-th's range the bound
+    while k < n and k < len(order):
+        ks.append(k)
+        k = min(2 * k, n)
+    last = min(k, len(order))
+    if rs is not None and ix is not None and ks:
+        cuts = [j * (j - 1) // 2 for j in ks]
+        seg = np.minimum.reduceat(sv[:cuts[-1]], [0, *cuts[:-1]]).tolist()
+        m = _INF
+        for j, kk in enumerate(ks):
+            v = seg[j]
+            if v < m or v != v:  # the least so far (a NaN stays, as in numpy's min)
+                m = v
+            s = math.sqrt(m) if m <= _S_MAX2 else _INF
+            if s <= MARGIN * rs[ix[kk]]:
+                last = kk
+                break
+    return _pick1(th, g, fro, order, sv, last)
 
 
 def min_s1(th: Vec, have: list[int], g: Geom1, norm: str, ref: tuple[float, float] | None,
