@@ -743,7 +743,34 @@ def _ml_terms1(obs: list[tuple[float, float, float, float]], px: float, py: floa
     """What mlfix.ml_fix computes at p = (px, py) from the bearings obs (θ, 1/σ², bx, by), in
     its operations and order: the information (i00, i01, i11), the gradient (g0, g1) and the
     cost c0 (weight 0 at a beacon), and the backtracking's cost k (mlfix._cost: every weight).
-    One pass serves both a candidate's cost test and, once it is taken, the next step."""
+    One pass serves both a candidate's cost test and, once it is taken, the next step.
+
+    With no beacon within r_min of p (every weight in), k is c0, term by term, so the pass
+    leaves k out (~12% of its time on the cost bench's ring); meeting one, it starts again as
+    _ml_terms_near1."""
+    atan2, pi, two_pi = _atan2, _PI, _TWO_PI
+    i00 = i01 = i11 = g0 = g1 = c0 = 0.0
+    for z, w, bx, by in obs:
+        dx, dy = px - bx, py - by
+        r2 = dx * dx + dy * dy
+        if not r2 > r_min2:
+            return _ml_terms_near1(obs, px, py, r_min2)
+        r = (z - atan2(dy, dx) + pi) % two_pi - pi  # wrap1, inlined
+        hx, hy = -dy / r2, dx / r2
+        whx, why = w * hx, w * hy
+        i00 += whx * hx
+        i01 += whx * hy
+        i11 += why * hy
+        g0 += whx * r
+        g1 += why * r
+        c0 += w * (r * r)
+    return i00, i01, i11, g0, g1, c0, c0
+
+
+def _ml_terms_near1(obs: list[tuple[float, float, float, float]], px: float, py: float,
+                    r_min2: float) -> tuple[float, float, float, float, float, float, float]:
+    """_ml_terms1 where a beacon lies within r_min of p: its weight is 0 in the information,
+    the gradient and c0, not in k."""
     atan2, pi, two_pi = _atan2, _PI, _TWO_PI
     i00 = i01 = i11 = g0 = g1 = c0 = k = 0.0
     for z, wb, bx, by in obs:
@@ -769,7 +796,8 @@ def _ml_terms1(obs: list[tuple[float, float, float, float]], px: float, py: floa
 
 def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, float] | None,
             bounded: bool,
-            iterations: int = 6, r_min: float = 1e-6, tol: float = 1e-13
+            iterations: int = 6, r_min: float = 1e-6, tol: float = 1e-13,
+            weights: Vec | None = None
             ) -> tuple[float, float, tuple[float, float, float, float]] | None:
     """mlfix.ml_fix for one element, started from min_s1: (x, y, cov (c00, c01, c10, c11)) or
     None where it is not ok (fewer than two bearings, no pair, a singular information).
@@ -779,12 +807,14 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
     costs one pass, not two. With the first-that-falls backtracking and the last step where the
     cost stops resolving (mlfix's doc), a fix on the cost bench's tracks takes 4.4–4.8 steps and
     15–23 atan2 calls (the paper's 3 beacons – the warehouse's ~5 seeing), against 6 steps and
-    67–108 calls before."""
+    67–108 calls before. weights: 1/σ² of every beacon, made once by the caller (else here)."""
     f0 = min_s1(th, have, g, "inf", ref, bounded)
     if f0 is None or len(have) < 2:
         return None
-    bs = g.beacons
-    obs = [(th[i], 1.0 / sigma[i] ** 2, bs[i][0], bs[i][1]) for i in have]
+    bx, by = g.xy
+    if weights is None:
+        weights = [1.0 / v**2 for v in sigma]
+    obs = [(th[i], weights[i], bx[i], by[i]) for i in have]
     px, py = f0.x, f0.y
     r_min2 = r_min**2
     terms = _ml_terms1(obs, px, py, r_min2)
