@@ -281,3 +281,270 @@ def test_the_numpy_pass_over_all_pairs_picks_what_the_loop_over_them_picks() -> 
                 rounds += 1
     assert rounds > 1500
     assert ties > 20, f"only {ties} rounds had an exact tie to break"
+
+
+# ---------------------------------------------------------------- the ring's numpy passes
+def _ring(n: int = 32) -> np.ndarray:
+    """The cost bench's ring (host.sim.bench._cost_scene("ring")): every beacon sees."""
+    a = 2 * math.pi * np.arange(n) / n
+    return np.stack([5.0 * np.cos(a), -2.0 + 5.0 * np.sin(a)], axis=1)
+
+
+def _ring_events(epochs: int, seed: int):
+    """The robot on the ring's circle, round-robin bearings of all 32 (noise, some outliers,
+    some missing, a few synchronous epochs) and estimates: _events' shape."""
+    beacons = _ring()
+    path = parse_path("circle:0,-2,2")
+    rng = np.random.default_rng(seed)
+    ev: list[tuple] = []
+    t, k = 0.0, 0
+    while sum(e[0] == "est" for e in ev) < epochs:
+        pos = path.position(0.37 * path.lap_time(DEFAULT_SPEED) + t, DEFAULT_SPEED)
+        seen = range(len(beacons)) if rng.random() < 0.05 else [k % len(beacons)]
+        k += 1
+        for i in seen:
+            d = pos - beacons[i]
+            th = math.atan2(d[1], d[0]) + SIG * rng.standard_normal()
+            if rng.random() < 0.02:
+                th = math.nan
+            if rng.random() < 0.02:
+                th += 0.3
+            ev.append(("obs", t, int(i), th))
+        if rng.random() < 0.01:
+            ev.append(("lost", int(rng.integers(len(beacons)))))
+        ev.append(("est", t))
+        t += 1.0 / (50.0 * len(beacons))
+    return beacons, ev
+
+
+def _plain(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The float path with its per-beacon and per-pair loops in plain Python, as before the
+    numpy passes and shortcuts: every round of the pair search by _best1's loop over its
+    pairs (no _svec1), the late bearings through _aligned1's map, _fresh1's loop, the ML pass
+    that sums k itself."""
+    from host.estimator import scalar, single
+
+    def best_of_round(th, g, fro, order, sv, k):
+        return scalar._best1(th, g, fro, order[:k])
+
+    def fresh_loop(self, t):
+        lim = t - self.opts.max_age
+        have = [i for i in self._have if self._lat_t[i] >= lim]
+        th = self._nan.copy()
+        for i in have:
+            th[i] = self._lat[i]
+        return th, have
+
+    def shifted_by_map(self, th, have):
+        self._late_ref = self._aligned1(th, have) or {}
+        return bool(self._late_ref)
+
+    monkeypatch.setattr(scalar, "_SVEC_MIN", 10**9)
+    monkeypatch.setattr(scalar, "_svec1", lambda th, g, fro, order: None)
+    monkeypatch.setattr(scalar, "_pick1", best_of_round)
+    monkeypatch.setattr(scalar, "_ml_terms1", scalar._ml_terms_near1)
+    monkeypatch.setattr(single._Single, "_fresh1", fresh_loop)
+    monkeypatch.setattr(single.PairKF1, "_shifted1", shifted_by_map)
+    monkeypatch.setattr(single.PairKF1, "_lag1",
+                        lambda self, n: self._late_ref.get(n, single._NO_LAG))
+
+
+def _floats(est, ev) -> list[str]:
+    """Every estimate of the run as the daemon reads it, in repr (so -0.0 is not 0.0)."""
+    out = []
+    for e in ev:
+        if e[0] == "obs":
+            est.observe(e[1], e[2], np.array([e[3]]))
+        elif e[0] == "lost":
+            est.lost(e[1])
+        else:
+            out.append(repr(est.estimate(e[1]).floats()))
+    return out
+
+
+@pytest.mark.parametrize("layout", ["ring", "open", "line"])
+@pytest.mark.parametrize("method", ["mins-fixed", "mins-variable", "avg-variable", "ml-static",
+                                    "bearing-filter"])
+def test_the_numpy_passes_give_the_plain_loops_estimates_bit_for_bit(
+        method: str, layout: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where 17 or more beacons have bearings the float path takes the pair search's rounds
+    from one numpy pass (_wide1: _svec1, reduceat, _pick1), the min-S pair's lag terms for
+    its two beacons alone, and an ML pass without k: each estimate must be the plain loops'
+    (_plain), every float equal. The ring of the cost bench (all 32 see: the bound never
+    cuts), the open warehouse (it cuts at 8 or 16) and the line (near-singular pairs)."""
+    if layout == "ring":
+        beacons, ev = _ring_events(300, seed=3)
+    elif layout == "open":
+        beacons, ev = _events("open", 300, seed=4)
+    else:
+        beacons, ev = _LINE, []
+        rng = np.random.default_rng(6)
+        for k in range(300):
+            t = k * 0.002
+            pos = np.array([2.0 + 0.006 * k, 0.05 + 0.05 * math.sin(0.01 * k)])
+            d = pos - beacons[k % len(beacons)]
+            ev += [("obs", t, k % len(beacons), math.atan2(d[1], d[0])
+                    + SIG * rng.standard_normal()), ("est", t)]
+    fast = _floats(make_estimator(method, beacons, SIG, batch=1), ev)
+    with monkeypatch.context() as m:
+        _plain(m)
+        plain = _floats(make_estimator(method, beacons, SIG, batch=1), ev)
+    assert len(fast) == len(plain) == 300
+    for k, (a, b) in enumerate(zip(fast, plain, strict=True)):
+        assert a == b, f"{method} on the {layout}, epoch {k}"
+    valid = sum(s.startswith("EstimateFloats(valid=True") for s in fast)
+    assert valid > 200, f"only {valid} valid epochs: the comparison would prove little"
+
+
+def _svec_before(th, g, fro, order):
+    """_svec1 as it was (session 8): constants by slot, an errstate always, np.where."""
+    from host.estimator.geometry import R_MIN_REL
+    from host.estimator.scalar import _colex1
+
+    b = np.array(g.beacons, dtype=float).reshape(-1, 2)
+    idx = np.array(order, dtype=np.intp)
+    ia, ib = _colex1(len(order))
+    d = b[idx[ib]] - b[idx[ia]]
+    dx, dy = d[:, 0].copy(), d[:, 1].copy()
+    rs0 = R_MIN_REL * np.sqrt(dx * dx + dy * dy)
+    t = np.array(th)[idx]
+    s, c = np.sin(t), np.cos(t)
+    sa, sb, ca, cb = s[ia], s[ib], c[ia], c[ib]
+    sab = ca * sb - sa * cb
+    ta = sb * dx - cb * dy
+    tb = sa * dx - ca * dy
+    s2 = sab * sab
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ta2, tb2 = ta * ta, tb * tb
+        if fro:
+            num = ta2 + tb2
+        else:
+            c2, n2 = c * c, s * s
+            num = (np.maximum(ta2 * c2[ib], tb2 * c2[ia])
+                   + np.maximum(ta2 * n2[ib], tb2 * n2[ia]))
+        sv = num / (s2 * s2)
+        ok = np.minimum(ta * sab, tb * sab) > rs0 * s2
+    return np.where(ok, sv, math.inf)
+
+
+def test_the_numpy_pass_is_the_one_before_bit_for_bit() -> None:
+    """_svec1 computes each pair's S² as it did before its gathers by beacon, its products in
+    place and its errstate only near s⁴ = 0: every element equal (inf where singular). Random
+    layouts and rings, missing bearings, both norms, and rays exactly parallel (beacons in
+    line with the robot: s_ab = 0, the errstate's branch)."""
+    import warnings
+
+    from host.estimator.geometry import pair_geometry
+    from host.estimator.scalar import _svec1, geom1
+
+    rng = np.random.default_rng(12)
+    parallel = 0
+    for trial in range(300):
+        n = int(rng.choice([9, 17, 24, 32]))
+        if trial % 3 == 0:
+            beacons = _ring(n)
+        else:
+            beacons = rng.uniform(-10, 10, (n, 2))
+        robot = rng.uniform(-4, 4, 2)
+        if trial % 5 == 0:  # two more beacons on one ray from the robot: equal bearings
+            u = rng.normal(size=2)
+            beacons[:2] = robot + np.outer([2.0, 4.0], u / np.linalg.norm(u))
+        g = geom1(pair_geometry(beacons))
+        th = [math.atan2(robot[1] - by, robot[0] - bx) + (0 if trial % 5 == 0 and i < 2 else
+                                                          0.02 * rng.standard_normal())
+              for i, (bx, by) in enumerate(beacons)]
+        if trial % 5 == 0:
+            th[1] = th[0]
+        if rng.random() < 0.3:
+            for i in rng.choice(np.arange(2, n), n // 3, replace=False):
+                th[int(i)] = math.nan
+        order = [i for i in rng.permutation(n).tolist() if th[i] == th[i]]
+        for fro in (False, True):
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")  # the new pass must not warn where the old hid it
+                got = _svec1(th, g, fro, order)
+            want = _svec_before(th, g, fro, order)
+            assert got.tobytes() == want.tobytes(), (trial, fro)
+            parallel += bool(th[0] == th[1] and 0 in order and 1 in order)
+    assert parallel > 20
+
+
+def test_the_ml_pass_without_k_is_the_pass_with_it_bit_for_bit() -> None:
+    """_ml_terms1 leaves k out where no beacon lies within r_min (k is c0 then, term by term)
+    and hands over to _ml_terms_near1 (the pass as it was) where one does."""
+    from host.estimator.scalar import _ml_terms1, _ml_terms_near1
+
+    rng = np.random.default_rng(13)
+    near = 0
+    for trial in range(500):
+        n = int(rng.integers(2, 33))
+        b = rng.uniform(-8, 8, (n, 2))
+        obs = [(float(rng.uniform(-4, 4)), float(rng.uniform(1, 1e5)), float(x), float(y))
+               for x, y in b]
+        px, py = (float(v) for v in rng.uniform(-8, 8, 2))
+        if trial % 7 == 0:  # on a beacon
+            px, py = obs[int(rng.integers(n))][2:]
+            near += 1
+        got, want = _ml_terms1(obs, px, py, 1e-12), _ml_terms_near1(obs, px, py, 1e-12)
+        assert repr(got) == repr(want), trial
+    assert near > 50
+
+
+def test_the_wide_rounds_end_where_the_plain_rounds_end(monkeypatch: pytest.MonkeyPatch) -> None:
+    """_wide1 (17 or more beacons with bearings) takes its rounds' least S from one reduceat
+    over _svec1 and ranks by key: each search must end at the round pairsearch's plain
+    rounds end at (_nearest_first1's ranking, _best1 per round, the bound on its S) and give
+    that round's pair bit for bit. Random layouts, rings and lines of 17–32 beacons, the
+    reference a little off the robot, both norms; every ending (8, 16, all) is met."""
+    from host.estimator import scalar
+    from host.estimator.geometry import pair_geometry
+    from host.estimator.pairsearch import K0, MARGIN
+
+    ends: dict[int, int] = {}
+    picked: list[int] = []
+    pick = scalar._pick1
+
+    def recording(th, g, fro, order, sv, k):
+        picked.append(k)
+        return pick(th, g, fro, order, sv, k)
+
+    monkeypatch.setattr(scalar, "_pick1", recording)
+    rng = np.random.default_rng(14)
+    for trial in range(240):
+        n = int(rng.choice([17, 24, 32]))
+        kind = trial % 3
+        if kind == 0:
+            beacons = _ring(n) * rng.uniform(0.5, 3.0)
+        elif kind == 1:
+            beacons = rng.uniform(-12, 12, (n, 2))
+        else:  # a line: the pairs near it near-singular, the best often far down the ranking
+            beacons = np.array([[float(x), 0.0] for x in range(n // 2)]
+                               + [[float(x), 9.0 if x % 2 else -9.0]
+                                  for x in range(0, 2 * (n - n // 2), 2)])
+        g = scalar.geom1(pair_geometry(beacons))
+        robot = rng.uniform(-3, 3, 2) if kind != 2 else np.array([rng.uniform(1, 5), 0.05])
+        th = [math.atan2(robot[1] - by, robot[0] - bx) + SIG * rng.standard_normal()
+              for bx, by in beacons]
+        have = list(range(n))
+        ref = (float(robot[0] + 0.05 * rng.standard_normal()),
+               float(robot[1] + 0.05 * rng.standard_normal()))
+        for fro in (False, True):
+            ranked = scalar._nearest_first1(have, g, ref)
+            order = [i for _, i in ranked]
+            k = min(K0, n)
+            want = scalar._best1(th, g, fro, order[:k])
+            while k < n and k < len(ranked):
+                if want is not None and want.s <= MARGIN * ranked[k][0]:
+                    break
+                k = min(2 * k, n)
+                want = scalar._best1(th, g, fro, order[:k])
+            picked.clear()
+            got = scalar._wide1(th, have, g, fro, ref)
+            assert picked == [k], (trial, fro, picked, k)
+            ends[k] = ends.get(k, 0) + 1
+            assert (got is None) == (want is None), (trial, fro)
+            if want is not None:
+                assert (got.i, got.j, got.s, got.x, got.y, got.jac) == (
+                    want.i, want.j, want.s, want.x, want.y, want.jac), (trial, fro)
+    assert ends.get(8, 0) > 20 and ends.get(16, 0) > 20 and sum(
+        v for k, v in ends.items() if k > 16) > 20, ends
