@@ -267,6 +267,29 @@ def _colex1(k: int) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
+@lru_cache(maxsize=64)
+def _colex_ab1(k: int) -> tuple[tuple[int, int], ...]:
+    """_colex1's pairs of slots as (a, b) tuples of ints (no numpy scalar to convert)."""
+    a, b = _colex1(k)
+    return tuple(zip(a.tolist(), b.tolist(), strict=True))
+
+
+@lru_cache(maxsize=256)
+def _rounds1(n: int, m: int) -> tuple[tuple[int, ...], int, int, np.ndarray]:
+    """_wide1's rounds for N = n beacons, m of them with bearings (m > K0): the k of each
+    round whose bound is asked, the k of the round that ends without one, and for one
+    reduceat the pairs those rounds span and where each round's new pairs start."""
+    k = min(K0, n)
+    ks = []
+    while k < n and k < m:
+        ks.append(k)
+        k = min(2 * k, n)
+    cuts = [j * (j - 1) // 2 for j in ks]
+    starts = np.array([0, *cuts[:-1]], dtype=np.intp)
+    starts.flags.writeable = False
+    return tuple(ks), min(k, m), cuts[-1] if cuts else 0, starts
+
+
 def _svec1(th: Vec, g: Geom1, fro: bool, order: list[int]) -> np.ndarray:
     """S² of every pair of slots of the beacons `order` (all with bearings), in _colex1's
     order, inf where the pair is singular (tri1's tests): one numpy pass over all k(k−1)/2
@@ -332,12 +355,13 @@ def _pick1(th: Vec, g: Geom1, fro: bool, order: list[int], sv: np.ndarray, k: in
     m = float(head[f0])
     if not m <= _S_MAX2:
         return None
-    ia, ib = _colex1(len(order))
+    ab = _colex_ab1(len(order))
     close = head <= m * _SMAT_TIE2
-    # (mostly the least alone: one count instead of listing them)
-    near = [f0] if np.count_nonzero(close) == 1 else close.nonzero()[0].tolist()
+    if np.count_nonzero(close) == 1:  # mostly the least alone: one count instead of a list
+        a, b = ab[f0]
+        return _best1(th, g, fro, [order[a], order[b]])
     best = None
-    for a, b in sorted((int(ia[f]), int(ib[f])) for f in near):
+    for a, b in sorted(ab[f] for f in close.nonzero()[0].tolist()):
         fx = _best1(th, g, fro, [order[a], order[b]])
         if fx is not None and (best is None or fx.s < best.s):
             best = fx
@@ -395,15 +419,9 @@ def _wide1(th: Vec, have: list[int], g: Geom1, fro: bool, ref: tuple[float, floa
         ix = sorted(range(len(have)), key=rs.__getitem__)
         order = [have[j] for j in ix]
     sv = _svec1(th, g, fro, order)
-    k = min(K0, n)
-    ks = []  # the rounds whose bound is asked: k beacons in, the (k+1)-th's range the bound
-    while k < n and k < len(order):
-        ks.append(k)
-        k = min(2 * k, n)
-    last = min(k, len(order))
+    ks, last, span, starts = _rounds1(n, len(order))
     if rs is not None and ix is not None and ks:
-        cuts = [j * (j - 1) // 2 for j in ks]
-        seg = np.minimum.reduceat(sv[:cuts[-1]], [0, *cuts[:-1]]).tolist()
+        seg = np.minimum.reduceat(sv[:span], starts).tolist()
         m = _INF
         for j, kk in enumerate(ks):
             v = seg[j]
