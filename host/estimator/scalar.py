@@ -829,10 +829,10 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
     f0 = min_s1(th, have, g, "inf", ref, bounded)
     if f0 is None or len(have) < 2:
         return None
-    bx, by = g.xy
+    gx, gy = g.xy
     if weights is None:
         weights = [1.0 / v**2 for v in sigma]
-    obs = [(th[i], weights[i], bx[i], by[i]) for i in have]
+    obs = [(th[i], weights[i], gx[i], gy[i]) for i in have]
     px, py = f0.x, f0.y
     r_min2 = r_min**2
     terms = _ml_terms1(obs, px, py, r_min2)
