@@ -339,6 +339,7 @@ class PairKF1(_Single, PairKF):
         th, have = self._fresh1(self.t)
         if self.average:  # (th moved in place)
             late = self._aligned1(th, have) if self.align else None
+            moved = late is not None
         else:
             late = None
             moved = self.align and self._shifted1(th, have)
@@ -425,8 +426,8 @@ class PairKF1(_Single, PairKF):
     def _shifted1(self, th: Vec, have: list[int]) -> bool:
         """_aligned1's move of the late bearings of `th`, in place, without its map (the min-S
         pair needs the terms of two beacons: _lag1 gives them, in the same arithmetic): True
-        where one was late. Its loop without the map's tuple per beacon: ~4 µs less an epoch
-        on the cost bench's ring (31 late bearings)."""
+        where one was late. Its loop without the map's tuple per beacon: 20 -> 15 µs an epoch
+        on the cost bench's ring (31 late bearings; a profile's medians at load ~2.5)."""
         if not self._init:
             return False
         assert self.t is not None
