@@ -423,8 +423,11 @@ def _wide1(th: Vec, have: list[int], g: Geom1, fro: bool, ref: tuple[float, floa
         rx, ry = ref
         bx, by = g.xy
         rs = [_hypot(rx - bx[i], ry - by[i]) for i in have]
-        ix = sorted(range(len(have)), key=rs.__getitem__)
-        order = [have[j] for j in ix]
+        if len(have) == n:  # every beacon: slot i of `have` is beacon i
+            order = ix = sorted(have, key=rs.__getitem__)
+        else:
+            ix = sorted(range(len(have)), key=rs.__getitem__)
+            order = [have[j] for j in ix]
     sv = _svec1(th, g, fro, order)
     ks, last, span, starts = _rounds1(n, len(order))
     if rs is not None and ix is not None and ks:

@@ -494,8 +494,9 @@ def test_the_wide_rounds_end_where_the_plain_rounds_end(monkeypatch: pytest.Monk
     """_wide1 (17 or more beacons with bearings) takes its rounds' least S from one reduceat
     over _svec1 and ranks by key: each search must end at the round pairsearch's plain
     rounds end at (_nearest_first1's ranking, _best1 per round, the bound on its S) and give
-    that round's pair bit for bit. Random layouts, rings and lines of 17–32 beacons, the
-    reference a little off the robot, both norms; every ending (8, 16, all) is met."""
+    that round's pair bit for bit. Random layouts, rings and lines of 17–32 beacons (a quarter
+    with 3 bearings missing), the reference a little off the robot, both norms; every ending
+    (8, 16, all) is met."""
     from host.estimator import scalar
     from host.estimator.geometry import pair_geometry
     from host.estimator.pairsearch import K0, MARGIN
@@ -526,6 +527,10 @@ def test_the_wide_rounds_end_where_the_plain_rounds_end(monkeypatch: pytest.Monk
         th = [math.atan2(robot[1] - by, robot[0] - bx) + SIG * rng.standard_normal()
               for bx, by in beacons]
         have = list(range(n))
+        if trial % 4 == 3:  # some without a bearing
+            for i in rng.choice(n, 3, replace=False).tolist():
+                th[i] = math.nan
+                have.remove(i)
         ref = (float(robot[0] + 0.05 * rng.standard_normal()),
                float(robot[1] + 0.05 * rng.standard_normal()))
         for fro in (False, True):
@@ -540,6 +545,7 @@ def test_the_wide_rounds_end_where_the_plain_rounds_end(monkeypatch: pytest.Monk
                 want = scalar._best1(th, g, fro, order[:k])
             picked.clear()
             got = scalar._wide1(th, have, g, fro, ref)
+            k = min(k, len(have))  # (the plain path asks _pick1 for no more slots than it has)
             assert picked == [k], (trial, fro, picked, k)
             ends[k] = ends.get(k, 0) + 1
             assert (got is None) == (want is None), (trial, fro)
