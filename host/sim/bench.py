@@ -16,7 +16,9 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -148,7 +150,9 @@ def _cost_scene(layout: str) -> tuple[np.ndarray, object, float, object]:
 def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "avg-variable",
                                                "ekf-angle", "ml-static", "bearing-filter"),
                    epochs: int = 1500, rate: float = 50.0, seed: int = 0,
-                   paths: tuple[str, ...] = ("floats",)) -> list[CostRow]:
+                   paths: tuple[str, ...] = ("floats",),
+                   makers: dict[str, Callable[..., Any]] | None = None,
+                   layouts: tuple[str, ...] = ("paper", "warehouse", "ring")) -> list[CostRow]:
     """Estimator cost per epoch as the daemon pays it (batch 1): one bearing in, one estimate
     out. The visible beacons are polled round-robin at `rate` per second each (the daemon's
     default); a beacon that loses sight is reported lost (Estimator.lost) and polled no more
@@ -158,18 +162,27 @@ def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "a
     take does not count, unlike wall time; but a loaded machine's shared cores and caches still
     slow it). paths: "floats" (the batch-1 float path) and/or "numpy" (the batched path at
     B = 1); with both, each epoch is timed on one then the other, on the same bearings, so the
-    machine's load weighs on both alike and their ratio holds."""
+    machine's load weighs on both alike and their ratio holds. makers: instead of paths, named
+    estimator factories (method, beacons, sigma) -> estimator, timed the same way on the same
+    bearings, in turn first and second from one epoch to the next (tests/bench/cost_ab_bench
+    sets a git revision's float path beside this tree's)."""
     from host.estimator import make_estimator
 
+    if makers is None:
+        makers = {q: (lambda m, b, s, q=q: make_estimator(m, b, s, batch=1,
+                                                          scalar=q == "floats"))
+                  for q in paths}
+        turns = False
+    else:
+        paths, turns = tuple(makers), True
     rows = []
-    for layout in ("paper", "warehouse", "ring"):
+    for layout in layouts:
         beacons, path, speed, site = _cost_scene(layout)
         n = len(beacons)
         sigma = np.radians(1.0)
         for method in methods:
             rng = np.random.default_rng(seed)
-            ests = [make_estimator(method, beacons, sigma, batch=1, scalar=q == "floats")
-                    for q in paths]
+            ests = [makers[q](method, beacons, sigma) for q in paths]
             theta = np.zeros(1)
             t, k, vis_prev = 0.0, 0, np.zeros(n, dtype=bool)
             times: list[list[int]] = [[] for _ in paths]
@@ -190,7 +203,8 @@ def run_cost_bench(methods: tuple[str, ...] = ("mins-fixed", "mins-variable", "a
                 k += 1
                 d = pos - beacons[i]
                 theta[0] = math.atan2(d[1], d[0]) + sigma * rng.standard_normal()
-                for est, out in zip(ests, times, strict=True):
+                pairs = list(zip(ests, times, strict=True))
+                for est, out in (pairs[::-1] if turns and len(counts) % 2 else pairs):
                     t0 = time.thread_time_ns()
                     est.observe(t, i, theta)
                     est.estimate(t).floats()  # read as the daemon reads it (fusion.py)
