@@ -253,7 +253,7 @@ _S_MAX2 = S_MAX * S_MAX
 #: Beyond this many beacons with bearings the searches take their pairs from _svec1 (numpy,
 #: ~60 µs for 496 pairs here) rather than _best1's loop (~1 µs a pair that passes its bound).
 _SVEC_MIN = 16
-#: Above this s⁴ = sin⁴(θ_b − θ_a), num / s⁴ cannot overflow (num ≤ 8 d², d < 1e50).
+#: Above this s⁴ = sin⁴(θ_b − θ_a), num / s⁴ cannot overflow (num ≤ 4 d², d < 1e50).
 _S4_SAFE = 1e-200
 
 
@@ -404,14 +404,14 @@ def _wide1(th: Vec, have: list[int], g: Geom1, fro: bool, ref: tuple[float, floa
     """_bounded1's rounds where more than _SVEC_MIN beacons have bearings (a ring of 32 around
     the robot never cuts and takes every pair): all the pairs at once from _svec1, each round a
     prefix of them (an epoch there ~600 -> ~190 µs here, session 8). The rounds' bound comes
-    from _svec1's
-    least S of each round, the last round's pair from _pick1 (its S rounds as _best1's does,
-    within _SMAT_TIE2: the bound, whose margin is 10%, decides as it would on _best1's S but
-    where they straddle it by 1e-7). The ranking is _nearest_first1's (a stable sort by range
-    of the ascending `have`), sorted by key rather than as (range, beacon) tuples, and the
-    rounds' least S come from one reduceat over their new pairs, not a min per round (with
-    _svec1's gathers by beacon, _pick1's tuple of slots and _rounds1: a ring epoch of
-    mins-fixed 234 -> 192 µs, the two side by side at load 2.9).
+    from _svec1's least S of each round, the last round's pair from _pick1 (its S rounds as
+    _best1's does, within _SMAT_TIE2: the bound, whose margin is 10%, decides as it would on
+    _best1's S but where they straddle it by 1e-7). The ranking is _nearest_first1's (a
+    stable sort by range of the ascending `have`), sorted by key rather than as (range,
+    beacon) tuples, and the rounds' least S come from one reduceat over their new pairs, not
+    a min per round (with _svec1's gathers by beacon, _pick1's tuple of slots, _rounds1 and
+    single.py's _shifted1: a ring epoch of mins-fixed 151 -> 120 µs, tests/bench/cost_ab_bench
+    at load 5.7).
 
     The loops over the beacons (the ranges here, the late bearings' move in single.py, the ML
     fix's passes) stay in Python: at N = 32 numpy's calls cost more than the loop (the move
