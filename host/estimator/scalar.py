@@ -78,9 +78,9 @@ class Geom1:
 
     def slots_of(self, order: list[int]) -> tuple[np.ndarray, ...]:
         """For _svec1, the constants of the pairs of slots of the beacons `order` (_colex1's
-        order): (the beacons (k,), slot a (M,), slot b, the baselines' dx, dy from a to b,
+        order): (slot a's beacon (M,), slot b's beacon, the baselines' dx, dy from a to b,
         r_min). Kept per order (the ranking by range changes seldom from one epoch to the
-        next), at most 256 of them."""
+        next: 2% of the cost bench's ring epochs), at most 256 of them."""
         key = tuple(order)
         hit = self._slots.get(key)
         if hit is None:
@@ -89,13 +89,19 @@ class Geom1:
             b = np.array(self.beacons, dtype=float).reshape(-1, 2)
             idx = np.array(order, dtype=np.intp)
             ia, ib = _colex1(len(order))
-            d = b[idx[ib]] - b[idx[ia]]
+            ja, jb = idx[ia], idx[ib]
+            d = b[jb] - b[ja]
             dx, dy = d[:, 0].copy(), d[:, 1].copy()
-            hit = (idx, ia, ib, dx, dy, R_MIN_REL * np.sqrt(dx * dx + dy * dy))
+            hit = (ja, jb, dx, dy, R_MIN_REL * np.sqrt(dx * dx + dy * dy))
             for a in hit:
                 a.flags.writeable = False
             self._slots[key] = hit
         return hit
+
+    @cached_property
+    def xy(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The beacons' x and y apart (one index each instead of two in the loops over them)."""
+        return tuple(b[0] for b in self.beacons), tuple(b[1] for b in self.beacons)
 
 
 def geom1(g: PairGeometry) -> Geom1:
@@ -247,6 +253,8 @@ _S_MAX2 = S_MAX * S_MAX
 #: Beyond this many beacons with bearings the searches take their pairs from _svec1 (numpy,
 #: ~60 µs for 496 pairs here) rather than _best1's loop (~1 µs a pair that passes its bound).
 _SVEC_MIN = 16
+#: Above this s⁴ = sin⁴(θ_b − θ_a), num / s⁴ cannot overflow (num ≤ 4 d², d < 1e50).
+_S4_SAFE = 1e-200
 
 
 @lru_cache(maxsize=64)
@@ -257,6 +265,29 @@ def _colex1(k: int) -> tuple[np.ndarray, np.ndarray]:
     a, b = a.astype(np.intp), b.astype(np.intp)
     a.flags.writeable = b.flags.writeable = False
     return a, b
+
+
+@lru_cache(maxsize=64)
+def _colex_ab1(k: int) -> tuple[tuple[int, int], ...]:
+    """_colex1's pairs of slots as (a, b) tuples of ints (no numpy scalar to convert)."""
+    a, b = _colex1(k)
+    return tuple(zip(a.tolist(), b.tolist(), strict=True))
+
+
+@lru_cache(maxsize=256)
+def _rounds1(n: int, m: int) -> tuple[tuple[int, ...], int, int, np.ndarray]:
+    """_wide1's rounds for N = n beacons, m of them with bearings (m > K0): the k of each
+    round whose bound is asked, the k of the round that ends without one, and for one
+    reduceat the pairs those rounds span and where each round's new pairs start."""
+    k = min(K0, n)
+    ks = []
+    while k < n and k < m:
+        ks.append(k)
+        k = min(2 * k, n)
+    cuts = [j * (j - 1) // 2 for j in ks]
+    starts = np.array([0, *cuts[:-1]], dtype=np.intp)
+    starts.flags.writeable = False
+    return tuple(ks), min(k, m), cuts[-1] if cuts else 0, starts
 
 
 def _svec1(th: Vec, g: Geom1, fro: bool, order: list[int]) -> np.ndarray:
@@ -275,25 +306,42 @@ def _svec1(th: Vec, g: Geom1, fro: bool, order: list[int]) -> np.ndarray:
     round differently from tri1's; _pick1 lets _best1 decide between near-equal ones.
     Singular: t_a or t_b ≤ r_min (as T·s_ab ≤ r_min·s_ab², which also takes parallel rays,
     s_ab = 0); |s_ab| < SIN_EPS with s_ab ≠ 0 gives S > S_MAX (S ≥ d / (2 |s_ab|))."""
-    idx, ia, ib, dx, dy, rs0 = g.slots_of(order)
-    t = np.array(th)[idx]
+    ja, jb, dx, dy, rs0 = g.slots_of(order)
+    t = np.array(th)  # every beacon's (NaN where none: no pair of `order` gathers those)
     s, c = np.sin(t), np.cos(t)
-    sa, sb, ca, cb = s[ia], s[ib], c[ia], c[ib]
-    sab = ca * sb - sa * cb
-    ta = sb * dx - cb * dy
-    tb = sa * dx - ca * dy
+    sa, sb, ca, cb = s[ja], s[jb], c[ja], c[jb]
+    # in place where a product is used once (each saves an array: ~2-3 µs an epoch in all)
+    sab = ca * sb
+    sab -= sa * cb
+    ta = sb * dx
+    ta -= cb * dy
+    tb = sa * dx
+    tb -= ca * dy
     s2 = sab * sab
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        ta2, tb2 = ta * ta, tb * tb
-        if fro:
-            num = ta2 + tb2
-        else:
-            c2, n2 = c * c, s * s
-            num = (np.maximum(ta2 * c2[ib], tb2 * c2[ia])
-                   + np.maximum(ta2 * n2[ib], tb2 * n2[ia]))
-        sv = num / (s2 * s2)
-        ok = np.minimum(ta * sab, tb * sab) > rs0 * s2
-    return np.where(ok, sv, _INF)
+    ta2, tb2 = ta * ta, tb * tb
+    if fro:
+        num = ta2 + tb2
+    else:
+        c2, n2 = c * c, s * s
+        num = np.maximum(ta2 * c2[jb], tb2 * c2[ja])
+        num += np.maximum(ta2 * n2[jb], tb2 * n2[ja])
+    s4 = s2 * s2
+    # Only the division by s⁴ can raise (zero for parallel rays, or an overflow): numpy's
+    # errstate costs ~8 µs an epoch here, so it is entered only where s⁴ comes near that
+    # (the products above are bounded: |sin|, |cos| ≤ 1 times baselines).
+    if np.minimum.reduce(s4) > _S4_SAFE:
+        sv = np.divide(num, s4, out=num)
+    else:
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            sv = np.divide(num, s4, out=num)
+    # singular where min(t_a, t_b) · s_ab ≤ r_min · s_ab² (every number here is finite, so
+    # ≤ is the complement of the > a pair must pass)
+    ta *= sab
+    tb *= sab
+    np.minimum(ta, tb, out=ta)
+    s2 *= rs0
+    np.putmask(sv, ta <= s2, _INF)
+    return sv
 
 
 def _pick1(th: Vec, g: Geom1, fro: bool, order: list[int], sv: np.ndarray, k: int
@@ -307,12 +355,13 @@ def _pick1(th: Vec, g: Geom1, fro: bool, order: list[int], sv: np.ndarray, k: in
     m = float(head[f0])
     if not m <= _S_MAX2:
         return None
-    ia, ib = _colex1(len(order))
+    ab = _colex_ab1(len(order))
     close = head <= m * _SMAT_TIE2
-    # (mostly the least alone: one count instead of listing them)
-    near = [f0] if np.count_nonzero(close) == 1 else close.nonzero()[0].tolist()
+    if np.count_nonzero(close) == 1:  # mostly the least alone: one count instead of a list
+        a, b = ab[f0]
+        return _best1(th, g, fro, [order[a], order[b]])
     best = None
-    for a, b in sorted((int(ia[f]), int(ib[f])) for f in near):
+    for a, b in sorted(ab[f] for f in close.nonzero()[0].tolist()):
         fx = _best1(th, g, fro, [order[a], order[b]])
         if fx is not None and (best is None or fx.s < best.s):
             best = fx
@@ -330,24 +379,11 @@ def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
     if ref is None:  # a rough reference: the best pair among the first K0 beacons with bearings
         f1 = _best1(th, g, fro, have[:K0])
         ref = None if f1 is None else (f1.x, f1.y)
+    if len(have) > _SVEC_MIN:
+        return _wide1(th, have, g, fro, ref)
     ranked = _nearest_first1(have, g, ref)
     order = [i for _, i in ranked]
     k = min(K0, n)
-    # The rounds' pairs: with many beacons seeing the robot (a ring of 32 around it never cuts
-    # and takes every pair) all of them at once in numpy, each round a prefix (an epoch there
-    # ~600 -> ~190 µs an epoch here); with few, in Python, the first round alone if it cuts.
-    if len(order) > _SVEC_MIN:
-        sv = _svec1(th, g, fro, order)
-        # the rounds' bound from _svec1's least S of each round; the last round's pair from
-        # _pick1 (its S rounds as _best1's does, within _SMAT_TIE2: the bound, whose margin
-        # is 10%, decides as it would on _best1's S but where they straddle it by 1e-7)
-        while k < n and k < len(ranked):
-            m = float(sv[:k * (k - 1) // 2].min())
-            s = math.sqrt(m) if m <= _S_MAX2 else _INF
-            if ref is not None and s <= MARGIN * ranked[k][0]:
-                break
-            k = min(2 * k, n)
-        return _pick1(th, g, fro, order, sv, min(k, len(order)))
     sv = None
     best = _best1(th, g, fro, order[:k])
     while k < n:
@@ -361,6 +397,51 @@ def _bounded1(th: Vec, have: list[int], g: Geom1, fro: bool,
             sv = _svec1(th, g, fro, order)
         best = _pick1(th, g, fro, order, sv, min(k, len(order)))
     return best
+
+
+def _wide1(th: Vec, have: list[int], g: Geom1, fro: bool, ref: tuple[float, float] | None
+           ) -> Fix1 | None:
+    """_bounded1's rounds where more than _SVEC_MIN beacons have bearings (a ring of 32 around
+    the robot never cuts and takes every pair): all the pairs at once from _svec1, each round a
+    prefix of them (an epoch there ~600 -> ~190 µs here, session 8). The rounds' bound comes
+    from _svec1's least S of each round, the last round's pair from _pick1 (its S rounds as
+    _best1's does, within _SMAT_TIE2: the bound, whose margin is 10%, decides as it would on
+    _best1's S but where they straddle it by 1e-7). The ranking is _nearest_first1's (a
+    stable sort by range of the ascending `have`), sorted by key rather than as (range,
+    beacon) tuples, and the rounds' least S come from one reduceat over their new pairs, not
+    a min per round (with _svec1's gathers by beacon, _pick1's tuple of slots, _rounds1 and
+    single.py's _shifted1: a ring epoch of mins-fixed 151 -> 120 µs, tests/bench/cost_ab_bench
+    at load 5.7).
+
+    The loops over the beacons (the ranges here, the late bearings' move in single.py, the ML
+    fix's passes) stay in Python: at N = 32 numpy's calls cost more than the loop (the move
+    of 31 late bearings in numpy measured +57 µs an epoch against the loop, on this machine)."""
+    n = g.n
+    if ref is None:  # no ranking: index order, and no bound
+        order, rs, ix = have, None, None
+    else:
+        rx, ry = ref
+        bx, by = g.xy
+        rs = [_hypot(rx - bx[i], ry - by[i]) for i in have]
+        if len(have) == n:  # every beacon: slot i of `have` is beacon i
+            order = ix = sorted(have, key=rs.__getitem__)
+        else:
+            ix = sorted(range(len(have)), key=rs.__getitem__)
+            order = [have[j] for j in ix]
+    sv = _svec1(th, g, fro, order)
+    ks, last, span, starts = _rounds1(n, len(order))
+    if rs is not None and ix is not None and ks:
+        seg = np.minimum.reduceat(sv[:span], starts).tolist()
+        m = _INF
+        for j, kk in enumerate(ks):
+            v = seg[j]
+            if v < m or v != v:  # the least so far (a NaN stays, as in numpy's min)
+                m = v
+            s = math.sqrt(m) if m <= _S_MAX2 else _INF
+            if s <= MARGIN * rs[ix[kk]]:
+                last = kk
+                break
+    return _pick1(th, g, fro, order, sv, last)
 
 
 def min_s1(th: Vec, have: list[int], g: Geom1, norm: str, ref: tuple[float, float] | None,
@@ -690,7 +771,34 @@ def _ml_terms1(obs: list[tuple[float, float, float, float]], px: float, py: floa
     """What mlfix.ml_fix computes at p = (px, py) from the bearings obs (θ, 1/σ², bx, by), in
     its operations and order: the information (i00, i01, i11), the gradient (g0, g1) and the
     cost c0 (weight 0 at a beacon), and the backtracking's cost k (mlfix._cost: every weight).
-    One pass serves both a candidate's cost test and, once it is taken, the next step."""
+    One pass serves both a candidate's cost test and, once it is taken, the next step.
+
+    With no beacon within r_min of p (every weight in), k is c0, term by term, so the pass
+    leaves k out (~12% of its time on the cost bench's ring); meeting one, it starts again as
+    _ml_terms_near1."""
+    atan2, pi, two_pi = _atan2, _PI, _TWO_PI
+    i00 = i01 = i11 = g0 = g1 = c0 = 0.0
+    for z, w, bx, by in obs:
+        dx, dy = px - bx, py - by
+        r2 = dx * dx + dy * dy
+        if not r2 > r_min2:
+            return _ml_terms_near1(obs, px, py, r_min2)
+        r = (z - atan2(dy, dx) + pi) % two_pi - pi  # wrap1, inlined
+        hx, hy = -dy / r2, dx / r2
+        whx, why = w * hx, w * hy
+        i00 += whx * hx
+        i01 += whx * hy
+        i11 += why * hy
+        g0 += whx * r
+        g1 += why * r
+        c0 += w * (r * r)
+    return i00, i01, i11, g0, g1, c0, c0
+
+
+def _ml_terms_near1(obs: list[tuple[float, float, float, float]], px: float, py: float,
+                    r_min2: float) -> tuple[float, float, float, float, float, float, float]:
+    """_ml_terms1 where a beacon lies within r_min of p: its weight is 0 in the information,
+    the gradient and c0, not in k."""
     atan2, pi, two_pi = _atan2, _PI, _TWO_PI
     i00 = i01 = i11 = g0 = g1 = c0 = k = 0.0
     for z, wb, bx, by in obs:
@@ -716,7 +824,8 @@ def _ml_terms1(obs: list[tuple[float, float, float, float]], px: float, py: floa
 
 def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, float] | None,
             bounded: bool,
-            iterations: int = 6, r_min: float = 1e-6, tol: float = 1e-13
+            iterations: int = 6, r_min: float = 1e-6, tol: float = 1e-13,
+            weights: Vec | None = None
             ) -> tuple[float, float, tuple[float, float, float, float]] | None:
     """mlfix.ml_fix for one element, started from min_s1: (x, y, cov (c00, c01, c10, c11)) or
     None where it is not ok (fewer than two bearings, no pair, a singular information).
@@ -726,12 +835,14 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
     costs one pass, not two. With the first-that-falls backtracking and the last step where the
     cost stops resolving (mlfix's doc), a fix on the cost bench's tracks takes 4.4–4.8 steps and
     15–23 atan2 calls (the paper's 3 beacons – the warehouse's ~5 seeing), against 6 steps and
-    67–108 calls before."""
+    67–108 calls before. weights: 1/σ² of every beacon, made once by the caller (else here)."""
     f0 = min_s1(th, have, g, "inf", ref, bounded)
     if f0 is None or len(have) < 2:
         return None
-    bs = g.beacons
-    obs = [(th[i], 1.0 / sigma[i] ** 2, bs[i][0], bs[i][1]) for i in have]
+    gx, gy = g.xy
+    if weights is None:
+        weights = [1.0 / v**2 for v in sigma]
+    obs = [(th[i], weights[i], gx[i], gy[i]) for i in have]
     px, py = f0.x, f0.y
     r_min2 = r_min**2
     terms = _ml_terms1(obs, px, py, r_min2)
