@@ -151,6 +151,7 @@ def flashed_files(build: Path) -> list[str]:
 
 
 MAINTENANCE = "MAINTENANCE"  # firmware/main.py starts nothing while this file exists
+BARE = "BARE"  # firmware/main.py builds nothing while this file exists (benchmarks)
 
 # First: mark the board as in maintenance (a reset during the copy then boots into the REPL,
 # not into a node whose watchdog fires mid-copy), then make the folders. mpremote's Ctrl-C
@@ -165,7 +166,8 @@ _BEGIN = (
     "        pass\n"
 )
 # Last, after every file is on the board: the node may start again.
-_END = f"import os\nos.remove({MAINTENANCE!r})\n"
+_END = (f"import os\nos.remove({MAINTENANCE!r})\n"
+        f"try:\n    os.remove({BARE!r})\nexcept OSError:\n    pass\n")
 
 
 def flash_command(mpremote: str, port: str, build: Path, files: list[str],

@@ -15,6 +15,10 @@ Ctrl-C and soft reset, and copying the files takes longer than its timeout. So:
 - while /MAINTENANCE exists main.py starts neither the node nor the watchdog: flash.py
   creates it first and removes it last, so a flash cut short leaves a node that can be
   flashed again. GRACE_MS after reset nothing runs, so Ctrl-C always gets the REPL back.
+- while /BARE exists main.py builds nothing at all (no board, no node, no watchdog) and
+  returns to the REPL at once: the whole heap is left to a script that builds its own board
+  and node (the emulated Pico's instrumented benchmarks and tests, which create the file and
+  reset; a second node beside main.py's did not reliably fit the heap). flash.py removes it.
 What reached the UART before the poll loop starts is read and not answered (too late).
 On any exit, an error or a Ctrl-C, DE is forced low so a stopped node never jams the bus.
 """
@@ -29,12 +33,32 @@ except ImportError:  # CPython (tests)
 
 GRACE_MS = 2000
 MAINTENANCE = "MAINTENANCE"  # a file in / : stay in the REPL, start nothing
+BARE = "BARE"  # a file in / : build nothing, return to the REPL at once (benchmarks)
 
 # RP2040 datasheet 4.7.6 / pico-sdk hardware/regs/watchdog.h: WATCHDOG_BASE 0x40058000,
 # CTRL at offset 0, ENABLE is bit 30; +0x3000 is the register's atomic bit-clear alias.
 # RP2350: WATCHDOG_BASE 0x400d8000, same layout.
 _WDT_CTRL_CLR = {"RP2040": 0x40058000 + 0x3000, "RP2350": 0x400D8000 + 0x3000}
 _WDT_ENABLE = 1 << 30
+
+
+# The node's modules, loaded leaves first with a collection after each (preload): imported as
+# one nest (firmware.node pulls in the rest) each module's load temporaries are left as holes
+# between the next ones' code, and on the emulated Pico the node's 6.6 KB detector buffer then
+# found no free block (MemoryError in Node()); loaded so, 55 KB stay free after the node is
+# built, the largest block 39 KB (firmware/README.md, "The heap").
+NODE_MODULES = ("protocol.messages", "protocol.minipack", "protocol.crc16", "protocol.cobs",
+                "protocol.frames", "firmware.settings", "firmware.stepgen", "firmware.stepper",
+                "firmware.steprun", "firmware.peakbase", "firmware.peak", "firmware.sweeps",
+                "firmware.homing", "firmware.wire", "firmware.commands",
+                "firmware.node", "firmware.board")
+
+
+def preload(names=NODE_MODULES):
+    """Import ``names`` in order, collecting after each (see NODE_MODULES)."""
+    for name in names:
+        __import__(name)
+        gc.collect()
 
 
 def _sleep_ms(ms):
@@ -60,15 +84,24 @@ def _blink_forever(led_pin, period_ms):
         _sleep_ms(period_ms)
 
 
-def in_maintenance():
-    """True if /MAINTENANCE exists (flash.py is, or was, writing files)."""
+def _exists(name):
     import os
 
     try:
-        os.stat(MAINTENANCE)
+        os.stat(name)
     except OSError:
         return False
     return True
+
+
+def in_maintenance():
+    """True if /MAINTENANCE exists (flash.py is, or was, writing files)."""
+    return _exists(MAINTENANCE)
+
+
+def bare():
+    """True if /BARE exists: main.py builds nothing (the heap is left to a script)."""
+    return _exists(BARE)
 
 
 def _chip():
@@ -92,6 +125,9 @@ def stop_watchdog():
 def main():
     if hasattr(micropython, "alloc_emergency_exception_buf"):
         micropython.alloc_emergency_exception_buf(128)  # tracebacks from interrupts
+    if bare():
+        print("optiloc: /%s exists: nothing built, REPL" % BARE)
+        return
     try:
         import node_config as cfg
     except ImportError:
@@ -104,6 +140,8 @@ def main():
         print("optiloc: node_config.ADDRESS must be 1..254, got %r" % (addr,))
         _blink_forever("LED", 100)
         return
+    if hostless is None:
+        preload()
     from firmware.board import Board
 
     board = Board(**getattr(cfg, "BOARD", {}))

@@ -129,6 +129,8 @@ _POLL_SCRIPT = """
 import time, gc, sys, micropython
 from array import array
 import node_config as cfg
+from main import preload
+preload()  # the node's modules as main.py loads them (firmware/main.py NODE_MODULES)
 from firmware.board import Board
 from firmware.node import Node
 kw = dict(getattr(cfg, 'BOARD', {}))
@@ -260,12 +262,16 @@ print('@@gen', g is not None, sw.missed_slots, sw.underruns, sw.min_queued, sw.q
 
 
 def _stop_main(eng) -> None:
-    """Run node 1 to main.py's grace period (before its watchdog starts), where raw_start
-    stops it and runs a script instead."""
+    """Run node 1 to main.py's grace period (before its watchdog starts), stop it there and
+    reset it with /BARE on its flash, so main.py builds nothing: the script that runs then
+    (raw_start) builds the only Board and Node, with the whole heap (tests/rp2040/grace.py)."""
+    from tests.rp2040.grace import make_bare
+
     buf = bytearray()
     while b"starting in" not in buf and eng.t < 6_000_000:
         eng.advance_to(eng.t + 20_000)
         buf += eng.cdc_take(1)
+    make_bare(eng, 1)
 
 
 def poll_costs(seconds: float) -> dict:
