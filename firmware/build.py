@@ -35,7 +35,7 @@ HOST_ONLY = frozenset({"firmware/build.py", "firmware/flash.py"})
 # modules of native code only (viper): left out of a --march none build (the board then runs
 # the plain-Python loops that stand in for them)
 NATIVE_ONLY = frozenset({"protocol/fastloops.py", "firmware/faststep.py",
-                         "firmware/fastpeak.py"})
+                         "firmware/fastpeak.py", "firmware/fastpack.py"})
 # Plain Python compiled whole to machine code for the architecture (-X emit=native): the
 # integer estimator, the hostless master's loop, and the node's per-pass path (the sweep,
 # the peak detector, the node's poll, the board). The same source is bytecode elsewhere

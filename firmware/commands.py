@@ -22,6 +22,7 @@ read from the board's clock when they are true: a request's time when it is take
 BEARING's ``now`` when the reply is written (SPEC 4.7, 7).
 """
 
+from firmware.pack import put_int, put_kv, put_raw
 from firmware.wire import INT_HUGE, INT_OK, MapReader, RequestReader, encode_keys
 from protocol import messages as M
 from protocol.frames import FrameWriter
@@ -41,9 +42,10 @@ _K_CONFIG = encode_keys((M.F_SECTOR, M.F_SPEED, M.F_ACCEL, M.F_THRESH, M.F_LOST_
 _K_NONE = ()
 _CONFIG_NAMES = ("sector", "speed", "accel", "thr", "lostk")
 
-# The BEARING reply's keys packed once (put_raw): on the rp2 port put_key("a") costs ~400 µs
-# (a str walked char by char), the whole reply 7.3 ms (emulated Pico); a raw copy of the
-# packed key is a two-byte loop.
+# The replies' keys packed once, written with firmware.pack (machine code on the rp2 port, where
+# a FrameWriter put_* call costs hundreds of µs: put_key("a") ~400 µs, a str walked char by
+# char; a BEARING reply through put_raw/put_int took milliseconds): a key and its int are one
+# call. A map's header byte goes in front of its first key.
 _B_HEAD = bytes((0x88,)) + packb(M.F_ANGLE)  # a map of 8 (fixmap 0x88) and its first key
 _B_TIME = packb(M.F_TIME)
 _B_NOW = packb(M.F_NOW)
@@ -53,12 +55,32 @@ _B_QUAL = packb(M.F_QUAL)
 _B_MSEQ = packb(M.F_MSEQ)
 _B_STATE = packb(M.F_STATE)
 _B2_HEAD = bytes((0x90 | M.B2_LEN,))  # BEARING2: a fixarray of B2_LEN ints
+_S_HEAD = bytes((0x81,)) + packb(M.F_STATE)  # the ACKs: {st: state}
+_ST_HEAD = bytes((0x84,)) + packb(M.F_STATE)  # STATUS: a map of 4, its first key
+_ST_UP = packb(M.F_UPTIME)
+_ST_ERR = packb(M.F_ERRORS)
+_ST_LAST = packb(M.F_LAST_ERROR)
+_C_HEAD = bytes((0x85,)) + packb(M.F_SECTOR)  # CONFIG_ACK: a map of 5, its first key
+_C_SPEED = packb(M.F_SPEED)
+_C_ACCEL = packb(M.F_ACCEL)
+_C_THR = packb(M.F_THRESH)
+_C_LOSTK = packb(M.F_LOST_K)
+_P_FW = packb(M.F_FW) + packb(FW_VERSION)  # PONG's first entry (after its map header)
+_P_PROTO = packb(M.F_PROTO)
+_P_SPT = packb(M.F_SPT)
+_P_ADDR = packb(M.F_ADDR)
+_P_BOOT = packb(M.F_BOOT)
+_P_PMAX = packb(M.F_PMAX)
+_P_TFIRST = packb(M.F_TFIRST)
+_P_TLATE = packb(M.F_TLATE)
+_UPTIME_FAST = const(1 << 30)  # an uptime (ms) below this is a small int (12.4 days)
 
 # STATUS "err" counters: the decoder's reasons (protocol/SPEC.md section 6; "shape" counts
 # every request with a bad field), then the node's own. Only nonzero ones are sent.
 ERROR_NAMES = ("cobs", "short", "long", "crc", "version", "kind", "shape", "discarded",
                "bad_state", "range", "missed", "lost", "saturated", "amb_sat", "homing",
                "late", "spikes", "overflow", "slot_late")
+_K_ERR = tuple(packb(k) for k in ERROR_NAMES)  # STATUS "err"'s keys, packed
 
 
 class Commands:
@@ -77,6 +99,9 @@ class Commands:
         self._any = uart.any
         self._readinto = uart.readinto
         self._send = board.send
+        # a request's decode and reply hold the loop for milliseconds on the Pico: the step
+        # queue is topped up inside them (Node.feed), so the motor does not run dry
+        self._feed = node.feed
         # what the board's timing needs of a POLL (SPEC 4.1 PONG tfirst/tlate): 0 on boards
         # whose loop is instant (SimBoard), measured on the emulated Pico (firmware/board.py)
         self._tfirst = getattr(board, "slot_first_us", 0)
@@ -150,6 +175,7 @@ class Commands:
                     rd.ready = False
                     self._rx_end = n0 + i
                     self._rx_mark = (r0 + i) & 0xFFFFF  # bytes received up to its end
+                    self._feed()
                     self._frame()
             if rd.bad != self._bad_seen:
                 # a damaged frame may have been the host's next request (a POLL garbled by a
@@ -305,6 +331,7 @@ class Commands:
                 u = 0
         self._s_unsure = u
         due = (t + first + k * slot) & TICKS_MASK
+        self._feed()
         self._slot_frame = self._bearing2(self._slot_writer, seq, due)
         self.slot_due = due
 
@@ -498,6 +525,7 @@ class Commands:
 
     # ------------------------------------------------------------------ replies
     def _put(self):
+        self._feed()
         self._send(self._writer.finish())
         self.node.replies += 1
 
@@ -525,22 +553,15 @@ class Commands:
         node = self.node
         w = self._writer
         w.begin(M.ADDR_HOST, self._address, seq, M.BEARING)
-        w.put_raw(_B_HEAD)
-        w.put_int(node.b_angle)
-        w.put_raw(_B_TIME)
-        w.put_int(node.b_t)
-        w.put_raw(_B_NOW)
-        w.put_int(self._ticks() & TICKS_MASK)  # read as the reply is made
-        w.put_raw(_B_AMP)
-        w.put_int(node.b_amp)
-        w.put_raw(_B_WIDTH)
-        w.put_int(node.b_width)
-        w.put_raw(_B_QUAL)
-        w.put_int(node.b_q)
-        w.put_raw(_B_MSEQ)
-        w.put_int(node.b_n)
-        w.put_raw(_B_STATE)
-        w.put_int(node.state)
+        b = w.buf
+        n = put_kv(b, w.tell(), _B_HEAD, node.b_angle)
+        n = put_kv(b, n, _B_TIME, node.b_t)
+        n = put_kv(b, n, _B_NOW, self._ticks() & TICKS_MASK)  # read as the reply is made
+        n = put_kv(b, n, _B_AMP, node.b_amp)
+        n = put_kv(b, n, _B_WIDTH, node.b_width)
+        n = put_kv(b, n, _B_QUAL, node.b_q)
+        n = put_kv(b, n, _B_MSEQ, node.b_n)
+        w.seek(put_kv(b, n, _B_STATE, node.state))
         self._put()
 
     def _bearing2(self, w, seq, now):
@@ -549,29 +570,27 @@ class Commands:
         wire bytes (a view valid until w's next begin)."""
         node = self.node
         w.begin(M.ADDR_HOST, self._address, seq, M.BEARING2, M.PROTOCOL_V2)
-        w.put_raw(_B2_HEAD)
-        w.put_int(node.b_angle)
-        w.put_int(now)
+        b = w.buf
+        n = put_kv(b, w.tell(), _B2_HEAD, node.b_angle)  # the array's header, its first int
+        n = put_int(b, n, now)
         q = node.b_q
         age = 0
         if not q & M.Q_NONE:
             age = ((now - node.b_t + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
             if age < 0:
                 age = 0
-        w.put_int(age)
+        n = put_int(b, n, age)
         amp = node.b_amp
-        w.put_int(amp if amp > 0 else 0)
-        w.put_int(q)
-        w.put_int(node.state)
-        w.put_int(node.b_n & 0xFF)
+        n = put_int(b, n, amp if amp > 0 else 0)
+        n = put_int(b, n, q)
+        n = put_int(b, n, node.state)
+        w.seek(put_int(b, n, node.b_n & 0xFF))
         return w.finish()
 
     def _reply_state(self, seq, kind):
         w = self._writer
         w.begin(M.ADDR_HOST, self._address, seq, kind)
-        w.map_header(1)
-        w.put_key(M.F_STATE)
-        w.put_int(self.node.state)
+        w.seek(put_kv(w.buf, w.tell(), _S_HEAD, self.node.state))
         self._put()
 
     def _reply_pong(self, seq):
@@ -581,26 +600,21 @@ class Commands:
         v2 = self._pmax > M.PROTOCOL_VERSION
         tf = self._tfirst if v2 else 0
         tl = self._tlate if v2 else 0
-        w.map_header(5 + v2 + (tf > 0) + (tl > 0))
-        w.put_key(M.F_FW)
-        w.put_str(FW_VERSION)
-        w.put_key(M.F_PROTO)
-        w.put_int(M.PROTOCOL_VERSION)
-        w.put_key(M.F_SPT)
-        w.put_int(node.spt)
-        w.put_key(M.F_ADDR)
-        w.put_int(self._address)
-        w.put_key(M.F_BOOT)
-        w.put_int(node.boot_id)
+        b = w.buf
+        n = w.tell()
+        b[n] = 0x80 | (5 + v2 + (tf > 0) + (tl > 0))  # a fixmap's header
+        n = put_raw(b, n + 1, _P_FW)
+        n = put_kv(b, n, _P_PROTO, M.PROTOCOL_VERSION)
+        n = put_kv(b, n, _P_SPT, node.spt)
+        n = put_kv(b, n, _P_ADDR, self._address)
+        n = put_kv(b, n, _P_BOOT, node.boot_id)
         if v2:
-            w.put_key(M.F_PMAX)
-            w.put_int(self._pmax)
+            n = put_kv(b, n, _P_PMAX, self._pmax)
         if tf > 0:
-            w.put_key(M.F_TFIRST)
-            w.put_int(tf)
+            n = put_kv(b, n, _P_TFIRST, tf)
         if tl > 0:
-            w.put_key(M.F_TLATE)
-            w.put_int(tl)
+            n = put_kv(b, n, _P_TLATE, tl)
+        w.seek(n)
         self._put()
 
     def _reply_status(self, seq):
@@ -608,23 +622,38 @@ class Commands:
         e = node.errors()
         w = self._writer
         w.begin(M.ADDR_HOST, self._address, seq, M.STATUS_REPLY)
-        w.map_header(4)
-        w.put_key(M.F_STATE)
-        w.put_int(node.state)
-        w.put_key(M.F_UPTIME)
-        w.put_int(node.uptime_ms)
-        w.put_key(M.F_ERRORS)
+        b = w.buf
+        n = put_kv(b, w.tell(), _ST_HEAD, node.state)
+        up = node.uptime_ms
+        if up < _UPTIME_FAST:
+            n = put_kv(b, n, _ST_UP, up)
+        else:  # past 12 days: no small int any more (the packer takes a machine word)
+            w.seek(put_raw(b, n, _ST_UP))
+            w.put_int(up)
+            n = w.tell()
+        n = put_raw(b, n, _ST_ERR)
         nz = 0
         for k in ERROR_NAMES:
             if e[k]:
                 nz += 1
-        w.map_header(nz)
+        b[n] = 0x80 | nz if nz < 16 else 0xDE  # fixmap, else map16 (at most 19 counters)
+        if nz >= 16:
+            b[n + 1] = 0
+            b[n + 2] = nz
+            n += 2
+        n += 1
+        i = 0
         for k in ERROR_NAMES:
-            if e[k]:
-                w.put_key(k)
-                w.put_int(e[k])
-        w.put_key(M.F_LAST_ERROR)
-        w.put_int(node.last_error)
+            v = e[k]
+            if v:
+                if v < _UPTIME_FAST:
+                    n = put_kv(b, n, _K_ERR[i], v)
+                else:  # a counter past 2**30 (never in practice): the writer's own put
+                    w.seek(put_raw(b, n, _K_ERR[i]))
+                    w.put_int(v)
+                    n = w.tell()
+            i += 1
+        w.seek(put_kv(b, n, _ST_LAST, node.last_error))
         self._put()
 
     def _reply_config(self, seq):
@@ -632,15 +661,10 @@ class Commands:
         sp, ac = node.profile()
         w = self._writer
         w.begin(M.ADDR_HOST, self._address, seq, M.CONFIG_ACK)
-        w.map_header(5)
-        w.put_key(M.F_SECTOR)
-        w.put_int(node.sector)
-        w.put_key(M.F_SPEED)
-        w.put_int(sp)
-        w.put_key(M.F_ACCEL)
-        w.put_int(ac)
-        w.put_key(M.F_THRESH)
-        w.put_int(node.peak.fixed_thr)
-        w.put_key(M.F_LOST_K)
-        w.put_int(node.lostk)
+        b = w.buf
+        n = put_kv(b, w.tell(), _C_HEAD, node.sector)
+        n = put_kv(b, n, _C_SPEED, sp)
+        n = put_kv(b, n, _C_ACCEL, ac)
+        n = put_kv(b, n, _C_THR, node.peak.fixed_thr)
+        w.seek(put_kv(b, n, _C_LOSTK, node.lostk))
         self._put()

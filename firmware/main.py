@@ -50,7 +50,7 @@ _WDT_ENABLE = 1 << 30
 NODE_MODULES = ("protocol.messages", "protocol.minipack", "protocol.crc16", "protocol.cobs",
                 "protocol.frames", "firmware.settings", "firmware.stepgen", "firmware.stepper",
                 "firmware.steprun", "firmware.peakbase", "firmware.peak", "firmware.sweeps",
-                "firmware.homing", "firmware.wire", "firmware.commands",
+                "firmware.homing", "firmware.wire", "firmware.pack", "firmware.commands",
                 "firmware.node", "firmware.board")
 
 

@@ -40,6 +40,7 @@ __all__ = ("ERROR_NAMES", "FW_VERSION", "Node")
 LATE_US = const(150)  # a step this late means the loop was held up
 RX_BATCH = const(32)   # bytes that make a read worth a step's delay (rx_guard_us > 0)
 RX_WAIT_US = const(1000)  # the longest a byte waits for a read then (part of T_reply)
+FEED_LOW = const(7)  # Node.feed refills once fewer steps than this are queued (of LEAD 8)
 
 
 def _ratio(spt):
@@ -235,6 +236,13 @@ class Node:
         return e
 
     # ------------------------------------------------------------------ for the parts
+    def feed(self):
+        """Inside a pass that holds the loop for milliseconds (a request's decode and its
+        reply: firmware.commands): top the step queue up, so the motor does not run dry
+        before the loop's next sweep pass (8 queued steps last 3.3 ms at 2400 steps/s)."""
+        if self.mode == M_SWEEP and self._gen:
+            self.sweeper.topup(FEED_LOW)
+
     def schedule_now(self, now):
         """Motion has work now (if nothing was scheduled)."""
         if self._due < 0:

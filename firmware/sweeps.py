@@ -179,11 +179,7 @@ class Sweeper:
             if pending == 0 and self._slots > 1:
                 # underrun: the queue ran dry while moving; the motor has stood since its
                 # last edge, so resume from the speed that gap corresponds to
-                gap = ticks_diff(now, qs[Q_LAST])
-                if gap > st.interval_us(ss[S_LVL]) + _LATE_US:
-                    self.node.err["late"] += 1
-                    self.underruns += 1
-                    st.match_interval(gap)
+                self._underrun(now)
             elif self._slots > 1:
                 # the refill margin: steps still queued when the node came back to refill
                 if pending < self.min_queued:
@@ -205,15 +201,32 @@ class Sweeper:
         d = ticks_diff(self._ring[i], now)
         return d if d > 0 else 1
 
-    def topup(self):
-        """While the loop keeps itself free for a POLL slot: keep the step queue fed (no
-        sample: its slot is filled in later as missed), so the motor does not starve."""
+    def topup(self, low=LEAD // 2):
+        """Keep the step queue fed outside a sweep pass (no sample: its slot is filled in
+        later as missed), so the motor does not starve: while the loop keeps itself free for
+        a POLL slot, and inside the passes that hold the loop for milliseconds (a request's
+        decode and reply, a sweep's end: Node.feed). Refills once fewer than ``low`` steps
+        are queued; an empty queue past its last step's interval is an underrun, as in a
+        sweep pass."""
         ss = self._ss
         if ss[S_MOV] == 0 and ss[S_POS] == ss[S_TGT]:
             return
         pending = self._stepgen.sync()
-        if pending < LEAD // 2:
+        if pending < low:
+            if pending == 0 and self._slots > 1:
+                self._underrun(self._ticks() & TICKS_MASK)
             self._refill(pending)
+
+    def _underrun(self, now):
+        """The queue is empty while moving: if the motor has stood longer than its interval
+        (plus _LATE_US) since its last edge, count an underrun and resume from the speed that
+        gap corresponds to."""
+        st = self._stepper
+        gap = ticks_diff(now, self._qs[Q_LAST])
+        if gap > st.interval_us(self._ss[S_LVL]) + _LATE_US:
+            self.node.err["late"] += 1
+            self.underruns += 1
+            st.match_interval(gap)
 
     def _refill(self, pending):
         """Queue the planner's next steps, up to LEAD in the generator."""
@@ -249,6 +262,7 @@ class Sweeper:
             if node.mode == M_SWEEP:
                 self._refill(self._stepgen.sync())
             self._finish(now, start, direction, False)
+            self.topup(LEAD - 1)  # the detector's finish took milliseconds
             pk.begin()
             self._slots = 0
             if node.state == M.ST_TRACKING and node.mode == M_SWEEP:

@@ -414,18 +414,26 @@ class FrameWriter:
         # put_raw(b) copies pre-packed MessagePack (e.g. keys packed once: slightly faster)
         uart.write(w.finish())             # memoryview of the wire bytes incl. the 0x00
 
+        n = w.tell(); n = packer(w.buf, n, ...); w.seek(n)   # items packed in place
+
     The put_* calls append MessagePack items exactly as msgpack would encode them (the
     caller gives the right counts to map_header/array_header). On MicroPython nothing here
     allocates for nil, bool, ints of up to 30 bits, ASCII str keys/values and bin. finish()
     returns one of the memoryviews made in __init__ (one per possible wire length, about
     20 bytes each: ~5 KB at max_body=250; pass a smaller max_body to save RAM). The view
     stays valid until the next begin(). Too much payload raises FrameTooLong.
+
+    ``buf`` is the body (header, payload, room for the CRC): a caller's own packer may write
+    items into it from ``tell()`` on and then ``seek()`` to where they end (the node's replies
+    on the rp2 port, through firmware.pack's machine code: a put_* call costs hundreds of µs
+    there); -1 (a packer's "did not fit") raises FrameTooLong.
     """
 
     def __init__(self, max_body=MAX_BODY):
         if not MIN_BODY <= max_body <= MAX_BODY:
             raise FrameError("max_body must be %d..%d" % (MIN_BODY, MAX_BODY))
         self._body = bytearray(max_body)
+        self.buf = self._body
         self._cap = max_body - CRC_LEN
         self._wire = bytearray(cobs.max_encoded_len(max_body) + 1)
         mv = memoryview(self._wire)
@@ -443,6 +451,23 @@ class FrameWriter:
         b[3] = seq & 0xFF
         b[4] = kind
         self._n = HEADER_LEN
+
+    def tell(self):
+        """Bytes of the frame so far (header and payload)."""
+        self._room()
+        return self._n
+
+    def seek(self, n):
+        """The frame now ends at ``n`` (items written into ``buf`` from tell() on); -1 or
+        beyond the payload's room: FrameTooLong."""
+        self._room()
+        if n < self._n:
+            if n < 0:
+                raise self._full()
+            raise FrameError("FrameWriter: seek back")
+        if n > self._cap:
+            raise self._full()
+        self._n = n
 
     def _room(self):
         if self._n < HEADER_LEN:

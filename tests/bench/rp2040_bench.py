@@ -38,6 +38,9 @@ NOMINAL_US = 1e6 / 2400
 _RUN_S = float(os.environ.get("OPTILOC_RP2040_BENCH_S", "1.5"))
 # 0: the instrumented loop steps from Python (the firmware before the PIO step generator)
 _STEP_PIO = os.environ.get("OPTILOC_RP2040_STEP_PIO", "1") != "0"
+# 1: the instrumented loop also says what its long passes (> 2 ms) did and which of them the
+# underruns followed (a few attribute reads a poll: its CPU idle figures are then a little low)
+_DIAG = os.environ.get("OPTILOC_RP2040_DIAG", "0") == "1"
 
 
 def _engine(nodes: int, baud: int, record: bool = True):
@@ -157,6 +160,13 @@ gc.collect()
 tk = time.ticks_us
 td = time.ticks_diff
 poll = n.poll
+DIAG = DIAG_ON
+lg = array('l', bytes(4 * 8))    # long polls (> 2 ms) by what they did: bit 0 a sweep ended,
+lgmx = array('l', bytes(4 * 8))  # bit 1 a reply went out, bit 2 a frame was read
+urc = array('l', bytes(4 * 9))   # underruns seen in a poll, by what the poll before it did
+sw0 = n.sweeper
+rd0 = n.commands.reader
+pcat = 8
 t0 = tk()
 nxt = 0
 while True:
@@ -168,6 +178,11 @@ while True:
     if lock[0] < 0 and n.state == TRK:
         lock[0] = el
         micropython.heap_lock()
+    if DIAG:
+        a0 = n.sweeps
+        a1 = n.replies
+        a2 = rd0.frames + rd0.skipped
+        a3 = sw0.underruns
     try:
         poll(t)
     except MemoryError as e:  # an allocation in the locked steady state: where, then go on
@@ -175,6 +190,15 @@ while True:
         lock[2] = el
         lock_err = e
     d = td(tk(), t)
+    if DIAG:
+        c = (n.sweeps != a0) | ((n.replies != a1) << 1) | ((rd0.frames + rd0.skipped != a2) << 2)
+        if sw0.underruns != a3:
+            urc[pcat] += sw0.underruns - a3
+        pcat = c if d > 2000 else 8
+        if d > 2000:
+            lg[c] += 1
+            if d > lgmx[c]:
+                lgmx[c] = d
     s = SLOT.get(n.state, -1)
     if s >= 0:
         k = s * 2 + ((el // PHASE) & 1)
@@ -256,6 +280,8 @@ print('@@hot', [ok_n, same, list(py), list(nat)])
 print('@@idle', [(ST[k >> 1] * 2 + (k & 1), idle[k], work[k]) for k in range(8) if cnt[k]])
 sw = n.sweeper
 g = getattr(b, 'stepgen', None)
+if DIAG:
+    print('@@diag', list(lg), list(lgmx), list(urc))
 print('@@gen', g is not None, sw.missed_slots, sw.underruns, sw.min_queued, sw.queued_sum,
       sw.refills, g.overflows if g is not None else -1, n.err['late'])
 """
@@ -292,7 +318,8 @@ def poll_costs(seconds: float) -> dict:
         dur_us = int(seconds * 1e6)
         phase_us = 200_000
         code = _POLL_SCRIPT.replace("DUR", str(dur_us)).replace("PHASE", str(phase_us)) \
-            .replace("STEP_PIO", "True" if _STEP_PIO else "False")
+            .replace("STEP_PIO", "True" if _STEP_PIO else "False") \
+            .replace("DIAG_ON", "True" if _DIAG else "False")
         deadline = eng.t + dur_us + 10_000_000
         out = raw_start(eng, 1, code, deadline)
         t0 = eng.t  # the loop starts about now (node and host share the emulated clock)
@@ -336,6 +363,8 @@ def poll_costs(seconds: float) -> dict:
             res["hot"] = ast.literal_eval(line[6:])
         elif line.startswith("@@idle "):
             res["idle"] = ast.literal_eval(line[7:])
+        elif line.startswith("@@diag "):
+            res["diag"] = ast.literal_eval("[" + line[7:].replace("] [", "], [") + "]")
         elif line.startswith("@@gen "):
             res["gen"] = line[6:].split()
         elif line.startswith("@@lock "):
@@ -515,6 +544,14 @@ def main() -> int:
                   f"({refills} refills), FIFO overflows {g[6]}, STATUS late {g[7]}")
         else:
             print("  step generator: none (steps from Python)")
+    if "diag" in pc:
+        cnt, mx, urc = pc["diag"]
+        what = ("other", "sweep end", "reply", "sweep end + reply", "frame read",
+                "sweep end + frame", "frame + reply", "all three")
+        print("  long passes (> 2 ms) by what they did: " + ", ".join(
+            f"{what[c]} {cnt[c]} (max {mx[c]} µs)" for c in range(8) if cnt[c]))
+        print("  underruns seen in the pass after a long one of that kind: " + ", ".join(
+            f"{what[c]} {urc[c]}" for c in range(8) if urc[c]) + f"; after a short one {urc[8]}")
     heap = pc.get("heap", [])
     if len(heap) >= 4:
         every = pc["heap_every_us"] / 1e6

@@ -52,8 +52,9 @@ def test_every_module_is_compiled(built):
     # the refill's viper batch likewise; its plain twin and the stepper stay bytecode
     assert (built / "firmware/faststep.mpy").read_bytes()[2] == 0x13
     assert (built / "firmware/fastpeak.mpy").read_bytes()[2] == 0x13
-    for rel in ("firmware/steprun.mpy", "firmware/stepper.mpy", "firmware/stepgen.mpy",
-                "firmware/peakbase.mpy"):
+    assert (built / "firmware/fastpack.mpy").read_bytes()[2] == 0x13
+    for rel in ("firmware/pack.mpy", "firmware/steprun.mpy", "firmware/stepper.mpy",
+                "firmware/stepgen.mpy", "firmware/peakbase.mpy"):
         assert (built / rel).read_bytes()[2] == 0, rel
 
 

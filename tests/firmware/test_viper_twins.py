@@ -209,3 +209,40 @@ def test_faststep_source_equals_steprun(seed: int) -> None:
         assert list(a.s) == list(b.s) and list(qa.s) == list(qb.s)
         assert list(qa.ring) == list(qb.ring) and reg.words == words
     assert steps > 1500
+
+
+FASTPACK = _load_viper("firmware/fastpack.py")
+
+
+def _pack_values(rng: random.Random) -> list[int]:
+    """Ints at every MessagePack size boundary of the node's range (|v| < 2**30), and random."""
+    edges = [0, 1, 0x7F, 0x80, 0xFF, 0x100, 0xFFFF, 0x10000, (1 << 30) - 1,
+             -1, -32, -33, -0x80, -0x81, -0x8000, -0x8001, -(1 << 30)]
+    return edges + [rng.randrange(-(1 << 30), 1 << 30) >> rng.randrange(31)
+                    for _ in range(300)]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fastpack_source_equals_the_plain_packers_and_msgpack(seed: int) -> None:
+    from firmware import pack
+    from protocol.minipack import packb
+
+    rng = random.Random(seed)
+    for v in _pack_values(rng):
+        key = packb(rng.choice(("a", "st", "slot_late", "w")))
+        want = key + packb(v)
+        for cap in (len(want) + 5, len(want) + 4, 64):
+            fits = cap >= 3 + len(key) + 5  # the packers ask for an int's widest form
+            for f_kv, f_int, f_raw in ((FASTPACK["put_kv"], FASTPACK["put_int"],
+                                        FASTPACK["put_raw"]),
+                                       (pack.put_kv_py, pack.put_int_py, pack.put_raw_py)):
+                b = bytearray(cap)
+                n = f_kv(b, 3, key, v)
+                assert n == (3 + len(want) if fits else -1)
+                if fits:
+                    assert bytes(b[3:n]) == want
+                b = bytearray(cap)
+                n = f_raw(b, 3, key)
+                n = f_int(b, n, v)
+                assert bytes(b[3:n]) == want if fits else n in (-1, 3 + len(want))
+                assert f_int(b, -1, v) == -1 and f_raw(b, -1, key) == -1
