@@ -15,6 +15,8 @@ cut by the sweep's end) or hinted, whichever is newer, moved on by the HINT's ra
 ``hint_max_age_ms``. A full sweep that has seen a whole lobe stops early and tracks it.
 """
 
+from array import array
+
 from firmware.peak import PeakDetector
 from firmware.stepgen import Q_DEPTH, Q_HEAD, Q_LAST, Q_N, Q_TAKEN
 from firmware.stepper import S_LVL, S_MOV, S_POS, S_TGT
@@ -62,6 +64,9 @@ class Sweeper:
         self._base = 0     # the generator's step count when this sweep began
         self._slots = 0    # sample slots of this sweep handled so far
         self.underruns = 0     # the step queue ran dry while moving (also STATUS "late")
+        # the last underrun: the gap since the last edge (µs), the ramp level, the steps to
+        # the target, the motion flag (benchmarks read it)
+        self.last_underrun = array("i", (0, 0, 0, 0))
         self.missed_slots = 0  # sample slots that passed without readings
         # the refill margin (benchmarks): fewest / sum of steps still queued at a refill
         self.min_queued = LEAD
@@ -222,10 +227,16 @@ class Sweeper:
         (plus _LATE_US) since its last edge, count an underrun and resume from the speed that
         gap corresponds to."""
         st = self._stepper
+        ss = self._ss
         gap = ticks_diff(now, self._qs[Q_LAST])
-        if gap > st.interval_us(self._ss[S_LVL]) + _LATE_US:
+        if gap > st.interval_us(ss[S_LVL]) + _LATE_US:
             self.node.err["late"] += 1
             self.underruns += 1
+            u = self.last_underrun  # for benchmarks: how long the motor stood, where
+            u[0] = gap
+            u[1] = ss[S_LVL]
+            u[2] = ss[S_TGT] - ss[S_POS]
+            u[3] = ss[S_MOV]
             st.match_interval(gap)
 
     def _refill(self, pending):

@@ -163,10 +163,18 @@ poll = n.poll
 DIAG = DIAG_ON
 lg = array('l', bytes(4 * 8))    # long polls (> 2 ms) by what they did: bit 0 a sweep ended,
 lgmx = array('l', bytes(4 * 8))  # bit 1 a reply went out, bit 2 a frame was read
-urc = array('l', bytes(4 * 9))   # underruns seen in a poll, by what the poll before it did
+urc = array('l', bytes(4 * 9))   # underruns, by the last long poll within 4 ms before (8: none)
+urs = array('l', bytes(4 * 8))   # underruns by the node's state
 sw0 = n.sweeper
 rd0 = n.commands.reader
 pcat = 8
+pend = 0
+hd = array('l', bytes(4 * 4))   # the last 4 polls' durations (µs)
+hi = 0
+# the first 10 underruns: state, the last 4 polls' µs (the one that saw it last), µs since
+# the tick before it, then Sweeper.last_underrun (gap, ramp level, steps to go, motion)
+ure = array('l', bytes(4 * 100))
+uk = 0
 t0 = tk()
 nxt = 0
 while True:
@@ -179,6 +187,7 @@ while True:
         lock[0] = el
         micropython.heap_lock()
     if DIAG:
+        lt0 = n._last_tick
         a0 = n.sweeps
         a1 = n.replies
         a2 = rd0.frames + rd0.skipped
@@ -192,10 +201,22 @@ while True:
     d = td(tk(), t)
     if DIAG:
         c = (n.sweeps != a0) | ((n.replies != a1) << 1) | ((rd0.frames + rd0.skipped != a2) << 2)
+        hd[hi] = d
+        hi = (hi + 1) & 3
+        if sw0.underruns != a3 and uk < 10:
+            ure[uk * 10] = n.state
+            for j in range(4):
+                ure[uk * 10 + 1 + j] = hd[(hi + j) & 3]
+            ure[uk * 10 + 5] = td(t, lt0)
+            for j in range(4):
+                ure[uk * 10 + 6 + j] = sw0.last_underrun[j]
+            uk += 1
         if sw0.underruns != a3:
-            urc[pcat] += sw0.underruns - a3
-        pcat = c if d > 2000 else 8
+            urc[pcat if td(t, pend) < 4000 or d > 2000 else 8] += sw0.underruns - a3
+            urs[n.state & 7] += sw0.underruns - a3
         if d > 2000:
+            pcat = c
+            pend = tk()
             lg[c] += 1
             if d > lgmx[c]:
                 lgmx[c] = d
@@ -213,13 +234,21 @@ while True:
         if j >= H:
             j = H - 1
         hist[k][j] += 1
-    if el >= nxt and hk < 64:
+    if el >= nxt and hk < 64 and lock[0] < 0:
+        # gc.mem_free() walks the heap's table and held the loop ~8 ms between two polls, longer
+        # than the 8 queued steps last: every TRACKING underrun this bench counted (15-17 a
+        # run) followed such a gap, and none is left without it. So it is sampled only until
+        # the heap is locked (from then on any allocation raises MemoryError: the stronger
+        # check), and once after the loop
         heap[hk] = gc.mem_free()
         hk += 1
         nxt += DUR // 32
 if lock[0] >= 0 and lock[2] < 0:
     micropython.heap_unlock()
 lock[1] = el
+if hk < 64:
+    heap[hk] = gc.mem_free()
+    hk += 1
 b.de.value(0)
 if lock_err is not None:
     sys.print_exception(lock_err)
@@ -281,7 +310,8 @@ print('@@idle', [(ST[k >> 1] * 2 + (k & 1), idle[k], work[k]) for k in range(8) 
 sw = n.sweeper
 g = getattr(b, 'stepgen', None)
 if DIAG:
-    print('@@diag', list(lg), list(lgmx), list(urc))
+    print('@@diag', list(lg), list(lgmx), list(urc), list(urs))
+    print('@@ure', [list(ure[k * 10:k * 10 + 10]) for k in range(uk)])
 print('@@gen', g is not None, sw.missed_slots, sw.underruns, sw.min_queued, sw.queued_sum,
       sw.refills, g.overflows if g is not None else -1, n.err['late'])
 """
@@ -363,6 +393,8 @@ def poll_costs(seconds: float) -> dict:
             res["hot"] = ast.literal_eval(line[6:])
         elif line.startswith("@@idle "):
             res["idle"] = ast.literal_eval(line[7:])
+        elif line.startswith("@@ure "):
+            res["ure"] = ast.literal_eval(line[6:])
         elif line.startswith("@@diag "):
             res["diag"] = ast.literal_eval("[" + line[7:].replace("] [", "], [") + "]")
         elif line.startswith("@@gen "):
@@ -545,16 +577,24 @@ def main() -> int:
         else:
             print("  step generator: none (steps from Python)")
     if "diag" in pc:
-        cnt, mx, urc = pc["diag"]
+        cnt, mx, urc, urs = pc["diag"]
         what = ("other", "sweep end", "reply", "sweep end + reply", "frame read",
                 "sweep end + frame", "frame + reply", "all three")
         print("  long passes (> 2 ms) by what they did: " + ", ".join(
             f"{what[c]} {cnt[c]} (max {mx[c]} µs)" for c in range(8) if cnt[c]))
-        print("  underruns seen in the pass after a long one of that kind: " + ", ".join(
-            f"{what[c]} {urc[c]}" for c in range(8) if urc[c]) + f"; after a short one {urc[8]}")
+        print("  underruns seen within 4 ms of a long pass of that kind: " + ", ".join(
+            f"{what[c]} {urc[c]}" for c in range(8) if urc[c]) + f"; of none {urc[8]}; by "
+            "state: " + ", ".join(f"{m.STATE_NAMES[k]} {urs[k]}" for k in range(8) if urs[k]))
+        for row in pc.get("ure", []):
+            print(f"    underrun in {m.STATE_NAMES[row[0]]}: last polls {row[1:5]} µs, "
+                  f"{row[5]} µs since the tick before; stood {row[6]} µs at ramp level "
+                  f"{row[7]}, {row[8]} steps to go")
     heap = pc.get("heap", [])
     if len(heap) >= 4:
         every = pc["heap_every_us"] / 1e6
+        print(f"free heap after the run: {heap[-1]} bytes (sampled until the heap_lock, then "
+              f"once at the end: gc.mem_free() holds the loop for ms)")
+        heap = heap[:-1]
         xs = [i * every for i in range(len(heap))]
         mean_x = sum(xs) / len(xs)
         mean_y = sum(heap) / len(heap)
