@@ -234,12 +234,13 @@ while True:
         if j >= H:
             j = H - 1
         hist[k][j] += 1
-    if el >= nxt and hk < 64 and lock[0] < 0:
+    if el >= nxt and hk < 64 and (HEAP_ALL or lock[0] < 0):
         # gc.mem_free() walks the heap's table and held the loop ~8 ms between two polls, longer
         # than the 8 queued steps last: every TRACKING underrun this bench counted (15-17 a
         # run) followed such a gap, and none is left without it. So it is sampled only until
         # the heap is locked (from then on any allocation raises MemoryError: the stronger
-        # check), and once after the loop
+        # check), and once after the loop; HEAP_ALL (poll_costs(heap_all=True): the
+        # allocation test, which counts no underruns) samples all the way
         heap[hk] = gc.mem_free()
         hk += 1
         nxt += DUR // 32
@@ -330,10 +331,12 @@ def _stop_main(eng) -> None:
     make_bare(eng, 1)
 
 
-def poll_costs(seconds: float) -> dict:
+def poll_costs(seconds: float, heap_all: bool = False) -> dict:
     """The instrumented main loop on node 1 (115200) while the host drives it; the host puts
     other nodes' traffic (57-byte BEARINGs from nodes 9, 10 and 11 after each of its
-    requests) on the bus in odd 200 ms phases."""
+    requests) on the bus in odd 200 ms phases. ``heap_all``: sample the free heap all the way
+    (32 times), not only until the heap_lock (each sample holds the loop ~8 ms: the step
+    queue underruns then)."""
     import ast
 
     from host.loopback.probe import BusProbe
@@ -349,7 +352,8 @@ def poll_costs(seconds: float) -> dict:
         phase_us = 200_000
         code = _POLL_SCRIPT.replace("DUR", str(dur_us)).replace("PHASE", str(phase_us)) \
             .replace("STEP_PIO", "True" if _STEP_PIO else "False") \
-            .replace("DIAG_ON", "True" if _DIAG else "False")
+            .replace("DIAG_ON", "True" if _DIAG else "False") \
+            .replace("HEAP_ALL", "True" if heap_all else "False")
         deadline = eng.t + dur_us + 10_000_000
         out = raw_start(eng, 1, code, deadline)
         t0 = eng.t  # the loop starts about now (node and host share the emulated clock)

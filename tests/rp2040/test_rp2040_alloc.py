@@ -14,7 +14,7 @@ SECONDS = 3.0  # emulated: SCANNING, then TRACKING from about a third of the way
 
 
 def test_tracking_allocates_nothing_under_heap_lock_on_the_rp2_port():
-    res = poll_costs(SECONDS)
+    res = poll_costs(SECONDS, heap_all=True)  # the free heap sampled all the way
     start, end, error_at = res["lock"]
     assert start >= 0, "the node never reached TRACKING in the instrumented run"
     assert error_at < 0, (f"MemoryError {(error_at - start) / 1e6:.3f} emulated s into the "
