@@ -22,6 +22,8 @@ read from the board's clock when they are true: a request's time when it is take
 BEARING's ``now`` when the reply is written (SPEC 4.7, 7).
 """
 
+from array import array
+
 from firmware.pack import put_int, put_kv, put_raw
 from firmware.wire import INT_HUGE, INT_OK, MapReader, RequestReader, encode_keys
 from protocol import messages as M
@@ -146,6 +148,12 @@ class Commands:
         self._replies = [None, self._reply_pong, self._reply_status, None, None, None, None,
                          self._reply_bearing]
         self._kind = 0  # the request being handled
+        # for benchmarks (allocation-free): how late each POLL slot came to be served, as
+        # slot() counts it (from the earliest the POLL may have ended), in 25 µs bins (the
+        # last: 1 ms or more), and how long after the POLL's end its first reply was ready,
+        # in 100 µs bins (the last: 4 ms or more)
+        self.slot_lat = array("i", bytes(4 * 41))
+        self.slot_ready = array("i", bytes(4 * 41))
         self.stale = 0  # frames dropped unanswered at start (discard())
 
     # ------------------------------------------------------------------ receive
@@ -334,6 +342,9 @@ class Commands:
         self._feed()
         self._slot_frame = self._bearing2(self._slot_writer, seq, due)
         self.slot_due = due
+        r = ((self._ticks() - t + TICKS_HALF) & TICKS_MASK) - TICKS_HALF + u
+        r = r // 100 if r > 0 else 0
+        self.slot_ready[r if r < 40 else 40] += 1
 
     def _hints(self, bcast, seq, p0, p1, t):
         """HINTS (v2): this node's (a, r) if it is named; never answered (SPEC 4.12). Addressed
@@ -383,6 +394,8 @@ class Commands:
         due = self.slot_due
         # late: past the slot's start counted from the earliest the POLL may have ended
         late = ((now - due + TICKS_HALF) & TICKS_MASK) - TICKS_HALF + self._s_unsure
+        j = late // 25 if late > 0 else 0
+        self.slot_lat[j if j < 40 else 40] += 1
         if late <= self._s_late:
             self._send(self._slot_frame)
             self.node.replies += 1

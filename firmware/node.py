@@ -118,6 +118,10 @@ class Node:
         # a POLL slot this close (µs) gets the loop to itself: no step pass or read starts
         # that could hold its reply past the slot's late_us (0: a board whose loop is instant)
         self._slot_lead = getattr(board, "slot_lead_us", 0)
+        # this close to a slot the loop waits for it in a tight loop and sends its reply
+        # slot_send_us early (the write's own delay to the first start bit): 0 on SimBoard
+        self._slot_spin = getattr(board, "slot_spin_us", 0)
+        self._slot_send = getattr(board, "slot_send_us", 0)
         self._cmd = self.commands
         self._de = board.de
         self._now = 0
@@ -165,8 +169,9 @@ class Node:
             sd = self._cmd.slot_due
             if sd >= 0:
                 e = ((sd - now + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
-                if e <= 0:
-                    self._cmd.slot(now)
+                if e <= self._slot_spin:
+                    self._slot_now(sd, e)
+                    return
                 elif e < self._slot_lead:
                     if self.mode == M_SWEEP and self._gen:
                         self.sweeper.topup()  # the queue carries the motor meanwhile
@@ -199,8 +204,9 @@ class Node:
         sd = self._cmd.slot_due
         if sd >= 0:
             e = ((sd - now + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
-            if e <= 0:
-                self._cmd.slot(now)
+            if e <= self._slot_spin:
+                self._slot_now(sd, e)
+                return
             elif e < self._slot_lead:
                 if self.mode == M_SWEEP and self._gen:
                     self.sweeper.topup()
@@ -213,6 +219,18 @@ class Node:
                 now = self._ticks() & TICKS_MASK
         if ((now - self._slow_due + TICKS_HALF) & TICKS_MASK) >= TICKS_HALF:
             self._slow(now)
+
+    def _slot_now(self, sd, e):
+        """A POLL slot starts in ``e`` µs (or started -e ago): wait for it here if it is
+        ahead (a tight loop on the clock, at most slot_spin_us), then send its reply,
+        slot_send_us early: what the reply's write takes to put its first start bit on the
+        wire (measured on the emulated Pico, firmware/board.py), so the reply starts on time."""
+        if e > self._slot_send:
+            ticks = self._ticks
+            t = sd - self._slot_send
+            while ((ticks() - t + TICKS_HALF) & TICKS_MASK) < TICKS_HALF:
+                pass  # ticks_diff(ticks(), t) < 0: not yet
+        self._cmd.slot((self._ticks() + self._slot_send) & TICKS_MASK)
 
     def angle_bau(self, pos_q8):
         """BAU (wrapped to a turn) of a position in steps * 256."""
@@ -238,8 +256,16 @@ class Node:
     # ------------------------------------------------------------------ for the parts
     def feed(self):
         """Inside a pass that holds the loop for milliseconds (a request's decode and its
-        reply: firmware.commands): top the step queue up, so the motor does not run dry
-        before the loop's next sweep pass (8 queued steps last 3.3 ms at 2400 steps/s)."""
+        reply: firmware.commands; a sweep's end: firmware.sweeps): send a POLL slot's reply
+        (built when the POLL was taken) if its slot has come, and top the step queue up, so
+        the motor does not run dry before the loop's next sweep pass (8 queued steps last
+        3.3 ms at 2400 steps/s)."""
+        cmd = self._cmd
+        sd = cmd.slot_due
+        if sd >= 0:
+            now = self._ticks() & TICKS_MASK
+            if ((now - sd + TICKS_HALF) & TICKS_MASK) >= TICKS_HALF:
+                cmd.slot(now)
         if self.mode == M_SWEEP and self._gen:
             self.sweeper.topup(FEED_LOW)
 

@@ -272,8 +272,9 @@ class Sweeper:
             self.plan(now, False)
             if node.mode == M_SWEEP:
                 self._refill(self._stepgen.sync())
+            node.feed()  # a POLL slot that has come meanwhile
             self._finish(now, start, direction, False)
-            self.topup(LEAD - 1)  # the detector's finish took milliseconds
+            node.feed()  # the detector's finish took milliseconds: the queue, a slot
             pk.begin()
             self._slots = 0
             if node.state == M.ST_TRACKING and node.mode == M_SWEEP:
@@ -290,6 +291,7 @@ class Sweeper:
                     self.abort = True
             return
         self._finish(now, self.start_pos, self.direction, self.full)
+        node.feed()  # a POLL slot that came during the detector's finish
         self.plan(now)
 
     def _finish(self, now, start, direction, full):

@@ -128,6 +128,116 @@ def track(eng, seconds: float, foreign: bool = False) -> dict:
     }
 
 
+def poll_v2(eng, seconds: float, first_us: int, late_us: int, rounds: int) -> dict:
+    """Protocol v2 on the emulated bus: bring the nodes up (home, SCAN, HINT), then a scripted
+    host POLLs them back to back for ``seconds`` as the daemon's bus master does (slots from
+    host.daemon.wirelimit.poll_schedule for ``first_us``/``late_us``/``rounds``, the next POLL
+    a guard time after the last slot, a HINTS broadcast every 5th POLL). Figures: BEARING2
+    replies per node and per second, against the wire limit (wirelimit.v2_limit for the same
+    baud, nodes, rounds and POLL size, every slot made for the longest BEARING2); how late each
+    reply started in its slot (its first start bit against the slot's start counted from the
+    POLL's last stop bit, from the recorded events); slots left empty."""
+    from host.daemon.wirelimit import BEARING2_MAX_BYTES, guard_s, poll_schedule, v2_limit
+    from host.loopback.probe import BusProbe
+    from host.loopback.rp2040.link import EmuLink, boot_nodes, bring_up
+    from protocol import messages as m
+    from protocol.frames import FrameDecoder, encode_frame
+
+    link = EmuLink(eng, step_us=200)
+    probe = BusProbe(link.transact)
+    boot_nodes(eng)
+    bring_up(eng, probe, link)
+    for i, a in enumerate(eng.addresses):
+        _hint(probe, eng.world, i, a, link.now)
+        link.wait(0.001)
+    addrs = list(eng.addresses)
+    baud = eng.cfg.baud
+    sched = poll_schedule(baud, addrs, rounds, margin_s=late_us * 1e-6, first_s=first_us * 1e-6)
+    guard = int(guard_s(baud) * 1e6) + 1
+    dec = FrameDecoder()
+    eng.take_host_bytes()
+    n0 = len(eng.events)
+    t_start = eng.t
+    replies = {a: 0 for a in addrs}
+    seqs: dict[int, set[int]] = {a: set() for a in addrs}
+    states: dict[int, int] = {}
+    polls = 0
+    seq = 0
+    end = eng.t + int(seconds * 1e6)
+    while eng.t < end:
+        if polls % 5 == 4:  # the HINTs, as the daemon sends them between POLLs
+            pl: list[int] = []
+            for i, a in enumerate(addrs):
+                pl += [a, *_hint_bau(eng.world, i, link.now)]
+            data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, seq & 0xFF, m.HINTS, pl)
+            seq += 1
+            eng.host_write(data)
+            eng.advance_to(eng.t + int(len(data) * eng.byte_us) + guard)
+        data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, seq & 0xFF, m.POLL, sched.payload)
+        seq += 1
+        polls += 1
+        eng.host_write(data)
+        eng.advance_to(eng.t + int(len(data) * eng.byte_us) + sched.first_us
+                       + rounds * len(addrs) * sched.slot_us + guard)
+        for f in dec.feed(eng.take_host_bytes()):
+            if f.kind == m.BEARING2 and f.src in replies:
+                replies[f.src] += 1
+                p = f.payload
+                states[f.src] = p[m.B2_STATE]
+                if not p[m.B2_QUAL] & m.Q_NONE:
+                    seqs[f.src].add(p[m.B2_MSEQ])
+    dur = (eng.t - t_start) / 1e6
+    ev = eng.events[n0:]
+    # each POLL's end, then each node's first byte after it, against its slots' starts
+    ends = [e[0] for e in ev if e[1] == -1 and e[2] == "h" and e[3] == 0]
+    late: list[float] = []
+    for k, te in enumerate(ends):
+        nxt = ends[k + 1] if k + 1 < len(ends) else math.inf
+        for i in range(len(addrs)):
+            starts = [e[0] for e in ev if e[1] == i and e[2] == "T" and te < e[0] < nxt]
+            j = i
+            for r in range(rounds):
+                s0 = te + sched.first_us + (r * len(addrs) + j) * sched.slot_us
+                s1 = s0 + sched.slot_us
+                mine = [t for t in starts if s0 - 1000 <= t < s1]
+                if mine:
+                    late.append(mine[0] - s0)
+    total = sum(replies.values())
+    limit = v2_limit(baud, len(addrs), rounds, BEARING2_MAX_BYTES, sched.request_bytes)
+    return {"seconds": dur, "polls": polls, "replies": replies,
+            "per_s": {a: v / dur for a, v in replies.items()},
+            "new_per_s": {a: len(v) / dur for a, v in seqs.items()},
+            "ratio": total / dur / limit, "limit": limit, "slot_us": sched.slot_us,
+            "first_us": sched.first_us, "late_us": sched.late_us,
+            "request_bytes": sched.request_bytes,
+            "late": (M_pct(late, 50), M_pct(late, 99), max(late) if late else math.nan,
+                     len(late)),
+            "late_min": min(late) if late else math.nan,
+            "empty": polls * rounds * len(addrs) - total,
+            "states": {a: m.STATE_NAMES[v] for a, v in states.items()},
+            "counters": {k2: eng.counters.get(k2, 0) for k2 in
+                         ("collisions", "host_collisions", "deaf_bytes", "tx_without_de")}}
+
+
+def M_pct(values: list[float], q: float) -> float:  # noqa: N802 - measure.pct, imported late
+    from host.loopback.rp2040 import measure
+
+    return measure.pct(values, q)
+
+
+def _hint_bau(world, i: int, t: float) -> tuple[int, int]:
+    """A HINTS entry's (angle BAU, rate BAU/s) of beacon ``i`` at ``t`` (as _hint's)."""
+    from host.loopback.probe import BAU, rad_to_bau
+
+    def ang(tt: float) -> float:
+        x, y = world.position(tt)
+        bx, by = world.beacons[i]
+        return math.atan2(y - by, x - bx) - world.headings[i]
+
+    rate = math.remainder(ang(t + 0.01) - ang(t - 0.01), 2 * math.pi) / 0.02
+    return rad_to_bau(math.remainder(ang(t), 2 * math.pi)), int(round(rate / (2 * math.pi) * BAU))
+
+
 _POLL_SCRIPT = """
 import time, gc, sys, micropython
 from array import array
