@@ -208,7 +208,7 @@ class Board:
 
     def __init__(self, pins=None, baud=_DEFAULT_BAUD, full_steps=200, microsteps=8,
                  driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
-                 step_pio=True, slot_first_us=2000, slot_late_us=1000, slot_lead_us=1200,
+                 step_pio=True, slot_first_us=3500, slot_late_us=1000, slot_lead_us=1200,
                  slot_spin_us=250, slot_send_us=80, sample_stride=2, split_passes=False):
         import time
 
@@ -239,10 +239,13 @@ class Board:
         # a receive pass over a few bytes costs ~70-190 µs on an RP2040 (emulated Pico): a
         # step due sooner than this is taken first (firmware.node.Node.poll)
         self.rx_guard_us = rx_guard_us
-        # POLL slot timing this loop keeps (PONG tfirst/tlate, SPEC 4.1 and 4.10; measured on
-        # the emulated Pico, firmware/README.md): the least first_us (taking the POLL and
-        # building the slot's reply), the late_us its start may need, and how long before a
-        # slot the loop stops starting step passes (one pass fits in it)
+        # POLL slot timing this loop keeps (PONG tfirst/tlate, SPEC 4.1 and 4.10): the least
+        # first_us (taking the POLL and building the slot's reply), the late_us its start may
+        # need, and how long before a slot the loop stops starting step passes (one pass fits
+        # in it). Measured on 3 emulated Picos at 230400 (rp2040_bench.poll_v2, firmware/
+        # README.md): taking a POLL costs ~2.6 ms, so at first_us 2000 the node of slot 0
+        # answered 33% of its slots, at 3500 58%; a reply started p50 144 µs, p99 986 µs late
+        # (a pass that began before the lead ran over the slot), so late_us stays 1000
         self.slot_first_us = slot_first_us
         self.slot_late_us = slot_late_us
         self.slot_lead_us = slot_lead_us

@@ -765,6 +765,31 @@ def main() -> int:
         print(f"  steps held past the profile's slowest period (1 ms) inside a sweep: {n_st} "
               f"of {total}, worst held {worst:.0f} µs")
         print(f"  answered {r['answered']}/{r['sent']}; bus {r['counters']}")
+    # issue 14: protocol v2 on 3 Picos at 230400, the POLL the daemon makes of their PONG
+    import inspect
+
+    from firmware.board import Board
+
+    sig = inspect.signature(Board.__init__).parameters  # what the Pico's PONG says
+    first = sig["slot_first_us"].default
+    late = sig["slot_late_us"].default
+    t1 = time.perf_counter()
+    eng = _engine(3, 230400)
+    try:
+        v = poll_v2(eng, _RUN_S, first, late, 1)
+    finally:
+        eng.close()
+    per = ", ".join(f"{a}: {x:.1f}" for a, x in v["per_s"].items())
+    new = ", ".join(f"{a}: {x:.1f}" for a, x in v["new_per_s"].items())
+    print(f"\n3 nodes at 230400, protocol v2 (POLL first_us {v['first_us']}, late_us "
+          f"{v['late_us']}, slot {v['slot_us']} µs, 1 round, {v['polls']} POLLs; "
+          f"{v['seconds']:.2f} emulated s, {time.perf_counter() - t1:.0f} s wall), states "
+          f"{v['states']}")
+    print(f"  BEARING2 replies/s per node {per} (new bearings/s {new}); empty slots "
+          f"{v['empty']}; achieved/wire limit {v['ratio']:.3f} (limit {v['limit']:.0f}/s; "
+          f"target >= 0.85)")
+    print(f"  reply start after its slot's start p50/p99/max µs: {_fmt3(v['late'])}, min "
+          f"{v['late_min']:.0f}; bus {v['counters']}")
     return 0
 
 
