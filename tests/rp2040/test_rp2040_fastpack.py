@@ -1,0 +1,94 @@
+"""The replies' packers in machine code (firmware.fastpack, viper) on the real rp2 port: they
+load from `make firmware`'s -march=armv6m build and write the same bytes as firmware.pack's
+plain twins (minipack's, which are msgpack's) for ints at every MessagePack size boundary of
+the node's range and random ones, after keys of several lengths, and both refuse (-1, nothing
+written) what would not fit; and a node's replies built through them decode on the host to
+the fields the node holds. tests/firmware/test_viper_twins.py checks the same source's logic
+on CPython. One board, a few emulated seconds."""
+
+from __future__ import annotations
+
+import pytest
+
+from host.loopback.rp2040.repl import raw_finish, raw_start
+from protocol import messages as m
+from protocol.frames import FrameDecoder
+from tests.rp2040.grace import make_bare, stopped_in_grace
+
+_CODE = """
+import random
+import firmware.pack as P
+print('@@loaded', P.put_kv is not P.put_kv_py)
+random.seed(5)
+V = [0, 1, 0x7F, 0x80, 0xFF, 0x100, 0xFFFF, 0x10000, (1 << 30) - 1,
+     -1, -32, -33, -0x80, -0x81, -0x8000, -0x8001, -(1 << 30)]
+for _ in range(300):
+    V.append(random.randint(-(1 << 30), (1 << 30) - 1) >> random.randint(0, 30))
+K = (b'\\xa1a', b'\\xa2st', b'\\xa9slot_late', b'\\xa1w')
+bad = 0
+for i in range(len(V)):
+    v = V[i]
+    k = K[i % 4]
+    for cap in (64, 3 + len(k) + 4, 3 + len(k) + 5):
+        a = bytearray(cap)
+        b = bytearray(cap)
+        if P.put_kv(a, 3, k, v) != P.put_kv_py(b, 3, k, v) or a != b:
+            bad += 1
+        a = bytearray(cap)
+        b = bytearray(cap)
+        if P.put_int(a, 3, v) != P.put_int_py(b, 3, v) or a != b:
+            bad += 1
+        if P.put_raw(a, 3, k) != P.put_raw_py(b, 3, k) or a != b:
+            bad += 1
+print('@@pack', bad, len(V))
+from main import preload
+preload()
+from firmware.board import Board
+from firmware.node import Node
+n = Node(Board(), 1)
+n.b_angle = 4200000
+n.b_t = 1041234567
+n.b_amp = 812
+n.b_width = 93206
+n.b_q = 0
+n.b_n = 517
+n.err['late'] = 3
+n.err['slot_late'] = 70000
+sent = []
+n.commands._send = lambda f: sent.append(bytes(f))
+c = n.commands
+c._reply_bearing(9)
+c._reply_status(10)
+c._reply_pong(11)
+c._reply_state(12, SCAN_ACK)
+c._reply_config(13)
+sent.append(bytes(c._bearing2(c._slot_writer, 14, 123456)))
+print('@@frames', b''.join(sent).hex())
+"""
+
+
+@pytest.fixture(scope="module")
+def board():
+    for eng in stopped_in_grace(record=False):
+        make_bare(eng, 1)  # this script's node is the only one
+        yield eng
+
+
+def test_viper_packers_write_the_plain_bytes_and_the_replies_decode(board):
+    code = _CODE.replace("SCAN_ACK", str(m.SCAN_ACK))
+    out = raw_start(board, 1, code, board.t + 120_000_000)
+    lines = raw_finish(board, 1, out, board.t + 120_000_000).splitlines()
+    got = {x.split()[0]: x.split()[1:] for x in lines if x.startswith("@@")}
+    assert got["@@loaded"] == ["True"], "firmware.fastpack did not load on the rp2 port"
+    bad, n = (int(v) for v in got["@@pack"])
+    assert bad == 0 and n >= 300, lines
+    frames = FrameDecoder().feed(bytes.fromhex(got["@@frames"][0]))
+    assert [f.kind for f in frames] == [m.BEARING, m.STATUS_REPLY, m.PONG, m.SCAN_ACK,
+                                         m.CONFIG_ACK, m.BEARING2]
+    b = frames[0].payload
+    assert (b[m.F_ANGLE], b[m.F_TIME], b[m.F_AMP], b[m.F_WIDTH], b[m.F_QUAL], b[m.F_MSEQ]) \
+        == (4200000, 1041234567, 812, 93206, 0, 517)
+    assert frames[1].payload[m.F_ERRORS] == {"late": 3, "slot_late": 70000}
+    assert frames[2].payload[m.F_ADDR] == 1 and frames[2].payload[m.F_TFIRST] == 3500
+    b2 = frames[5].payload
+    assert b2[m.B2_ANGLE] == 4200000 and b2[m.B2_NOW] == 123456 and b2[m.B2_MSEQ] == 517 & 0xFF
