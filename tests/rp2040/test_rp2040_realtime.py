@@ -10,7 +10,7 @@ import pytest
 
 from host.loopback.rp2040 import measure as M
 from host.loopback.rp2040.repl import raw_finish, raw_start
-from tests.rp2040.grace import stopped_in_grace
+from tests.rp2040.grace import make_bare, stopped_in_grace
 
 INTERVALS = (1000, 745, 620, 542, 488, 447, 417, 417, 417, 417, 417, 417, 488, 620, 1000)
 
@@ -50,7 +50,9 @@ b.bus_release()
 
 @pytest.fixture(scope="module")
 def board():
-    yield from stopped_in_grace(record=True)
+    for eng in stopped_in_grace(record=True):
+        make_bare(eng, 1)  # the script's Board is the only one
+        yield eng
 
 
 def _run(eng) -> tuple[list[str], list[list]]:
