@@ -251,7 +251,9 @@ class Board:
         self.slot_lead_us = slot_lead_us
         # within slot_spin_us of a slot the loop waits for it in a tight loop (a pass in the
         # lead window costs ~100 µs: a reply would start that late), and it calls the send
-        # slot_send_us before the slot: the write's own delay to the first start bit
+        # slot_send_us before the slot: the write's own delay to the first start bit (both
+        # measured on the emulated Pico; a real RP2040 writes sooner: measure it there, or a
+        # reply starts up to that much before its slot)
         self.slot_spin_us = slot_spin_us
         self.slot_send_us = slot_send_us
         # this loop may be a pass late reading a POLL: its slots count their lateness from
