@@ -209,7 +209,7 @@ class Board:
     def __init__(self, pins=None, baud=_DEFAULT_BAUD, full_steps=200, microsteps=8,
                  driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
                  step_pio=True, slot_first_us=3500, slot_late_us=1000, slot_lead_us=1200,
-                 slot_spin_us=250, slot_send_us=80, sample_stride=2, split_passes=False):
+                 slot_spin_us=250, slot_send_us=0, sample_stride=2, split_passes=False):
         import time
 
         import machine
@@ -251,9 +251,10 @@ class Board:
         self.slot_lead_us = slot_lead_us
         # within slot_spin_us of a slot the loop waits for it in a tight loop (a pass in the
         # lead window costs ~100 µs: a reply would start that late), and it calls the send
-        # slot_send_us before the slot: the write's own delay to the first start bit (both
-        # measured on the emulated Pico; a real RP2040 writes sooner: measure it there, or a
-        # reply starts up to that much before its slot)
+        # slot_send_us before the slot: the write's own delay to the first start bit. 0 by
+        # default (a reply never starts before its slot, SPEC 1.1); 80 on the emulated Pico
+        # still started every reply >= 120 µs late, but a real RP2040 writes sooner: measure
+        # the delay on the board before setting it
         self.slot_spin_us = slot_spin_us
         self.slot_send_us = slot_send_us
         # this loop may be a pass late reading a POLL: its slots count their lateness from
