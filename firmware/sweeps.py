@@ -15,6 +15,8 @@ cut by the sweep's end) or hinted, whichever is newer, moved on by the HINT's ra
 ``hint_max_age_ms``. A full sweep that has seen a whole lobe stops early and tracks it.
 """
 
+from array import array
+
 from firmware.peak import PeakDetector
 from firmware.stepgen import Q_DEPTH, Q_HEAD, Q_LAST, Q_N, Q_TAKEN
 from firmware.stepper import S_LVL, S_MOV, S_POS, S_TGT
@@ -62,6 +64,9 @@ class Sweeper:
         self._base = 0     # the generator's step count when this sweep began
         self._slots = 0    # sample slots of this sweep handled so far
         self.underruns = 0     # the step queue ran dry while moving (also STATUS "late")
+        # the last underrun: the gap since the last edge (µs), the ramp level, the steps to
+        # the target, the motion flag (benchmarks read it)
+        self.last_underrun = array("i", (0, 0, 0, 0))
         self.missed_slots = 0  # sample slots that passed without readings
         # the refill margin (benchmarks): fewest / sum of steps still queued at a refill
         self.min_queued = LEAD
@@ -179,11 +184,7 @@ class Sweeper:
             if pending == 0 and self._slots > 1:
                 # underrun: the queue ran dry while moving; the motor has stood since its
                 # last edge, so resume from the speed that gap corresponds to
-                gap = ticks_diff(now, qs[Q_LAST])
-                if gap > st.interval_us(ss[S_LVL]) + _LATE_US:
-                    self.node.err["late"] += 1
-                    self.underruns += 1
-                    st.match_interval(gap)
+                self._underrun(now)
             elif self._slots > 1:
                 # the refill margin: steps still queued when the node came back to refill
                 if pending < self.min_queued:
@@ -205,15 +206,38 @@ class Sweeper:
         d = ticks_diff(self._ring[i], now)
         return d if d > 0 else 1
 
-    def topup(self):
-        """While the loop keeps itself free for a POLL slot: keep the step queue fed (no
-        sample: its slot is filled in later as missed), so the motor does not starve."""
+    def topup(self, low=LEAD // 2):
+        """Keep the step queue fed outside a sweep pass (no sample: its slot is filled in
+        later as missed), so the motor does not starve: while the loop keeps itself free for
+        a POLL slot, and inside the passes that hold the loop for milliseconds (a request's
+        decode and reply, a sweep's end: Node.feed). Refills once fewer than ``low`` steps
+        are queued; an empty queue past its last step's interval is an underrun, as in a
+        sweep pass."""
         ss = self._ss
         if ss[S_MOV] == 0 and ss[S_POS] == ss[S_TGT]:
             return
         pending = self._stepgen.sync()
-        if pending < LEAD // 2:
+        if pending < low:
+            if pending == 0 and self._slots > 1:
+                self._underrun(self._ticks() & TICKS_MASK)
             self._refill(pending)
+
+    def _underrun(self, now):
+        """The queue is empty while moving: if the motor has stood longer than its interval
+        (plus _LATE_US) since its last edge, count an underrun and resume from the speed that
+        gap corresponds to."""
+        st = self._stepper
+        ss = self._ss
+        gap = ticks_diff(now, self._qs[Q_LAST])
+        if gap > st.interval_us(ss[S_LVL]) + _LATE_US:
+            self.node.err["late"] += 1
+            self.underruns += 1
+            u = self.last_underrun  # for benchmarks: how long the motor stood, where
+            u[0] = gap
+            u[1] = ss[S_LVL]
+            u[2] = ss[S_TGT] - ss[S_POS]
+            u[3] = ss[S_MOV]
+            st.match_interval(gap)
 
     def _refill(self, pending):
         """Queue the planner's next steps, up to LEAD in the generator."""
@@ -248,7 +272,9 @@ class Sweeper:
             self.plan(now, False)
             if node.mode == M_SWEEP:
                 self._refill(self._stepgen.sync())
+            node.feed()  # a POLL slot that has come meanwhile
             self._finish(now, start, direction, False)
+            node.feed()  # the detector's finish took milliseconds: the queue, a slot
             pk.begin()
             self._slots = 0
             if node.state == M.ST_TRACKING and node.mode == M_SWEEP:
@@ -265,6 +291,7 @@ class Sweeper:
                     self.abort = True
             return
         self._finish(now, self.start_pos, self.direction, self.full)
+        node.feed()  # a POLL slot that came during the detector's finish
         self.plan(now)
 
     def _finish(self, now, start, direction, full):

@@ -38,6 +38,9 @@ NOMINAL_US = 1e6 / 2400
 _RUN_S = float(os.environ.get("OPTILOC_RP2040_BENCH_S", "1.5"))
 # 0: the instrumented loop steps from Python (the firmware before the PIO step generator)
 _STEP_PIO = os.environ.get("OPTILOC_RP2040_STEP_PIO", "1") != "0"
+# 1: the instrumented loop also says what its long passes (> 2 ms) did and which of them the
+# underruns followed (a few attribute reads a poll: its CPU idle figures are then a little low)
+_DIAG = os.environ.get("OPTILOC_RP2040_DIAG", "0") == "1"
 
 
 def _engine(nodes: int, baud: int, record: bool = True):
@@ -125,10 +128,122 @@ def track(eng, seconds: float, foreign: bool = False) -> dict:
     }
 
 
+def poll_v2(eng, seconds: float, first_us: int, late_us: int, rounds: int) -> dict:
+    """Protocol v2 on the emulated bus: bring the nodes up (home, SCAN, HINT), then a scripted
+    host POLLs them back to back for ``seconds`` as the daemon's bus master does (slots from
+    host.daemon.wirelimit.poll_schedule for ``first_us``/``late_us``/``rounds``, the next POLL
+    a guard time after the last slot, a HINTS broadcast every 5th POLL). Figures: BEARING2
+    replies per node and per second, against the wire limit (wirelimit.v2_limit for the same
+    baud, nodes, rounds and POLL size, every slot made for the longest BEARING2); how late each
+    reply started in its slot (its first start bit against the slot's start counted from the
+    POLL's last stop bit, from the recorded events); slots left empty."""
+    from host.daemon.wirelimit import BEARING2_MAX_BYTES, guard_s, poll_schedule, v2_limit
+    from host.loopback.probe import BusProbe
+    from host.loopback.rp2040.link import EmuLink, boot_nodes, bring_up
+    from protocol import messages as m
+    from protocol.frames import FrameDecoder, encode_frame
+
+    link = EmuLink(eng, step_us=200)
+    probe = BusProbe(link.transact)
+    boot_nodes(eng)
+    bring_up(eng, probe, link)
+    for i, a in enumerate(eng.addresses):
+        _hint(probe, eng.world, i, a, link.now)
+        link.wait(0.001)
+    addrs = list(eng.addresses)
+    baud = eng.cfg.baud
+    sched = poll_schedule(baud, addrs, rounds, margin_s=late_us * 1e-6, first_s=first_us * 1e-6)
+    guard = int(guard_s(baud) * 1e6) + 1
+    dec = FrameDecoder()
+    eng.take_host_bytes()
+    n0 = len(eng.events)
+    t_start = eng.t
+    replies = {a: 0 for a in addrs}
+    seqs: dict[int, set[int]] = {a: set() for a in addrs}
+    states: dict[int, int] = {}
+    polls = 0
+    seq = 0
+    end = eng.t + int(seconds * 1e6)
+    while eng.t < end:
+        if polls % 5 == 4:  # the HINTs, as the daemon sends them between POLLs
+            pl: list[int] = []
+            for i, a in enumerate(addrs):
+                pl += [a, *_hint_bau(eng.world, i, link.now)]
+            data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, seq & 0xFF, m.HINTS, pl)
+            seq += 1
+            eng.host_write(data)
+            eng.advance_to(eng.t + int(len(data) * eng.byte_us) + guard)
+        data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, seq & 0xFF, m.POLL, sched.payload)
+        seq += 1
+        polls += 1
+        eng.host_write(data)
+        eng.advance_to(eng.t + int(len(data) * eng.byte_us) + sched.first_us
+                       + rounds * len(addrs) * sched.slot_us + guard)
+        for f in dec.feed(eng.take_host_bytes()):
+            if f.kind == m.BEARING2 and f.src in replies:
+                replies[f.src] += 1
+                p = f.payload
+                states[f.src] = p[m.B2_STATE]
+                if not p[m.B2_QUAL] & m.Q_NONE:
+                    seqs[f.src].add(p[m.B2_MSEQ])
+    dur = (eng.t - t_start) / 1e6
+    ev = eng.events[n0:]
+    # each POLL's end, then each node's first byte after it, against its slots' starts
+    ends = [e[0] for e in ev if e[1] == -1 and e[2] == "h" and e[3] == 0]
+    late: list[float] = []
+    for k, te in enumerate(ends):
+        nxt = ends[k + 1] if k + 1 < len(ends) else math.inf
+        for i in range(len(addrs)):
+            starts = [e[0] for e in ev if e[1] == i and e[2] == "T" and te < e[0] < nxt]
+            j = i
+            for r in range(rounds):
+                s0 = te + sched.first_us + (r * len(addrs) + j) * sched.slot_us
+                s1 = s0 + sched.slot_us
+                mine = [t for t in starts if s0 - 1000 <= t < s1]
+                if mine:
+                    late.append(mine[0] - s0)
+    total = sum(replies.values())
+    limit = v2_limit(baud, len(addrs), rounds, BEARING2_MAX_BYTES, sched.request_bytes)
+    return {"seconds": dur, "polls": polls, "replies": replies,
+            "per_s": {a: v / dur for a, v in replies.items()},
+            "new_per_s": {a: len(v) / dur for a, v in seqs.items()},
+            "ratio": total / dur / limit, "limit": limit, "slot_us": sched.slot_us,
+            "first_us": sched.first_us, "late_us": sched.late_us,
+            "request_bytes": sched.request_bytes,
+            "late": (M_pct(late, 50), M_pct(late, 99), max(late) if late else math.nan,
+                     len(late)),
+            "late_min": min(late) if late else math.nan,
+            "empty": polls * rounds * len(addrs) - total,
+            "states": {a: m.STATE_NAMES[v] for a, v in states.items()},
+            "counters": {k2: eng.counters.get(k2, 0) for k2 in
+                         ("collisions", "host_collisions", "deaf_bytes", "tx_without_de")}}
+
+
+def M_pct(values: list[float], q: float) -> float:  # noqa: N802 - measure.pct, imported late
+    from host.loopback.rp2040 import measure
+
+    return measure.pct(values, q)
+
+
+def _hint_bau(world, i: int, t: float) -> tuple[int, int]:
+    """A HINTS entry's (angle BAU, rate BAU/s) of beacon ``i`` at ``t`` (as _hint's)."""
+    from host.loopback.probe import BAU, rad_to_bau
+
+    def ang(tt: float) -> float:
+        x, y = world.position(tt)
+        bx, by = world.beacons[i]
+        return math.atan2(y - by, x - bx) - world.headings[i]
+
+    rate = math.remainder(ang(t + 0.01) - ang(t - 0.01), 2 * math.pi) / 0.02
+    return rad_to_bau(math.remainder(ang(t), 2 * math.pi)), int(round(rate / (2 * math.pi) * BAU))
+
+
 _POLL_SCRIPT = """
 import time, gc, sys, micropython
 from array import array
 import node_config as cfg
+from main import preload
+preload()  # the node's modules as main.py loads them (firmware/main.py NODE_MODULES)
 from firmware.board import Board
 from firmware.node import Node
 kw = dict(getattr(cfg, 'BOARD', {}))
@@ -155,6 +270,21 @@ gc.collect()
 tk = time.ticks_us
 td = time.ticks_diff
 poll = n.poll
+DIAG = DIAG_ON
+lg = array('l', bytes(4 * 8))    # long polls (> 2 ms) by what they did: bit 0 a sweep ended,
+lgmx = array('l', bytes(4 * 8))  # bit 1 a reply went out, bit 2 a frame was read
+urc = array('l', bytes(4 * 9))   # underruns, by the last long poll within 4 ms before (8: none)
+urs = array('l', bytes(4 * 8))   # underruns by the node's state
+sw0 = n.sweeper
+rd0 = n.commands.reader
+pcat = 8
+pend = 0
+hd = array('l', bytes(4 * 4))   # the last 4 polls' durations (µs)
+hi = 0
+# the first 10 underruns: state, the last 4 polls' µs (the one that saw it last), µs since
+# the tick before it, then Sweeper.last_underrun (gap, ramp level, steps to go, motion)
+ure = array('l', bytes(4 * 100))
+uk = 0
 t0 = tk()
 nxt = 0
 while True:
@@ -166,6 +296,12 @@ while True:
     if lock[0] < 0 and n.state == TRK:
         lock[0] = el
         micropython.heap_lock()
+    if DIAG:
+        lt0 = n._last_tick
+        a0 = n.sweeps
+        a1 = n.replies
+        a2 = rd0.frames + rd0.skipped
+        a3 = sw0.underruns
     try:
         poll(t)
     except MemoryError as e:  # an allocation in the locked steady state: where, then go on
@@ -173,6 +309,27 @@ while True:
         lock[2] = el
         lock_err = e
     d = td(tk(), t)
+    if DIAG:
+        c = (n.sweeps != a0) | ((n.replies != a1) << 1) | ((rd0.frames + rd0.skipped != a2) << 2)
+        hd[hi] = d
+        hi = (hi + 1) & 3
+        if sw0.underruns != a3 and uk < 10:
+            ure[uk * 10] = n.state
+            for j in range(4):
+                ure[uk * 10 + 1 + j] = hd[(hi + j) & 3]
+            ure[uk * 10 + 5] = td(t, lt0)
+            for j in range(4):
+                ure[uk * 10 + 6 + j] = sw0.last_underrun[j]
+            uk += 1
+        if sw0.underruns != a3:
+            urc[pcat if td(t, pend) < 4000 or d > 2000 else 8] += sw0.underruns - a3
+            urs[n.state & 7] += sw0.underruns - a3
+        if d > 2000:
+            pcat = c
+            pend = tk()
+            lg[c] += 1
+            if d > lgmx[c]:
+                lgmx[c] = d
     s = SLOT.get(n.state, -1)
     if s >= 0:
         k = s * 2 + ((el // PHASE) & 1)
@@ -187,13 +344,22 @@ while True:
         if j >= H:
             j = H - 1
         hist[k][j] += 1
-    if el >= nxt and hk < 64:
+    if el >= nxt and hk < 64 and (HEAP_ALL or lock[0] < 0):
+        # gc.mem_free() walks the heap's table and held the loop ~8 ms between two polls, longer
+        # than the 8 queued steps last: every TRACKING underrun this bench counted (15-17 a
+        # run) followed such a gap, and none is left without it. So it is sampled only until
+        # the heap is locked (from then on any allocation raises MemoryError: the stronger
+        # check), and once after the loop; HEAP_ALL (poll_costs(heap_all=True): the
+        # allocation test, which counts no underruns) samples all the way
         heap[hk] = gc.mem_free()
         hk += 1
         nxt += DUR // 32
 if lock[0] >= 0 and lock[2] < 0:
     micropython.heap_unlock()
 lock[1] = el
+if hk < 64:
+    heap[hk] = gc.mem_free()
+    hk += 1
 b.de.value(0)
 if lock_err is not None:
     sys.print_exception(lock_err)
@@ -254,24 +420,33 @@ print('@@hot', [ok_n, same, list(py), list(nat)])
 print('@@idle', [(ST[k >> 1] * 2 + (k & 1), idle[k], work[k]) for k in range(8) if cnt[k]])
 sw = n.sweeper
 g = getattr(b, 'stepgen', None)
+if DIAG:
+    print('@@diag', list(lg), list(lgmx), list(urc), list(urs))
+    print('@@ure', [list(ure[k * 10:k * 10 + 10]) for k in range(uk)])
 print('@@gen', g is not None, sw.missed_slots, sw.underruns, sw.min_queued, sw.queued_sum,
       sw.refills, g.overflows if g is not None else -1, n.err['late'])
 """
 
 
 def _stop_main(eng) -> None:
-    """Run node 1 to main.py's grace period (before its watchdog starts), where raw_start
-    stops it and runs a script instead."""
+    """Run node 1 to main.py's grace period (before its watchdog starts), stop it there and
+    reset it with /BARE on its flash, so main.py builds nothing: the script that runs then
+    (raw_start) builds the only Board and Node, with the whole heap (tests/rp2040/grace.py)."""
+    from tests.rp2040.grace import make_bare
+
     buf = bytearray()
     while b"starting in" not in buf and eng.t < 6_000_000:
         eng.advance_to(eng.t + 20_000)
         buf += eng.cdc_take(1)
+    make_bare(eng, 1)
 
 
-def poll_costs(seconds: float) -> dict:
+def poll_costs(seconds: float, heap_all: bool = False) -> dict:
     """The instrumented main loop on node 1 (115200) while the host drives it; the host puts
     other nodes' traffic (57-byte BEARINGs from nodes 9, 10 and 11 after each of its
-    requests) on the bus in odd 200 ms phases."""
+    requests) on the bus in odd 200 ms phases. ``heap_all``: sample the free heap all the way
+    (32 times), not only until the heap_lock (each sample holds the loop ~8 ms: the step
+    queue underruns then)."""
     import ast
 
     from host.loopback.probe import BusProbe
@@ -286,7 +461,9 @@ def poll_costs(seconds: float) -> dict:
         dur_us = int(seconds * 1e6)
         phase_us = 200_000
         code = _POLL_SCRIPT.replace("DUR", str(dur_us)).replace("PHASE", str(phase_us)) \
-            .replace("STEP_PIO", "True" if _STEP_PIO else "False")
+            .replace("STEP_PIO", "True" if _STEP_PIO else "False") \
+            .replace("DIAG_ON", "True" if _DIAG else "False") \
+            .replace("HEAP_ALL", "True" if heap_all else "False")
         deadline = eng.t + dur_us + 10_000_000
         out = raw_start(eng, 1, code, deadline)
         t0 = eng.t  # the loop starts about now (node and host share the emulated clock)
@@ -330,6 +507,10 @@ def poll_costs(seconds: float) -> dict:
             res["hot"] = ast.literal_eval(line[6:])
         elif line.startswith("@@idle "):
             res["idle"] = ast.literal_eval(line[7:])
+        elif line.startswith("@@ure "):
+            res["ure"] = ast.literal_eval(line[6:])
+        elif line.startswith("@@diag "):
+            res["diag"] = ast.literal_eval("[" + line[7:].replace("] [", "], [") + "]")
         elif line.startswith("@@gen "):
             res["gen"] = line[6:].split()
         elif line.startswith("@@lock "):
@@ -509,9 +690,25 @@ def main() -> int:
                   f"({refills} refills), FIFO overflows {g[6]}, STATUS late {g[7]}")
         else:
             print("  step generator: none (steps from Python)")
+    if "diag" in pc:
+        cnt, mx, urc, urs = pc["diag"]
+        what = ("other", "sweep end", "reply", "sweep end + reply", "frame read",
+                "sweep end + frame", "frame + reply", "all three")
+        print("  long passes (> 2 ms) by what they did: " + ", ".join(
+            f"{what[c]} {cnt[c]} (max {mx[c]} µs)" for c in range(8) if cnt[c]))
+        print("  underruns seen within 4 ms of a long pass of that kind: " + ", ".join(
+            f"{what[c]} {urc[c]}" for c in range(8) if urc[c]) + f"; of none {urc[8]}; by "
+            "state: " + ", ".join(f"{m.STATE_NAMES[k]} {urs[k]}" for k in range(8) if urs[k]))
+        for row in pc.get("ure", []):
+            print(f"    underrun in {m.STATE_NAMES[row[0]]}: last polls {row[1:5]} µs, "
+                  f"{row[5]} µs since the tick before; stood {row[6]} µs at ramp level "
+                  f"{row[7]}, {row[8]} steps to go")
     heap = pc.get("heap", [])
     if len(heap) >= 4:
         every = pc["heap_every_us"] / 1e6
+        print(f"free heap after the run: {heap[-1]} bytes (sampled until the heap_lock, then "
+              f"once at the end: gc.mem_free() holds the loop for ms)")
+        heap = heap[:-1]
         xs = [i * every for i in range(len(heap))]
         mean_x = sum(xs) / len(xs)
         mean_y = sum(heap) / len(heap)
@@ -568,6 +765,31 @@ def main() -> int:
         print(f"  steps held past the profile's slowest period (1 ms) inside a sweep: {n_st} "
               f"of {total}, worst held {worst:.0f} µs")
         print(f"  answered {r['answered']}/{r['sent']}; bus {r['counters']}")
+    # issue 14: protocol v2 on 3 Picos at 230400, the POLL the daemon makes of their PONG
+    import inspect
+
+    from firmware.board import Board
+
+    sig = inspect.signature(Board.__init__).parameters  # what the Pico's PONG says
+    first = sig["slot_first_us"].default
+    late = sig["slot_late_us"].default
+    t1 = time.perf_counter()
+    eng = _engine(3, 230400)
+    try:
+        v = poll_v2(eng, _RUN_S, first, late, 1)
+    finally:
+        eng.close()
+    per = ", ".join(f"{a}: {x:.1f}" for a, x in v["per_s"].items())
+    new = ", ".join(f"{a}: {x:.1f}" for a, x in v["new_per_s"].items())
+    print(f"\n3 nodes at 230400, protocol v2 (POLL first_us {v['first_us']}, late_us "
+          f"{v['late_us']}, slot {v['slot_us']} µs, 1 round, {v['polls']} POLLs; "
+          f"{v['seconds']:.2f} emulated s, {time.perf_counter() - t1:.0f} s wall), states "
+          f"{v['states']}")
+    print(f"  BEARING2 replies/s per node {per} (new bearings/s {new}); empty slots "
+          f"{v['empty']}; achieved/wire limit {v['ratio']:.3f} (limit {v['limit']:.0f}/s; "
+          f"target >= 0.85)")
+    print(f"  reply start after its slot's start p50/p99/max µs: {_fmt3(v['late'])}, min "
+          f"{v['late_min']:.0f}; bus {v['counters']}")
     return 0
 
 
