@@ -41,6 +41,7 @@ import mmap
 import os
 import struct
 import time
+from collections.abc import Callable
 
 __all__ = ["ClockWriter", "EmulatedClock", "ClockError", "SIZE", "wake_path"]
 
@@ -97,23 +98,36 @@ class ClockWriter:
         self._rate_at = (time.monotonic(), 0)
         self.wakeups = 0  # bytes written to the FIFO
 
-    def publish(self, t_us: int) -> None:
-        """Emulated time is now ``t_us``; wake the reader if its deadline has come."""
+    def publish(self, t_us: int, during: Callable[[], object] | None = None) -> None:
+        """Emulated time is now ``t_us``; wake the reader if its deadline has come.
+
+        ``during()`` runs while the clock is being written (e.g. writing the bytes due by
+        ``t_us`` to the host's port): a reader sees the new time only once it is done, so a
+        reader woken at its deadline, or by any other file, finds those bytes there, and one
+        that read them first stamps them no earlier than ``t_us`` (it waits for the write)."""
         mm = self._mm
         mono = time.monotonic()
         self._seq += 1
         _U64.pack_into(mm, _SEQ, self._seq)
         _I64.pack_into(mm, _T, t_us)
         _F64.pack_into(mm, _MONO, mono)
-        self._seq += 1
-        _U64.pack_into(mm, _SEQ, self._seq)
+        try:
+            if during is not None:
+                during()
+        finally:
+            self._seq += 1
+            _U64.pack_into(mm, _SEQ, self._seq)
         self.t_us = t_us
         m0, t0 = self._rate_at
         if mono - m0 >= 1.0:
             _F64.pack_into(mm, _RATE, (t_us - t0) * 1e-6 / (mono - m0))
             self._rate_at = (mono, t_us)
-        wake = _I64.unpack_from(mm, _WAKE)[0]
-        if 0 <= wake <= t_us and wake != self._signalled:
+        self.wake_due()
+
+    def wake_due(self) -> None:
+        """Wake the reader if the deadline it asked for has come by the published time."""
+        wake = _I64.unpack_from(self._mm, _WAKE)[0]
+        if 0 <= wake <= self.t_us and wake != self._signalled:
             self._signalled = wake
             self._poke()
 
@@ -184,10 +198,14 @@ class EmulatedClock:
     def _read(self) -> tuple[int, float, int]:
         mm = self._mm
         state, seq = _STATE.unpack_from, _U64.unpack_from
+        spins = 0
         while True:
             s1, t, flags, mono = state(mm, _SEQ)  # one copy of the block, then seq again
             if not s1 & 1 and seq(mm, _SEQ)[0] == s1:
                 return t, mono, flags
+            spins += 1
+            if spins >= 64:  # the writer is in publish(): a write of the port's bytes
+                os.sched_yield()
 
     def now_us(self) -> int:
         """Emulated µs since world zero (after the writer stopped: its last time plus the wall

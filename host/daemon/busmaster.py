@@ -235,6 +235,7 @@ class BusMaster:
         self._quiet_until = -math.inf
         self._reply: asyncio.Future[Reply] | None = None
         self._paused = False  # reading stopped while a POLL's slots run (bus.batch_reads)
+        self._unread = False  # reading resumed and nothing read since
         self._seq = 0
         self._stopping = False
         self._wake: asyncio.Future[None] | None = None
@@ -639,7 +640,7 @@ class BusMaster:
         fut: asyncio.Future[None] = loop.create_future()
         self._cycle_fut = fut
         self._cycle_left = sched.replies
-        timer = loop.call_later(sched.cycle_s + self.cfg.timeout_s, _expire, fut)
+        timer = loop.call_later(sched.cycle_s + self.cfg.timeout_s, self._poll_timer, fut)
         matcher = self.core.matcher
         t_tx = loop.time()
         matcher.expect_poll(sched.addresses, seq, t_tx, len(data),
@@ -717,9 +718,23 @@ class BusMaster:
         if not self._paused:
             return
         self._paused = False
+        self._unread = True
         tr = self.transport
         if tr is not None and not tr.is_closing():
             tr.resume_reading()
+
+    def _poll_timer(self, fut: asyncio.Future[None]) -> None:
+        """The POLL's time is up. With bus.batch_reads its replies may still be unread in the
+        port's buffer: a daemon starved of CPU for longer than bus.timeout_ms runs the timer
+        that resumes reading and this one in the same loop pass. Then the loop reads first
+        (its next pass takes the port's bytes before its timers) and the POLL expires after."""
+        if self._paused or self._unread:
+            self._resume_reading()
+            self._unread = False
+            loop = asyncio.get_running_loop()
+            loop.call_at(loop.time(), _expire, fut)
+            return
+        _expire(fut)
 
     async def _hints(self, nodes: list[NodeLink]) -> None:
         """One HINTS broadcast (v2, never answered) for ``nodes``: the line is then quiet
@@ -866,6 +881,7 @@ class BusMaster:
 
     # ------------------------------------------------------------------ input path
     def _on_bytes(self, data: bytes, t_rx: float) -> None:
+        self._unread = False
         self.sink.wire(self.clock.from_mono(t_rx), RX, data)
         for reply in self.core.matcher.feed_all(data, t_rx):
             if reply.kind == m.POLL:

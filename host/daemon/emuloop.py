@@ -108,6 +108,10 @@ class EmulatedClockLoop(asyncio.SelectorEventLoop):
         self._clock_resolution = 1e-6  # the clock counts µs
 
     def time(self) -> float:
+        """The emulated time, read afresh at every call, as asyncio's own loop reads
+        time.monotonic(). (A pass's callbacks sharing one reading, libuv's way, stamped a
+        request sent late in a long pass of a starved daemon with the pass's start: its reply
+        then seemed to start late, and a POLL's timer ran early.)"""
         return self.clock.now_us() / 1e6
 
     def close(self) -> None:

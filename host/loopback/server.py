@@ -27,6 +27,7 @@ also has ``"clock": PATH``. stdin closing stops the server.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import select
@@ -208,12 +209,12 @@ class Server:
             if go:
                 eng.advance_to(target)
                 out = eng.take_host_bytes()
-                # the time first, then the bytes that arrived by then: a host that read
-                # them before the clock moved would stamp them (and count its guard time
-                # after the reply, SPEC 1.1) up to a quantum before they were on the line
-                clock.publish(eng.t)
-                if out:
-                    self.port.write(out)
+                # the time and the bytes that arrived by then together (written while the
+                # clock is): a host that read them before the clock moved would stamp them
+                # (and count its guard time after the reply, SPEC 1.1) up to a quantum
+                # before they were on the line, and one that saw the new time first would
+                # run a timer due then (a reply's timeout) before the reply was there
+                clock.publish(eng.t, functools.partial(self.port.write, out) if out else None)
                 if self.robot is not None:
                     # the robot's messages due by now, after the time (the daemon refuses
                     # an input stamped ahead of its clock)

@@ -39,6 +39,32 @@ def test_reader_sees_what_the_writer_publishes(writer):
         r.close()
 
 
+def test_a_reader_sees_the_new_time_only_once_what_runs_with_it_is_done(writer):
+    """publish(t, during): the loopback writes the bytes due by t in ``during``; a reader
+    (another process: here a thread) gets t only after them, never the old time once it is
+    gone nor t before the bytes are there, and its deadline wake-up comes after them too."""
+    r = EmulatedClock(writer.path)
+    got: list[int] = []
+    try:
+        writer.publish(1000)
+        r.request_wake(2000)
+
+        def during() -> None:
+            th = threading.Thread(target=lambda: got.append(r.now_us()))
+            th.start()
+            th.join(0.2)  # the reader waits: the clock is being written
+            got.append(-1 if th.is_alive() else -2)
+            assert writer.wakeups == 0  # no wake-up before the bytes
+            during.th = th  # type: ignore[attr-defined]
+
+        writer.publish(2000, during)
+        during.th.join(5)  # type: ignore[attr-defined]
+        assert got == [-1, 2000]
+        assert writer.wakeups == 1
+    finally:
+        r.close()
+
+
 def test_the_writer_pokes_the_fifo_once_the_deadline_is_reached(writer):
     r = EmulatedClock(writer.path)
     try:

@@ -63,7 +63,8 @@ def test_daemon_tracks_the_robot_on_a_throttled_emulated_clock(tmp_path):
         assert 0.0 <= t0_unix + lt - obj["time"] < 0.5
         x, y, _, _ = lb.truth(obj["time"])
         assert math.hypot(obj["x"] - x, obj["y"] - y) < 0.3
-    assert all(n["online"] and n["bearings"] > 0 and n["late"] == 0 for n in nodes)
+    assert all(n["online"] and n["bearings"] > 0 and n["late"] == 0 for n in nodes), \
+        [(n["address"], n["online"], n["bearings"], n["late"]) for n in nodes]
     # the clock never ran ahead of SCALE x wall time since the loopback started (one quantum
     # of slack): this bound holds however slow the machine is
     assert emu_end <= SCALE * (unix_end - t0_unix) + 0.002

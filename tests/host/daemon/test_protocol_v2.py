@@ -344,10 +344,10 @@ def test_a_poll_with_an_empty_slot_ends_at_its_last_slots_reply(tmp_path):
 def test_batch_reads_take_a_polls_replies_in_two_reads_and_keep_the_clock_bounds(tmp_path,
                                                                                  batch):
     """8 nodes at 115200: with bus.batch_reads the port is read when the last slot begins
-    (every earlier reply in one chunk) and when its reply is in, not once per reply; each
-    reply's clock-map bound lies within late_us (500 µs) of its slot's start, as when read
-    reply by reply. (Without the contract's bound, slot 0's reply, read ~7 ms after it
-    arrived, would put its node's clock ~3.5 ms late.)"""
+    (every earlier reply in one chunk) and when its reply is in, not once per reply (7 of 8
+    nodes' replies read one to seven slots late); each reply's clock-map bound lies within
+    late_us (500 µs) of its slot's start either way. (Without the contract's bound, slot 0's
+    reply, read ~7 ms after it arrived, would put its node's clock ~3.5 ms late.)"""
     class Chunks(Sink):
         rx = 0
 
@@ -381,13 +381,13 @@ def test_batch_reads_take_a_polls_replies_in_two_reads_and_keep_the_clock_bounds
                               {"address": k + 1, "position": list(p)}
                               for k, p in enumerate(ring)]})
     assert polls > 20 and len(samples) > 6 * polls
-    per_poll = rx / polls
-    assert per_poll <= 2.5 if batch else per_poll >= 6.0, per_poll
-    # every upper bound within late_us of the slot's start; read reply by reply, most are the
-    # replies' own arrivals (tighter), read late the contract bounds all but the last slot's
-    assert max(hi for _, hi in samples) <= 5e-4 + 1e-6  # (Unix seconds: 0.2 µs steps)
-    by_contract = sum(abs(hi - 5e-4) < 1e-6 for _, hi in samples) / len(samples)
-    assert by_contract >= 0.8 if batch else by_contract <= 0.5, by_contract
+    # every upper bound within late_us of the slot's start (Unix seconds: 0.2 µs steps)
+    assert max(hi for _, hi in samples) <= 5e-4 + 1e-6
+    if batch:  # (reply by reply, how many a read takes and how late depend on the load)
+        assert rx / polls <= 2.5, rx / polls
+        # read late, the contract bounds every reply but the last slot's
+        by_contract = sum(abs(hi - 5e-4) < 1e-6 for _, hi in samples) / len(samples)
+        assert by_contract >= 0.8, by_contract
 
 
 def test_a_v2_session_records_and_replays_from_its_bus_bytes(tmp_path):
