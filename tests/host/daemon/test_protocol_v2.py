@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 
 import pytest
 
@@ -388,6 +389,47 @@ def test_batch_reads_take_a_polls_replies_in_two_reads_and_keep_the_clock_bounds
         # read late, the contract bounds every reply but the last slot's
         by_contract = sum(abs(hi - 5e-4) < 1e-6 for _, hi in samples) / len(samples)
         assert by_contract >= 0.8, by_contract
+
+
+async def test_a_polls_timer_lets_the_loop_read_a_batched_port_first():
+    """A starved daemon runs the timer that resumes reading and the POLL's timer in one pass:
+    the POLL expires only after the loop has read what the port holds (its next pass reads
+    before its timers), and at once when nothing was paused or left unread."""
+    from host.daemon.busmaster import BusMaster
+
+    loop = asyncio.get_running_loop()
+    r, w = os.pipe()
+    order = []
+
+    class Port:
+        def is_closing(self):
+            return False
+
+        def resume_reading(self):
+            def read():
+                order.append(("read", os.read(r, 16)))
+                bm._unread = False  # what _on_bytes does
+
+            loop.add_reader(r, read)
+
+    bm = BusMaster.__new__(BusMaster)
+    bm.transport, bm._paused, bm._unread = Port(), True, False
+    try:
+        os.write(w, b"replies")  # due before the timer: waiting in the port
+        fut = loop.create_future()
+        fut.add_done_callback(lambda f: order.append(("expired", type(f.exception()))))
+        bm._poll_timer(fut)
+        assert not fut.done() and not bm._paused
+        for _ in range(3):
+            await asyncio.sleep(0)
+        assert order == [("read", b"replies"), ("expired", TimeoutError)]
+        fut2 = loop.create_future()
+        bm._poll_timer(fut2)  # reading, nothing unread: the POLL is over now
+        assert fut2.done() and isinstance(fut2.exception(), TimeoutError)
+    finally:
+        loop.remove_reader(r)
+        os.close(r)
+        os.close(w)
 
 
 def test_a_v2_session_records_and_replays_from_its_bus_bytes(tmp_path):
