@@ -8,11 +8,16 @@ falls, not the least of the four: the full step nearly always falls and was also
 the four in all but 5 of 8 777 such steps on the cost bench's two tracks, and the batch-1 float
 path (host.estimator.scalar.ml_fix1) then evaluates one cost where it evaluated four.
 
-A step too small for the cost to resolve (predicted decrease below FLAT × the cost) is taken
-whole, untested, and is the last: Gauss–Newton converges here by a factor ~50–100 per step
-(σ = 1°, measured on the same tracks), so the next step would be ~1e-9 grid units or less, far
-below the fix's own precision. A fix so stops after 4 or 5 steps, not always at the 6th
-(`iterations`, the cap); one whose step is within `tol` stops there too.
+A step too small to matter is taken whole, untested, and is the last: one whose predicted
+decrease gᵀ·step is below SETTLED, or below what the cost resolves (FLAT × the cost). The cost is
+χ² (weights 1/σ²), so gᵀ·step = stepᵀ·I·step is the step's squared length in the fix's own
+standard deviations: below SETTLED = 1e-4 the step is under 0.01 σ, and Gauss–Newton converges
+by a large factor per step (~50–100 at σ = 1° on the cost bench's tracks), so the fix it leaves is
+far inside its own σ: against the fix iterated down to FLAT, 4000 random fixes each on a
+32-beacon ring and the paper's triangle, σ 0.5–5°, moved by a median 1e-6–1.5e-4 σ and at most
+3e-3 σ (the triangle at σ 5°), the covariance by at most 3e-4 of itself, and no fix changed its
+ok. A fix so takes 2.5–2.7 passes over the bearings on the cost bench's three sites, not 4.1–4.9,
+never more steps than `iterations` (the cap); one whose step is within `tol` stops there too.
 
 The returned covariance is the inverse Fisher information at the fix (the Cramér–Rao bound
 there).
@@ -40,6 +45,9 @@ _STEPS = np.array([1.0, 0.5, 0.25, 0.125])
 #: A Gauss–Newton step whose predicted cost decrease is below FLAT × the cost is taken whole,
 #: untested (~5000 ulp of the cost: far above its rounding, far below any step that matters).
 FLAT = 1e-12
+#: ... and so is one whose predicted decrease (χ²) is below SETTLED: a step under 0.01 σ of the
+#: fix (module doc).
+SETTLED = 1e-4
 
 
 SEARCHES = ("auto", "full", "bounded")
@@ -156,14 +164,15 @@ def ml_fix(
         costs = _cost(cand, th[:, None, :], w_base[:, None, :], beacons)
         below = costs < c0[:, None]  # a NaN cost never is
         first = below.argmax(axis=-1)  # the first step whose cost falls (0 where none does)
-        # The full step where its predicted decrease gᵀ·step is below what the cost can
-        # resolve (FLAT × c0): there a cost test would be decided by rounding, leaving the fix
-        # defined only to ~1e-8 (the float path and the batch would part there).
-        flat = (g * step).sum(axis=-1) <= FLAT * c0
+        # The full step where its predicted decrease gᵀ·step is below SETTLED (a step under
+        # 0.01 σ) or below what the cost can resolve (FLAT × c0): there a cost test would be
+        # decided by rounding, leaving the fix defined only to ~1e-8 (the float path and the
+        # batch would part there).
+        flat = (g * step).sum(axis=-1) <= np.fmax(FLAT * c0, SETTLED)  # fmax: as the float path
         better = active & (below[rows, first] | flat)
         p = np.where(better[:, None], np.where(flat[:, None], cand[:, 0], cand[rows, first]), p)
         # and that step is the last: the next would be smaller by the convergence rate (module
-        # doc), below what the cost resolves and far below the fix's own precision
+        # doc), far below the fix's own precision
         active &= ~flat
     cov, det = inv2x2(info)
     scale = np.maximum(info[:, 0, 0] * info[:, 1, 1], 1e-300)

@@ -29,7 +29,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 
 from host.estimator.geometry import R_MIN_REL, S_MAX, SIN_EPS, PairGeometry
-from host.estimator.mlfix import FLAT
+from host.estimator.mlfix import FLAT, SETTLED
 from host.estimator.pairsearch import K0, K_AVG, MARGIN
 
 __all__ = [
@@ -832,10 +832,11 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
 
     Its steps and choices, each pass over the bearings done once: the pass at a candidate that
     is taken is the next step's (ml_fix computes the same numbers again there), so a step
-    costs one pass, not two. With the first-that-falls backtracking and the last step where the
-    cost stops resolving (mlfix's doc), a fix on the cost bench's tracks takes 4.4–4.8 steps and
-    15–23 atan2 calls (the paper's 3 beacons – the warehouse's ~5 seeing), against 6 steps and
-    67–108 calls before. weights: 1/σ² of every beacon, made once by the caller (else here)."""
+    costs one pass, not two. With the first-that-falls backtracking and the last step where it
+    is too small to matter (mlfix's doc: SETTLED), a fix on the cost bench's tracks takes 2.5–2.7
+    passes (4.1–4.9 when only the cost's resolution ended it; 6 steps and 67–108 atan2 calls
+    on the paper's and warehouse's before the first-that-falls). weights: 1/σ² of every beacon,
+    made once by the caller (else here)."""
     f0 = min_s1(th, have, g, "inf", ref, bounded)
     if f0 is None or len(have) < 2:
         return None
@@ -853,7 +854,8 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
         sx, sy = v00 * g0 + v01 * g1, v10 * g0 + v11 * g1
         if abs(sx) <= tol and abs(sy) <= tol:  # converged: stays put (a NaN step does not)
             break
-        if g0 * sx + g1 * sy <= FLAT * c0:  # below what the cost resolves: whole, and last
+        dec, lim = g0 * sx + g1 * sy, FLAT * c0
+        if dec <= (lim if lim > SETTLED else SETTLED):  # too small to matter: whole, and last
             px, py = px + sx, py + sy
             fresh = False
             break

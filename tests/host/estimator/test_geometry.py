@@ -155,6 +155,33 @@ def test_crlb_matches_monte_carlo_of_ml_fix() -> None:
                                                                                / 6000) + 2e-3)
 
 
+@pytest.mark.parametrize("sig_deg", [0.5, 2.0, 5.0])
+def test_the_settled_step_leaves_the_fix_far_inside_its_sigma(
+        sig_deg: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """mlfix.SETTLED ends the Gauss–Newton steps at a step under 0.01 σ: the fix is where the
+    steps down to what the cost resolves (SETTLED = 0) take it, within 1% of its σ, and its
+    covariance within 0.1%; on the paper's triangle and a 32-beacon ring."""
+    from host.estimator import mlfix
+
+    rng = np.random.default_rng(int(sig_deg * 10))
+    a = 2 * np.pi * np.arange(32) / 32
+    ring = np.stack([5 * np.cos(a), 5 * np.sin(a)], axis=1)
+    sig = math.radians(sig_deg)
+    for beacons, pts in ((PAPER, rng.uniform([-2.5, -2.8], [2.5, -0.3], size=(1500, 2))),
+                         (ring, rng.uniform(-3, 3, size=(1500, 2)))):
+        th = wrap_angle(bearings_to(pts, beacons) + sig * rng.standard_normal((1500,
+                                                                              len(beacons))))
+        p1, c1, ok1 = ml_fix(th, beacons, np.full(len(beacons), sig))
+        monkeypatch.setattr(mlfix, "SETTLED", 0.0)
+        p0, c0, ok0 = ml_fix(th, beacons, np.full(len(beacons), sig))
+        monkeypatch.undo()
+        assert ok1.sum() > 1400 and (ok1 == ok0).all()
+        d = (p1 - p0)[ok0]
+        m = np.sqrt(np.einsum("ni,nij,nj->n", d, np.linalg.inv(c0[ok0]), d))
+        assert m.max() < 0.01
+        assert np.abs(c1 - c0)[ok0].max() <= 1e-3 * np.abs(c0[ok0]).max()
+
+
 def test_sensitivity_map_marks_beacons_and_picks_the_min_pair() -> None:
     xs = np.linspace(-3, 3, 7)
     ys = np.linspace(-3, 0, 4)
