@@ -97,6 +97,8 @@ class Fusion:
         self.cfg = cfg
         self.visible = visible
         self.sink = sink
+        # a POLL's marks for the recorder (Sink.cycle; a sink written before it may lack it)
+        self._mark = getattr(sink, "cycle", None)
         self.now = now
         self.est = estimator if estimator is not None else build_estimator(cfg)
         self.method = cfg.estimator.method
@@ -182,6 +184,8 @@ class Fusion:
         and the newest estimate is published once, when a POLL is over (gpsd's end of cycle):
         the same pose the last of them would have published, without the ones it supersedes.
         Returns the pose published, if any."""
+        if self._mark is not None:
+            self._mark(self.now(), begins)
         if begins:
             self._cycles += 1
             return None

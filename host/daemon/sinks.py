@@ -243,6 +243,12 @@ class Sink:
         """An odometry or gyro sample as the fusion glue took it (``host.daemon.inputs``
         Odometry / GyroRate), so a replay can feed the same inputs in the same order."""
 
+    def cycle(self, t: float, begins: bool) -> None:
+        """A POLL begins (True) or is over (False) at host Unix time ``t``, as the fusion glue
+        was told (``Fusion.cycle``), between the bearings it was given: with one pose per POLL
+        these marks say when the poses were published, so a replay of the bearings publishes
+        the same ones."""
+
     def wire(self, t: float, direction: str, data: bytes) -> None:
         """Raw bus bytes at host Unix time ``t``: ``tx`` one whole frame (incl. its trailing
         0x00), ``rx`` a chunk exactly as read from the port (any split, garbage included), so a
@@ -291,6 +297,16 @@ class SinkSet(Sink):
                 take(inp)
             except Exception:
                 log.exception("sink %r failed on a robot input", s)
+
+    def cycle(self, t: float, begins: bool) -> None:
+        for s in self.sinks:
+            take = getattr(s, "cycle", None)  # sinks written before it may lack it
+            if take is None:
+                continue
+            try:
+                take(t, begins)
+            except Exception:
+                log.exception("sink %r failed on a POLL's mark", s)
 
     def wire(self, t: float, direction: str, data: bytes) -> None:
         for s in self.sinks:

@@ -9,6 +9,8 @@ field that differs by more than the tolerance is named.
 
 from __future__ import annotations
 
+import base64
+import binascii
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -20,6 +22,8 @@ from host.daemon.sinks import Pose, Sink
 from host.record import schemas as S
 from host.record.reader import Recording, RecordingError
 from host.record.session import config_from_session
+from protocol.frames import FrameDecoder
+from protocol.messages import POLL
 
 TOLERANCE = 1e-9
 STATE_FIELDS = ("time", "x", "y", "vx", "vy")
@@ -151,6 +155,20 @@ def feed_input(fusion: Fusion, inp: Odometry | GyroRate) -> None:
         fusion.imu(inp)
 
 
+def _polls(rec: Recording) -> bool:
+    """Did the host send a POLL (protocol v2) in the recording?"""
+    dec = FrameDecoder()
+    for m in rec.topic(S.T_FRAMES):
+        if m.data.get("dir") == "tx":
+            try:
+                data = base64.b64decode(m.data.get("data", ""), validate=True)
+            except (binascii.Error, ValueError, TypeError):
+                continue  # the replay of the frames says so; here it only is no POLL
+            if any(f.kind == POLL for f in dec.feed(data)):
+                return True
+    return False
+
+
 def replay_bearings(rec: Recording) -> tuple[list[Pose], int]:
     """Run the recorded bearings through a fresh Fusion; (poses published, bearings fed)."""
     try:
@@ -161,8 +179,18 @@ def replay_bearings(rec: Recording) -> tuple[list[Pose], int]:
     sink = _Collect()
     clock = {"t": 0.0}
     fusion = Fusion(cfg, sink, now=lambda: clock["t"])
+    if cfg.estimator.publish == "cycle" and S.T_CYCLES not in rec.topics and _polls(rec):
+        raise RecordingError(
+            f"{rec.path}: recorded before {S.T_CYCLES} (optiloc "
+            f"{rec.metadata.get('optiloc_version', '?')}): its poses, one per POLL, cannot be "
+            f"checked from its bearings alone; replay its bus frames instead "
+            f"(host-replay {rec.path})")
     n = 0
     for m in rec.messages:
+        if m.topic == S.T_CYCLES:  # a POLL's mark, as live (one pose per POLL)
+            clock["t"] = float(m.data["t"])
+            fusion.cycle(bool(m.data["begins"]))
+            continue
         if m.topic in (S.T_ODOM, S.T_IMU):
             inp = robot_input(m.topic, m.data)
             assert inp is not None

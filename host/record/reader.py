@@ -60,6 +60,7 @@ class Recording:
     truncated: bool = False
     complete_bytes: int = 0
     counts: dict[str, int] = field(default_factory=dict)
+    topics: frozenset[str] = frozenset()  # every channel's topic, with messages or not
 
     @property
     def protocol_version(self) -> int:
@@ -214,7 +215,8 @@ def read_recording(path: str | Path, *, allow_truncated: bool = False,
     for m in messages:
         counts[m.topic] = counts.get(m.topic, 0) + 1
     return Recording(path=p, metadata=md, session=session, messages=messages, library=library,
-                     truncated=not saw_footer, complete_bytes=complete, counts=counts)
+                     truncated=not saw_footer, complete_bytes=complete, counts=counts,
+                     topics=frozenset(c.topic for c in channels.values()))
 
 
 _REQUIRED = {topic: tuple(schema.get("required", ())) for topic, (_, schema) in

@@ -9,6 +9,8 @@ One place names every channel so the recorder, the reader, the replay source and
     /nodes/status     node health and bus events (online, offline, rebooted, port lost)
     /inputs/odom      every odometry sample the fusion glue took (host.daemon.inputs), in order
     /inputs/imu       every gyro sample it took
+    /cycles           every POLL's beginning and end as the fusion glue was told, between the
+                      bearings (one pose per POLL: when the poses were published)
 
 Floats are written with Python's shortest round-trip repr, so a value read back is the same
 double, bit for bit: the replay check compares against what was served.
@@ -33,6 +35,7 @@ T_POSE_STATE = "/pose/state"
 T_NODES = "/nodes/status"
 T_ODOM = "/inputs/odom"
 T_IMU = "/inputs/imu"
+T_CYCLES = "/cycles"
 
 _NUM = {"type": "number"}
 _INT = {"type": "integer"}
@@ -121,6 +124,15 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             "var": _NUM, "source": _STR,
         },
         "required": ["t", "wz", "var"],
+    }),
+    T_CYCLES: ("optiloc.Cycle", {
+        "type": "object",
+        "description": "A POLL begins or is over, as the fusion glue was told (Fusion.cycle).",
+        "properties": {
+            "t": {**_NUM, "description": "host Unix time, s"},
+            "begins": {"type": "boolean", "description": "true: it begins; false: it is over"},
+        },
+        "required": ["t", "begins"],
     }),
     T_NODES: ("optiloc.NodeEvent", {
         "type": "object",

@@ -253,6 +253,10 @@ class Recorder(Sink):
                 "var_v": float(inp.var_v), "var_w": float(inp.var_w),
                 "cov_vw": float(inp.cov_vw), "source": inp.source})
 
+    def cycle(self, t: float, begins: bool) -> None:
+        """A POLL's beginning or end as the fusion glue was told (``Fusion.cycle``)."""
+        self._write(S.T_CYCLES, t, {"t": float(t), "begins": bool(begins)})
+
     def event(self, t: float, name: str, info: dict[str, Any]) -> None:
         """A node or bus event (online, offline, rebooted, status, port lost...)."""
         self._write(S.T_NODES, t, {"t": t, "name": name, "info": dict(info)})

@@ -121,3 +121,50 @@ def test_truncated_recording_checks_with_allow_truncated(tmp_path: Path, capsys)
     assert "truncated" in capsys.readouterr().err
     assert main(["--check", str(cut), "--allow-truncated"]) == 0
     assert "[truncated file]" in capsys.readouterr().out
+
+
+GOLDEN_V2 = Path(__file__).parent / "golden" / "odometry.mcap"  # v2 POLLs, one pose per POLL
+
+
+def _copy_without_marks(dst: Path, drop_channel: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The v2 golden recording without its /cycles marks (and without the channel: as written
+    before it existed)."""
+    rec = read_recording(GOLDEN_V2)
+    if drop_channel:
+        monkeypatch.setattr(S, "SCHEMAS", {k: v for k, v in S.SCHEMAS.items()
+                                           if k != S.T_CYCLES})
+    out = Recorder(dst, rec.session)
+    out.open()
+    for m in rec.messages:
+        if m.topic != S.T_CYCLES:
+            out._write(m.topic, m.log_time * 1e-9, dict(m.data))
+    out.close_sync()
+
+
+def test_one_pose_per_poll_checks_out_with_the_poll_marks() -> None:
+    rec = read_recording(GOLDEN_V2)
+    assert rec.session["config"]["estimator"]["publish"] == "cycle"
+    marks = rec.topic(S.T_CYCLES)
+    assert len(marks) >= 2 * rec.counts[S.T_POSE_STATE] and marks[0].data["begins"] is True
+    res = check_recording(rec)
+    assert res.ok, res.first_difference
+    assert res.compared == res.recorded > 50 and res.max_abs_diff == 0.0
+
+
+def test_without_the_poll_marks_the_poses_differ(tmp_path: Path, capsys,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    f = tmp_path / "no_marks.mcap"
+    _copy_without_marks(f, drop_channel=False, monkeypatch=monkeypatch)
+    assert main(["--check", str(f)]) == 1  # a pose per bearing: not what was served
+    assert "DIFFERENT" in capsys.readouterr().err
+
+
+def test_a_v2_recording_from_before_the_marks_says_how_to_check_it(
+        tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    f = tmp_path / "old.mcap"
+    _copy_without_marks(f, drop_channel=True, monkeypatch=monkeypatch)
+    monkeypatch.undo()
+    assert S.T_CYCLES not in read_recording(f).topics
+    assert main(["--check", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "recorded before /cycles" in err and "host-replay" in err
