@@ -9,18 +9,21 @@ the four in all but 5 of 8 777 such steps on the cost bench's two tracks, and th
 path (host.estimator.scalar.ml_fix1) then evaluates one cost where it evaluated four.
 
 A step too small to matter is taken whole, untested, and is the last: one whose predicted
-decrease gᵀ·step is below SETTLED, or below what the cost resolves (FLAT × the cost). The cost is
-χ² (weights 1/σ²), so gᵀ·step = stepᵀ·I·step is the step's squared length in the fix's own
+decrease gᵀ·step is below SETTLED, or below what the cost resolves (FLAT × the cost). The cost
+is χ² (weights 1/σ²), so gᵀ·step = stepᵀ·I·step is the step's squared length in the fix's own
 standard deviations: below SETTLED = 1e-4 the step is under 0.01 σ, and Gauss–Newton converges
-by a large factor per step (~50–100 at σ = 1° on the cost bench's tracks), so the fix it leaves is
-far inside its own σ: against the fix iterated down to FLAT, 4000 random fixes each on a
+by a large factor per step (~50–100 at σ = 1° on the cost bench's tracks), so the fix it leaves
+is far inside its own σ: against the fix iterated down to FLAT, 4000 random fixes each on a
 32-beacon ring and the paper's triangle, σ 0.5–5°, moved by a median 1e-6–1.5e-4 σ and at most
-3e-3 σ (the triangle at σ 5°), the covariance by at most 3e-4 of itself, and no fix changed its
-ok. A fix so takes 2.5–2.7 passes over the bearings on the cost bench's three sites, not 4.1–4.9,
-never more steps than `iterations` (the cap); one whose step is within `tol` stops there too.
+3e-3 σ (the triangle at σ 5°), the covariance (below) by a median 4e-7–2.5e-4 and at most 4.5e-3
+of its trace (the same), and no fix changed its ok: far less than the covariance's own error,
+which is taken at the fix, not at the robot (~2 σ / range of itself, σ the position's). A fix so
+takes 2.5–2.7 passes over the bearings on the cost bench's three sites, not 4.1–4.9, never more
+steps than `iterations` (the cap); one whose step is within `tol` stops there too.
 
 The returned covariance is the inverse Fisher information at the fix (the Cramér–Rao bound
-there).
+there), or, after a last step under 0.01 σ, at the point that step started from: the same within
+the figures above, and the float path then needs no pass over the bearings at the fix.
 """
 
 from __future__ import annotations
@@ -134,6 +137,8 @@ def ml_fix(
     info = np.zeros(p.shape[:-1] + (2, 2))
     rows = np.arange(p.shape[0])
     active = np.ones(p.shape[0], dtype=bool)  # elements still moving more than tol
+    kept = np.zeros(p.shape[0], dtype=bool)  # elements whose last step was under 0.01 σ
+    info_kept = info
     for it in range(iterations + 1):
         d = p[:, None, :] - beacons
         r2 = d[..., 0] ** 2 + d[..., 1] ** 2
@@ -169,11 +174,18 @@ def ml_fix(
         # decided by rounding, leaving the fix defined only to ~1e-8 (the float path and the
         # batch would part there).
         flat = (g * step).sum(axis=-1) <= np.fmax(FLAT * c0, SETTLED)  # fmax: as the float path
+        # a step under 0.01 σ leaves the information where it was (module doc): kept
+        settle = active & flat & ((g * step).sum(axis=-1) <= SETTLED)
+        if some(settle):
+            info_kept = np.where(settle[:, None, None], info, info_kept)
+            kept |= settle
         better = active & (below[rows, first] | flat)
         p = np.where(better[:, None], np.where(flat[:, None], cand[:, 0], cand[rows, first]), p)
         # and that step is the last: the next would be smaller by the convergence rate (module
         # doc), far below the fix's own precision
         active &= ~flat
+    if some(kept):
+        info = np.where(kept[:, None, None], info_kept, info)
     cov, det = inv2x2(info)
     scale = np.maximum(info[:, 0, 0] * info[:, 1, 1], 1e-300)
     ok = ok0 & (have.sum(axis=-1) >= 2) & (det > 1e-12 * scale) & np.isfinite(p).all(axis=-1)

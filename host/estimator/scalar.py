@@ -857,7 +857,8 @@ def ml_fix1(th: Vec, have: list[int], sigma: Vec, g: Geom1, ref: tuple[float, fl
         dec, lim = g0 * sx + g1 * sy, FLAT * c0
         if dec <= (lim if lim > SETTLED else SETTLED):  # too small to matter: whole, and last
             px, py = px + sx, py + sy
-            fresh = False
+            # the information of `terms`, under 0.01 σ away, is the fix's (mlfix's doc)
+            fresh = dec <= SETTLED
             break
         # backtracking: the first of the steps 1, ½, ¼, ⅛ whose cost falls (a NaN cost does
         # not)

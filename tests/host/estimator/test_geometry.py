@@ -160,7 +160,8 @@ def test_the_settled_step_leaves_the_fix_far_inside_its_sigma(
         sig_deg: float, monkeypatch: pytest.MonkeyPatch) -> None:
     """mlfix.SETTLED ends the Gauss–Newton steps at a step under 0.01 σ: the fix is where the
     steps down to what the cost resolves (SETTLED = 0) take it, within 1% of its σ, and its
-    covariance within 0.1%; on the paper's triangle and a 32-beacon ring."""
+    covariance (the information where that step began) within 1% of its trace; on the paper's
+    triangle and a 32-beacon ring."""
     from host.estimator import mlfix
 
     rng = np.random.default_rng(int(sig_deg * 10))
@@ -179,7 +180,8 @@ def test_the_settled_step_leaves_the_fix_far_inside_its_sigma(
         d = (p1 - p0)[ok0]
         m = np.sqrt(np.einsum("ni,nij,nj->n", d, np.linalg.inv(c0[ok0]), d))
         assert m.max() < 0.01
-        assert np.abs(c1 - c0)[ok0].max() <= 1e-3 * np.abs(c0[ok0]).max()
+        rel = np.abs(c1 - c0)[ok0].max(axis=(1, 2)) / np.trace(c0[ok0], axis1=1, axis2=2)
+        assert rel.max() < 0.01
 
 
 def test_sensitivity_map_marks_beacons_and_picks_the_min_pair() -> None:
