@@ -428,9 +428,13 @@ def _wide1(th: Vec, have: list[int], g: Geom1, fro: bool, ref: tuple[float, floa
         else:
             ix = sorted(range(len(have)), key=rs.__getitem__)
             order = [have[j] for j in ix]
-    sv = _svec1(th, g, fro, order)
     ks, last, span, starts = _rounds1(n, len(order))
     if rs is not None and ix is not None and ks:
+        # the rounds' bounds need only the pairs among the first ks[-1] slots (a prefix: the
+        # same S² as in the pass over every pair); every pair only when no round cuts (the
+        # ring's epochs all cut at 16 slots: 120 pairs, not 496)
+        head = order[:ks[-1]]
+        sv = _svec1(th, g, fro, head)
         seg = np.minimum.reduceat(sv[:span], starts).tolist()
         m = _INF
         for j, kk in enumerate(ks):
@@ -439,9 +443,8 @@ def _wide1(th: Vec, have: list[int], g: Geom1, fro: bool, ref: tuple[float, floa
                 m = v
             s = math.sqrt(m) if m <= _S_MAX2 else _INF
             if s <= MARGIN * rs[ix[kk]]:
-                last = kk
-                break
-    return _pick1(th, g, fro, order, sv, last)
+                return _pick1(th, g, fro, head, sv, kk)
+    return _pick1(th, g, fro, order, _svec1(th, g, fro, order), last)
 
 
 def min_s1(th: Vec, have: list[int], g: Geom1, norm: str, ref: tuple[float, float] | None,
