@@ -31,10 +31,16 @@ then GET_BEARING round-robin at ``rate_hz``; a node that fails 3 polls in a row 
 again every 0.5 s; a BEARING reporting IDLE (a reset node) is answered with SCAN, one
 reporting BOOT/HOMING sends the node back to waiting.
 
-Clocks: each node's ticks are mapped to the master's by the smallest offset seen, the
-master's time when a reply's first byte began (its completion time minus its air time) minus
-the node's ``now`` in it, leaking 4 µs per reply so a drifting crystal is followed (100 ppm
-at 25 replies/s). A bearing's lobe time ``t`` + offset is its time on the master.
+Clocks: each node's ticks are mapped to the master's as the daemon maps them
+(host/daemon/clock.py): the node read ``now`` for its reply after the request's last stop bit
+and before the reply's first start bit, so master − node ticks lies between the request's end
+minus ``now`` and the reply's start (its completion time minus its air time) minus ``now``.
+The master keeps the tightest of each bound (the largest lower, the smallest upper), each
+leaking 4 µs per reply so a drifting crystal is followed (100 ppm at 25 replies/s), and takes
+the middle. (Until session 10 it took the upper bound alone: every bearing's time then came
+late by the least time a node takes from reading ``now`` to its reply's first start bit,
+~1–2 ms on the emulated Pico.) Bounds that cross (a node's clock jumped) start again from the
+reply's own. A bearing's lobe time ``t`` + offset is its time on the master.
 
 Fusion, as the daemon's mins-fixed-int does it (host/daemon/fusion.py): every new bearing
 (``n`` advanced, no Q_NONE/Q_MULTIPLE) is one epoch at its time (never before the last
@@ -164,7 +170,9 @@ class Master:
         self.polls = [0] * n
         self.got = [0] * n          # replies
         self.bearings_n = [-1] * n  # the node's last measurement seq
-        self.off = [0] * n          # master ticks - node ticks (mod 2**30)
+        self.off = [0] * n          # master ticks - node ticks (mod 2**30): the middle of
+        self.off_lo = [0] * n       # the largest lower bound (request end - node now) and
+        self.off_hi = [0] * n       # the smallest upper bound (reply start - node now)
         self.have_off = [False] * n
         self.th = [0] * n           # latest global bearing, BAU
         self.th_e = [0] * n         # the epoch's bearings (aligned to its time)
@@ -181,7 +189,7 @@ class Master:
         self.cur = -1
         self.kind = 0
         self.seq = 0
-        self.sent_at = 0
+        self.req_end = 0            # ticks: the request's last stop bit, at the earliest
         self.deadline = 0
         self.quiet_until = 0
         self.rr = 0                 # round-robin start
@@ -367,11 +375,12 @@ class Master:
         self.cur = i
         self.kind = kind
         self.busy = True
-        self.sent_at = now
         air = (len(buf) + _REPLY_AIR_BYTES) * self.byte_us
         self.deadline = ticks_add(now, air + self.timeout_us)
         self.requests += 1
         self.polls[i] += 1
+        # its bytes go out after this: the earliest its last stop bit can be
+        self.req_end = ticks_add(self.board.ticks_us() & TICKS_MASK, len(buf) * self.byte_us)
         self._send(buf)
 
     def _failed(self, i, now):
@@ -505,12 +514,21 @@ class Master:
             return
         # clock map: the reply's first byte began (size + COBS + delimiter) byte times ago
         began = ticks_add(now, -(size + 2) * self.byte_us)
-        off = (began - nw) & TICKS_MASK
-        if not self.have_off[i] or ticks_diff(off, ticks_add(self.off[i], LEAK_US)) < 0:
-            self.off[i] = off
-            self.have_off[i] = True
-        else:
-            self.off[i] = ticks_add(self.off[i], LEAK_US)
+        hi = (began - nw) & TICKS_MASK
+        lo = (self.req_end - nw) & TICKS_MASK
+        if self.have_off[i]:
+            h = ticks_add(self.off_hi[i], LEAK_US)
+            if ticks_diff(hi, h) < 0:
+                h = hi
+            g = ticks_add(self.off_lo[i], -LEAK_US)
+            if ticks_diff(lo, g) > 0:
+                g = lo
+            if ticks_diff(h, g) >= 0:
+                hi, lo = h, g
+        self.off_hi[i] = hi  # (bounds that cross: this reply's own)
+        self.off_lo[i] = lo
+        self.have_off[i] = True
+        self.off[i] = ticks_add(lo, ticks_diff(hi, lo) // 2)
         if q & _REJECT_Q or mseq == self.bearings_n[i]:
             self.bearings_n[i] = mseq
             return
