@@ -24,10 +24,20 @@ BEARING's ``now`` when the reply is written (SPEC 4.7, 7).
 
 from array import array
 
-from firmware.pack import put_int, put_kv, put_raw
-from firmware.wire import INT_HUGE, INT_OK, MapReader, RequestReader, encode_keys
+from firmware.pack import bearing2, put_kv, put_raw
+from firmware.wire import (
+    INT_HUGE,
+    INT_OK,
+    POLL_RANGE,
+    POLL_SHAPE,
+    MapReader,
+    RequestReader,
+    encode_keys,
+    poll_take,
+)
 from protocol import messages as M
-from protocol.frames import FrameWriter
+from protocol.crc16 import TABLE
+from protocol.frames import FrameWriter, end_frame
 from protocol.minipack import packb
 from protocol.ticks import TICKS_HALF, TICKS_MASK, const
 
@@ -36,7 +46,7 @@ FW_VERSION = "optiloc-fw 0.1.0"
 RATE_LIMIT = const(8388608)  # HINT rate limit, BAU/s (half a turn per second)
 _CHUNK = const(64)           # bytes read per readinto
 _CHUNKS = const(8)           # chunks per poll at most (512 bytes); the rest waits a poll
-_SLOT_MAX = const(1 << 22)   # µs: a POLL's slot_us, first_us, late_us are below (4.2 s)
+_B2_BODY = const(32)  # a BEARING2's body: 5 + 24 + 2 bytes at most (SPEC 4.11), and a spare
 
 _K_HINT = encode_keys((M.F_ANGLE, M.F_RATE))
 _K_SYNC = encode_keys((M.F_HOST_TIME,))
@@ -56,7 +66,6 @@ _B_WIDTH = packb(M.F_WIDTH)
 _B_QUAL = packb(M.F_QUAL)
 _B_MSEQ = packb(M.F_MSEQ)
 _B_STATE = packb(M.F_STATE)
-_B2_HEAD = bytes((0x90 | M.B2_LEN,))  # BEARING2: a fixarray of B2_LEN ints
 _S_HEAD = bytes((0x81,)) + packb(M.F_STATE)  # the ACKs: {st: state}
 _ST_HEAD = bytes((0x84,)) + packb(M.F_STATE)  # STATUS: a map of 4, its first key
 _ST_UP = packb(M.F_UPTIME)
@@ -94,8 +103,18 @@ class Commands:
         # the reply of the next POLL slot, built when the POLL is taken (SPEC 4.10): sending
         # it at the slot's start is then one write, not a frame's encoding (~1.5 ms on the
         # emulated Pico), so the reply starts at its slot's start, not that much later
-        self._slot_writer = FrameWriter(48)
+        self._b2_body = bytearray(_B2_BODY)
+        self._b2_body[0] = M.PROTOCOL_V2  # the header but its seq, and the fixarray's
+        self._b2_body[1] = M.ADDR_HOST
+        self._b2_body[2] = node.address
+        self._b2_body[4] = M.BEARING2
+        self._b2_body[5] = 0x90 | M.B2_LEN
+        self._b2_sc = array("i", bytes(4 * M.B2_LEN))
+        self._b2_wire = bytearray(_B2_BODY + 2)
+        mv = memoryview(self._b2_wire)
+        self._b2_views = [mv[:i] for i in range(_B2_BODY + 3)]
         self._slot_frame = None
+        self._poll_out = array("i", bytes(4 * 5))  # a POLL's slot, first, late, rounds, count
         self._chunk = bytearray(_CHUNK)
         uart = board.uart
         self._any = uart.any
@@ -273,38 +292,21 @@ class Commands:
         if not bcast:
             self._bad_field(False, seq, M.POLL)
             return
-        mp = self._map
-        n = mp.array_begin(self.reader.body, p0, p1)
-        if n < M.P_ADDRS + 1:
-            self._error(True, seq, M.POLL, M.E_BAD_FIELD, "bad field", "shape")
-            return
-        slot = first = late = rounds = 0
-        k = -1
-        count = n - M.P_ADDRS
-        for i in range(n):
-            if mp.read_int() != INT_OK or mp.value < 0:
-                self._error(True, seq, M.POLL, M.E_BAD_FIELD, "bad field", "shape")
-                return
-            v = mp.value
-            if i == M.P_SLOT:
-                slot = v
-            elif i == M.P_FIRST:
-                first = v
-            elif i == M.P_LATE:
-                late = v
-            elif i == M.P_ROUNDS:
-                rounds = v
-            elif v == self._address and k < 0:
-                k = i - M.P_ADDRS
-        if not mp.done() or not 1 <= rounds <= 255 or slot <= 0:
-            self._error(True, seq, M.POLL, M.E_BAD_FIELD, "bad field", "shape")
-            return
+        # the array's walk in one call (firmware.fastpack's machine code on the Pico: the
+        # MapReader walk took ~1.3 ms there)
+        out = self._poll_out
+        k = poll_take(self.reader.body, p0, p1, self._address, out)
         if k < 0:
-            return  # not asked
-        # (bounded before multiplying: a product beyond 2**30 would allocate a big int)
-        if slot >= _SLOT_MAX or first >= _SLOT_MAX or late >= _SLOT_MAX:
-            self._error(True, seq, M.POLL, M.E_OUT_OF_RANGE, "poll out of range", "range")
-            return
+            if k == POLL_SHAPE:
+                self._error(True, seq, M.POLL, M.E_BAD_FIELD, "bad field", "shape")
+            elif k == POLL_RANGE:
+                self._error(True, seq, M.POLL, M.E_OUT_OF_RANGE, "poll out of range", "range")
+            return  # (or not asked)
+        slot = out[0]
+        first = out[1]
+        late = out[2]
+        rounds = out[3]
+        count = out[4]
         step = count * slot
         self._s_step = step
         self._s_left = rounds
@@ -340,7 +342,7 @@ class Commands:
         self._s_unsure = u
         due = (t + first + k * slot) & TICKS_MASK
         self._feed()
-        self._slot_frame = self._bearing2(self._slot_writer, seq, due)
+        self._slot_frame = self._bearing2(seq, due)
         self.slot_due = due
         r = ((self._ticks() - t + TICKS_HALF) & TICKS_MASK) - TICKS_HALF + u
         r = r // 100 if r > 0 else 0
@@ -404,7 +406,7 @@ class Commands:
         self._s_left -= 1
         if self._s_left > 0:
             due = (due + self._s_step) & TICKS_MASK
-            self._slot_frame = self._bearing2(self._slot_writer, self._s_seq, due)
+            self._slot_frame = self._bearing2(self._s_seq, due)
             self.slot_due = due
         else:
             self.slot_due = -1
@@ -577,28 +579,16 @@ class Commands:
         w.seek(put_kv(b, n, _B_STATE, node.state))
         self._put()
 
-    def _bearing2(self, w, seq, now):
+    def _bearing2(self, seq, now):
         """The BEARING2 (SPEC 4.11) of the last bearing for the slot starting at node time
-        ``now`` (its ``now`` field: when it is sent), built in ``w`` ahead of the slot: its
-        wire bytes (a view valid until w's next begin)."""
+        ``now`` (its ``now`` field: when it is sent), built ahead of the slot: its wire bytes
+        (a view valid until the next call). Two calls of machine code on the Pico (the
+        payload, then the frame's end): 592 µs through FrameWriter's bytecode before."""
         node = self.node
-        w.begin(M.ADDR_HOST, self._address, seq, M.BEARING2, M.PROTOCOL_V2)
-        b = w.buf
-        n = put_kv(b, w.tell(), _B2_HEAD, node.b_angle)  # the array's header, its first int
-        n = put_int(b, n, now)
-        q = node.b_q
-        age = 0
-        if not q & M.Q_NONE:
-            age = ((now - node.b_t + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
-            if age < 0:
-                age = 0
-        n = put_int(b, n, age)
-        amp = node.b_amp
-        n = put_int(b, n, amp if amp > 0 else 0)
-        n = put_int(b, n, q)
-        n = put_int(b, n, node.state)
-        w.seek(put_int(b, n, node.b_n & 0xFF))
-        return w.finish()
+        b = self._b2_body
+        n = bearing2(b, self._b2_sc, seq, node.b_angle, now, node.b_t, node.b_amp, node.b_q,
+                     node.state, node.b_n)
+        return self._b2_views[end_frame(b, n, self._b2_wire, TABLE)]
 
     def _reply_state(self, seq, kind):
         w = self._writer

@@ -28,6 +28,12 @@ HEADER_LEN = const(5)
 MIN_BODY = const(8)
 _DELIMITER = b"\x00"
 
+# poll_take() results besides this node's index (>= 0)
+POLL_NOT_ASKED = const(-1)
+POLL_SHAPE = const(-2)
+POLL_RANGE = const(-3)
+_POLL_TIME_MAX = const(1 << 22)  # µs: a POLL's slot_us, first_us, late_us are below (4.2 s)
+
 # MapReader.read_int() results
 INT_OK = const(0)
 INT_WRONG_TYPE = const(1)
@@ -410,3 +416,54 @@ class MapReader:
             return False
         self.pos = p + n
         return True
+
+
+_poll_reader = MapReader()
+
+
+def poll_take_py(body, p0, p1, addr, out):
+    """A POLL's payload (SPEC 4.10) in body[p0:p1]: an array of at least 5 ints, each in
+    0 .. 2**30 - 1, nothing after it, rounds 1..255, slot_us > 0. Returns this node's index in
+    the address list (the first time ``addr`` is named), with out[0..4] = slot_us, first_us,
+    late_us, rounds, the number of addresses; POLL_NOT_ASKED if ``addr`` is not named,
+    POLL_SHAPE if the POLL is malformed, POLL_RANGE if a time is 2**22 µs or more. The plain
+    reference of firmware.fastpack.poll_take (machine code on the rp2 port, where this walk
+    cost ~1.3 ms)."""
+    mp = _poll_reader
+    n = mp.array_begin(body, p0, p1)
+    if n < 5:
+        return POLL_SHAPE
+    slot = first = late = rounds = 0
+    k = -1
+    for i in range(n):
+        if mp.read_int() != INT_OK or mp.value < 0:
+            return POLL_SHAPE
+        v = mp.value
+        if i == 0:
+            slot = v
+        elif i == 1:
+            first = v
+        elif i == 2:
+            late = v
+        elif i == 3:
+            rounds = v
+        elif v == addr and k < 0:
+            k = i - 4
+    if not mp.done() or not 1 <= rounds <= 255 or slot <= 0:
+        return POLL_SHAPE
+    if k < 0:
+        return POLL_NOT_ASKED
+    if slot >= _POLL_TIME_MAX or first >= _POLL_TIME_MAX or late >= _POLL_TIME_MAX:
+        return POLL_RANGE
+    out[0] = slot
+    out[1] = first
+    out[2] = late
+    out[3] = rounds
+    out[4] = n - 4
+    return k
+
+
+try:  # machine code where the port has a native emitter (never on CPython, WebAssembly)
+    from firmware.fastpack import poll_take
+except (ImportError, SyntaxError, ValueError):
+    poll_take = poll_take_py

@@ -28,6 +28,7 @@ def _table():
 
 
 _T = _table()
+TABLE = _T  # the byte-at-a-time table (protocol.fastloops' loops take it as an argument)
 
 
 try:  # machine code where the port has a native emitter (never on CPython, WebAssembly)
@@ -42,7 +43,7 @@ def crc16(data, start=0, end=-1, crc=INIT):
     if end < 0:
         end = n
     if _native is not None and 0 <= start <= end <= n:
-        return _native(data, start, end, crc)
+        return _native(data, start, end, crc, _T)
     return crc16_py(data, start, end, crc)
 
 

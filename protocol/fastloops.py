@@ -1,35 +1,74 @@
 """Native (``@micropython.viper``) versions of the byte loops a node runs per frame: the
-CRC-16/CCITT-FALSE and the COBS encode/decode. Only boards with a native emitter load this
-module (the rp2 port, from the ``-march=armv6m`` .mpy that `make firmware` builds); CPython
-(no ``micropython`` module) and the WebAssembly port (no native emitter: a SyntaxError, or a
-ValueError for the armv6m .mpy) fail to import it, and protocol.crc16 / protocol.cobs keep
-their plain-Python loops, which give the same results (the emulated-Pico test compares them).
+CRC-16/CCITT-FALSE (through protocol.crc16's table), the COBS encode/decode, and a frame's whole
+end (CRC, COBS, delimiter: FrameWriter.finish's work in one call). Only boards with a native
+emitter load this module (the rp2 port, from the ``-march=armv6m`` .mpy that `make firmware`
+builds); CPython (no ``micropython`` module) and the WebAssembly port (no native emitter: a
+SyntaxError, or a ValueError for the armv6m .mpy) fail to import it, and protocol.crc16 /
+protocol.cobs keep their plain-Python loops, which give the same results (the emulated-Pico test
+compares them).
 
-Viper has no bounds checks: the callers (protocol.crc16, protocol.cobs) check the bounds
-first, so these only ever see spans inside their buffers. Integers are machine words here:
-the CRC stays 16-bit by masking.
+Viper has no bounds checks: the callers (protocol.crc16, protocol.cobs) check the bounds first,
+so these only ever see spans inside their buffers (frame_end checks its own). Integers are
+machine words here: the CRC stays 16-bit by masking.
 """
 
 import micropython
 
 
 @micropython.viper
-def crc16_span(data, start: int, end: int, crc: int) -> int:
-    """CRC-16/CCITT-FALSE of data[start:end] from crc (bitwise: no table to share)."""
+def crc16_span(data, start: int, end: int, crc: int, table) -> int:
+    """CRC-16/CCITT-FALSE of data[start:end] from crc, a byte at a time through ``table``
+    (protocol.crc16's: array('H') of 256; 8x fewer steps than bitwise: 104 -> ~15 µs for
+    28 bytes on the emulated Pico, firmware/README.md)."""
     d = ptr8(data)  # noqa: F821 - viper's pointer types
+    t = ptr16(table)  # noqa: F821
     c = crc
     i = start
     while i < end:
-        c ^= d[i] << 8
-        k = 0
-        while k < 8:
-            if c & 0x8000:
-                c = ((c << 1) ^ 0x1021) & 0xFFFF
-            else:
-                c = (c << 1) & 0xFFFF
-            k += 1
+        c = ((c << 8) & 0xFF00) ^ t[((c >> 8) ^ d[i]) & 0xFF]
         i += 1
     return c
+
+
+@micropython.viper
+def frame_end(body, n: int, wire, table) -> int:
+    """A frame's end in one call (protocol.frames.end_frame): the CRC-16 of body[0:n] into
+    body[n], body[n + 1] (big-endian), the COBS encoding of body[0:n + 2] into wire from 0,
+    then the 0x00 delimiter; returns the wire length (delimiter included), or -1 if body has
+    no room for the CRC or wire none for the encoding (nothing encoded then). Bodies up to
+    252 bytes: one COBS overhead byte."""
+    b = ptr8(body)  # noqa: F821
+    o = ptr8(wire)  # noqa: F821
+    t = ptr16(table)  # noqa: F821
+    end = n + 2
+    if n < 0 or end > int(len(body)) or end > 252 or end + 2 > int(len(wire)):
+        return -1
+    c = 0xFFFF
+    i = 0
+    while i < n:
+        c = ((c << 8) & 0xFF00) ^ t[((c >> 8) ^ b[i]) & 0xFF]
+        i += 1
+    b[n] = c >> 8
+    b[n + 1] = c
+    code_at = 0
+    w = 1
+    code = 1
+    i = 0
+    while i < end:
+        x = b[i]
+        i += 1
+        if x == 0:
+            o[code_at] = code
+            code_at = w
+            w += 1
+            code = 1
+        else:
+            o[w] = x
+            w += 1
+            code += 1
+    o[code_at] = code
+    o[w] = 0
+    return w + 1
 
 
 @micropython.viper

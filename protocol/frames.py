@@ -18,7 +18,7 @@ MicroPython) through protocol.minipack, which produces the same bytes.
 """
 
 from protocol import cobs, minipack
-from protocol.crc16 import crc16, crc16_fast
+from protocol.crc16 import TABLE, crc16, crc16_fast
 from protocol.errors import (
     CrcError,
     FrameError,
@@ -42,6 +42,11 @@ try:
     import msgpack as _msgpack
 except ImportError:
     _msgpack = None
+
+try:  # machine code where the port has a native emitter (never on CPython, WebAssembly)
+    from protocol.fastloops import frame_end as _nend
+except (ImportError, SyntaxError, ValueError):
+    _nend = None
 
 HEADER_LEN = 5
 CRC_LEN = 2
@@ -124,6 +129,28 @@ class Frame:
         extra = "" if self.problem is None else ", problem=%r" % self.problem
         return "Frame(v%d %s dst=0x%02x src=0x%02x seq=%d %r%s)" % (
             self.version, self.name, self.dst, self.src, self.seq, self.payload, extra)
+
+
+def end_frame_py(body, n, wire, table=None):
+    """The end of a frame built in place: the CRC-16 of body[0:n] (header and payload) into
+    body[n:n + 2], the COBS encoding of body[0:n + 2] into wire from 0, then the 0x00; returns
+    the wire length (delimiter included), or -1 if body has no room for the CRC or wire none
+    for the encoding and the delimiter (n + 4 bytes; n <= 250). ``table``: protocol.crc16's
+    TABLE, which the machine code takes (unused here)."""
+    if n < 0 or n + 2 > len(body) or n + 2 > 252 or n + 4 > len(wire):
+        return -1
+    c = crc16(body, 0, n)
+    body[n] = c >> 8
+    body[n + 1] = c & 0xFF
+    m = cobs.encode_into(body, 0, n + CRC_LEN, wire, 0)
+    wire[m] = 0
+    return m + 1
+
+
+# end_frame(body, n, wire, TABLE): protocol.fastloops' machine code on the rp2 port, called
+# as it is (a plain wrapper around it cost ~100 µs a call there: firmware/README.md), else the
+# plain function (same bytes: tests/firmware/test_viper_twins.py)
+end_frame = _nend if _nend is not None else end_frame_py
 
 
 def _check_byte(name, v):
@@ -454,13 +481,18 @@ class FrameWriter:
 
     def tell(self):
         """Bytes of the frame so far (header and payload)."""
-        self._room()
-        return self._n
+        # (the check written out, not self._room(): a call costs ~20 µs on the rp2 port, and
+        # tell/seek/finish run on every reply the node sends)
+        n = self._n
+        if n < HEADER_LEN:
+            raise FrameError("FrameWriter: begin() first")
+        return n
 
     def seek(self, n):
         """The frame now ends at ``n`` (items written into ``buf`` from tell() on); -1 or
         beyond the payload's room: FrameTooLong."""
-        self._room()
+        if self._n < HEADER_LEN:
+            raise FrameError("FrameWriter: begin() first")
         if n < self._n:
             if n < 0:
                 raise self._full()
@@ -563,11 +595,8 @@ class FrameWriter:
             raise FrameTooShort("FrameWriter: empty payload")
         if n > self._cap:
             raise self._full()
-        b = self._body
-        c = crc16(b, 0, n)
-        b[n] = c >> 8
-        b[n + 1] = c & 0xFF
-        m = cobs.encode_into(b, 0, n + CRC_LEN, self._wire, 0)
-        self._wire[m] = 0
+        m = end_frame(self._body, n, self._wire, TABLE)
+        if m < 0:
+            raise self._full()
         self._n = -1
-        return self._views[m + 1]
+        return self._views[m]

@@ -632,6 +632,127 @@ def step_costs() -> dict:
     raise RuntimeError(f"no step costs from the emulated Pico: {text[-400:]!r}")
 
 
+_REQ_SCRIPT = """
+import time, gc
+from main import preload
+preload()
+from firmware.board import Board
+from firmware.node import Node
+from protocol import cobs as K, crc16 as C
+b = Board()
+n = Node(b, 1)
+n.b_angle = 4200000
+n.b_t = 1041234567
+n.b_amp = 812
+n.b_width = 93206
+n.b_q = 0
+n.b_n = 517
+n.state = 4  # TRACKING (mode idle: no step queue to feed)
+c = n.commands
+NEW = not hasattr(c, '_slot_writer')  # (the BEARING2 in machine code since session 10)
+def nosend(f):
+    pass
+c._send = nosend
+tk = time.ticks_us
+td = time.ticks_diff
+rd = c.reader
+gc.collect()
+def req(fr):
+    bd = bh = 1 << 30
+    for _ in range(5):
+        gc.collect()
+        t = tk()
+        rd.feed(fr, 0, len(fr))
+        t1 = tk()
+        rd.ready = False
+        c._frame()
+        t2 = tk()
+        c.slot_due = -1
+        if td(t1, t) < bd:
+            bd = td(t1, t)
+        if td(t2, t1) < bh:
+            bh = td(t2, t1)
+    return bd, bh
+def best(f, a, b2, cc, d):
+    m = 1 << 30
+    for _ in range(5):
+        t = tk()
+        f(a, b2, cc, d)
+        e = td(tk(), t)
+        if e < m:
+            m = e
+    return m
+def b2(_a, _b, _c, _d):
+    c._bearing2(14, 123456) if NEW else c._bearing2(c._slot_writer, 14, 123456)
+w = c._writer
+def fin(_a, _b, _c, _d):
+    w.begin(0, 1, 2, 0x16)
+    w.seek(28)
+    w.finish()
+body = bytearray(range(1, 40))
+wire = bytearray(48)
+out = []
+for name, fr in FRAMES:
+    out.append((name, req(fr)))
+print('@@req', out)
+print('@@parts', [best(b2, 0, 0, 0, 0), best(fin, 0, 0, 0, 0),
+                  best(C.crc16, body, 0, 28, 0xFFFF),
+                  best(K.encode_into, body, 0, 30, wire),
+                  best(C.crc16_py, body, 0, 28, 0xFFFF),
+                  best(K._nencode, body, 0, 30, wire) if K._nencode else -1])
+"""
+
+
+def request_costs() -> dict:
+    """What taking each request costs on a bare emulated Pico (its own Board and Node, min of
+    5, µs): the reader's decode of the frame's bytes, then its handling and reply (the send a
+    no-op); a POLL's handling includes building its BEARING2. Also the parts of a reply: a
+    BEARING2's build (Commands._bearing2, finish included), FrameWriter.finish of a 28-byte
+    body, protocol.crc16.crc16 and protocol.cobs.encode_into (the wrappers) and the viper loops
+    they call."""
+    import ast
+
+    from host.loopback.rp2040.repl import raw_finish, raw_start
+    from protocol import messages as m
+    from protocol.frames import encode_frame
+
+    frames = [
+        ("POLL", encode_frame(0xFF, 0, 1, m.POLL, [3300, 3500, 1000, 1, 1, 2, 3])),
+        ("STATUS", encode_frame(1, 0, 2, m.STATUS, {})),
+        ("GET_BEARING", encode_frame(1, 0, 3, m.GET_BEARING, {})),
+        ("HINT", encode_frame(1, 0, 4, m.HINT, {"a": 4194304, "r": -46603})),
+        ("PING", encode_frame(1, 0, 5, m.PING, {})),
+        ("HINTS", encode_frame(0xFF, 0, 6, m.HINTS, [1, 4194304, -46603, 2, 1, 2, 3, 5, 6])),
+    ]
+    code = _REQ_SCRIPT.replace("FRAMES", repr(frames))
+    eng = _engine(1, 115200, record=False)
+    try:
+        _stop_main(eng)
+        deadline = eng.t + 60_000_000
+        text = raw_finish(eng, 1, raw_start(eng, 1, code, deadline), deadline)
+    finally:
+        eng.close()
+    res: dict = {}
+    for line in text.splitlines():
+        if line.startswith("@@req "):
+            res["req"] = ast.literal_eval(line[6:])
+        elif line.startswith("@@parts "):
+            res["parts"] = ast.literal_eval(line[8:])
+    if "req" not in res:
+        raise RuntimeError(f"no request costs from the emulated Pico: {text[-400:]!r}")
+    return res
+
+
+def print_request_costs() -> None:
+    r = request_costs()
+    print("per request on a bare emulated Pico, µs (min of 5): decode + handle and reply")
+    for name, (dec, han) in r["req"]:
+        print(f"  {name:12s} {dec} + {han}")
+    p = r["parts"]
+    print(f"  a BEARING2 built {p[0]}; FrameWriter.finish (28-byte body) {p[1]}; crc16() "
+          f"{p[2]} (plain {p[4]}), cobs.encode_into() {p[3]} (its viper loop {p[5]})")
+
+
 def _heap_line(text: str) -> tuple:
     import ast
 

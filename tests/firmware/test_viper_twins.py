@@ -246,3 +246,152 @@ def test_fastpack_source_equals_the_plain_packers_and_msgpack(seed: int) -> None
                 n = f_int(b, n, v)
                 assert bytes(b[3:n]) == want if fits else n in (-1, 3 + len(want))
                 assert f_int(b, -1, v) == -1 and f_raw(b, -1, key) == -1
+
+
+FASTLOOPS = _load_viper("protocol/fastloops.py")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fastloops_frame_end_and_crc_equal_the_plain_encoder(seed: int) -> None:
+    """The table CRC loop and the frame's end in one call (protocol.fastloops) give the CRC,
+    body and wire bytes of protocol.crc16 / cobs / encode_frame, zeros and long runs
+    included, and refuse a body or wire without room."""
+    from protocol import crc16 as crc_mod
+    from protocol.cobs import encode
+    from protocol.frames import end_frame_py
+
+    rng = random.Random(seed)
+    span = FASTLOOPS["crc16_span"]
+    end = FASTLOOPS["frame_end"]
+    for _ in range(200):
+        n = rng.choice((6, 8, 30, 120, 248))
+        zeros = rng.random()
+        body = bytearray(0 if rng.random() < zeros else rng.randrange(1, 256)
+                         for _ in range(n))
+        body[0] = rng.choice((1, 2))
+        a, b = sorted(rng.randrange(n + 1) for _ in range(2))
+        assert span(body, a, b, 0xFFFF, crc_mod.TABLE) == crc_mod.crc16_py(body, a, b)
+        b1 = bytearray(body) + bytearray(2)
+        b2 = bytearray(b1)
+        w1 = bytearray(n + 4)
+        w2 = bytearray(n + 4)
+        m = end(b1, n, w1, crc_mod.TABLE)
+        assert m == end_frame_py(b2, n, w2) and b1 == b2 and w1 == w2
+        c = crc_mod.crc16_py(body)
+        assert bytes(w1[:m]) == encode(bytes(body) + bytes((c >> 8, c & 0xFF))) + b"\x00"
+        for f in (end, end_frame_py):
+            assert f(b1, n, bytearray(n + 3), crc_mod.TABLE) == -1
+            assert f(bytearray(n + 1), n, w1, crc_mod.TABLE) == -1
+
+
+def _int_form(rng: random.Random, v: int) -> bytes:
+    """``v`` in a random MessagePack int form that holds it (not only the shortest)."""
+    forms = []
+    if 0 <= v < 0x80:
+        forms.append(bytes((v,)))
+    if -32 <= v < 0:
+        forms.append(bytes((v & 0xFF,)))
+    if 0 <= v <= 0xFF:
+        forms.append(bytes((0xCC, v)))
+    if 0 <= v <= 0xFFFF:
+        forms.append(bytes((0xCD,)) + v.to_bytes(2, "big"))
+    if 0 <= v < 1 << 32:
+        forms.append(bytes((0xCE,)) + v.to_bytes(4, "big"))
+    if 0 <= v < 1 << 64:
+        forms.append(bytes((0xCF,)) + v.to_bytes(8, "big"))
+    if -0x80 <= v < 0x80:
+        forms.append(bytes((0xD0,)) + v.to_bytes(1, "big", signed=True))
+    if -0x8000 <= v < 0x8000:
+        forms.append(bytes((0xD1,)) + v.to_bytes(2, "big", signed=True))
+    if -(1 << 31) <= v < 1 << 31:
+        forms.append(bytes((0xD2,)) + v.to_bytes(4, "big", signed=True))
+    forms.append(bytes((0xD3,)) + v.to_bytes(8, "big", signed=True))
+    return rng.choice(forms)
+
+
+def _poll_payload(rng: random.Random) -> bytes:
+    """A POLL's payload: mostly well formed, else one of the ways one goes wrong."""
+    vals = [rng.choice((3300, 174, 0, 1 << 22, (1 << 22) - 1, rng.randrange(1 << 23))),
+            rng.choice((3500, 0, 1 << 22, rng.randrange(1 << 23))),
+            rng.choice((1000, 0, (1 << 22) + 5, rng.randrange(1 << 23))),
+            rng.choice((1, 1, 2, 255, 0, 256)),
+            *[rng.randrange(1, 12) for _ in range(rng.choice((0, 1, 3, 5, 14, 20)))]]
+    bad = rng.random()
+    if bad < 0.1:
+        vals[rng.randrange(len(vals))] = rng.choice((-1, -40, -300, 1 << 30, 1 << 31, 1 << 40))
+    items = [_int_form(rng, v) for v in vals]
+    if 0.1 <= bad < 0.15:
+        items[rng.randrange(len(items))] = rng.choice((b"\xc0", b"\xc3", b"\xa1a", b"\x90"))
+    n = len(items)
+    head = bytes((0x90 | n,)) if n < 16 and rng.random() < 0.8 else \
+        bytes((0xDC,)) + n.to_bytes(2, "big")
+    if 0.15 <= bad < 0.2:
+        head = bytes((0x90 | (n + rng.choice((-1, 1))) & 0x0F,))
+    p = head + b"".join(items)
+    if 0.2 <= bad < 0.25:
+        p = p[:rng.randrange(len(p))]
+    elif 0.25 <= bad < 0.28:
+        p += b"\x01"
+    return p
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fastpack_poll_take_equals_the_plain_walk(seed: int) -> None:
+    """firmware.fastpack.poll_take's source reads every POLL payload as wire.poll_take_py
+    (MapReader's walk: the node's path before it): the same index or verdict, the same
+    slot, first, late, rounds and count; over well-formed POLLs (every int form, array16,
+    the node named twice or not at all) and broken ones (negative, huge or non-int items,
+    counts that lie, cut or padded payloads, rounds 0 or 256, slot 0, times of 2**22)."""
+    from firmware.wire import POLL_NOT_ASKED, POLL_RANGE, POLL_SHAPE, poll_take_py
+
+    rng = random.Random(seed)
+    seen = set()
+    for _ in range(3000):
+        p = _poll_payload(rng)
+        p0 = rng.randrange(6)
+        p1 = p0 + len(p)
+        body = bytearray(p0) + bytearray(p) + bytearray(rng.randrange(3))
+        addr = rng.randrange(1, 12)
+        o1 = array("i", [7] * 5)
+        o2 = array("i", [7] * 5)
+        k = FASTPACK["poll_take"](body, p0, p1, addr, o1)
+        assert k == poll_take_py(body, p0, p1, addr, o2), p.hex()
+        assert o1 == o2
+        seen.add(k if k < 0 else 0)
+    assert seen == {0, POLL_NOT_ASKED, POLL_SHAPE, POLL_RANGE}
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fastpack_bearing2_equals_the_plain_one_and_decodes(seed: int) -> None:
+    """firmware.fastpack.bearing2's source writes pack.bearing2_py's bytes (the ints by
+    msgpack's shortest forms), and a frame ended with end_frame decodes on the host to the
+    node's fields: the age from now and t across the clock's wrap, 0 with Q_NONE or a t
+    after now, amp clamped at 0, n mod 256."""
+    from firmware import pack
+    from protocol import messages as m
+    from protocol.frames import decode_frame, end_frame
+
+    rng = random.Random(seed)
+    for _ in range(500):
+        head = bytes((m.PROTOCOL_V2, m.ADDR_HOST, rng.randrange(1, 255), 0, m.BEARING2,
+                      0x90 | m.B2_LEN))
+        b1 = bytearray(head) + bytearray(26)
+        b2 = bytearray(b1)
+        seq = rng.randrange(256)
+        a = rng.choice((0, 0x7F, 0x80, 0xFFFF, 0x10000, m.BAU_MASK, rng.randrange(1 << 24)))
+        now = rng.choice((0, 5, rng.randrange(TICKS_MASK + 1), TICKS_MASK))
+        t = (now - rng.choice((0, 1, 200, 0x10000, 1 << 28, -5))) & TICKS_MASK
+        amp = rng.choice((0, -3, 812, 0xFF, 0x100, 4095))
+        q = rng.choice((0, m.Q_NONE, m.Q_WEAK | m.Q_MISSED, 0x7F, 0xFF))
+        st = rng.randrange(8)
+        n = rng.randrange(TICKS_MASK + 1)
+        sc = array("i", bytes(4 * m.B2_LEN))
+        e1 = FASTPACK["bearing2"](b1, sc, seq, a, now, t, amp, q, st, n)
+        e2 = pack.bearing2_py(b2, sc, seq, a, now, t, amp, q, st, n)
+        assert e1 == e2 and b1 == b2
+        w = bytearray(34)
+        f = decode_frame(bytes(w[:end_frame(b1, e1, w, None)]))
+        p = f.payload
+        age = 0 if q & m.Q_NONE else max(0, ((now - t + (1 << 29)) & TICKS_MASK) - (1 << 29))
+        assert (f.kind, f.seq, f.version) == (m.BEARING2, seq, m.PROTOCOL_V2)
+        assert p == [a, now, age, max(amp, 0), q, st, n & 0xFF]
