@@ -1,10 +1,13 @@
-"""The viper modules' source (firmware.fastpeak, firmware.faststep) run on CPython with
-stand-ins for viper's typed pointers (ptr8/ptr16/ptr32: unsigned reads of 8/16 bits, the
-buffer's own integers written back) equals the plain paths they replace: the detector's
-add/add3 per slot over random sweeps (lobes, noise, ambient jumps, rails, missed slots, an
-overflow, a dropped sweep), and steprun's batch and sync over random step sequences. This
-checks the code's logic; the compiled machine code is held to the same plain paths on the
-emulated Pico (tests/rp2040/test_rp2040_fastpeak.py, tests/rp2040/test_rp2040_steprun.py)."""
+"""The viper modules' source (firmware.fastpeak, faststep, fastpack; protocol.fastloops) run on
+CPython with stand-ins for viper's typed pointers (ptr8/ptr16/ptr32: unsigned reads of 8/16
+bits, the buffer's own integers written back) equals the plain paths they replace: the
+detector's add/add3 per slot over random sweeps (lobes, noise, ambient jumps, rails, missed
+slots, an overflow, a dropped sweep), steprun's batch and sync over random step sequences, the
+reply packers and the POLL path (fastpack: poll_take over well-formed and broken POLLs,
+bearing2) and a frame's end (fastloops: the table CRC, frame_end) against their plain twins.
+This checks the code's logic; the compiled machine code is held to the same plain paths on the
+emulated Pico (tests/rp2040/test_rp2040_fastpeak.py, test_rp2040_steprun.py,
+test_rp2040_fastpack.py)."""
 
 from __future__ import annotations
 

@@ -1,10 +1,12 @@
-"""The replies' packers in machine code (firmware.fastpack, viper) on the real rp2 port: they
-load from `make firmware`'s -march=armv6m build and write the same bytes as firmware.pack's
-plain twins (minipack's, which are msgpack's) for ints at every MessagePack size boundary of
-the node's range and random ones, after keys of several lengths, and both refuse (-1, nothing
-written) what would not fit; and a node's replies built through them decode on the host to
-the fields the node holds. tests/firmware/test_viper_twins.py checks the same source's logic
-on CPython. One board, a few emulated seconds."""
+"""The replies' packers in machine code (firmware.fastpack, viper) on the real rp2 port: they load
+from `make firmware`'s -march=armv6m build and write the same bytes as firmware.pack's plain
+twins (minipack's, which are msgpack's) for ints at every MessagePack size boundary of the
+node's range and random ones, after keys of several lengths, and both refuse (-1, nothing
+written) what would not fit; and a node's replies built through them decode on the host to the
+fields the node holds. The POLL path's machine code too: fastpack.poll_take reads 100 POLLs
+(well formed and broken) as wire.poll_take_py does, fastpack.bearing2 writes pack.bearing2_py's
+bytes, fastloops.frame_end frames.end_frame_py's. tests/firmware/test_viper_twins.py checks the
+same source's logic on CPython. One board, a few emulated seconds."""
 
 from __future__ import annotations
 
@@ -62,8 +64,53 @@ c._reply_status(10)
 c._reply_pong(11)
 c._reply_state(12, SCAN_ACK)
 c._reply_config(13)
-sent.append(bytes(c._bearing2(c._slot_writer, 14, 123456)))
+sent.append(bytes(c._bearing2(14, 123456)))
 print('@@frames', b''.join(sent).hex())
+"""
+
+
+_CODE2 = """
+import random
+import firmware.pack as P
+random.seed(7)
+import firmware.wire as W
+from array import array
+from protocol import crc16 as C, frames as F
+print('@@loaded2', W.poll_take is not W.poll_take_py, P.bearing2 is not P.bearing2_py,
+      F.end_frame is not F.end_frame_py)
+bad = 0
+for h in POLLS:
+    p = bytes.fromhex(h)
+    body = bytearray(3) + p + bytearray(2)
+    e = 3 + len(p)
+    for addr in (1, 2, 5):
+        o1 = array('i', [7] * 5)
+        o2 = array('i', [7] * 5)
+        if W.poll_take(body, 3, e, addr, o1) != W.poll_take_py(body, 3, e, addr, o2) or o1 != o2:
+            bad += 1
+print('@@poll', bad, len(POLLS))
+bad = 0
+sc = array('i', bytes(28))
+for i in range(200):
+    n = 6 + (i * 37) % 240
+    body = bytearray(n + 2)
+    for j in range(n):
+        body[j] = random.getrandbits(8) if random.getrandbits(2) else 0
+    b2 = bytearray(body)
+    w1 = bytearray(n + 4)
+    w2 = bytearray(n + 4)
+    if F.end_frame(body, n, w1, C.TABLE) != F.end_frame_py(b2, n, w2) or body != b2 or w1 != w2:
+        bad += 1
+    v = (random.getrandbits(24), random.getrandbits(30), random.getrandbits(30),
+         random.getrandbits(12) - 100, random.getrandbits(8), random.getrandbits(3),
+         random.getrandbits(30))
+    a1 = bytearray(32)
+    a2 = bytearray(32)
+    r1 = P.bearing2(a1, sc, i & 0xFF, v[0], v[1], v[2], v[3], v[4], v[5], v[6])
+    r2 = P.bearing2_py(a2, sc, i & 0xFF, v[0], v[1], v[2], v[3], v[4], v[5], v[6])
+    if r1 != r2 or a1 != a2:
+        bad += 1
+print('@@end', bad)
 """
 
 
@@ -75,9 +122,20 @@ def board():
 
 
 def test_viper_packers_write_the_plain_bytes_and_the_replies_decode(board):
+    import random
+
+    from tests.firmware.test_viper_twins import _poll_payload
+
+    rng = random.Random(11)
+    polls = [_poll_payload(rng).hex() for _ in range(100)]  # (the script is compiled on the board)
+    # the POLL path first, a script of its own: its POLLs as constants beside the script's Node
+    # did not fit in the heap, and run after it (its Board's interrupts still armed) the
+    # board stopped with "FATAL: uncaught exception"
+    out = raw_start(board, 1, _CODE2.replace("POLLS", repr(polls)), board.t + 120_000_000)
+    lines = raw_finish(board, 1, out, board.t + 120_000_000).splitlines()
     code = _CODE.replace("SCAN_ACK", str(m.SCAN_ACK))
     out = raw_start(board, 1, code, board.t + 120_000_000)
-    lines = raw_finish(board, 1, out, board.t + 120_000_000).splitlines()
+    lines += raw_finish(board, 1, out, board.t + 120_000_000).splitlines()
     got = {x.split()[0]: x.split()[1:] for x in lines if x.startswith("@@")}
     assert got["@@loaded"] == ["True"], "firmware.fastpack did not load on the rp2 port"
     bad, n = (int(v) for v in got["@@pack"])
@@ -92,3 +150,7 @@ def test_viper_packers_write_the_plain_bytes_and_the_replies_decode(board):
     assert frames[2].payload[m.F_ADDR] == 1 and frames[2].payload[m.F_TFIRST] == 3500
     b2 = frames[5].payload
     assert b2[m.B2_ANGLE] == 4200000 and b2[m.B2_NOW] == 123456 and b2[m.B2_MSEQ] == 517 & 0xFF
+    assert got["@@loaded2"] == ["True", "True", "True"], "the POLL path's machine code"
+    bad, n = (int(v) for v in got["@@poll"])
+    assert bad == 0 and n == 100, lines
+    assert got["@@end"] == ["0"], lines
