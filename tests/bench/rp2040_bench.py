@@ -411,6 +411,7 @@ same = (C.crc16(buf, 0, 57, 0xFFFF) == C.crc16_py(buf, 0, 57, 0xFFFF))
 ok_n = C._native is not None and K._nencode is not None
 C._native = None
 K._nencode = K._ndecode = None
+F.end_frame = F.end_frame_py  # FrameWriter.finish's one call (bound at import)
 e2 = bytearray(70)
 m2 = K.encode_into(buf, 0, 57, e2)
 same = same and m2 == m and e2 == enc
