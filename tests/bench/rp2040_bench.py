@@ -754,6 +754,93 @@ def print_request_costs() -> None:
           f"{p[2]} (plain {p[4]}), cobs.encode_into() {p[3]} (its viper loop {p[5]})")
 
 
+_ATTR_SCRIPT = """
+import time, gc
+from main import preload
+preload()
+from firmware.board import Board
+from firmware.node import Node
+b = Board()
+n = Node(b, 1)
+objs = [('Node', n), ('Board', b), ('Sweeper', n.sweeper), ('PeakDetector', n.sweeper.peak),
+        ('Commands', n.commands), ('Stepper', n.stepper), ('Homing', n.homing)]
+print('@@attrs', [(k, len(o.__dict__)) for k, o in objs])
+tk = time.ticks_us
+td = time.ticks_diff
+class C:
+    def m(self):
+        pass
+def mk(k):
+    o = C()
+    for i in range(k):
+        setattr(o, 'a%d' % i, i)
+    return o
+def tmiss(o):
+    t = tk()
+    for _ in range(200):
+        o.m()
+    return td(tk(), t)
+def thit(o):
+    t = tk()
+    for _ in range(200):
+        o.a0
+    return td(tk(), t)
+def tbase(o):
+    t = tk()
+    for _ in range(200):
+        pass
+    return td(tk(), t)
+res = []
+for k in NS:
+    o = mk(k)
+    gc.collect()
+    res.append((k, min(tmiss(o) for _ in range(3)), min(thit(o) for _ in range(3)) if k else -1))
+print('@@base', min(tbase(None) for _ in range(3)))
+print('@@cost', res)
+"""
+
+
+def attr_costs(ns: tuple[int, ...] = (0, 10, 20, 30, 36, 37, 38, 40, 42, 44, 45, 46, 47, 48, 50,
+                                      58, 59)) -> dict:
+    """How many instance attributes the node's objects have on a bare emulated Pico, and what
+    an attribute lookup costs on an instance with k attributes (µs a lookup, min of 3 x 200,
+    the empty loop taken off): a method call ``o.m()`` (a miss in the instance map, then the
+    class) and a hit ``o.a0``. MicroPython's instance map (py/map.c) grows only when every
+    slot is taken (sizes 12, 17, 23, 29, 37, 47, 59, ...), so a miss probes further as the map
+    fills; a hit is found through the map lookup cache (rp2: MICROPY_OPT_MAP_LOOKUP_CACHE)."""
+    import ast
+
+    from host.loopback.rp2040.repl import raw_finish, raw_start
+
+    eng = _engine(1, 115200, record=False)
+    try:
+        _stop_main(eng)
+        deadline = eng.t + 120_000_000
+        code = _ATTR_SCRIPT.replace("NS", repr(tuple(ns)))
+        text = raw_finish(eng, 1, raw_start(eng, 1, code, deadline), deadline)
+    finally:
+        eng.close()
+    res: dict = {}
+    for line in text.splitlines():
+        for key in ("attrs", "base", "cost"):
+            if line.startswith(f"@@{key} "):
+                res[key] = ast.literal_eval(line[len(key) + 3:])
+    if "cost" not in res:
+        raise RuntimeError(f"no attribute costs from the emulated Pico: {text[-400:]!r}")
+    base = res["base"]
+    res["per_lookup"] = [(k, (miss - base) / 200, (hit - base) / 200 if hit >= 0 else None)
+                         for k, miss, hit in res["cost"]]
+    return res
+
+
+def print_attr_costs() -> None:
+    r = attr_costs()
+    print("instance attributes:", ", ".join(f"{k} {v}" for k, v in r["attrs"]))
+    print("k attributes: a method call (instance-map miss) / an attribute hit, µs a lookup")
+    for k, miss, hit in r["per_lookup"]:
+        print(f"  {k:3d}  {miss:5.1f} / " + ("-" if hit is None else f"{hit:4.1f}"))
+
+
 def _heap_line(text: str) -> tuple:
     import ast
 
