@@ -841,6 +841,40 @@ def print_attr_costs() -> None:
         print(f"  {k:3d}  {miss:5.1f} / " + ("-" if hit is None else f"{hit:4.1f}"))
 
 
+def qstr_order(run_us: int = 3_500_000) -> list[str]:
+    """The dynamic qstrs of main.py's node on the emulated Pico, in the order they were
+    interned (index = qstr number - the first dynamic one): run the node ``run_us`` emulated
+    µs (into its poll loop), Ctrl-C, ``micropython.qstr_info(1)``. That prints the newest pool
+    first; the pools before the newest are full, 20, 40, 80, ... entries (py/qstr.c: each
+    twice the last; checked on the v1.27 image: main.py's names come first, each module's
+    together). Why the numbering matters: firmware/README.md,
+    "Why one attribute more broke the node"."""
+    from host.loopback.rp2040.repl import raw_finish, raw_start
+
+    eng = _engine(1, 115200, record=False)
+    try:
+        eng.advance_to(eng.t + run_us)
+        eng.cdc_take(1)
+        deadline = eng.t + 60_000_000
+        code = "import micropython\nmicropython.qstr_info(1)\n"
+        text = raw_finish(eng, 1, raw_start(eng, 1, code, deadline), deadline)
+    finally:
+        eng.close()
+    dump = [ln[2:-1] for ln in text.splitlines() if ln.startswith("Q(")]
+    sizes = []
+    size = 20
+    while sum(sizes) + size < len(dump):
+        sizes.append(size)
+        size *= 2
+    newest = len(dump) - sum(sizes)
+    pools = [dump[:newest]]
+    k = newest
+    for size in reversed(sizes):
+        pools.append(dump[k:k + size])
+        k += size
+    return [q for pool in reversed(pools) for q in pool]
+
+
 def _heap_line(text: str) -> tuple:
     import ast
 
