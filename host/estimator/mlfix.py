@@ -173,9 +173,10 @@ def ml_fix(
         # 0.01 σ) or below what the cost can resolve (FLAT × c0): there a cost test would be
         # decided by rounding, leaving the fix defined only to ~1e-8 (the float path and the
         # batch would part there).
-        flat = (g * step).sum(axis=-1) <= np.fmax(FLAT * c0, SETTLED)  # fmax: as the float path
+        dec = (g * step).sum(axis=-1)  # the predicted decrease
+        flat = dec <= np.fmax(FLAT * c0, SETTLED)  # fmax: as the float path
         # a step under 0.01 σ leaves the information where it was (module doc): kept
-        settle = active & flat & ((g * step).sum(axis=-1) <= SETTLED)
+        settle = active & flat & (dec <= SETTLED)
         if some(settle):
             info_kept = np.where(settle[:, None, None], info, info_kept)
             kept |= settle
