@@ -18,7 +18,8 @@ States (protocol.messages ST_*): BOOT -> HOMING -> IDLE; SCAN -> SCANNING (full 
 acquire) -> TRACKING (sweeps of ``sector`` around the HINT or the last bearing) -> LOST after
 ``lostk`` missed sweeps (one full sweep; found: TRACKING, else SCANNING). A failed homing
 (stuck or missing switch) -> FAULT, shown by STATUS, left by HOME. A HINT in SCANNING or LOST
-is taken as an aided acquisition (one sector sweep around it); in BOOT/HOMING/IDLE/FAULT it
+is taken as an aided acquisition (a sector sweep around it, up to three if they find nothing,
+then a full sweep before the next); in BOOT/HOMING/IDLE/FAULT it
 is refused with E_BAD_STATE.
 
 Steady state (TRACKING with GET_BEARING) allocates nothing on MicroPython: receive and

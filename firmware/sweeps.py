@@ -25,6 +25,11 @@ from protocol.ticks import TICKS_MASK, const, ticks_diff
 
 _EARLY = const(30)  # samples past a lobe after which a full sweep may stop
 _LATE_US = const(150)  # an empty step queue this long past its last interval: an underrun
+# aided sweeps in SCANNING/LOST that may find nothing before HINTs wait for a full sweep: a
+# lobe whose neighbouring sample slots the node was too busy for reads as one sample (a
+# spike), so one empty sector does not prove the hint wrong; a sector sweep costs ~15 ms,
+# the full sweep that settles it ~0.7 s
+_AID_TRIES = const(3)
 LEAD = const(8)  # steps queued ahead of the rotor while sweeping (<= the FIFO's depth)
 
 # motion modes of the node (Node.mode)
@@ -86,7 +91,7 @@ class Sweeper:
         self.abort = False
         self.braking = False
         self.aided = False
-        self.aid_blocked = False
+        self.aid_blocked = 0  # aided sweeps that found nothing since the last full sweep
         # planning reference: where the target was last seen/hinted (BAU, ticks)
         self._ref_valid = False
         self._ref_bau = 0
@@ -313,10 +318,10 @@ class Sweeper:
                 self._publish(pk, start, direction)
             else:
                 if not full and node.state != M.ST_TRACKING:
-                    self.aid_blocked = True  # an aided sweep found nothing
+                    self.aid_blocked += 1  # an aided sweep found nothing
                 self._missed(pk, now, start, direction)
             if full:
-                self.aid_blocked = False
+                self.aid_blocked = 0
             self.aided = False
 
     def _publish(self, pk, start, direction):
@@ -329,6 +334,7 @@ class Sweeper:
         self._ref_bau = a
         self._ref_t = pk.t
         node.misses = 0
+        self.aid_blocked = 0
         if node.state != M.ST_TRACKING:
             node.state = M.ST_TRACKING
 
@@ -455,9 +461,10 @@ class Sweeper:
         """A HINT (angle BAU, rate BAU/s) taken at now; False if the state refuses it."""
         st = self.node.state
         if st == M.ST_SCANNING or st == M.ST_LOST:
-            if not self.aid_blocked and not self.aided:
+            if self.aid_blocked < _AID_TRIES and not self.aided:
                 # look around the hint now: cut the full sweep short (its samples are
-                # dropped); if the aided sweep finds nothing, hints wait for a full sweep
+                # dropped); if _AID_TRIES aided sweeps find nothing, hints wait for a
+                # full sweep
                 self.aided = True
                 if self.node.mode == M_SWEEP and self.full:
                     self._stepper.stop_here()

@@ -444,6 +444,37 @@ def test_hint_in_scanning_aids_acquisition():
     assert aided < unaided / 2
 
 
+def test_an_aided_sweep_that_found_nothing_is_tried_again():
+    # the robot unseen by the first aided sweep (on a board, a lobe the node was too busy to
+    # sample around reads as one sample: a spike), then seen: the next HINTs still aim sector
+    # sweeps at it instead of waiting for a full sweep
+    ang = 2.5
+    visible = [False]
+
+    def target(t_us):
+        return (ang, 3.0) if visible[0] else None
+
+    b = Bench(seed=8, target=target, noise=0.0)
+    b.homed()
+    b.ask(M.SCAN, expect=M.SCAN_ACK)
+    b.run(20000)
+    hint = {M.F_ANGLE: int(ang / BAU_RAD), M.F_RATE: 0}
+    b.ask(M.HINT, hint, expect=M.HINT_ACK)
+    assert b.run(1000000, lambda: b.node.sweeper.aid_blocked == 1)  # the aided sweep: empty
+    b.run(100000)  # the full sweep under way has left the robot's bearing behind
+    visible[0] = True
+    t0 = b.t
+    for _ in range(20):
+        b.ask(M.HINT, hint, expect=M.HINT_ACK)
+        if b.run(30000, lambda: b.node.state == M.ST_TRACKING):
+            break
+    print("acquired %d us after the robot came into view" % (b.t - t0))
+    # (a full sweep's way back to it: ~1.1 s)
+    assert b.node.state == M.ST_TRACKING and b.t - t0 < 400000
+    # three empty aided sweeps in a row: hints then wait for a full sweep
+    assert b.node.sweeper.aid_blocked == 0
+
+
 def test_target_disappears_then_lost_then_reacquired():
     ang = -1.1
     visible = [True]
