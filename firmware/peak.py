@@ -105,6 +105,9 @@ from protocol.messages import (
 )
 from protocol.ticks import TICKS_MASK, const, ticks_diff
 
+# the noise's first differences: a sample and the next one read, at most this many on
+_PAIR_GAP = const(3)
+
 # PeakDetector.h, the per-sample state of a primed sweep for firmware.fastpeak's machine code
 # (the attributes of the same names are the truth outside a sweep: begin() loads them,
 # finish() and the next begin() store them back)
@@ -516,11 +519,19 @@ class PeakDetector(PeakSamples):
                 i = hi + 1
                 continue
             v = val[i]
-            w = val[i + 1]
-            if v <= thr and w <= thr and not (flg[i] | flg[i + 1]) & F_GONE:
-                dv = w - v
-                a += dv if dv >= 0 else -dv
-                na += 1
+            if v <= thr and not flg[i] & F_GONE:
+                # with the next sample read, up to _PAIR_GAP on: missed slots between (a busy
+                # node misses every other one at times) leave the spread of the difference
+                # as it is (independent noise), and without them the node could stay unprimed
+                j = i + 1
+                while j < n and flg[j] & F_GONE and j - i < _PAIR_GAP:
+                    j += 1
+                if j < n and not flg[j] & F_GONE and not lo <= j <= hi:
+                    w = val[j]
+                    if w <= thr:
+                        dv = w - v
+                        a += dv if dv >= 0 else -dv
+                        na += 1
             i += step
         if na < 8:
             return

@@ -20,6 +20,7 @@ FLANK = const(8)          # samples per flank for the local baseline
 XHALF = const(16)         # exclusion half-width around a sweep's maximum before any lobe
 NOISE_SAMPLES = const(64)  # samples used for the noise estimate per sweep
 PRIME = const(32)         # first sweep: samples that set the noise before detection starts
+# (a power of 2: priming that finds too few samples read tries again on the next PRIME)
 ITERATIONS = const(4)
 
 # per-sample flags (PeakDetector.flg)
@@ -38,30 +39,34 @@ class PeakSamples:
         # and the reference from the median off2 - off1 (PWM edges among the first samples
         # must set neither), the samples whose off2 - off1 is over the threshold from the
         # reference marked disturbed; then baseline and MAD from the rest, then again
-        # without the samples above 10 sigma (a lobe among them would inflate the noise)
+        # without the samples above 10 sigma (a lobe among them would inflate the noise).
+        # The triplets are the last PRIME (w0 ..); if too few samples were read for the MAD
+        # (the node was busy: missed slots), mad16 stays -1 and the next PRIME try again
+        # (a node whose every sweep began busy stayed blind otherwise)
         k = self.n
+        w0 = k - PRIME
         pe = self._pe
         pj = self._pj
         flg = self.flg
         # median |x| * 1.18 = mean |x| (Gaussian), * 0.82: against the average reference
         # (sqrt(1 + 1/3) / sqrt(2) of the spread against the last triplet)
-        self.jmad16 = (self._median_read(pe, k) * 16 * 247) >> 8
+        self.jmad16 = (self._median_read(pe, w0) * 16 * 247) >> 8
         # the reference from the median off2 - off1, not the last triplet's: a PWM edge in
         # the last one would make its +-J the reference, every steady triplet after it
         # "disturbed" and the edges' +-J/2 the accepted samples (false lobes)
-        self._jref4 = self._median_read(pj, k) << 2
+        self._jref4 = self._median_read(pj, w0) << 2
         h = self.jmad16 >> 2
         if h < JFLOOR:
             h = JFLOOR
         self._jsum = 0
         self._jcnt = 0
         ref = self._jref4 >> 2
-        for i in range(k):
+        for i in range(w0, k):
             if flg[i] & F_MISS:
                 continue
             # each triplet against the reference (a change against the one before would
             # flag the steady triplet after an edge, and never an edge in the first one)
-            e = pj[i] - ref
+            e = pj[i - w0] - ref
             if e < 0:
                 e = -e
             if e > h:
@@ -72,21 +77,25 @@ class PeakSamples:
                 self._jsum += e
                 self._jcnt += 1
         self._refill()
-        self._update_noise(-1, -1, 32767, True)
+        lo = -1 if w0 == 0 else 0  # the noise from this window's samples alone
+        hi = w0 - 1
+        self._update_noise(lo, hi, 32767, True)
+        if self.mad16 < 0:
+            return
         self.thr = (self.base16 >> 4) + ((self.mad16 * 25) >> 5) + FLOOR
-        self._update_noise(-1, -1, self.thr, True)
+        self._update_noise(lo, hi, self.thr, True)
         self.thr = self.threshold()
         self.jthr = self.jump_threshold()
         self._jcut = self.jthr << 1
 
-    def _median_read(self, src, k):
-        """Median of src[i] over the first k samples that were read (a missed sample has no
-        triplet); 0 if none was. Insertion sort into _ps, once per boot (priming)."""
+    def _median_read(self, src, w0):
+        """Median of src[i] over the PRIME samples from w0 that were read (a missed sample has
+        no triplet); 0 if none was. Insertion sort into _ps, at priming."""
         ps = self._ps
         flg = self.flg
         m = 0
-        for i in range(k):
-            if flg[i] & F_MISS:
+        for i in range(PRIME):
+            if flg[w0 + i] & F_MISS:
                 continue
             v = src[i]
             j = m
@@ -134,10 +143,9 @@ class PeakSamples:
         if e < 0:
             e = -e
         if self.mad16 < 0:  # priming: every change kept for the median (see _prime),
-            i = self.n      # against the last triplet only (an edge spoils two, not more)
-            if i < PRIME:
-                self._pe[i] = e
-                self._pj[i] = j
+            i = self.n & (PRIME - 1)  # against the last triplet only (an edge spoils two)
+            self._pe[i] = e
+            self._pj[i] = j
             self._jref4 = j << 2
         else:
             if e <= self._jcut:  # the statistics: cut at 2 jthr (~6 sigma), not biased
@@ -172,7 +180,7 @@ class PeakSamples:
                 else:
                     self.missed += 1
                 val[i] = self._base  # a placeholder until the next good sample
-                if i == PRIME - 1 and self.mad16 < 0:
+                if self.mad16 < 0 and i & (PRIME - 1) == PRIME - 1:
                     self._prime()
                 return
         val[i] = d
@@ -183,7 +191,7 @@ class PeakSamples:
         if d > self._vmax:
             self._vmax = d
             self._imax = i
-        if i == PRIME - 1 and self.mad16 < 0:
+        if self.mad16 < 0 and i & (PRIME - 1) == PRIME - 1:
             self._prime()
         if d > self.thr:
             if self._open:

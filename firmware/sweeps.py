@@ -132,17 +132,28 @@ class Sweeper:
         self.sample(0)
         pk = self.peak
         st = self._stepper
-        if self.full and pk.last_end >= 0 and pk.count() - pk.last_end > _EARLY \
-                and not self.braking:
-            # a full sweep has seen a whole lobe: stop here and track it (a second
-            # lobe, if any, is found by the tracking sweeps' multiple-peak check)
-            self.braking = True
-            st.stop_here()
+        if self.full and not self.braking:
+            self._full_slot(pk, st)
         dt = st.step()
         if st.moving == 0 and st.pos == st.target:
             self.done(now)
             return st.interval_us(0)
         return dt
+
+    def _full_slot(self, pk, st):
+        """After a full sweep's sample: stop it early if it has done its work."""
+        if self.aided:
+            if pk.mad16 >= 0:
+                # a HINT came while the detector was priming (its first PRIME samples set
+                # the noise; unprimed it cannot see a lobe): now it can, look around the hint
+                self.braking = True
+                st.stop_here()
+                self.abort = True
+        elif pk.last_end >= 0 and pk.count() - pk.last_end > _EARLY:
+            # a full sweep has seen a whole lobe: stop here and track it (a second
+            # lobe, if any, is found by the tracking sweeps' multiple-peak check)
+            self.braking = True
+            st.stop_here()
 
     def _gen_tick(self, now):
         g = self._stepgen
@@ -172,12 +183,8 @@ class Sweeper:
             self.sample(missed)
             sampled = True
             self._slots = j + 1
-            if self.full and pk.last_end >= 0 and pk.count() - pk.last_end > _EARLY \
-                    and not self.braking:
-                # a full sweep has seen a whole lobe: stop here and track it (a second
-                # lobe, if any, is found by the tracking sweeps' multiple-peak check)
-                self.braking = True
-                st.stop_here()
+            if self.full and not self.braking:
+                self._full_slot(pk, st)
         if not at_rest:
             if sampled and pending > 2 and self._split:
                 # a pass is a sample or a refill, not both (board.split_passes): each then
@@ -466,9 +473,10 @@ class Sweeper:
                 # dropped); if _AID_TRIES aided sweeps find nothing, hints wait for a
                 # full sweep
                 self.aided = True
-                if self.node.mode == M_SWEEP and self.full:
+                if self.node.mode == M_SWEEP and self.full and self.peak.mad16 >= 0:
                     self._stepper.stop_here()
                     self.abort = True
+                # (a full sweep still priming the detector stops once it is primed)
         elif st != M.ST_TRACKING:
             return False
         self._hint_bau = angle

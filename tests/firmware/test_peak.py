@@ -367,6 +367,31 @@ def test_priming_takes_the_median_change_of_the_triplets_read_only() -> None:
     assert det.missed == PRIME - len(js)
 
 
+def test_priming_with_every_other_slot_missed() -> None:
+    # a busy node (the emulated Pico, main.py's node) can miss every other sample slot for a
+    # while: the noise's first differences then pair each sample with the next one read, and
+    # the detector primes in its first PRIME slots (it stayed blind otherwise: no two samples
+    # read in a row, no MAD, the threshold at 32767 for every sweep after)
+    det = PeakDetector(2000)
+    sweep3(det, 80, lobe=None, noise=2.0, seed=3, miss=frozenset(range(1, 80, 2)))
+    assert det.mad16 >= 0
+    ref = primed3()
+    assert 0.6 * ref.mad16 <= det.mad16 <= 1.6 * ref.mad16  # the same noise, 2 counts
+    assert sweep3(det, 80, noise=2.0, seed=4, miss=frozenset(range(1, 80, 2)))
+    assert abs(det.centre_q8 / 256 - 40.3) < 0.3
+
+
+def test_priming_tries_again_when_its_first_slots_were_not_read() -> None:
+    # the first PRIME slots of the first sweep all but missed (the node busy at the sweep's
+    # start): the next PRIME samples prime it, in the same sweep
+    det = PeakDetector(2000)
+    miss = frozenset(range(PRIME - 2))
+    sweep3(det, 2 * PRIME + 8, lobe=None, noise=2.0, seed=5, miss=miss)
+    assert det.mad16 >= 0 and det.thr < 32767
+    assert sweep3(det, 80, noise=2.0, seed=6)
+    assert abs(det.centre_q8 / 256 - 40.3) < 0.1
+
+
 @pytest.mark.parametrize("phase", [0.0, 100.0, 175.0, 350.0, 375.0, 600.0])
 def test_a_pwm_edge_in_the_last_priming_triplet_is_not_the_reference(phase: float) -> None:
     # a fresh node's first sweep under 20 % 1 kHz PWM, a slot every 833 µs (the Pico at

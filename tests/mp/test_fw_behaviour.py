@@ -475,6 +475,27 @@ def test_an_aided_sweep_that_found_nothing_is_tried_again():
     assert b.node.sweeper.aid_blocked == 0
 
 
+def test_a_hint_before_the_detector_is_primed_waits_for_it():
+    # a HINT at once after SCAN, the robot near the rotor: the detector has not yet seen the
+    # PRIME samples that set its noise (unprimed it cannot see a lobe), and at the Pico's
+    # stride 2 a sector sweep has fewer than PRIME slots; cutting the full sweep then made
+    # every aided sweep blind (~0.83 s here; on the emulated Pico the node stayed in SCANNING)
+    for off in (15, -30, 120):
+        b = Bench(seed=8, target=_static(off * STEP_RAD), noise=0.0, sample_stride=2)
+        b.homed()
+        b.ask(M.SCAN, expect=M.SCAN_ACK)
+        b.run(3000)
+        assert b.node.peak.mad16 < 0 and b.node.stepper.pos != off
+        t0 = b.t
+        hint = {M.F_ANGLE: int(off * STEP_RAD / BAU_RAD) & M.BAU_MASK, M.F_RATE: 0}
+        for _ in range(40):
+            b.ask(M.HINT, hint, expect=M.HINT_ACK)
+            if b.run(20000, lambda: b.node.state == M.ST_TRACKING):
+                break
+        print("robot %d steps away: acquired %d us after the first hint" % (off, b.t - t0))
+        assert b.node.state == M.ST_TRACKING and b.t - t0 < 300000
+
+
 def test_target_disappears_then_lost_then_reacquired():
     ang = -1.1
     visible = [True]

@@ -549,6 +549,25 @@ class Board {
         if (dn < 8) dn = 8; // an alarm due now (or late) must not stall emulated time
         clock.tick(dn);
       } else {
+        if (this.profNs && clock.nanosCounter >= this.profNext) {
+          // a diagnostic ("prof" op): where the core is, every profNs of running time
+          this.profNext = clock.nanosCounter + this.profNs;
+          this.prof.push(Math.round(this.t0 * 1000 + clock.nanosCounter) / 1000, core.PC >>> 0,
+                         core.LR >>> 0);
+          const pc = core.PC >>> 0;
+          if (this.profStack && pc >= this.profStack[0] && pc < this.profStack[1]) {
+            const sp = core.SP >>> 0, w = [];
+            for (let k = 0; k < 48; k++) w.push(this.mcu.readUint32(sp + 4 * k) >>> 0);
+            // gc_alloc's frame, m_malloc's, then fun_bc_call's: its fun object (a diagnostic
+            // for this image only: the offsets are those of the v1.27.0 RPI_PICO build)
+            const fun = w[17];
+            if (fun >= 0x20000000 && fun < 0x20042000) {
+              const bc = this.mcu.readUint32(fun + 12) >>> 0;
+              for (let k = 0; k < 16; k++) w.push(bc >= 0x20000000 && bc < 0x20042000 ? this.mcu.readUint32(bc + 4 * k) >>> 0 : 0);
+            }
+            this.profStacks.push(pc, w);
+          }
+        }
         clock.tick(core.executeInstruction() * 8);
       }
       if (this.resetPending) {
@@ -692,6 +711,18 @@ function handle(cmd) {
       const v = b.signal(cmd.t);
       b.rotor = keep;
       return { v };
+    }
+    case "prof": {  // {"op":"prof","board":i,"ns":N}: sample PC/LR every N ns run (0: off);
+      // returns the samples since the last call as [t_us, pc, lr, ...]
+      const b = S.boards[cmd.board];
+      const out = b.prof || [];
+      const stacks = b.profStacks || [];
+      b.prof = [];
+      b.profStacks = [];
+      b.profStack = cmd.stack || null;  // [lo, hi): PCs whose stack (48 words) is kept too
+      b.profNs = cmd.ns || 0;
+      b.profNext = 0;
+      return { samples: out, stacks };
     }
     case "light": Object.assign(S.optics, cmd.optics || {}); return { ok: true };
     case "ambient": return { v: ambientAt(cmd.t) };
