@@ -490,7 +490,7 @@ def test_a_hint_before_the_detector_is_primed_waits_for_it():
         hint = {M.F_ANGLE: int(off * STEP_RAD / BAU_RAD) & M.BAU_MASK, M.F_RATE: 0}
         for _ in range(40):
             b.ask(M.HINT, hint, expect=M.HINT_ACK)
-            if b.run(20000, lambda: b.node.state == M.ST_TRACKING):
+            if b.run(20000, lambda bb=b: bb.node.state == M.ST_TRACKING):
                 break
         print("robot %d steps away: acquired %d us after the first hint" % (off, b.t - t0))
         assert b.node.state == M.ST_TRACKING and b.t - t0 < 300000
