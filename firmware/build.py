@@ -41,12 +41,15 @@ NATIVE_ONLY = frozenset({"protocol/fastloops.py", "firmware/faststep.py",
 # the peak detector, the node's poll, the board). The same source is bytecode elsewhere
 # (CPython, the WebAssembly port load the .py; with --march none they stay bytecode). One
 # epoch on the emulated Pico: 2722 µs as bytecode, 1707 µs native (intpose_pico_bench); one
-# sweep pass 4427 -> 2407 µs (instrumented, firmware/README.md). The stepper, its queue and
-# the detector's plain per-sample path (firmware.peakbase) are bytecode: the sweep's steps
-# and samples go through viper code now (firmware.faststep, firmware.fastpeak), these only
-# in homing and the first sweep, and as native code they cost the heap the KB a second node
-# needs in the emulated-Pico tests (firmware/README.md, "Steps and samples in viper").
+# sweep pass 4427 -> 2407 µs (instrumented, firmware/README.md). The stepper and its queue
+# are bytecode: the sweep's steps go through viper code now (firmware.faststep), these only
+# in homing. The detector's plain per-sample path (firmware.peakbase: the first sweep, an
+# overflowing one, a lobe's close) is native: as bytecode its functions' frames (12-18
+# words) are larger than the VM keeps on the C stack, so each call took a heap block and
+# gave it back, a search of the fragmented heap each time; the priming pass 10.5 -> 6.6 ms,
+# 4.3 KB less heap (firmware/README.md, "Why a new name broke the node").
 EMIT_NATIVE = frozenset({"firmware/intpose.py", "firmware/hostless.py", "firmware/peak.py",
+                         "firmware/peakbase.py",
                          "firmware/sweeps.py", "firmware/node.py", "firmware/board.py",
                          "firmware/wire.py", "firmware/commands.py"})
 

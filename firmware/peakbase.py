@@ -2,8 +2,9 @@
 they call (the fill of interpolated samples, a lobe's run and valley, its close, the first
 sweep's priming), the reference the machine code of firmware.fastpeak is held to. The
 algorithm is drawn in firmware.peak's docstring; firmware.peak.PeakDetector (the per-sweep
-part, native code on the board) inherits these. Bytecode on the board, where they run only
-in the first sweep (the priming) and an overflowing one; everything on CPython and the
+part, native code on the board) inherits these. Native code on the board too (as bytecode
+each call's frame took a heap block: firmware/build.py), where they run only in the first
+sweep (the priming), an overflowing one and a lobe's close; everything on CPython and the
 WebAssembly port.
 """
 

@@ -54,8 +54,10 @@ def test_every_module_is_compiled(built):
     assert (built / "firmware/fastpeak.mpy").read_bytes()[2] == 0x13
     assert (built / "firmware/fastpack.mpy").read_bytes()[2] == 0x13
     for rel in ("firmware/pack.mpy", "firmware/steprun.mpy", "firmware/stepper.mpy",
-                "firmware/stepgen.mpy", "firmware/peakbase.mpy"):
+                "firmware/stepgen.mpy"):
         assert (built / rel).read_bytes()[2] == 0, rel
+    # the detector's plain path is native (its bytecode frames took a heap block a call)
+    assert (built / "firmware/peakbase.mpy").read_bytes()[2] == 0x13
 
 
 def test_manifest_matches_the_files(built):
