@@ -19,6 +19,12 @@
 //   {"op":"signal", "board":i, "t":T, "rotor":R}   the noise-free LED return there (tests)
 //   {"op":"light", "optics":{flicker, flicker_hz, pwm, pwm_duty, pwm_hz}}   the room's light
 //   {"op":"ambient", "t":T}     the ambient light at world µs T, noise-free (tests)
+//   {"op":"prof", "board":i, "ns":N, "stack":[LO, HI]}   a profiler (diagnostics): from now
+//       sample board i's PC and LR every N ns of executed time (0: stop); where the PC is in
+//       [LO, HI), also 48 stack words (then, for gc_alloc's range on the v1.27.0 image, the
+//       bytecode of the function being called) and the time -> the samples since the last
+//       call, {"samples":[t_us, pc, lr, ...], "stacks":[pc, [words..., t_us], ...]}.
+//       firmware/README.md, "Why a new name broke the node", says how it was read.
 //
 // What the harness adds to rp2040js 1.4.3 (see shared/rp2040/README.md for the defects):
 // - a PL011 model (PacedUart): 32-byte FIFOs, bytes shifted out at the programmed baud rate in
