@@ -197,6 +197,9 @@ class PeakDetector(PeakSamples):
         self.disturbed_total = 0  # since boot
         self.missed = 0  # samples of this sweep added as F_MISS
         self._xhalf = XHALF
+        # called between the parts of the priming pass (ms on a board): Node.feed, which
+        # tops the step queue up and sends a POLL slot's reply that is due (None: nothing)
+        self.feed = None
         self._osum = 0  # results of _outside_sum (attributes, not a tuple: no allocation)
         self._ocnt = 0
         self._wkf = 0   # the centroid window's first and last sample

@@ -46,16 +46,21 @@ class PeakSamples:
         # (a node whose every sweep began busy stayed blind otherwise)
         k = self.n
         w0 = k - PRIME
+        feed = self.feed  # the node's, between the parts (it takes ms: the step queue)
         pe = self._pe
         pj = self._pj
         flg = self.flg
         # median |x| * 1.18 = mean |x| (Gaussian), * 0.82: against the average reference
         # (sqrt(1 + 1/3) / sqrt(2) of the spread against the last triplet)
         self.jmad16 = (self._median_read(pe, w0) * 16 * 247) >> 8
+        if feed is not None:
+            feed()
         # the reference from the median off2 - off1, not the last triplet's: a PWM edge in
         # the last one would make its +-J the reference, every steady triplet after it
         # "disturbed" and the edges' +-J/2 the accepted samples (false lobes)
         self._jref4 = self._median_read(pj, w0) << 2
+        if feed is not None:
+            feed()
         h = self.jmad16 >> 2
         if h < JFLOOR:
             h = JFLOOR
@@ -77,12 +82,18 @@ class PeakSamples:
             if e <= h << 1:
                 self._jsum += e
                 self._jcnt += 1
+        if feed is not None:
+            feed()
         self._refill()
+        if feed is not None:
+            feed()
         lo = -1 if w0 == 0 else 0  # the noise from this window's samples alone
         hi = w0 - 1
         self._update_noise(lo, hi, 32767, True)
         if self.mad16 < 0:
             return
+        if feed is not None:
+            feed()
         self.thr = (self.base16 >> 4) + ((self.mad16 * 25) >> 5) + FLOOR
         self._update_noise(lo, hi, self.thr, True)
         self.thr = self.threshold()

@@ -51,6 +51,7 @@ class Sweeper:
         self.peak = PeakDetector(self.scan_hi - self.scan_lo + 8)
         self.peak.fixed_thr = s["thr"]
         self.peak.sat_level = s["sat_level"]
+        self.peak.feed = node.feed
         self._stepper = node.stepper
         self._ss = node.stepper.s  # the profile's state array (S_*): read on every pass
         self._step = node.stepper.step  # bound once: the refill calls it (no allocation)
@@ -180,7 +181,11 @@ class Sweeper:
         if j >= self._slots:
             missed = j - self._slots
             self.missed_slots += missed  # slots that passed unseen: the node was busy
-            self.sample(missed)
+            if pk.mad16 < 0:  # the detector may prime in this sample, feeding the queue
+                self.sample(missed)
+                pending = g.sync()
+            else:
+                self.sample(missed)
             sampled = True
             self._slots = j + 1
             if self.full and not self.braking:
