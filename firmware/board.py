@@ -209,7 +209,8 @@ class Board:
     def __init__(self, pins=None, baud=_DEFAULT_BAUD, full_steps=200, microsteps=8,
                  driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
                  step_pio=True, slot_first_us=3500, slot_late_us=1000, slot_lead_us=1200,
-                 slot_spin_us=250, slot_send_us=0, sample_stride=2, split_passes=False):
+                 slot_spin_us=250, slot_send_us=0, sample_stride=2, split_passes=False,
+                 slot_irq=True, slot_irq_lead_us=250, slot_irq_send_us=200):
         import time
 
         import machine
@@ -321,6 +322,18 @@ class Board:
         self._tx_n = 0           # its length (bytes)
         self.de_late = 0         # releases whose txdone() never came within 2 byte times
         Timer = getattr(machine, "Timer", None)
+        # a one-shot timer for protocol v2's slots: firmware.commands sends a POLL
+        # slot's reply (built when the POLL was taken) from its hard interrupt, armed
+        # slot_irq_lead_us ahead (a hard timer interrupt reaches Python ~130 µs after its
+        # alarm on the emulated Pico, see _EARLY_US) and waiting the rest in a tight loop
+        self.slot_irq_lead_us = slot_irq_lead_us
+        # and the handler's own path from its wait to the reply's first start bit (the slot's
+        # bookkeeping, Board.send): 213-222 µs (p50) on the emulated Pico at 230400, so the
+        # wait ends that much before the slot
+        self.slot_irq_send_us = slot_irq_send_us
+        if slot_irq and Timer is not None:
+            self._slot_timer = Timer(-1)
+            self.arm_slot = self._arm_slot
         self._timer = Timer(-1) if Timer is not None else None
         self._one_shot = Timer.ONE_SHOT if Timer is not None else 0
         self._release_cb = self._release  # bound once: the interrupt allocates nothing
@@ -343,6 +356,11 @@ class Board:
                 irq(handler=self._on_rx_idle, trigger=trig, hard=True)
             except (TypeError, ValueError):  # a port without hard UART interrupts
                 self.rx_idle = None
+
+    def _arm_slot(self, d, cb):
+        """The slot timer: ``cb(timer)`` from a hard interrupt in ``d`` µs (d >= 1)."""
+        self._slot_timer.init(mode=self._one_shot, period=d, tick_hz=1000000, callback=cb,
+                              hard=True)
 
     def _on_rx_idle(self, uart):
         # hard interrupt: no allocation (small ints into a preallocated array)
@@ -418,6 +436,9 @@ class Board:
         step generator stops."""
         if self._timer is not None:
             self._timer.deinit()
+        st = getattr(self, "_slot_timer", None)
+        if st is not None:
+            st.deinit()
         self.de.off()
         if self.stepgen is not None:
             self.stepgen.stop()

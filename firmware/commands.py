@@ -159,6 +159,15 @@ class Commands:
         # the slots of the last POLL (SPEC 1.1): next slot's start, the step to the one after,
         # how many are left, how late a reply may start, the POLL's seq
         self.slot_due = -1
+        # a board with a slot timer (Board.arm_slot: a hard one-shot interrupt) sends each
+        # slot's reply from the interrupt, so no pass of the loop can make it late; the loop
+        # then never sees slot_due (it stays -1) and the slot waits in _irq_due
+        self._arm = getattr(board, "arm_slot", None)
+        self._irq_due = -1
+        self._irq_cb = self._on_slot  # bound once: the interrupt allocates nothing
+        self._irq_lead = getattr(board, "slot_irq_lead_us", 0)
+        self._irq_send = getattr(board, "slot_irq_send_us", 0)
+        self._slot_send = getattr(board, "slot_send_us", 0)
         self._bad_seen = 0
         self._s_step = 0
         self._s_left = 0
@@ -209,6 +218,7 @@ class Commands:
                 # late neighbour): the slots of the last POLL are void, as on any request
                 self._bad_seen = rd.bad
                 self.slot_due = -1
+                self._irq_due = -1
 
     def discard(self):
         """Read what the UART holds without answering it; returns the frames dropped.
@@ -253,6 +263,7 @@ class Commands:
         seq = body[3]
         kind = body[4]
         self.slot_due = -1  # a new request from the host: the slots not used yet are void
+        self._irq_due = -1
         v = body[0]
         if v < M.PROTOCOL_VERSION or v > self._pmax:
             self._error(bcast, seq, kind, M.E_VERSION, "protocol version", "version")
@@ -343,7 +354,11 @@ class Commands:
         due = (t + first + k * slot) & TICKS_MASK
         self._feed()
         self._slot_frame = self._bearing2(seq, due)
-        self.slot_due = due
+        if self._arm is not None:
+            self._irq_due = due
+            self._arm_slot(due)
+        else:
+            self.slot_due = due
         r = ((self._ticks() - t + TICKS_HALF) & TICKS_MASK) - TICKS_HALF + u
         r = r // 100 if r > 0 else 0
         self.slot_ready[r if r < 40 else 40] += 1
@@ -390,9 +405,35 @@ class Commands:
             return
         node.hints += 1
 
+    def _arm_slot(self, due):
+        """The slot timer fires slot_irq_lead_us before the reply's write is due (what a
+        hard interrupt takes to reach Python, and some), at once if that has passed."""
+        d = ((due - self._slot_send - self._ticks() + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
+        d -= self._irq_lead
+        self._arm(d if d > 1 else 1, self._irq_cb)
+
+    def _on_slot(self, _timer):
+        """The slot timer's handler (a hard interrupt: allocates nothing): wait for the
+        write's time in a tight loop, then the slot as the loop would serve it."""
+        due = self._irq_due
+        if due < 0:
+            return  # void (a request came meanwhile)
+        ticks = self._ticks
+        t = (due - self._slot_send - self._irq_send) & TICKS_MASK
+        while ((ticks() - t + TICKS_HALF) & TICKS_MASK) < TICKS_HALF:
+            pass  # ticks_diff(ticks(), t) < 0: not yet
+        self.slot_due = due
+        self.slot((ticks() + self._slot_send) & TICKS_MASK)
+        due = self.slot_due
+        self.slot_due = -1
+        self._irq_due = due
+        if due >= 0:
+            self._arm_slot(due)  # the next round's
+
     def slot(self, now):
-        """A slot of the last POLL has come (Node.poll calls this): reply in it, or skip it
-        if ``now`` is more than ``late_us`` past its start."""
+        """A slot of the last POLL has come (Node.poll calls this, or the slot timer's
+        interrupt): reply in it, or skip it if ``now`` is more than ``late_us`` past its
+        start."""
         due = self.slot_due
         # late: past the slot's start counted from the earliest the POLL may have ended
         late = ((now - due + TICKS_HALF) & TICKS_MASK) - TICKS_HALF + self._s_unsure
