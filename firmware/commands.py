@@ -423,7 +423,8 @@ class Commands:
         while ((ticks() - t + TICKS_HALF) & TICKS_MASK) < TICKS_HALF:
             pass  # ticks_diff(ticks(), t) < 0: not yet
         self.slot_due = due
-        self.slot((ticks() + self._slot_send) & TICKS_MASK)
+        # (the time its first start bit goes out: the lateness that counts on the bus)
+        self.slot((ticks() + self._slot_send + self._irq_send) & TICKS_MASK)
         due = self.slot_due
         self.slot_due = -1
         self._irq_due = due
