@@ -209,7 +209,8 @@ class Board:
     def __init__(self, pins=None, baud=_DEFAULT_BAUD, full_steps=200, microsteps=8,
                  driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
                  step_pio=True, slot_first_us=3500, slot_late_us=1000, slot_lead_us=1200,
-                 slot_spin_us=250, slot_send_us=0, sample_stride=2, split_passes=False):
+                 slot_spin_us=250, slot_send_us=0, sample_stride=2, split_passes=False,
+                 split_end=True):
         import time
 
         import machine
@@ -265,6 +266,10 @@ class Board:
         # kept no more POLL slots, and with foreign frames read between the two halves the
         # queue ran dry (a step held 988 µs, tests/rp2040/test_rp2040_defects.py)
         self.split_passes = split_passes
+        # split_end: a sweep's end (the peak detector's finish, ~1.2 ms for a sector sweep on
+        # the emulated Pico, ~3 ms for a full one) in parts, one a pass, so the loop reads
+        # requests and serves POLL slots between them (firmware.sweeps, firmware/README.md)
+        self.split_end = split_end
         # a sample slot every this many steps: one sample pass (three ADC readings, the
         # detector, the refill) costs more than a step at 2400 steps/s on the emulated Pico
         # (firmware/README.md "The sample slot"); 2 keeps ~5 samples across the lobe

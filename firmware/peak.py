@@ -201,6 +201,16 @@ class PeakDetector(PeakSamples):
         self._ocnt = 0
         self._wkf = 0   # the centroid window's first and last sample
         self._wkl = -1
+        # finish_begin/finish_more's state between parts: the part to do next (0: none),
+        # the chosen run, the period, the lobe's zone, half-width, baseline, centroid ok
+        self._fpart = 0
+        self._fbest = -1
+        self._fperiod = 0
+        self._flo = 0
+        self._fhi = 0
+        self._fhalf = 0
+        self._fbase = 0
+        self._fok = False
         # the per-sample path in machine code (firmware.fastpeak), for primed sweeps
         self._native = _add_slot_native
         self.h = _zeros("i", _H_LEN)
@@ -336,7 +346,20 @@ class PeakDetector(PeakSamples):
 
         period: samples per full turn when the sweep overlaps itself (a full scan), so that
         the same lobe seen at both ends is not taken for a second target; 0 otherwise.
+        In one call; ``finish_begin`` and ``finish_more`` are the same work in parts.
         """
+        self.finish_begin(period)
+        while self.finish_more():
+            pass
+        return self.found
+
+    def finish_begin(self, period=0):
+        """The first part of finish(): the sweep's state back, the strongest run chosen.
+        ``finish_more()`` then does the rest a part a call (the baseline and the centroid;
+        the noise update and the flags) and says whether parts are left, so that a caller
+        with other work (firmware.sweeps on a board whose loop serves the bus between them:
+        a sector sweep's finish cost ~1.2 ms in one piece on the emulated Pico, a full one
+        ~3 ms) can do it in between. ``found`` is False until the last part."""
         if self._fast:
             self._store()
         if self._open:
@@ -358,7 +381,49 @@ class PeakDetector(PeakSamples):
                     cl == best_clipped and self._rp[j] > self._rp[best]):
                 best = j
                 best_clipped = cl
-        if best < 0:
+        self._fbest = best
+        self._fperiod = period
+        self._fpart = 3
+        if best >= 0:
+            self.clipped = best_clipped
+            self._fpart = 1
+
+    def finish_more(self):
+        """The next part of the sweep's end (after finish_begin); True while parts are left."""
+        part = self._fpart
+        if part == 1:  # the baseline under the lobe and the centroid
+            best = self._fbest
+            best_clipped = self.clipped
+            n = self.n
+            rs = self._rs[best]
+            re = self._re[best]
+            half = ((re - rs + 1) >> 1) + EDGE_EXTRA
+            if half > MAX_WINDOW:
+                half = MAX_WINDOW
+            c = (rs + re) << 7  # run midpoint, q8
+            self.steer_q8 = c
+            if best_clipped:
+                # the lobe's centre is at or beyond the end where the sweep cut it
+                if rs <= GAP and re < n - 1 - GAP:
+                    self.steer_q8 = rs << 8
+                elif re >= n - 1 - GAP and rs > GAP:
+                    self.steer_q8 = re << 8
+            lo = rs - half - GAP
+            hi = re + half + GAP
+            self._xhalf = ((re - rs + 1) >> 1) + half + GAP
+            base = self._flank_base(lo, hi)
+            ok = False
+            if not best_clipped:
+                ok = self._centroid(c, half, base)
+            self._flo = lo
+            self._fhi = hi
+            self._fhalf = half
+            self._fbase = base
+            self._fok = ok
+            self._fpart = 2
+            return True
+        self._fpart = 0
+        if part == 3:
             # no lobe: leave out the zone around the largest sample all the same (a weak
             # lobe below the threshold must not count as noise)
             m = self._imax
@@ -367,30 +432,17 @@ class PeakDetector(PeakSamples):
             else:
                 self._update_noise(-1, -1)
             return False
-        rs = self._rs[best]
-        re = self._re[best]
-        half = ((re - rs + 1) >> 1) + EDGE_EXTRA
-        if half > MAX_WINDOW:
-            half = MAX_WINDOW
-        c = (rs + re) << 7  # run midpoint, q8
-        self.steer_q8 = c
-        if best_clipped:
-            # the lobe's centre is at or beyond the end where the sweep cut it
-            if rs <= GAP and re < n - 1 - GAP:
-                self.steer_q8 = rs << 8
-            elif re >= n - 1 - GAP and rs > GAP:
-                self.steer_q8 = re << 8
-        self.clipped = best_clipped
-        lo = rs - half - GAP
-        hi = re + half + GAP
-        self._xhalf = ((re - rs + 1) >> 1) + half + GAP
-        base = self._flank_base(lo, hi)
-        ok = False
-        if not best_clipped:
-            ok = self._centroid(c, half, base)
-        self._update_noise(lo, hi)
-        if not ok:
+        if part != 2:
             return False
+        self._update_noise(self._flo, self._fhi)
+        if not self._fok:
+            return False
+        best = self._fbest
+        half = self._fhalf
+        base = self._fbase
+        period = self._fperiod
+        rs = self._rs[best]
+        nr = self._nruns
         self.steer_q8 = self.centre_q8
         flags = 0
         if self._rmul[best]:
@@ -431,7 +483,7 @@ class PeakDetector(PeakSamples):
             flags |= Q_MULTIPLE
         self.flags = flags
         self.found = True
-        return True
+        return False
 
     def _flank_base(self, lo, hi):
         """The local baseline: mean of the two flanks' means (up to FLANK good samples at

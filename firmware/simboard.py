@@ -622,6 +622,7 @@ class SimBoard(_BoardBase):
                   firmware.board.Board (SPEC 4.10): a POLL read late skips its slots
                   rather than shift them (False: the POLL ended when it is read)
     split_passes  a sweep pass samples or refills the step queue, not both (Board's)
+    split_end     a sweep's end (the detector's finish) in parts, one a poll (Board's)
     rx_idle       an RX-idle stamp array like firmware.board.Board's (its interrupt is the
                   caller's to emulate: tests set it), so a POLL read late keeps its slots
     """
@@ -634,7 +635,7 @@ class SimBoard(_BoardBase):
                  settle_us=0, flicker=0.0, flicker_hz=100.0, pwm=0.0, pwm_duty=0.2,
                  pwm_hz=1000.0, adc_us=0, home_bounce_us=0, home_glitch=0.0,
                  sample_stride=1, slot_first_us=0, slot_late_us=0, slot_lead_us=0,
-                 rx_bound=False, rx_idle=False, split_passes=False):
+                 rx_bound=False, rx_idle=False, split_passes=False, split_end=False):
         rng = _NoiseSource(seed)
         self.sample_stride = int(sample_stride)  # as firmware.board.Board's
         self.slot_first_us = int(slot_first_us)  # POLL timing the loop keeps (Board's)
@@ -642,6 +643,7 @@ class SimBoard(_BoardBase):
         self.slot_lead_us = int(slot_lead_us)
         self.rx_bound = bool(rx_bound)
         self.split_passes = bool(split_passes)  # as firmware.board.Board's
+        self.split_end = bool(split_end)
         self.rx_idle = None
         self.rx_idle_us = (32 * 1000000 + baud - 1) // baud
         if rx_idle:

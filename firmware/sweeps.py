@@ -66,6 +66,13 @@ class Sweeper:
         # at the sweep speed: firmware/README.md "The sample slot"); with a generator only
         self._stride = getattr(board, "sample_stride", 1) if self._gen else 1
         self._split = getattr(board, "split_passes", False)
+        # the detector's finish in parts, one a pass (done(); with a generator only)
+        self._split_end = getattr(board, "split_end", False) and self._gen
+        self._e_part = 0  # 1 while the finish of the sweep that ended is in parts
+        self._e_start = 0
+        self._e_dir = 1
+        self._e_full = False
+        self._e_overlap = False
         self._base = 0     # the generator's step count when this sweep began
         self._slots = 0    # sample slots of this sweep handled so far
         self.underruns = 0     # the step queue ran dry while moving (also STATUS "late")
@@ -156,6 +163,8 @@ class Sweeper:
             st.stop_here()
 
     def _gen_tick(self, now):
+        if self._e_part:
+            return self._end_tick(now)
         g = self._stepgen
         st = self._stepper
         pk = self.peak
@@ -269,6 +278,11 @@ class Sweeper:
 
     # ------------------------------------------------------------------ sweep's end
     def done(self, now):
+        """The sweep is over: its bearing or miss, then the next sweep. On a board with
+        ``split_end`` (Board: its loop serves the bus and the POLL slots between passes)
+        the detector's finish runs in parts, one a pass (``_end_tick``), so a request or a
+        slot waits for one part (~0.5 ms on the emulated Pico), not for the whole finish
+        (~1.2 ms for a sector sweep, ~3 ms for a full one); elsewhere all at once."""
         node = self.node
         pk = self.peak
         if self._gen and not self.full and not self.abort and not pk.overflow \
@@ -285,51 +299,93 @@ class Sweeper:
             if node.mode == M_SWEEP:
                 self._refill(self._stepgen.sync())
             node.feed()  # a POLL slot that has come meanwhile
-            self._finish(now, start, direction, False)
-            node.feed()  # the detector's finish took milliseconds: the queue, a slot
-            pk.begin()
-            self._slots = 0
-            if node.state == M.ST_TRACKING and node.mode == M_SWEEP:
-                # the new bearing (or a cut lobe's steer) moves the end of the sweep under
-                # way, if it is still ahead of where the queued steps lead
-                stp = self._stepper
-                end = self._sector_end(now, self.start_pos)
-                if (end - stp.pos) * self.direction > stp.level + 1:
-                    stp.move_to(end)
-                else:
-                    # the target is now behind this sweep (it outran the old prediction):
-                    # brake, drop its samples, plan again at rest as without the overlap
-                    stp.stop_here()
-                    self.abort = True
+            self._end_begin(now, start, direction, False, True)
             return
-        self._finish(now, self.start_pos, self.direction, self.full)
-        node.feed()  # a POLL slot that came during the detector's finish
-        self.plan(now)
+        self._end_begin(now, self.start_pos, self.direction, self.full, False)
 
-    def _finish(self, now, start, direction, full):
-        """The sweep that began at ``start`` in ``direction`` is over: its bearing or miss."""
+    def _end_begin(self, now, start, direction, full, overlap):
+        """The sweep that began at ``start`` in ``direction`` is over: count it and start
+        the detector's finish (``overlap``: the next sweep is already under way)."""
         node = self.node
         node.sweeps += 1
         pk = self.peak
+        self._e_start = start
+        self._e_dir = direction
+        self._e_full = full
+        self._e_overlap = overlap
         if self.abort:
             self.abort = False
         elif pk.overflow:
             node.err["overflow"] += 1
         else:
-            found = pk.finish(node.spt // self._stride if full else 0)
-            if pk.saturated_samples:
-                node.err["saturated"] += 1
-            if pk.amb_samples:
-                node.err["amb_sat"] += 1
-            if found:
-                self._publish(pk, start, direction)
+            pk.finish_begin(node.spt // self._stride if full else 0)
+            self._e_part = 1
+            if self._split_end:
+                return  # the rest in the next passes (_end_tick)
+            while pk.finish_more():
+                pass
+            self._end_result(now)
+        self._end_rest(now)
+
+    def _end_tick(self, now):
+        """A pass while the detector's finish is in parts: the step queue topped up, then the
+        next part; at the last, the result and the next sweep. µs to the next pass."""
+        self.topup(LEAD - 1)
+        if self.peak.finish_more():
+            return 1
+        if self.abort:
+            # a request between the parts (SCAN, a HINT in SCANNING) has already restarted
+            # the search, which the result must not undo: the sweep is dropped
+            self._e_part = 0
+        else:
+            self._end_result(now)
+        self._end_rest(now)
+        return 0
+
+    def _end_result(self, now):
+        """The detector's finish is done: publish the bearing or count the miss."""
+        node = self.node
+        pk = self.peak
+        full = self._e_full
+        self._e_part = 0
+        if pk.saturated_samples:
+            node.err["saturated"] += 1
+        if pk.amb_samples:
+            node.err["amb_sat"] += 1
+        if pk.found:
+            self._publish(pk, self._e_start, self._e_dir)
+        else:
+            if not full and node.state != M.ST_TRACKING:
+                self.aid_blocked += 1  # an aided sweep found nothing
+            self._missed(pk, now, self._e_start, self._e_dir)
+        if full:
+            self.aid_blocked = 0
+        self.aided = False
+
+    def _end_rest(self, now):
+        """After the sweep's result: the next sweep (planned now, or, with ``overlap``, the
+        one under way, whose end the new bearing may move)."""
+        node = self.node
+        node.feed()  # the detector's finish took milliseconds: the queue, a slot
+        if not self._e_overlap:
+            self.plan(now)
+            return
+        pk = self.peak
+        pk.begin()
+        self._slots = 0
+        if node.state == M.ST_TRACKING and node.mode == M_SWEEP and not self.abort:
+            # the new bearing (or a cut lobe's steer) moves the end of the sweep under
+            # way, if it is still ahead of where the queued steps lead (not if a request
+            # between the finish's parts has already stopped it: abort)
+            stp = self._stepper
+            end = self._sector_end(now, self.start_pos)
+            if (end - stp.pos) * self.direction > stp.level + 1:
+                stp.move_to(end)
             else:
-                if not full and node.state != M.ST_TRACKING:
-                    self.aid_blocked += 1  # an aided sweep found nothing
-                self._missed(pk, now, start, direction)
-            if full:
-                self.aid_blocked = 0
-            self.aided = False
+                # the target is now behind this sweep (it outran the old prediction):
+                # brake, drop its samples, plan again at rest as without the overlap
+                stp.stop_here()
+                self.abort = True
 
     def _publish(self, pk, start, direction):
         node = self.node
@@ -393,6 +449,7 @@ class Sweeper:
         node.apply_pending_profile()
         self._half_sweep_us = (node.sector_steps * (1000000 // stp.speed)) >> 1
         self.abort = False  # whatever was being aborted is over: this is a new sweep
+        self._e_part = 0  # (a finish left in parts by homing: its sweep is dropped)
         if st != M.ST_SCANNING and st != M.ST_TRACKING and st != M.ST_LOST:
             node.mode = M_IDLE
             return

@@ -336,6 +336,44 @@ def test_split_passes_change_no_bearing():
     assert got[1][3] == got[0][3] == 0
 
 
+def test_a_sweep_end_in_parts_keeps_the_bearings():
+    # the Pico's board runs the peak detector's finish a part a pass (split_end,
+    # firmware/sweeps.py), the loop free for the bus between them: with a static target at
+    # 20 dB, and a moving one tracked with a HINT's rate (the next sweep under way while the
+    # parts run), the node keeps its bearing rate and accuracy, and no step runs dry
+    rng = 3.0
+    sigma = SimBoard.noise_for_snr(20.0, 3000.0 / (rng * rng))
+    got = []
+    for split in (False, True):
+        b = Bench(seed=23, target=_static(0.4321, rng), noise=sigma, sample_stride=2,
+                  split_end=split)
+        assert b.tracking()
+        m, sd = _stats(_collect(b, 0.4321, 60))
+        n0 = b.node.bearings
+        b.run(1000000)
+        got.append((b.node.bearings - n0, m, sd, b.node.sweeper.underruns, b.polls))
+    print("sweep end in parts: (bearings/s, bias, sd, underruns, polls) %r, in one %r"
+          % (got[1], got[0]))
+    assert got[1][4] > got[0][4]  # the parts were passes of their own
+    for n, m, sd, under, _ in got:
+        assert n >= 50 and abs(m) <= 0.15 and sd <= 0.7 and under == 0
+    w = math.radians(20.0)
+
+    def target(t_us):
+        return (0.5 + w * t_us * 1e-6, 3.0)
+
+    b = Bench(seed=9, target=target, noise=0.0, split_end=True)
+    assert b.tracking()
+    n0 = b.node.bearings
+    for _ in range(10):
+        ang = 0.5 + w * b.t * 1e-6
+        b.ask(M.HINT, {M.F_ANGLE: int(ang / BAU_RAD) & M.BAU_MASK,
+                       M.F_RATE: int(w / BAU_RAD)}, expect=M.HINT_ACK)
+        b.run(100000)
+    assert b.node.bearings - n0 >= 50 and b.node.err["missed"] == 0
+    assert b.node.sweeper.underruns == 0
+
+
 def test_tracks_a_moving_target_and_timestamps_the_lobe_centre():
     # 20 deg/s, the bearing rate of a robot at 0.5 unit/s seen from 1.4 units
     w = math.radians(20.0)
@@ -402,13 +440,13 @@ def test_with_a_hint_rate_the_motor_does_not_wait_for_the_peak_detector():
         assert b.tracking()
         sw = b.node.sweeper
         queued = []
-        fin = sw._finish
+        fin = sw._end_begin
 
-        def spy(now, start, direction, full):
+        def spy(now, start, direction, full, overlap):
             queued.append(b.board.steps_pending())
-            fin(now, start, direction, full)
+            fin(now, start, direction, full, overlap)
 
-        sw._finish = spy
+        sw._end_begin = spy
         n0 = b.node.bearings
         for _ in range(10):
             ang = 0.5 + w * b.t * 1e-6
