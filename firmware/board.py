@@ -210,7 +210,7 @@ class Board:
                  driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
                  step_pio=True, slot_first_us=3500, slot_late_us=1000, slot_lead_us=1200,
                  slot_spin_us=250, slot_send_us=0, sample_stride=2, split_passes=False,
-                 split_end=True):
+                 split_end=False):
         import time
 
         import machine
@@ -268,7 +268,9 @@ class Board:
         self.split_passes = split_passes
         # split_end: a sweep's end (the peak detector's finish, ~1.2 ms for a sector sweep on
         # the emulated Pico, ~3 ms for a full one) in parts, one a pass, so the loop reads
-        # requests and serves POLL slots between them (firmware.sweeps, firmware/README.md)
+        # requests and serves POLL slots between them (firmware.sweeps). Off: on the emulated
+        # Pico it took request -> reply p99 6.3 -> 3.8 ms but cost bearings (one node 51.5 ->
+        # 49.4/s, 3 nodes at 230400 down 3-6/s each: firmware/README.md "A sweep's end in parts")
         self.split_end = split_end
         # a sample slot every this many steps: one sample pass (three ADC readings, the
         # detector, the refill) costs more than a step at 2400 steps/s on the emulated Pico
