@@ -270,6 +270,17 @@ class Node:
         if self.mode == M_SWEEP and self._gen:
             self.sweeper.topup(FEED_LOW)
 
+    def wait_us(self, now):
+        """For a pass that could go on (a sweep's end in parts, firmware.sweeps): 0 if
+        nothing waits for the loop, else µs to the next pass: 1 for a POLL slot (poll()
+        serves it before the pass), or, for bytes in the UART, enough that the next poll()
+        reads them before the pass (it leaves them for a step due within rx_guard_us)."""
+        if self._cmd.slot_due >= 0:
+            return 1
+        if self._any():
+            return ticks_diff(self._ticks() & TICKS_MASK, now) + 2 * self._rx_guard + 1
+        return 0
+
     def schedule_now(self, now):
         """Motion has work now (if nothing was scheduled)."""
         if self._due < 0:

@@ -183,8 +183,7 @@ class Sweeper:
             if last >= self._slots:
                 self.sample(last - self._slots)
                 self.missed_slots += last - self._slots
-            self.done(now)
-            return 0
+            return self.done(now)
         sampled = False
         if j >= self._slots:
             missed = j - self._slots
@@ -280,9 +279,10 @@ class Sweeper:
     def done(self, now):
         """The sweep is over: its bearing or miss, then the next sweep. On a board with
         ``split_end`` (Board: its loop serves the bus and the POLL slots between passes)
-        the detector's finish runs in parts, one a pass (``_end_tick``), so a request or a
-        slot waits for one part (~0.5 ms on the emulated Pico), not for the whole finish
-        (~1.2 ms for a sector sweep, ~3 ms for a full one); elsewhere all at once."""
+        the detector's finish runs in parts (``_end_tick``), and the loop gets a pass between
+        two parts when a request's bytes or a POLL slot wait for it, so they wait for one part
+        (~0.5 ms on the emulated Pico), not for the whole finish (~1.2 ms for a sector sweep,
+        ~3 ms for a full one); elsewhere all at once. µs to the next pass."""
         node = self.node
         pk = self.peak
         if self._gen and not self.full and not self.abort and not pk.overflow \
@@ -299,13 +299,13 @@ class Sweeper:
             if node.mode == M_SWEEP:
                 self._refill(self._stepgen.sync())
             node.feed()  # a POLL slot that has come meanwhile
-            self._end_begin(now, start, direction, False, True)
-            return
-        self._end_begin(now, self.start_pos, self.direction, self.full, False)
+            return self._end_begin(now, start, direction, False, True)
+        return self._end_begin(now, self.start_pos, self.direction, self.full, False)
 
     def _end_begin(self, now, start, direction, full, overlap):
         """The sweep that began at ``start`` in ``direction`` is over: count it and start
-        the detector's finish (``overlap``: the next sweep is already under way)."""
+        the detector's finish (``overlap``: the next sweep is already under way). µs to the
+        next pass."""
         node = self.node
         node.sweeps += 1
         pk = self.peak
@@ -321,18 +321,24 @@ class Sweeper:
             pk.finish_begin(node.spt // self._stride if full else 0)
             self._e_part = 1
             if self._split_end:
-                return  # the rest in the next passes (_end_tick)
+                w = node.wait_us(now)
+                return w if w else self._end_tick(now)  # the rest a part at a time
             while pk.finish_more():
                 pass
             self._end_result(now)
         self._end_rest(now)
+        return 0
 
     def _end_tick(self, now):
         """A pass while the detector's finish is in parts: the step queue topped up, then the
-        next part; at the last, the result and the next sweep. µs to the next pass."""
+        next parts, back to back while nothing waits for the loop (Node.wait_us: a request's
+        bytes, a POLL slot); at the last, the result and the next sweep. µs to the next pass."""
         self.topup(LEAD - 1)
-        if self.peak.finish_more():
-            return 1
+        pk = self.peak
+        while pk.finish_more():
+            w = self.node.wait_us(now)
+            if w:
+                return w
         if self.abort:
             # a request between the parts (SCAN, a HINT in SCANNING) has already restarted
             # the search, which the result must not undo: the sweep is dropped

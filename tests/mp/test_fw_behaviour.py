@@ -337,10 +337,10 @@ def test_split_passes_change_no_bearing():
 
 
 def test_a_sweep_end_in_parts_keeps_the_bearings():
-    # the Pico's board runs the peak detector's finish a part a pass (split_end,
-    # firmware/sweeps.py), the loop free for the bus between them: with a static target at
-    # 20 dB, and a moving one tracked with a HINT's rate (the next sweep under way while the
-    # parts run), the node keeps its bearing rate and accuracy, and no step runs dry
+    # with split_end the peak detector's finish runs in parts (firmware/sweeps.py), the loop
+    # given a pass between two when something waits for it: with a static target at 20 dB,
+    # and a moving one tracked with a HINT's rate (the next sweep under way while the parts
+    # run), the node keeps its bearing rate and accuracy, and no step runs dry
     rng = 3.0
     sigma = SimBoard.noise_for_snr(20.0, 3000.0 / (rng * rng))
     got = []
@@ -354,7 +354,7 @@ def test_a_sweep_end_in_parts_keeps_the_bearings():
         got.append((b.node.bearings - n0, m, sd, b.node.sweeper.underruns, b.polls))
     print("sweep end in parts: (bearings/s, bias, sd, underruns, polls) %r, in one %r"
           % (got[1], got[0]))
-    assert got[1][4] > got[0][4]  # the parts were passes of their own
+    assert got[1][4] == got[0][4]  # nothing waited for the loop: no pass more
     for n, m, sd, under, _ in got:
         assert n >= 50 and abs(m) <= 0.15 and sd <= 0.7 and under == 0
     w = math.radians(20.0)
@@ -372,6 +372,38 @@ def test_a_sweep_end_in_parts_keeps_the_bearings():
         b.run(100000)
     assert b.node.bearings - n0 >= 50 and b.node.err["missed"] == 0
     assert b.node.sweeper.underruns == 0
+
+
+def test_a_request_during_a_sweep_end_in_parts_is_answered_between_them():
+    # split_end: a request whose bytes come in while the detector's finish runs is read and
+    # answered before the finish's next part (the loop gets a pass between the parts), not
+    # after the whole finish as without the split
+    wire = encode_frame(5, M.ADDR_HOST, 77, M.GET_BEARING, {}, check=False)
+    for split in (False, True):
+        b = Bench(seed=23, target=_static(0.4321, 3.0), noise=0.0, sample_stride=2,
+                  split_end=split)
+        assert b.tracking()
+        pk = b.node.sweeper.peak
+        more = pk.finish_more
+        heard = []  # when each part began: bytes unread, a reply written
+
+        def spy(b=b, more=more, heard=heard):
+            if not heard:
+                b.board.uart.feed(wire)  # the request arrives during the first part
+            u = b.board.uart
+            heard.append((u.any(), u.tx_pending()))
+            return more()
+
+        pk.finish_more = spy
+        b.run(100000, lambda b=b, heard=heard: len(heard) >= 2)
+        pk.finish_more = more
+        b.run(5000)  # (without the split the request is read in the next pass)
+        assert len(heard) >= 2
+        replies = [f for f in b.heard if f.seq == 77]
+        assert len(replies) == 1 and replies[0].kind == M.BEARING
+        # read and answered between the first part and the second with the split only
+        assert heard[0] == (len(wire), False)
+        assert heard[1] == ((0, True) if split else (len(wire), False))
 
 
 def test_tracks_a_moving_target_and_timestamps_the_lobe_centre():
@@ -444,7 +476,7 @@ def test_with_a_hint_rate_the_motor_does_not_wait_for_the_peak_detector():
 
         def spy(now, start, direction, full, overlap):
             queued.append(b.board.steps_pending())
-            fin(now, start, direction, full, overlap)
+            return fin(now, start, direction, full, overlap)
 
         sw._end_begin = spy
         n0 = b.node.bearings
