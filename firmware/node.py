@@ -278,6 +278,15 @@ class Node:
         if self._cmd.slot_due >= 0:
             return 1
         if self._any():
+            st = self._cmd._rx_idle
+            if st is not None:
+                # only once the line has gone idle after bytes not read yet (the RX-idle
+                # interrupt's last entry): a frame still arriving is left for later
+                j = st[1] - 1
+                if j < 3:
+                    j = 9
+                if not 0 < ((st[j] - st[0]) & 0xFFFFF) < 0x80000:
+                    return 0
             return ticks_diff(self._ticks() & TICKS_MASK, now) + 2 * self._rx_guard + 1
         return 0
 
