@@ -269,8 +269,8 @@ class Board:
         # split_end: a sweep's end (the peak detector's finish, ~1.2 ms for a sector sweep on
         # the emulated Pico, ~3 ms for a full one) in parts, one a pass, so the loop reads
         # requests and serves POLL slots between them (firmware.sweeps). Off: on the emulated
-        # Pico it took request -> reply p99 6.3 -> 3.8 ms but cost bearings (one node 51.5 ->
-        # 49.4/s, 3 nodes at 230400 down 3-6/s each: firmware/README.md "A sweep's end in parts")
+        # Pico it took request -> reply p99 ~6.2 -> ~3.8 ms but cost one node ~1.1 of 51.4
+        # bearings/s (firmware/README.md "A sweep's end in parts: measured, left off")
         self.split_end = split_end
         # a sample slot every this many steps: one sample pass (three ADC readings, the
         # detector, the refill) costs more than a step at 2400 steps/s on the emulated Pico
