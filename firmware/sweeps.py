@@ -189,11 +189,10 @@ class Sweeper:
         if j >= self._slots:
             missed = j - self._slots
             self.missed_slots += missed  # slots that passed unseen: the node was busy
-            if pk.mad16 < 0:  # the detector may prime in this sample, feeding the queue
-                self.sample(missed)
+            priming = pk.mad16 < 0
+            self.sample(missed)
+            if priming:  # the detector may have primed in it, feeding the queue: count again
                 pending = g.sync()
-            else:
-                self.sample(missed)
             sampled = True
             self._slots = j + 1
             if self.full and not self.braking:
