@@ -26,6 +26,7 @@ import argparse
 import ast
 import json
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -67,9 +68,15 @@ def parse_settings(items: list[str]) -> dict[str, object]:
 
 
 def node_config_text(addr: int, settings: dict, board: dict, wdt_ms: int,
-                     hostless: dict | None = None) -> str:
-    """The /node_config.py the board's main.py imports (HOSTLESS: a bus master's)."""
-    stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+                     hostless: dict | None = None, epoch: int | None = None) -> str:
+    """The /node_config.py the board's main.py imports (HOSTLESS: a bus master's). Its stamp
+    is now, or ``epoch`` (Unix s, UTC), or $SOURCE_DATE_EPOCH (reproducible-builds.org): the
+    same stamp, so the same file, each time."""
+    env = os.environ.get("SOURCE_DATE_EPOCH", "")
+    if epoch is None and env.isdigit():
+        epoch = int(env)
+    stamp = time.strftime("%Y-%m-%d %H:%M:%S",
+                          time.localtime() if epoch is None else time.gmtime(epoch))
     what = "hostless bus master" if hostless is not None else f"beacon node {addr}"
     text = (
         f"# node_config.py for optiloc {what}; written by firmware/flash.py on "

@@ -33,6 +33,8 @@ from host.loopback.rp2040.pico import PicoError
 __all__ = ["flash_image", "pty_bridge", "run_flash_tool", "build_firmware", "CACHE"]
 
 CACHE = REPO / "build" / "rp2040"
+# node_config.py's stamp in every image made here (SOURCE_DATE_EPOCH): 2026-01-01 00:00 UTC
+EPOCH = 1767225600
 _built: dict[str, Path] = {}
 _lock = threading.Lock()
 
@@ -153,7 +155,8 @@ def run_flash_tool(eng: Any, addr: int, args: list[str], timeout_s: float = 900.
         if module == "mpremote":
             cmd = [sys.executable, "-m", "mpremote", "connect", port, *args]
         with tempfile.TemporaryFile() as log:
-            proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                                    env={**os.environ, "SOURCE_DATE_EPOCH": str(EPOCH)})
             end = time.monotonic() + timeout_s
             try:
                 while proc.poll() is None:
@@ -213,7 +216,7 @@ def _make_image(path: Path, addr: int, baud: int, wdt_ms: int | None, b: Path,
             from firmware.flash import node_config_text
 
             text = node_config_text(addr, {}, {"baud": baud}, 2000 if wdt_ms is None
-                                    else wdt_ms)
+                                    else wdt_ms, epoch=EPOCH)
             with tempfile.TemporaryDirectory() as tmp:
                 cfgp = Path(tmp) / "node_config.py"
                 cfgp.write_text(text)
@@ -224,9 +227,62 @@ def _make_image(path: Path, addr: int, baud: int, wdt_ms: int | None, b: Path,
                 raise PicoError(f"mpremote could not set the baud rate: {out[-300:]}")
         tmp_path = path.with_suffix(f".{os.getpid()}.tmp")
         eng.dump_flash(addr, str(tmp_path))
+        reproducible(tmp_path)
         tmp_path.replace(path)
     finally:
         eng.close()
+
+
+# The rp2 port's filesystem (ports/rp2/modules/_boot.py: VfsLfs2(bdev, progsize=256) on the
+# flash after the firmware's 640 KiB; extmod/vfs_lfs.c: readsize 32, lookahead 32, vfs_lfsx.c:
+# block_cycles 100) and littlefs's on-disk version in MicroPython v1.27 (lib/littlefs 2.11)
+FS_OFFSET = 640 * 1024
+_LFS = {"block_size": 4096, "read_size": 32, "prog_size": 256, "lookahead_size": 32,
+        "block_cycles": 100, "disk_version": 0x00020001}
+_MTIME = 1  # extmod/vfs_lfs.c LFS_ATTR_MTIME: ns since the Epoch, 8 bytes little-endian
+
+
+def reproducible(path: Path, epoch: int = EPOCH) -> None:
+    """Rewrite the filesystem of a flash image the flash tool made as the same files and
+    folders written afresh, in one order, every mtime ``epoch``: the same bytes from every
+    flash. (The board stamps each file it writes with its clock, which here depends on when
+    mpremote's writes arrive in wall time; the stamps reach RAM at boot, and the RP2040's
+    random seed hashes RAM — so one run of a test differed from the next in each node's boot
+    id, its PONG's length, and from there in every slot: session 12 found a CI run's hostless
+    ratio 1.22 where the same commit gave 0.98-1.04 here.)"""
+    import littlefs
+
+    data = bytearray(path.read_bytes())
+    region = data[FS_OFFSET:]
+    blocks = len(region) // _LFS["block_size"]
+    src = littlefs.LittleFS(mount=False, block_count=blocks, **_LFS)
+    src.context.buffer = bytearray(region)
+    src.mount()
+    dirs, files = [], []
+
+    def walk(folder: str) -> None:
+        for name in sorted(src.listdir(folder)):
+            full = f"{folder.rstrip('/')}/{name}"
+            if src.stat(full).type == littlefs.LFSStat.TYPE_DIR:
+                dirs.append(full)
+                walk(full)
+            else:
+                with src.open(full, "rb") as fh:
+                    files.append((full, fh.read()))
+
+    walk("/")
+    src.unmount()
+    dst = littlefs.LittleFS(block_count=blocks, **_LFS)
+    stamp = (epoch * 1_000_000_000).to_bytes(8, "little")
+    for d in dirs:
+        dst.mkdir(d)
+    for name, body in files:
+        with dst.open(name, "wb") as fh:
+            fh.write(body)
+        dst.setattr(name, _MTIME, stamp)
+    dst.unmount()
+    data[FS_OFFSET:] = dst.context.buffer
+    path.write_bytes(bytes(data))
 
 
 def flashed_engine(cfg: Any, *, wdt_ms: int | None = None, build: str | Path | None = None,
