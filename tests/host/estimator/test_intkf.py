@@ -96,3 +96,36 @@ def test_the_daemon_builds_it():
     cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator,
                                                                  method="mins-fixed-int"))
     assert build_estimator(cfg).method == "mins-fixed-int"
+
+
+def _int_over_float(sigma_deg: float) -> float:
+    """Mean position error of mins-fixed-int over mins-fixed: one bearing per epoch at 150
+    epochs/s (round-robin, as on the bus), a robot at 5 gu/s on a circle, 8 tracks."""
+    rng = np.random.default_rng(7)
+    sig = math.radians(sigma_deg)
+    t = np.arange(300) / 150
+    truth = np.stack([1.5 * np.cos(t * 10 / 3), -2 + 1.5 * np.sin(t * 10 / 3)], axis=-1)
+    th = bearings_to(truth, PAPER)[:, None, :] + rng.normal(0, sig, (len(t), 8, 3))
+    err = {}
+    for m in ("mins-fixed", "mins-fixed-int"):
+        est = make_estimator(m, PAPER, sig, batch=8)
+        xs = []
+        for k, tk in enumerate(t):
+            est.observe(float(tk), k % 3, th[k, :, k % 3])
+            xs.append(est.estimate(float(tk)).x[:, :2].copy())
+        err[m] = np.linalg.norm(np.array(xs)[100:] - truth[100:, None], axis=-1).mean()
+    return err["mins-fixed-int"] / err["mins-fixed"]
+
+
+def test_tracks_like_mins_fixed_at_a_tenth_of_a_degree_and_more():
+    assert _int_over_float(0.2) <= 1.05
+
+
+# Session 12 (found: the hostless master 1.16-1.22x the daemon on emulated Picos at σ 0.02°):
+# P is Q22 gu², 2.4e-7 gu² an LSB; at σ 0.02° R_c is ~2e-6 gu² (8 LSB) and P's position
+# entries sit at a few LSB, so the gains are off by ~10% and rounding drifts. Measured:
+# int/float 1.01 at 1°, 1.03 at 0.2°, 1.44 at 0.05°, 2.68 at 0.02°.
+@pytest.mark.xfail(strict=True, reason="session 12: mins-fixed-int 2.68x mins-fixed at σ 0.02° "
+                   "(P in Q22 gu² too coarse for R_c ~ 2e-6 gu²)")
+def test_tracks_like_mins_fixed_with_precise_bearings():
+    assert _int_over_float(0.02) <= 1.1
