@@ -98,9 +98,11 @@ def test_the_daemon_builds_it():
     assert build_estimator(cfg).method == "mins-fixed-int"
 
 
-def _int_over_float(sigma_deg: float) -> float:
-    """Mean position error of mins-fixed-int over mins-fixed: one bearing per epoch at 150
-    epochs/s (round-robin, as on the bus), a robot at 5 gu/s on a circle, 8 tracks."""
+
+def _int_over_float(sigma_deg: float, align: bool) -> float:
+    """Mean position error of mins-fixed-int over mins-fixed (``align`` on or off): one
+    bearing per epoch at 150 epochs/s (round-robin, as on the bus), a robot at 5 gu/s on a
+    circle, 8 tracks."""
     rng = np.random.default_rng(7)
     sig = math.radians(sigma_deg)
     t = np.arange(300) / 150
@@ -108,7 +110,8 @@ def _int_over_float(sigma_deg: float) -> float:
     th = bearings_to(truth, PAPER)[:, None, :] + rng.normal(0, sig, (len(t), 8, 3))
     err = {}
     for m in ("mins-fixed", "mins-fixed-int"):
-        est = make_estimator(m, PAPER, sig, batch=8)
+        kw = {"align": align} if m == "mins-fixed" else {}
+        est = make_estimator(m, PAPER, sig, batch=8, **kw)
         xs = []
         for k, tk in enumerate(t):
             est.observe(float(tk), k % 3, th[k, :, k % 3])
@@ -117,15 +120,18 @@ def _int_over_float(sigma_deg: float) -> float:
     return err["mins-fixed-int"] / err["mins-fixed"]
 
 
-def test_tracks_like_mins_fixed_at_a_tenth_of_a_degree_and_more():
-    assert _int_over_float(0.2) <= 1.05
+@pytest.mark.parametrize("sigma_deg", [0.2, 0.02])
+def test_the_integers_cost_nothing_with_precise_bearings(sigma_deg):
+    """Session 12 measured (the same epochs, mins-fixed without align): 0.999 at 0.2°, 0.992 at
+    0.02° — Q22 covariances, Q16 positions and Q14 trig lose nothing even where R_c is ~8 LSB."""
+    assert _int_over_float(sigma_deg, align=False) <= 1.05
 
 
-# Session 12 (found: the hostless master 1.16-1.22x the daemon on emulated Picos at σ 0.02°):
-# P is Q22 gu², 2.4e-7 gu² an LSB; at σ 0.02° R_c is ~2e-6 gu² (8 LSB) and P's position
-# entries sit at a few LSB, so the gains are off by ~10% and rounding drifts. Measured:
-# int/float 1.01 at 1°, 1.03 at 0.2°, 1.44 at 0.05°, 2.68 at 0.02°.
-@pytest.mark.xfail(strict=True, reason="session 12: mins-fixed-int 2.68x mins-fixed at σ 0.02° "
-                   "(P in Q22 gu² too coarse for R_c ~ 2e-6 gu²)")
-def test_tracks_like_mins_fixed_with_precise_bearings():
-    assert _int_over_float(0.02) <= 1.1
+# What the integers do not do: align older bearings to the epoch's time along the track (by
+# design, intkf.py). On asynchronous epochs with precise bearings that is most of the error:
+# 1.03x mins-fixed at 0.2°, 1.44x at 0.05°, 2.68x at 0.02° (session 12). The hostless master
+# aligns with each node's reported rate instead (firmware/hostless.py), not measured here.
+@pytest.mark.xfail(strict=True, reason="session 12: mins-fixed-int 2.68x mins-fixed (align) at "
+                   "σ 0.02° on asynchronous epochs: no align in the integer estimator")
+def test_tracks_like_aligned_mins_fixed_on_asynchronous_epochs():
+    assert _int_over_float(0.02, align=True) <= 1.1
