@@ -86,3 +86,22 @@ def test_master_is_as_good_as_the_daemon_on_the_same_bearings(run):
     print(f"hostless {s['mean_error']:.5f} gu vs the daemon {d['mean_error']:.5f} gu on the same "
           f"frames: {ratio:.2f}x")
     assert ratio <= 1.2, (s, d)
+
+
+def test_master_is_as_good_as_the_daemon_without_the_velocity_term(run, monkeypatch):
+    """Session 12: what the master lacks against the daemon is the daemon's measurement matrix
+    H = [I, −G] for an aligned fix (host/estimator/single.py: the fix moves with the velocity
+    the alignment used). The daemon replayed with G taken out (H = [I, 0]) matched the master:
+    0.00946 / 0.00946 gu (1.00x) on this test's images, 0.01346 / 0.01329 (1.01x) on another
+    firmware's (where the daemon with G was 1.28x better). The master must stay within 5%."""
+    import host.estimator.single as single
+
+    s = summary(run)
+    plain = single.update_position1
+    monkeypatch.setattr(single, "update_position1",
+                        lambda x, p, fx, fy, r, hv=None: plain(x, p, fx, fy, r, None))
+    d = daemon_on_the_same_run(run, "mins-fixed")
+    ratio = s["mean_error"] / d["mean_error"]
+    print(f"hostless {s['mean_error']:.5f} gu vs the daemon without G {d['mean_error']:.5f} gu: "
+          f"{ratio:.2f}x")
+    assert ratio <= 1.05, (s, d)
