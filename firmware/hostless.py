@@ -176,6 +176,7 @@ class Master:
         self.have_off = [False] * n
         self.th = [0] * n           # latest global bearing, BAU
         self.th_e = [0] * n         # the epoch's bearings (aligned to its time)
+        self.age_e = [0] * n        # µs each was turned by (0: as measured)
         self.tb = [0] * n           # its time, master ticks
         self.have_b = [False] * n
         self.boot = [-1] * n
@@ -570,8 +571,10 @@ class Master:
         t_e = self.t_epoch
         ip = self.ip
         th = self.th_e
+        ages = self.age_e
         for j in range(self.n):
             th[j] = self.th[j]
+            ages[j] = 0
             if self.have_b[j]:
                 age = ticks_diff(t_e, self.tb[j])
                 if age <= self.max_age_us:
@@ -583,8 +586,10 @@ class Master:
                         rate = self._rate(j)
                         if rate is not None:
                             th[j] = (th[j] + _bau(rate, age)) & BAU_MASK
+                            ages[j] = age
         t0 = self.board.ticks_us()
-        ip.epoch(dt, th, fresh)
+        # the ages: the update's H = [I, −G] (the fix moves with the velocity the turn used)
+        ip.epoch(dt, th, fresh, ages)
         self.epoch_us = ticks_diff(self.board.ticks_us(), t0)
         if self.epoch_us > self.epoch_max:
             self.epoch_max = self.epoch_us

@@ -85,6 +85,8 @@ V_LIM = const(64 << 16)             # |vx|, |vy| <= 64 gu/s
 Y_MAX = const(16 << 16)             # |innovation| <= 16 gu, else restart from the fix
 K_LIM = const(16383)                # |gain| < 16 /s (Q10)
 DT_MAX_US = const(999000)           # a step of 1 s or more drops the track
+G_LIM = const(2048)                 # |G| entries <= 0.125 s (Q14): else the fix goes in plain
+AGE_MAX_US = const(262144)          # an older aligned bearing: the fix goes in plain
 
 # π * 2**60, to build the table from integers alone (the same on every interpreter).
 _PI_Q60 = 3622009729038561421
@@ -254,6 +256,10 @@ class IntPose:
         self.sn = [0] * n
         self.x = [0, 0, 0, 0]
         self.P = [0] * 16
+        self.gm = [0] * 4           # G (update_g), Q14 s
+        self.gv = [0] * 4           # scratch of _scalar_g: g, k, e
+        self.kv = [0] * 4
+        self.ev = [0] * 4
         self.reset()
 
     def reset(self):
@@ -268,6 +274,7 @@ class IntPose:
         self.dropped = 0
         self.clamped = 0
         self.updates = 0
+        self.g_updates = 0          # of them with H = [I, −G] (epoch's age)
         for i in range(4):
             self.x[i] = 0
         for i in range(16):
@@ -656,14 +663,155 @@ class IntPose:
         return True
 
     # -- one epoch ----------------------------------------------------------------------------
-    def epoch(self, dt_us, th, fresh):
+    def epoch(self, dt_us, th, fresh, age=None):
         """Predict dt_us ahead, fix from the fresh bearings, update (or start). Returns True
-        when a fix was used (pair_i, pair_j, s describe it)."""
+        when a fix was used (pair_i, pair_j, s describe it).
+
+        ``age``: per beacon, µs its bearing in ``th`` was measured before the epoch and then
+        turned to the epoch's time along the track (the caller's align: θ + age · ∂θ/∂p · v,
+        v the filter's velocity); None or 0 where it was not. Then the fix is p − G v + G v̂
+        and the update takes H = [I, −G] (the daemon's mins-fixed, host/estimator/single.py):
+        the filter sees its own velocity error in the turn."""
         self.predict(dt_us)
         if not self.fix(th, fresh):
             return False
         if self.valid:
-            self.update(self.fx, self.fy)
+            if age is not None and self._g_of(age):
+                self.update_g(self.fx, self.fy)
+            else:
+                self.update(self.fx, self.fy)
         else:
             self.start(self.fx, self.fy)
+        return True
+
+    def _g_of(self, age):
+        """G of the chosen pair (i, j) for these ages, Q14 s, into self.gm (g00 g01 g10 g11):
+        G = Σ_n age_n J[:, n] h_nᵀ with J[:, i] = ρ_i u_j, J[:, j] = −ρ_j u_i (fix()) and h_n
+        = perp_n / t_n (perp = (−sin, cos)), so G = (a_i u_j perp_iᵀ − a_j u_i perp_jᵀ) /
+        sin(θ_j − θ_i) (equal ages give a·I). False if both ages are 0 (G = 0) or an entry
+        passes G_LIM (a near-parallel pair with an old bearing: the fix goes in plain)."""
+        i = self.pair_i
+        j = self.pair_j
+        ai = age[i]
+        aj = age[j]
+        if ai <= 0 and aj <= 0:
+            return False
+        if ai < 0:
+            ai = 0
+        if aj < 0:
+            aj = 0
+        if ai >= AGE_MAX_US or aj >= AGE_MAX_US:
+            return False
+        ai = (ai * 512 + 7812) // 15625              # Q15 s, < 2**13
+        aj = (aj * 512 + 7812) // 15625
+        c = self.c
+        sn = self.sn
+        ci = c[i]
+        si = sn[i]
+        cj = c[j]
+        sj = sn[j]
+        s21 = (ci * sj - si * cj + 8192) >> 14       # sin(θ_j − θ_i), Q14
+        if s21 == 0:
+            return False
+        lim = G_LIM * (s21 if s21 > 0 else -s21)     # |N| << 14 <= G_LIM |s21|
+        # N = a_i u_j perp_iᵀ − a_j u_i perp_jᵀ (perp = (−sin, cos)): Q28 products to Q14,
+        # times Q15 s (each < 2**27), to Q14 s; then G = N / sin(θ_j − θ_i)
+        n00 = (aj * ((ci * sj + 8192) >> 14) - ai * ((cj * si + 8192) >> 14) + 16384) >> 15
+        n01 = (ai * ((cj * ci + 8192) >> 14) - aj * ((ci * cj + 8192) >> 14) + 16384) >> 15
+        n10 = (aj * ((si * sj + 8192) >> 14) - ai * ((sj * si + 8192) >> 14) + 16384) >> 15
+        n11 = (ai * ((sj * ci + 8192) >> 14) - aj * ((si * cj + 8192) >> 14) + 16384) >> 15
+        if ((n00 if n00 >= 0 else -n00) << 14 > lim or (n01 if n01 >= 0 else -n01) << 14 > lim
+                or (n10 if n10 >= 0 else -n10) << 14 > lim
+                or (n11 if n11 >= 0 else -n11) << 14 > lim):
+            return False
+        gm = self.gm
+        gm[0] = (n00 << 14) // s21
+        gm[1] = (n01 << 14) // s21
+        gm[2] = (n10 << 14) // s21
+        gm[3] = (n11 << 14) // s21
+        return True
+
+    def update_g(self, fx, fy):
+        """update() with H = [I, −G] (G in self.gm, from _g_of): the same two scalar updates
+        of the LDL-decorrelated fix, each h with velocity terms."""
+        a = self.ia
+        b = self.ib
+        gm = self.gm
+        za = fx if a == 0 else fy
+        zb = fy if a == 0 else fx
+        # row a of H: e_a − G_a v; row b − l row a: e_b − l e_a − (G_b − l G_a) v
+        ga0 = gm[2 * a]
+        ga1 = gm[2 * a + 1]
+        lq = self.lq
+        if not self._scalar_g(a, b, 0, za, self.d0, -ga0, -ga1):
+            self.restarts += 1
+            self.start(fx, fy)
+            return False
+        hb0 = -(gm[2 * b] - mul(ga0, lq, 14))
+        hb1 = -(gm[2 * b + 1] - mul(ga1, lq, 14))
+        if not self._scalar_g(b, a, lq, zb - mul(za, lq, 14), self.d1, hb0, hb1):
+            self.restarts += 1
+            self.start(fx, fy)
+            return False
+        self.updates += 1
+        self.g_updates += 1
+        return True
+
+    def _scalar_g(self, a, o, lq, z, d, h2, h3):
+        """_scalar for h = e_a − lq e_o + h2 e_2 + h3 e_3 (lq, h2, h3 Q14; h2, h3 in s,
+        |h2|, |h3| <= G_LIM). Joseph form for any gain k, as algebra gives it for a general h:
+        with g = P h and s = hᵀ P h + d, B h = g − k (s − d), so P⁺ = P − k gᵀ + e kᵀ with
+        e = k s − g. Bounds (P guarded, |P_ij| <= P_LIM): |h|_1 <= 2.25, so |g_i| <= 2.25
+        P_LIM and s <= 6.07 P_LIM < 2**30; |k_i s| <= |g_i| (k = g / s, or clamped smaller);
+        |k_i g_j| <= sqrt(P_ii P_jj) as in _scalar. Innovation y: z − x_a + lq x_o (the
+        aligned fix's −G v̂ + G v̂ cancel at the estimate)."""
+        P = self.P
+        x = self.x
+        y = z - x[a]
+        if lq:
+            y += mul(x[o], lq, 14)
+        if y > Y_MAX or y < -Y_MAX:
+            return False
+        g = self.gv
+        for i in range(4):
+            r = 4 * i
+            v = P[r + a] + mul(P[r + 2], h2, 14) + mul(P[r + 3], h3, 14)
+            if lq:
+                v -= mul(P[r + o], lq, 14)
+            g[i] = v
+        s = g[a] + mul(g[2], h2, 14) + mul(g[3], h3, 14) + d
+        if lq:
+            s -= mul(g[o], lq, 14)
+        if s < d:
+            s = d  # hᵀPh >= 0: rounding only
+        sh = 0
+        sn = s
+        while sn >= 32768:
+            sn >>= 1
+            sh += 1
+        while sn < 16384:
+            sn <<= 1
+            sh -= 1
+        k = self.kv
+        for i in range(4):
+            gi = g[i]
+            if (gi if gi >= 0 else -gi) >> 4 >= s:  # |k| >= 16: clamped
+                k[i] = K_LIM if gi > 0 else -K_LIM
+                self.clamped += 1
+            elif sh >= 0:
+                k[i] = ((((gi >> sh) << 11) // sn) + 1) >> 1
+            else:
+                k[i] = ((((gi << -sh) << 11) // sn) + 1) >> 1
+        for i in range(4):
+            x[i] += mul(y, k[i], 10)
+        e = self.ev
+        for i in range(4):
+            e[i] = mul(s, k[i], 10) - g[i]
+        for i in range(4):
+            ki = k[i]
+            ei = e[i]
+            for jj in range(i, 4):
+                v = P[4 * i + jj] - mul(g[jj], ki, 10) + mul(ei, k[jj], 10)
+                P[4 * i + jj] = v
+                P[4 * jj + i] = v
         return True

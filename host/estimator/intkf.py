@@ -8,7 +8,8 @@ epoch, the prediction to t is the float CV model on the integer state (the board
 output is the epoch's state, or `IntPose.x` advanced by its velocity).
 
 Differences from mins-fixed, by design of the integer format (firmware/intpose.py): bearings
-as measured (no `align`: the same as mins-fixed on synchronous epochs), only the `inf` and
+as measured unless `align=True` is asked (then the hostless master's align: the track's
+bearing rate × age, and the update's H = [I, −G] from the ages), only the `inf` and
 `frobenius` norms, a track is dropped past 32 gu² (not `lost_var`) or after a step of 1 s,
 and beacons must lie within 128 grid units of the origin.
 """
@@ -54,8 +55,7 @@ class IntPairKF(EpochEstimator):
                  r_fixed: Array) -> None:
         if np.any(np.abs(beacons) > 128.0):
             raise ValueError("mins-fixed-int: beacon coordinates must be within 128 grid units")
-        if opts.align:
-            raise ValueError("mins-fixed-int triangulates bearings as measured (no align)")
+        self._align = bool(opts.align)  # None (the default) and False: as measured
         norm = "inf" if opts.norm == "inf" else "fro"
         r = np.broadcast_to(np.asarray(r_fixed, dtype=float), (batch, 2, 2))
         q = 0.02 if opts.q is None else float(opts.q)
@@ -82,11 +82,28 @@ class IntPairKF(EpochEstimator):
             dt_us = t_us - self._t_us
             self._t_us, self.t = t_us, t
         th = self._fresh_bearings(self.t)
-        bau = to_bau(th).tolist()
         have = np.isfinite(th)
         fresh = (have * (1 << np.arange(self.n))).sum(axis=-1).tolist()
-        for node, row, mask in zip(self._nodes, bau, fresh, strict=True):
-            node.epoch(dt_us, row, mask)
+        if not self._align:
+            for node, row, mask in zip(self._nodes, to_bau(th).tolist(), fresh, strict=True):
+                node.epoch(dt_us, row, mask)
+        else:
+            # the hostless master's align (firmware/hostless.py): a bearing age s old turned
+            # by the track's rate (d × v) / |d|² at the state before this epoch, and its age
+            # to the update (H = [I, −G])
+            age = np.where(have, self.t - self.latest_t, 0.0)
+            for b, node in enumerate(self._nodes):
+                row = th[b].copy()
+                ages = [0] * self.n
+                if node.valid:
+                    x = np.array(node.x, dtype=float) / (1 << POS_Q)
+                    d = x[:2] - self.beacons
+                    rate = (d[:, 0] * x[3] - d[:, 1] * x[2]) / (d * d).sum(axis=-1)
+                    late = have[b] & (age[b] > 0)
+                    row = np.where(late, row + age[b] * rate, row)
+                    ages = [int(round(a * 1e6)) if ok else 0 for a, ok in zip(age[b], late,
+                                                                               strict=True)]
+                node.epoch(dt_us, to_bau(row).tolist(), fresh[b], ages)
         self._sync()
 
     def _sync(self) -> None:

@@ -239,7 +239,7 @@ def part_cost() -> None:
     for _ in range(3):
         ip.reset()
         t0 = time.perf_counter()
-        for dt, th, mask in case["epochs"]:
+        for dt, th, mask, *_ in case["epochs"]:
             ip.epoch(dt, th, mask)
         runs.append((time.perf_counter() - t0) / len(case["epochs"]))
     print(f"CPython cost per epoch (3 beacons, fix + predict + update): median of 3 runs "

@@ -33,7 +33,7 @@ import gc, time, micropython
 MASK30 = (1 << 30) - 1
 def digest_of(ip, h):
     vals = [1 if ip.valid else 0, ip.pair_i, ip.pair_j, ip.s, ip.restarts, ip.dropped,
-            ip.clamped] + ip.x + ip.P
+            ip.clamped, ip.g_updates] + ip.x + ip.P
     for v in vals:
         h = (((h << 5) & MASK30) ^ (h >> 25) ^ (v & MASK30)) & MASK30
     return h
@@ -50,7 +50,7 @@ def go(mod):
     eps = c["epochs"]
     h = 0
     for ep in eps:
-        ip.epoch(ep[0], ep[1], ep[2])
+        ip.epoch(ep[0], ep[1], ep[2], ep[3])
         h = digest_of(ip, h)
     ip.reset()
     ts = [0] * len(eps)
@@ -62,7 +62,7 @@ def go(mod):
         for k in range(len(eps)):
             ep = eps[k]
             t0 = time.ticks_us()
-            ip.epoch(ep[0], ep[1], ep[2])
+            ip.epoch(ep[0], ep[1], ep[2], ep[3])
             ts[k] = time.ticks_diff(time.ticks_us(), t0)
     except MemoryError:
         ok = 0

@@ -77,7 +77,10 @@ def make_case(kind: str, seed: int, epochs: int = 300) -> dict:
         mask = (1 << len(beacons)) - 1
         if kind not in ("circle", "tight") and rng.random() < 0.2:
             mask &= ~(1 << rng.randrange(len(beacons)))
-        out.append((int(round(dt * 1e6)), th, mask))
+        # the update's H = [I, −G] (an aligned epoch: each bearing turned by its age; the
+        # bearings here are of the epoch's time, so G only changes the filter, not the fix)
+        age = [rng.choice([0, 0, 5000, 20000, 40000]) for _ in beacons]
+        out.append((int(round(dt * 1e6)), th, mask, age))
     return {
         "beacons": [(q(x, 16), q(y, 16)) for x, y in beacons],
         "r": r, "q": q(0.02, 22), "v0var": q(1.0, 22),
@@ -89,7 +92,7 @@ def make_case(kind: str, seed: int, epochs: int = 300) -> dict:
 def digest_of(ip, h: int) -> int:
     """Fold an IntPose's outputs into a 30-bit digest (the same arithmetic on MicroPython)."""
     vals = [1 if ip.valid else 0, ip.pair_i, ip.pair_j, ip.s, ip.restarts, ip.dropped,
-            ip.clamped] + ip.x + ip.P
+            ip.clamped, ip.g_updates] + ip.x + ip.P
     for v in vals:
         h = (((h << 5) & MASK30) ^ (h >> 25) ^ (v & MASK30)) & MASK30
     return h
@@ -100,8 +103,8 @@ def run(case: dict) -> list[int]:
     ip = IntPose(case["beacons"], case["r"], case["q"], case["v0var"], case["norm"])
     h = 0
     out = []
-    for dt, th, mask in case["epochs"]:
-        ip.epoch(dt, th, mask)
+    for dt, th, mask, age in case["epochs"]:
+        ip.epoch(dt, th, mask, age)
         h = digest_of(ip, h)
         out.append(h)
     return out

@@ -145,7 +145,7 @@ def test_kalman_filter_matches_the_float_joseph_filter(rq):
 def test_gains_beyond_k_lim_are_clamped_and_p_stays_a_covariance():
     case = make_case("tight", 5)
     ip = IntPose(case["beacons"], case["r"], case["q"], case["v0var"], case["norm"])
-    for dt, th, mask in case["epochs"]:
+    for dt, th, mask, *_ in case["epochs"]:
         ip.epoch(dt, th, mask)
         p = np.array(ip.P, dtype=float).reshape(4, 4)
         assert np.all(np.linalg.eigvalsh(p) > -4.0)  # PSD to a few LSB

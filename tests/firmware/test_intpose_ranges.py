@@ -1,6 +1,7 @@
 """No steady-state intermediate of IntPose leaves the RP2040's small-int range, for any layout
 of beacons up to 50 grid units apart, any R, q and prior within the documented limits, and any
-sequence of bearings, masks and steps (property test; every operation checked by `Small`)."""
+sequence of bearings, masks, steps and alignment ages (the update's H = [I, −G]; property
+test; every operation checked by `Small`)."""
 
 from __future__ import annotations
 
@@ -50,11 +51,19 @@ def epochs(draw, n):
         if kind == "point":
             px, py = draw(COORD), draw(COORD)
             th = [draw(st.integers(-(1 << 30), (1 << 30) - 1)) for _ in range(n)]
-            out.append((dt, ("point", px, py, th), draw(st.integers(0, (1 << n) - 1))))
+            out.append((dt, ("point", px, py, th), draw(st.integers(0, (1 << n) - 1)),
+                        draw(ages(n))))
         else:
             th = [draw(st.integers(-(1 << 30), (1 << 30) - 1)) for _ in range(n)]
-            out.append((dt, ("random", 0.0, 0.0, th), draw(st.integers(0, (1 << n) - 1))))
+            out.append((dt, ("random", 0.0, 0.0, th), draw(st.integers(0, (1 << n) - 1)),
+                        draw(ages(n))))
     return out
+
+
+def ages(n):
+    """None (no align), or per beacon µs its bearing was turned by (up to past AGE_MAX_US)."""
+    one = st.sampled_from([0, 0, 1, 999, 7000, 30000, 150000, 262143, 262144, 999999])
+    return st.one_of(st.none(), st.lists(one, min_size=n, max_size=n))
 
 
 @settings(max_examples=150, deadline=None, derandomize=True,
@@ -74,18 +83,53 @@ def test_no_intermediate_leaves_the_small_int_range(data):
         raise
     n = len(beacons)
     noise = data.draw(st.floats(0.0, 0.2))  # rad
-    for dt, (kind, px, py, raw), mask in data.draw(epochs(n)):
+    for dt, (kind, px, py, raw), mask, age in data.draw(epochs(n)):
         if kind == "point":
             th = [bau(math.atan2(py - by / 65536, px - bx / 65536) + noise * ((v % 2001) - 1000)
                       / 1000) for (bx, by), v in zip(beacons, raw, strict=True)]
         else:
             th = raw  # any int: the module masks it to BAU
         try:
-            ip.epoch(small(dt), [small(v) for v in th], small(mask))
+            ip.epoch(small(dt), [small(v) for v in th], small(mask),
+                     None if age is None else [small(a) for a in age])
         except SmallIntOverflow as err:
             raise AssertionError(f"overflow with beacons {beacons}, R {r}: {err}") from None
         for v in ip.x + ip.P:
             assert -(1 << 30) <= v < (1 << 30)
+
+
+@settings(max_examples=150, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.large_base_example,
+                                 HealthCheck.data_too_large])
+@given(data=st.data())
+def test_the_aligned_update_stays_in_the_small_int_range(data):
+    """The H = [I, −G] path on every epoch: a tracked point, every beacon seen, any ages."""
+    beacons = data.draw(layouts())
+    r = data.draw(covariances())
+    ip = checked(IntPose(beacons, r, data.draw(st.integers(0, 16 << 22)),
+                         data.draw(st.integers(1, 32 << 22)), data.draw(st.sampled_from(
+                             ["inf", "fro"]))))
+    n = len(beacons)
+    px, py = data.draw(COORD), data.draw(COORD)
+    vx, vy = data.draw(st.floats(-40, 40)), data.draw(st.floats(-40, 40))
+    noise = data.draw(st.floats(0.0, 0.05))
+    one = st.sampled_from([0, 1, 999, 7000, 30000, 150000, 262143, 262144])
+    g0 = ip.g_updates
+    for k in range(data.draw(st.integers(2, 10))):
+        dt = data.draw(st.sampled_from([1, 1000, 5000, 20000, 100000]))
+        px += vx * dt * 1e-6
+        py += vy * dt * 1e-6
+        th = [bau(math.atan2(py - by / 65536, px - bx / 65536) + noise * (((k * 7 + i) % 11) - 5)
+                  / 5) for i, (bx, by) in enumerate(beacons)]
+        age = data.draw(st.lists(one, min_size=n, max_size=n))
+        try:
+            ip.epoch(small(dt), [small(v) for v in th], small((1 << n) - 1),
+                     [small(a) for a in age])
+        except SmallIntOverflow as err:
+            raise AssertionError(f"overflow with beacons {beacons}, R {r}: {err}") from None
+        for v in ip.x + ip.P + ip.gm:
+            assert -(1 << 30) <= v < (1 << 30)
+    assume(ip.g_updates > g0)  # the examples that count took the aligned update
 
 
 def test_the_checker_catches_an_overflow():

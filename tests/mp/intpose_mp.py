@@ -22,7 +22,7 @@ MASK30 = (1 << 30) - 1
 
 def digest_of(ip, h):
     vals = [1 if ip.valid else 0, ip.pair_i, ip.pair_j, ip.s, ip.restarts, ip.dropped,
-            ip.clamped] + ip.x + ip.P
+            ip.clamped, ip.g_updates] + ip.x + ip.P
     for v in vals:
         h = (((h << 5) & MASK30) ^ (h >> 25) ^ (v & MASK30)) & MASK30
     return h
@@ -37,7 +37,7 @@ def test_bit_exact_with_cpython():
         ip = _make(case)
         h = 0
         for k, ep in enumerate(case["epochs"]):
-            ip.epoch(ep[0], ep[1], ep[2])
+            ip.epoch(ep[0], ep[1], ep[2], ep[3])
             h = digest_of(ip, h)
             assert h == want[k], "%s: epoch %d differs from CPython" % (name, k)
 
@@ -46,7 +46,7 @@ def test_steady_state_allocates_nothing():
     for name, case, _ in V.CASES:
         ip = _make(case)
         eps = case["epochs"]
-        ip.epoch(eps[0][0], eps[0][1], eps[0][2])  # the first epoch starts the track
+        ip.epoch(eps[0][0], eps[0][1], eps[0][2], eps[0][3])  # the first epoch starts the track
         gc.collect()
         before = gc.mem_alloc()
         n = 0
@@ -54,7 +54,7 @@ def test_steady_state_allocates_nothing():
         try:
             for k in range(1, len(eps)):
                 ep = eps[k]
-                ip.epoch(ep[0], ep[1], ep[2])
+                ip.epoch(ep[0], ep[1], ep[2], ep[3])
                 n += 1
         finally:
             micropython.heap_unlock()
@@ -68,7 +68,7 @@ def test_cost_per_epoch():
     eps = case["epochs"]
     t0 = time.ticks_us()
     for ep in eps:
-        ip.epoch(ep[0], ep[1], ep[2])
+        ip.epoch(ep[0], ep[1], ep[2], ep[3])
     us = time.ticks_diff(time.ticks_us(), t0)
     print("intpose on the WebAssembly port: %d us per epoch (%s, %d epochs)"
           % (us // len(eps), name, len(eps)))

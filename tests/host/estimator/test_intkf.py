@@ -74,9 +74,9 @@ def test_rejects_beacons_beyond_its_range():
         make_estimator("mins-fixed-int", far, 0.01)
 
 
-def test_rejects_align():
-    with pytest.raises(ValueError, match="no align"):
-        make_estimator("mins-fixed-int", PAPER, 0.01, align=True)
+def test_aligns_only_when_asked():
+    assert not make_estimator("mins-fixed-int", PAPER, 0.01)._align
+    assert make_estimator("mins-fixed-int", PAPER, 0.01, align=True)._align
 
 
 def test_cli_study_accepts_the_method(capsys):
@@ -100,7 +100,7 @@ def test_the_daemon_builds_it():
 
 
 def _int_over_float(sigma_deg: float, align: bool) -> float:
-    """Mean position error of mins-fixed-int over mins-fixed (``align`` on or off): one
+    """Mean position error of mins-fixed-int over mins-fixed (both aligned, or neither): one
     bearing per epoch at 150 epochs/s (round-robin, as on the bus), a robot at 5 gu/s on a
     circle, 8 tracks."""
     rng = np.random.default_rng(7)
@@ -110,8 +110,7 @@ def _int_over_float(sigma_deg: float, align: bool) -> float:
     th = bearings_to(truth, PAPER)[:, None, :] + rng.normal(0, sig, (len(t), 8, 3))
     err = {}
     for m in ("mins-fixed", "mins-fixed-int"):
-        kw = {"align": align} if m == "mins-fixed" else {}
-        est = make_estimator(m, PAPER, sig, batch=8, **kw)
+        est = make_estimator(m, PAPER, sig, batch=8, align=align)
         xs = []
         for k, tk in enumerate(t):
             est.observe(float(tk), k % 3, th[k, :, k % 3])
@@ -127,11 +126,12 @@ def test_the_integers_cost_nothing_with_precise_bearings(sigma_deg):
     assert _int_over_float(sigma_deg, align=False) <= 1.05
 
 
-# What the integers do not do: align older bearings to the epoch's time along the track (by
-# design, intkf.py). On asynchronous epochs with precise bearings that is most of the error:
-# 1.03x mins-fixed at 0.2°, 1.44x at 0.05°, 2.68x at 0.02° (session 12). The hostless master
-# aligns with each node's reported rate instead (firmware/hostless.py), not measured here.
-@pytest.mark.xfail(strict=True, reason="session 12: mins-fixed-int 2.68x mins-fixed (align) at "
-                   "σ 0.02° on asynchronous epochs: no align in the integer estimator")
-def test_tracks_like_aligned_mins_fixed_on_asynchronous_epochs():
-    assert _int_over_float(0.02, align=True) <= 1.1
+@pytest.mark.parametrize("sigma_deg", [0.2, 0.02])
+def test_aligned_it_tracks_like_aligned_mins_fixed(sigma_deg):
+    """Both aligned: the hostless master's align (the track's bearing rate × age) and the
+    update's H = [I, −G] (firmware/intpose.py update_g). Session 12: without them the integer
+    estimator was 1.03x aligned mins-fixed at 0.2°, 2.68x at 0.02° (a strict xfail then);
+    with them 1.000x and 0.945x (with the align but H = [I, 0]: 1.011x, 0.970x)."""
+    est = make_estimator("mins-fixed-int", PAPER, math.radians(sigma_deg), batch=1, align=True)
+    assert est._align
+    assert _int_over_float(sigma_deg, align=True) <= 1.05
