@@ -406,9 +406,13 @@ class Commands:
         node.hints += 1
 
     def _arm_slot(self, due):
-        """The slot timer fires slot_irq_lead_us before the reply's write is due (what a
-        hard interrupt takes to reach Python, and some), at once if that has passed."""
-        d = ((due - self._slot_send - self._ticks() + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
+        """The slot timer fires slot_irq_lead_us before the handler's wait is to end (what
+        a hard interrupt takes to reach Python, and some: the wait absorbs its jitter), at
+        once if that has passed. (Until session 12 it fired slot_irq_lead_us before the
+        write, 50 µs before the wait's end: the interrupt came later than that and the wait
+        never waited.)"""
+        d = ((due - self._slot_send - self._irq_send - self._ticks() + TICKS_HALF)
+             & TICKS_MASK) - TICKS_HALF
         d -= self._irq_lead
         self._arm(d if d > 1 else 1, self._irq_cb)
 
