@@ -257,9 +257,6 @@ class IntPose:
         self.x = [0, 0, 0, 0]
         self.P = [0] * 16
         self.gm = [0] * 4           # G (update_g), Q14 s
-        self.gv = [0] * 4           # scratch of _scalar_g: g, k, e
-        self.kv = [0] * 4
-        self.ev = [0] * 4
         self.reset()
 
     def reset(self):
@@ -765,23 +762,49 @@ class IntPose:
         P_LIM and s <= 6.07 P_LIM < 2**30; |k_i s| <= |g_i| (k = g / s, or clamped smaller);
         |k_i g_j| <= sqrt(P_ii P_jj) as in _scalar. Innovation y: z − x_a + lq x_o (the
         aligned fix's −G v̂ + G v̂ cancel at the estimate)."""
+        # every mul(a, b, s) written out in place (the same integers; firmware.build compiles
+        # this module to native code, where a call to mul costs more than its arithmetic)
         P = self.P
         x = self.x
         y = z - x[a]
         if lq:
-            y += mul(x[o], lq, 14)
+            v = x[o]
+            y += ((v >> 15) * lq << 1) + (((v & 32767) * lq + 8192) >> 14)
         if y > Y_MAX or y < -Y_MAX:
             return False
-        g = self.gv
-        for i in range(4):
-            r = 4 * i
-            v = P[r + a] + mul(P[r + 2], h2, 14) + mul(P[r + 3], h3, 14)
-            if lq:
-                v -= mul(P[r + o], lq, 14)
-            g[i] = v
-        s = g[a] + mul(g[2], h2, 14) + mul(g[3], h3, 14) + d
+        v = P[2]
+        w = P[3]
+        g0 = (P[0 + a] + ((v >> 15) * h2 << 1) + (((v & 32767) * h2 + 8192) >> 14)
+              + ((w >> 15) * h3 << 1) + (((w & 32767) * h3 + 8192) >> 14))
+        v = P[6]
+        w = P[7]
+        g1 = (P[4 + a] + ((v >> 15) * h2 << 1) + (((v & 32767) * h2 + 8192) >> 14)
+              + ((w >> 15) * h3 << 1) + (((w & 32767) * h3 + 8192) >> 14))
+        v = P[10]
+        w = P[11]
+        g2 = (P[8 + a] + ((v >> 15) * h2 << 1) + (((v & 32767) * h2 + 8192) >> 14)
+              + ((w >> 15) * h3 << 1) + (((w & 32767) * h3 + 8192) >> 14))
+        v = P[14]
+        w = P[15]
+        g3 = (P[12 + a] + ((v >> 15) * h2 << 1) + (((v & 32767) * h2 + 8192) >> 14)
+              + ((w >> 15) * h3 << 1) + (((w & 32767) * h3 + 8192) >> 14))
         if lq:
-            s -= mul(g[o], lq, 14)
+            v = P[0 + o]
+            g0 -= ((v >> 15) * lq << 1) + (((v & 32767) * lq + 8192) >> 14)
+            v = P[4 + o]
+            g1 -= ((v >> 15) * lq << 1) + (((v & 32767) * lq + 8192) >> 14)
+            v = P[8 + o]
+            g2 -= ((v >> 15) * lq << 1) + (((v & 32767) * lq + 8192) >> 14)
+            v = P[12 + o]
+            g3 -= ((v >> 15) * lq << 1) + (((v & 32767) * lq + 8192) >> 14)
+        ga = g1 if a else g0
+        v = g2
+        w = g3
+        s = (ga + ((v >> 15) * h2 << 1) + (((v & 32767) * h2 + 8192) >> 14)
+             + ((w >> 15) * h3 << 1) + (((w & 32767) * h3 + 8192) >> 14) + d)
+        if lq:
+            v = g1 if o else g0
+            s -= ((v >> 15) * lq << 1) + (((v & 32767) * lq + 8192) >> 14)
         if s < d:
             s = d  # hᵀPh >= 0: rounding only
         sh = 0
@@ -792,26 +815,97 @@ class IntPose:
         while sn < 16384:
             sn <<= 1
             sh -= 1
-        k = self.kv
-        for i in range(4):
-            gi = g[i]
-            if (gi if gi >= 0 else -gi) >> 4 >= s:  # |k| >= 16: clamped
-                k[i] = K_LIM if gi > 0 else -K_LIM
-                self.clamped += 1
-            elif sh >= 0:
-                k[i] = ((((gi >> sh) << 11) // sn) + 1) >> 1
-            else:
-                k[i] = ((((gi << -sh) << 11) // sn) + 1) >> 1
-        for i in range(4):
-            x[i] += mul(y, k[i], 10)
-        e = self.ev
-        for i in range(4):
-            e[i] = mul(s, k[i], 10) - g[i]
-        for i in range(4):
-            ki = k[i]
-            ei = e[i]
-            for jj in range(i, 4):
-                v = P[4 * i + jj] - mul(g[jj], ki, 10) + mul(ei, k[jj], 10)
-                P[4 * i + jj] = v
-                P[4 * jj + i] = v
+        yh = y >> 15
+        yl = y & 32767
+        sh_ = s >> 15
+        sl = s & 32767
+        gi = g0
+        if (gi if gi >= 0 else -gi) >> 4 >= s:  # |k| >= 16: clamped
+            k0 = K_LIM if gi > 0 else -K_LIM
+            self.clamped += 1
+        elif sh >= 0:
+            k0 = ((((gi >> sh) << 11) // sn) + 1) >> 1
+        else:
+            k0 = ((((gi << -sh) << 11) // sn) + 1) >> 1
+        x[0] += (yh * k0 << 5) + ((yl * k0 + 512) >> 10)
+        v = (sh_ * k0 << 5) + ((sl * k0 + 512) >> 10) - gi     # e_0 = k_0 s − g_0
+        e0h = v >> 15
+        e0l = v & 32767
+        gi = g1
+        if (gi if gi >= 0 else -gi) >> 4 >= s:  # |k| >= 16: clamped
+            k1 = K_LIM if gi > 0 else -K_LIM
+            self.clamped += 1
+        elif sh >= 0:
+            k1 = ((((gi >> sh) << 11) // sn) + 1) >> 1
+        else:
+            k1 = ((((gi << -sh) << 11) // sn) + 1) >> 1
+        x[1] += (yh * k1 << 5) + ((yl * k1 + 512) >> 10)
+        v = (sh_ * k1 << 5) + ((sl * k1 + 512) >> 10) - gi     # e_1 = k_1 s − g_1
+        e1h = v >> 15
+        e1l = v & 32767
+        gi = g2
+        if (gi if gi >= 0 else -gi) >> 4 >= s:  # |k| >= 16: clamped
+            k2 = K_LIM if gi > 0 else -K_LIM
+            self.clamped += 1
+        elif sh >= 0:
+            k2 = ((((gi >> sh) << 11) // sn) + 1) >> 1
+        else:
+            k2 = ((((gi << -sh) << 11) // sn) + 1) >> 1
+        x[2] += (yh * k2 << 5) + ((yl * k2 + 512) >> 10)
+        v = (sh_ * k2 << 5) + ((sl * k2 + 512) >> 10) - gi     # e_2 = k_2 s − g_2
+        e2h = v >> 15
+        e2l = v & 32767
+        gi = g3
+        if (gi if gi >= 0 else -gi) >> 4 >= s:  # |k| >= 16: clamped
+            k3 = K_LIM if gi > 0 else -K_LIM
+            self.clamped += 1
+        elif sh >= 0:
+            k3 = ((((gi >> sh) << 11) // sn) + 1) >> 1
+        else:
+            k3 = ((((gi << -sh) << 11) // sn) + 1) >> 1
+        x[3] += (yh * k3 << 5) + ((yl * k3 + 512) >> 10)
+        v = (sh_ * k3 << 5) + ((sl * k3 + 512) >> 10) - gi     # e_3 = k_3 s − g_3
+        e3h = v >> 15
+        e3l = v & 32767
+        # P⁺_ij = P_ij − k_i g_j + e_i k_j (upper triangle; P⁺ is symmetric)
+        v = g0
+        v = (P[0] - (((v >> 15) * k0 << 5) + (((v & 32767) * k0 + 512) >> 10))
+             + (e0h * k0 << 5) + ((e0l * k0 + 512) >> 10))
+        P[0] = v
+        v = g1
+        v = (P[1] - (((v >> 15) * k0 << 5) + (((v & 32767) * k0 + 512) >> 10))
+             + (e0h * k1 << 5) + ((e0l * k1 + 512) >> 10))
+        P[1] = P[4] = v
+        v = g2
+        v = (P[2] - (((v >> 15) * k0 << 5) + (((v & 32767) * k0 + 512) >> 10))
+             + (e0h * k2 << 5) + ((e0l * k2 + 512) >> 10))
+        P[2] = P[8] = v
+        v = g3
+        v = (P[3] - (((v >> 15) * k0 << 5) + (((v & 32767) * k0 + 512) >> 10))
+             + (e0h * k3 << 5) + ((e0l * k3 + 512) >> 10))
+        P[3] = P[12] = v
+        v = g1
+        v = (P[5] - (((v >> 15) * k1 << 5) + (((v & 32767) * k1 + 512) >> 10))
+             + (e1h * k1 << 5) + ((e1l * k1 + 512) >> 10))
+        P[5] = v
+        v = g2
+        v = (P[6] - (((v >> 15) * k1 << 5) + (((v & 32767) * k1 + 512) >> 10))
+             + (e1h * k2 << 5) + ((e1l * k2 + 512) >> 10))
+        P[6] = P[9] = v
+        v = g3
+        v = (P[7] - (((v >> 15) * k1 << 5) + (((v & 32767) * k1 + 512) >> 10))
+             + (e1h * k3 << 5) + ((e1l * k3 + 512) >> 10))
+        P[7] = P[13] = v
+        v = g2
+        v = (P[10] - (((v >> 15) * k2 << 5) + (((v & 32767) * k2 + 512) >> 10))
+             + (e2h * k2 << 5) + ((e2l * k2 + 512) >> 10))
+        P[10] = v
+        v = g3
+        v = (P[11] - (((v >> 15) * k2 << 5) + (((v & 32767) * k2 + 512) >> 10))
+             + (e2h * k3 << 5) + ((e2l * k3 + 512) >> 10))
+        P[11] = P[14] = v
+        v = g3
+        v = (P[15] - (((v >> 15) * k3 << 5) + (((v & 32767) * k3 + 512) >> 10))
+             + (e3h * k3 << 5) + ((e3l * k3 + 512) >> 10))
+        P[15] = v
         return True
