@@ -45,7 +45,9 @@ reply's own. A bearing's lobe time ``t`` + offset is its time on the master.
 Fusion, as the daemon's mins-fixed-int does it (host/daemon/fusion.py): every new bearing
 (``n`` advanced, no Q_NONE/Q_MULTIPLE) is one epoch at its time (never before the last
 epoch): the latest bearing of every beacon measured within ``max_age_us`` (global BAU: the
-stepper angle + the heading), predict, min-S pair fix, Joseph update. A pose goes out once
+stepper angle + the heading; an older one turned to the epoch's time by the track's bearing
+rate, its age to the update), predict, min-S pair fix, Joseph update with H = [I, −G] for the
+turned bearings (firmware/intpose.py; the daemon's mins-fixed). A pose goes out once
 the filter is valid and at least two beacons are live: ``status`` ok (all live) or degraded.
 
 The POSE line has the daemon's fields (host/daemon/sinks.py Pose.to_dict): class, seq, time,

@@ -106,9 +106,13 @@ def test_the_aligned_update_stays_in_the_small_int_range(data):
     """The H = [I, −G] path on every epoch: a tracked point, every beacon seen, any ages."""
     beacons = data.draw(layouts())
     r = data.draw(covariances())
-    ip = checked(IntPose(beacons, r, data.draw(st.integers(0, 16 << 22)),
-                         data.draw(st.integers(1, 32 << 22)), data.draw(st.sampled_from(
-                             ["inf", "fro"]))))
+    try:
+        ip = checked(IntPose(beacons, r, data.draw(st.integers(0, 16 << 22)),
+                             data.draw(st.integers(1, 32 << 22)), data.draw(st.sampled_from(
+                                 ["inf", "fro"]))))
+    except ValueError as err:  # R singular at Q22 precision: refused at setup, not our case
+        assume("singular" not in str(err))
+        raise
     n = len(beacons)
     px, py = data.draw(COORD), data.draw(COORD)
     vx, vy = data.draw(st.floats(-40, 40)), data.draw(st.floats(-40, 40))
