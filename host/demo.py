@@ -54,8 +54,22 @@ def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 10
     return proc.returncode
 
 
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 def _interrupt(signum: int, _frame: object) -> None:
+    """The first stop signal stops the demo; the ones after it are ignored, so a second
+    Ctrl-C, or `make` and `timeout` each passing one on, cannot cut the children's stop short
+    (it used to: a KeyboardInterrupt in the middle of stopping them, with a traceback)."""
+    for sig in _STOP_SIGNALS:
+        # a Python handler that does nothing, not SIG_IGN: a signal already pending when the
+        # handler changes would then be reported as "ignored due to race condition"
+        signal.signal(sig, _ignore)
     raise KeyboardInterrupt
+
+
+def _ignore(signum: int, _frame: object) -> None:
+    """A stop signal while the demo is already stopping."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -78,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         cmd += ["--method", args.method]
     # SIGTERM (`timeout`, a service manager) and SIGHUP (the terminal closed) stop the demo the
     # way Ctrl-C does, so the children it started in their own sessions are stopped too
-    for sig in (signal.SIGTERM, signal.SIGHUP):
+    for sig in _STOP_SIGNALS:
         signal.signal(sig, _interrupt)
     print(f"demo: host-daemon --bus {args.bus} on 127.0.0.1:{port} and {sock}", flush=True)
     # The children run in their own sessions: Ctrl-C reaches only us, and we stop them in order.

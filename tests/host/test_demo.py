@@ -74,8 +74,11 @@ def _stop(p: subprocess.Popen, tmp: str) -> None:
             pass
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, (signal.SIGTERM, signal.SIGINT)],
+                         ids=["SIGINT", "SIGTERM", "SIGTERM then SIGINT"])
 def test_demo_serves_poses_and_a_signal_stops_everything(sig):
+    """Session 12: `timeout 25 make demo` printed a traceback: make and timeout each passed a
+    signal on, and the second interrupted the stop. Now the second is ignored."""
     p = _start()
     try:
         poses, tmp = _poses_then_tmpdir(p, 10)
@@ -85,7 +88,8 @@ def test_demo_serves_poses_and_a_signal_stops_everything(sig):
         assert any(m["status"] in ("ok", "degraded") for m in poses), poses
         assert poses[-1]["seq"] > poses[0]["seq"]
         assert len(_running_with(tmp)) == 2  # the daemon and the client
-        p.send_signal(sig)
+        for one in sig if isinstance(sig, tuple) else (sig,):
+            p.send_signal(one)  # back to back: the second comes while the first is handled
         rc = p.wait(60)
     finally:
         _stop(p, tmp)
