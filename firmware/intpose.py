@@ -48,14 +48,17 @@ and what stops it:
   bounded by 2 P_LIM. A gain is clamped to K_LIM (only ever smaller in magnitude than k*,
   which keeps those bounds, and the Joseph form stays the exact covariance of the gain used,
   and no diagonal entry can grow). An innovation beyond Y_MAX restarts the track from the fix.
+- An aligned fix (epoch's ``age``, session 12) updates with h = e_a − l e_o − G_a v: |G| <=
+  G_LIM = 0.125 s (else the plain update), so |h|_1 <= 2.25, |g_i| <= 2.25 P_LIM and
+  s <= 6.07 P_LIM < 2**30; the ages (< AGE_MAX_US, Q15 s < 2**13) keep G's products < 2**27.
 - Tables and constants are built from integers once (setup may use big ints); the steady
   state uses small ints only and allocates nothing (tested with micropython.heap_lock() on the
   WebAssembly port, whose small ints are 31-bit like the RP2040's, and on the emulated Pico).
   Checked on CPython too: tests/firmware/test_intpose_ranges.py runs every operation on ints
   that fail outside -2**30 .. 2**30 - 1 (hypothesis), tests/bench/intpose_bench.py 10**6
   bearing sets. The largest intermediate seen is 2**29.
-The board's hot path (fix, predict, _scalar) has `mul` written out in place and the update
-unrolled; the comments there give the measured cost.
+The board's hot path (fix, predict, _scalar, _scalar_g) has `mul` written out in place and
+the updates unrolled; the comments there give the measured cost.
 Same inputs give the same integers on CPython and MicroPython: only +, -, *, //, >>, &, and
 comparisons of ints, whose semantics (floor division, arithmetic shift) the two share.
 """
