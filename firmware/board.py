@@ -198,6 +198,8 @@ class Board:
     settle_us: photodiode amplifier settling time after the LED switches.
     rx_guard_us: a UART read is put after a step due within this long (0: never).
     step_pio: STEP/DIR from the PIO step generator (StepGen; rp2 only), else from Python.
+    rx_stamped: read only what the UART's RX-idle interrupt has stamped (the default where
+        the port has UART.IRQ_RXIDLE): every POLL's end is then known to a byte time.
 
     The bus: ``send(frame)`` raises DE, writes the frame into the UART's buffer (it returns
     at once) and arms a one-shot hard timer interrupt for the moment the last stop bit is
@@ -211,7 +213,7 @@ class Board:
                  step_pio=True, slot_first_us=3500, slot_late_us=1000, slot_lead_us=1200,
                  slot_spin_us=250, slot_send_us=0, sample_stride=2, split_passes=False,
                  split_end=False, slot_irq=True, slot_irq_lead_us=250,
-                 slot_irq_send_us=200):
+                 slot_irq_send_us=200, rx_stamped=True):
         import time
 
         import machine
@@ -363,6 +365,19 @@ class Board:
                 irq(handler=self._on_rx_idle, trigger=trig, hard=True)
             except (TypeError, ValueError):  # a port without hard UART interrupts
                 self.rx_idle = None
+        # Stamped reading (firmware.commands): the node reads only bytes an RX-idle stamp has
+        # counted, and never calls UART.any() (on the rp2 port any() moves the PL011's FIFO
+        # into the ring buffer; the receive timeout fires only while bytes sit in the FIFO,
+        # so a loop that looked at the UART just after a frame's last byte left that frame
+        # without a stamp: 9 of 23 POLLs in a run, each then ~1 ms unsure). The port's RX
+        # level interrupt moves at most 23 of 24 bytes, so bytes stay in the FIFO until the
+        # line goes idle, and every frame's end is stamped. rx_lock/rx_unlock hold the
+        # interrupts off while a read and its count are made (the stamp's count is the bytes
+        # read plus any()).
+        self.rx_stamped = bool(rx_stamped) and self.rx_idle is not None
+        if self.rx_stamped:
+            self.rx_lock = machine.disable_irq
+            self.rx_unlock = machine.enable_irq
 
     def _arm_slot(self, d, cb):
         """The slot timer: ``cb(timer)`` from a hard interrupt in ``d`` µs (d >= 1)."""

@@ -141,6 +141,11 @@ class Commands:
         # from the read, so a POLL read a pass late still has its slots on time
         self._rx_idle = getattr(board, "rx_idle", None) if self._byte_us else None
         self._rt_us = getattr(board, "rx_idle_us", 0)
+        # stamped reading (Board.rx_stamped): only the bytes the RX-idle stamps have counted
+        # are read, so each frame read has a stamp at or after its end (_stamped_end)
+        self._st_rd = self._rx_idle if getattr(board, "rx_stamped", False) else None
+        self._lock = getattr(board, "rx_lock", None)
+        self._unlock = getattr(board, "rx_unlock", None)
         self.rx_clear = 0
         self.rx_n = 0
         self._rx_end = 0  # rx_n at the end of the frame being handled
@@ -182,29 +187,53 @@ class Commands:
         # in 100 µs bins (the last: 4 ms or more)
         self.slot_lat = array("i", bytes(4 * 41))
         self.slot_ready = array("i", bytes(4 * 41))
+        # and how uncertain each POLL's end was (``_s_unsure``, 25 µs bins, the last: 1 ms
+        # or more); [41]: POLLs whose end an RX-idle interrupt stamped
+        self.slot_uns = array("i", bytes(4 * 42))
         self.stale = 0  # frames dropped unanswered at start (discard())
 
     # ------------------------------------------------------------------ receive
     def receive(self):
         rd = self.reader
         chunk = self._chunk
+        sr = self._st_rd
         for _ in range(_CHUNKS):
-            n = self._any()
+            if sr is None:
+                n = self._any()
+            else:
+                # the bytes the last stamp counted that are not read yet (a stamp counts the
+                # bytes read plus the UART's own: older than the last read, it counts fewer)
+                j = sr[1] - 1
+                n = (sr[j if j > 2 else 9] - sr[0]) & 0xFFFFF
+                if n >= 0x80000:
+                    return
             if n <= 0:
                 return
             if n > _CHUNK:
                 n = _CHUNK
-            k = self._readinto(chunk, n)  # at most what has arrived: never waits
-            if not k:
-                return
+            st = self._rx_idle
+            r0 = 0
+            if sr is None:
+                k = self._readinto(chunk, n)  # at most what has arrived: never waits
+                if not k:
+                    return
+                if st is not None:
+                    r0 = st[0]
+                    st[0] = (r0 + k) & 0xFFFFF
+            else:
+                # the read and its count with the interrupts held off: a stamp between them
+                # would count these bytes neither as read nor as waiting. The ring buffer
+                # holds all n, so the read does not touch the FIFO
+                s = self._lock()
+                k = self._readinto(chunk, n) or 0
+                r0 = sr[0]
+                sr[0] = (r0 + k) & 0xFFFFF
+                self._unlock(s)
+                if not k:
+                    return
             i = 0
             n0 = self.rx_n
             self.rx_n = n0 + k
-            st = self._rx_idle
-            r0 = 0
-            if st is not None:
-                r0 = st[0]
-                st[0] = (r0 + k) & 0xFFFFF
             while i < k:
                 i = rd.feed(chunk, i, k)
                 if rd.ready:
@@ -325,7 +354,10 @@ class Commands:
         self._s_seq = seq
         u = 0
         bu = self._byte_us
-        if bu:
+        if self._st_rd is not None:
+            t = self._stamped_end(t)
+            u = self._s_unsure
+        elif bu:
             # the POLL's last byte came no earlier than this (the first byte read after the
             # UART was seen empty may have been on the wire already then: one byte less)
             e = self._rx_end - 1
@@ -343,6 +375,7 @@ class Commands:
                 end = (st[j] - self._rt_us) & TICKS_MASK
                 a = ((t - end + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
                 if 0 <= a < 100000:
+                    self.slot_uns[41] += 1
                     t = end
                     e = ((end - bu - lo + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
                     if e > 0:
@@ -351,6 +384,7 @@ class Commands:
             if u < 0:
                 u = 0
         self._s_unsure = u
+        self.slot_uns[u // 25 if u < 1000 else 40] += 1
         due = (t + first + k * slot) & TICKS_MASK
         self._feed()
         self._slot_frame = self._bearing2(seq, due)
@@ -362,6 +396,54 @@ class Commands:
         r = ((self._ticks() - t + TICKS_HALF) & TICKS_MASK) - TICKS_HALF + u
         r = r // 100 if r > 0 else 0
         self.slot_ready[r if r < 40 else 40] += 1
+
+    def _stamped_end(self, t):
+        """When the POLL just read ended, from the RX-idle stamps (stamped reading): the
+        latest it can have ended (returned: the slots are timed from it) and, in _s_unsure,
+        how much earlier it may have. Every byte read was counted by a stamp, so one stamp
+        (time s, count c >= the POLL's end m) came at least rx_idle_us after byte c ended:
+        the POLL ended by s - rx_idle_us - (c - m) byte times. If c == m that stamp's own
+        latency (a byte time allowed) is all that is unsure; else a stamp before it (count
+        c' < m, time s') bounds the end from below: s' + (m - c' - 1) byte times. With
+        neither (the stamps overwritten), the end is unknown: every slot is skipped."""
+        st = self._rx_idle
+        m = self._rx_mark
+        bu = self._byte_us
+        hd = 0x80000  # bytes from the POLL's end to the first stamp past it
+        hs = 0
+        ld = 0x80000  # bytes from the last stamp before it to its end
+        ls = 0
+        for i in range(3, 10, 2):
+            c = st[i]
+            if c < 0:
+                continue  # not used yet
+            d = (c - m) & 0xFFFFF
+            if d < 0x80000:
+                if d < hd:
+                    hd = d
+                    hs = st[i - 1]
+            else:
+                d = 0x100000 - d
+                if d < ld:
+                    ld = d
+                    ls = st[i - 1]
+        if hd == 0x80000:
+            self._s_unsure = 100000
+            return t
+        end = (hs - self._rt_us - hd * bu) & TICKS_MASK
+        a = ((t - end + TICKS_HALF) & TICKS_MASK) - TICKS_HALF
+        if not 0 <= a < 100000:  # a stamp from another time (the clock wrapped)
+            self._s_unsure = 100000
+            return t
+        u = bu if hd == 0 else 100000
+        if ld < 0x80000:
+            v = ((end - ls + TICKS_HALF) & TICKS_MASK) - TICKS_HALF - (ld - 1) * bu
+            if v < u:
+                u = v if v > 0 else 0
+        self._s_unsure = u
+        if hd == 0:
+            self.slot_uns[41] += 1
+        return end
 
     def _hints(self, bcast, seq, p0, p1, t):
         """HINTS (v2): this node's (a, r) if it is named; never answered (SPEC 4.12). Addressed

@@ -177,7 +177,12 @@ def main():
         board.bus_release()
 
 
+NODE = None  # the running node: at the REPL after a Ctrl-C, e.g. NODE.errors()
+
+
 def _run(node, wdt_ms):
+    global NODE
+    NODE = node
     wdt = None
     if wdt_ms:
         from machine import WDT

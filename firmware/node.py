@@ -112,6 +112,10 @@ class Node:
         self.status = StatusLed(board)
         # the clock
         self._any = board.uart.any
+        # stamped reading (firmware.board.Board.rx_stamped): what waits to be read is what
+        # the RX-idle stamps counted, never UART.any() (which would empty the FIFO and so
+        # lose the next stamp)
+        self._st_rd = self.commands._st_rd
         self._receive = self.commands.receive
         self._ticks = board.ticks_us
         self._rx_guard = getattr(board, "rx_guard_us", 0)
@@ -143,7 +147,7 @@ class Node:
     def due_in_us(self):
         """µs after the last poll at which poll() has work next (0: now). Allocation-free."""
         now = self._now
-        if not self._started or self._any():
+        if not self._started or self._waiting():
             return 0
         # ticks_diff written out: the loopback calls this after every poll of every node,
         # and the two calls cost ~10% of a poll there (tests/bench/firmware_bench.py)
@@ -179,7 +183,14 @@ class Node:
                     return  # the slot comes first
         d = self._due
         later = False
-        n = self._any()
+        sr = self._st_rd
+        if sr is None:
+            n = self._any()
+        else:
+            n = sr[1] - 1
+            n = (sr[n if n > 2 else 9] - sr[0]) & 0xFFFFF
+            if n >= 0x80000:
+                n = 0
         if not n:
             cmd = self._cmd
             cmd.rx_clear = now  # SPEC 4.10: a POLL read later ended after this
@@ -277,7 +288,7 @@ class Node:
         reads them before the pass (it leaves them for a step due within rx_guard_us)."""
         if self._cmd.slot_due >= 0:
             return 1
-        if self._any():
+        if self._waiting():
             st = self._cmd._rx_idle
             if st is not None:
                 # only once the line has gone idle after bytes not read yet (the RX-idle
@@ -289,6 +300,15 @@ class Node:
                     return 0
             return ticks_diff(self._ticks() & TICKS_MASK, now) + 2 * self._rx_guard + 1
         return 0
+
+    def _waiting(self):
+        """Bytes wait to be read (as poll() counts them)."""
+        sr = self._st_rd
+        if sr is None:
+            return self._any()
+        n = sr[1] - 1
+        n = (sr[n if n > 2 else 9] - sr[0]) & 0xFFFFF
+        return n if n < 0x80000 else 0
 
     def schedule_now(self, now):
         """Motion has work now (if nothing was scheduled)."""

@@ -248,6 +248,15 @@ class DEPin(SimPin):
         self.value(0)
 
 
+def _irq_off():
+    """machine.disable_irq's stand-in: no interrupts here."""
+    return 0
+
+
+def _irq_on(_state):
+    pass
+
+
 class SimUart:
     """machine.UART as the rp2 port implements it (ports/rp2/machine_uart.c, py/stream.c),
     on the board's virtual clock. Node side: any(), read(n), readinto(buf[, nbytes]),
@@ -625,6 +634,8 @@ class SimBoard(_BoardBase):
     split_end     a sweep's end (the detector's finish) in parts, one a poll (Board's)
     rx_idle       an RX-idle stamp array like firmware.board.Board's (its interrupt is the
                   caller's to emulate: tests set it), so a POLL read late keeps its slots
+    rx_stamped    with rx_idle: stamped reading, as Board's (only what the stamps counted
+                  is read)
     """
 
     def __init__(self, *, seed=0, target=None, full_steps=200, microsteps=8,
@@ -635,7 +646,8 @@ class SimBoard(_BoardBase):
                  settle_us=0, flicker=0.0, flicker_hz=100.0, pwm=0.0, pwm_duty=0.2,
                  pwm_hz=1000.0, adc_us=0, home_bounce_us=0, home_glitch=0.0,
                  sample_stride=1, slot_first_us=0, slot_late_us=0, slot_lead_us=0,
-                 rx_bound=False, rx_idle=False, split_passes=False, split_end=False):
+                 rx_bound=False, rx_idle=False, split_passes=False, split_end=False,
+                 rx_stamped=False):
         rng = _NoiseSource(seed)
         self.sample_stride = int(sample_stride)  # as firmware.board.Board's
         self.slot_first_us = int(slot_first_us)  # POLL timing the loop keeps (Board's)
@@ -650,6 +662,10 @@ class SimBoard(_BoardBase):
             from array import array
 
             self.rx_idle = array("i", (0, 2, 0, -1, 0, -1, 0, -1, 0, -1))
+        self.rx_stamped = bool(rx_stamped) and self.rx_idle is not None
+        if self.rx_stamped:
+            self.rx_lock = _irq_off
+            self.rx_unlock = _irq_on
         spt = full_steps * microsteps
         if start_steps is None:
             start_steps = int(rng.random() * spt) if home else 0

@@ -91,6 +91,12 @@ class Bench:
         """Bytes arriving from the bus now; returns the frames the node sent in reply."""
         n0 = len(self.heard)
         self.board.uart.feed(data)
+        st = self.board.rx_idle
+        if getattr(self.board, "rx_stamped", False):  # the line idle at once: a stamp now
+            i = st[1]
+            st[i] = self.now()
+            st[i + 1] = (st[0] + self.board.uart.any()) & 0xFFFFF
+            st[1] = i + 2 if i < 8 else 2
         self._poll()
         # let the node finish sending (DE drop) without advancing the sweep much
         return self.heard[n0:]
@@ -1185,6 +1191,61 @@ def test_a_poll_read_a_pass_late_skips_its_slots_never_shifts_them():
     b.t += 3000
     b._poll()
     assert len(_slot_replies(b, 10000)) == 1 and b.node.err["slot_late"] == 0
+
+
+def test_stamped_reading_times_every_poll_from_its_rx_idle_stamp():
+    """Board.rx_stamped: the node reads only what an RX-idle stamp counted (UART.any() on the
+    rp2 port empties the FIFO, and a frame whose last byte it took is never stamped), so a
+    POLL read late is timed from its stamp. A stamp that counted bytes past the POLL bounds
+    its end from above; one before it, from below; with no stamp at the POLL's end or past
+    it, every slot is skipped (SPEC 4.10: never shifted onto a neighbour's)."""
+    def run(stamps, delay_us=1500, first=2500, extra=0):
+        b = Bench(addr=5, seed=45, target=_static(1.0), rx_bound=True, rx_idle=True,
+                  rx_stamped=True)
+        assert b.tracking()
+        b.run(100000)
+        b.t += 1
+        b._poll()
+        seq = (b.seq + 1) & 0xFF
+        b.seq = seq
+        wire = encode_frame(M.ADDR_BROADCAST, M.ADDR_HOST, seq, M.POLL, [3000, first, 600, 2, 5])
+        bu = b.board.byte_us
+        t0 = b.t
+        t_end = t0 + len(wire) * bu
+        b.board.uart.feed(wire + bytes(extra))  # extra: zero bytes (frame delimiters) after it
+        b.t = t_end + 200
+        b._poll()
+        assert b.node.commands.slot_due < 0 and b.node.commands._irq_due < 0  # not stamped
+        assert b.board.uart.any() == len(wire) + extra  # so not read
+        st = b.board.rx_idle
+        r0 = st[0]
+        i = 2
+        for dt, nbytes in stamps:  # what Board's interrupt writes
+            st[i] = (b.offset + t_end + dt) & MASK
+            st[i + 1] = (r0 + nbytes) & 0xFFFFF
+            i += 2
+        st[1] = i if i < 10 else 2
+        b.t = t_end + delay_us
+        b._poll()
+        return [t for t, _ in _slot_replies(b, 10000)], b.node.err["slot_late"], t_end, bu
+
+    n = len(encode_frame(M.ADDR_BROADCAST, M.ADDR_HOST, 0, M.POLL, [3000, 2500, 600, 2, 5]))
+    rt = SimBoard(baud=115200).rx_idle_us
+    # the stamp 32 bit times after the last byte (3 µs of latency), then a neighbour's reply's:
+    # both slots on time, from the stamp
+    got, late, t_end, bu = run([(rt + 3, n), (1000, n + 32)], extra=32)
+    assert got == [t_end + 3 + 2500, t_end + 3 + 2500 + 3000] and late == 0, got
+    # the stamp counted 4 bytes past the POLL (no idle line between): the POLL ended 4 byte
+    # times before them at the latest; nothing bounds it from below, so both slots skipped
+    got, late, t_end, bu = run([(rt + 4 * bu + 3, n + 4)], extra=4)
+    assert got == [] and late == 2
+    # ... unless a stamp before the POLL's first byte bounds it: then within late_us, kept
+    got, late, t_end, bu = run([(-n * bu - 20, 0), (rt + 4 * bu + 3, n + 4)], extra=4)
+    assert got == [t_end + 3 + 2500, t_end + 3 + 2500 + 3000] and late == 0, got
+    # the POLL's stamp overwritten by four later ones (all past it): end unknown, skipped
+    got, late, *_ = run([(2000, n + 10), (2500, n + 20), (3000, n + 30), (3500, n + 40)],
+                        delay_us=4000, extra=40)
+    assert got == [] and late == 2
 
 
 def test_a_new_request_cancels_the_slots_left():
