@@ -190,6 +190,13 @@ def _txdone_waits_for_the_shift_register():
     return sys.implementation.name != "micropython" or tuple(v[:2]) >= (1, 24)
 
 
+def slot_late_default(baud):
+    """The PONG's tlate (µs) of a Board with stamped reading and the slot timer: a byte time
+    (the stamp's own latency allowance) + 120 µs (the interrupt's send jitter: p99 37-94 µs,
+    at most 118 on 3 emulated Picos at 230400)."""
+    return (10000000 + baud - 1) // baud + 120
+
+
 class Board:
     """The hardware behind firmware.node.Node, with the same attributes as SimBoard.
 
@@ -210,7 +217,7 @@ class Board:
 
     def __init__(self, pins=None, baud=_DEFAULT_BAUD, full_steps=200, microsteps=8,
                  driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
-                 step_pio=True, slot_first_us=3500, slot_late_us=1000, slot_lead_us=1200,
+                 step_pio=True, slot_first_us=3500, slot_late_us=None, slot_lead_us=1200,
                  slot_spin_us=250, slot_send_us=0, sample_stride=2, split_passes=False,
                  split_end=False, slot_irq=True, slot_irq_lead_us=250,
                  slot_irq_send_us=200, rx_stamped=True):
@@ -249,9 +256,13 @@ class Board:
         # in it). Measured on 3 emulated Picos at 230400 (rp2040_bench.poll_v2, firmware/
         # README.md): taking a POLL costs ~2.6 ms, so at first_us 2000 the node of slot 0
         # answered 33% of its slots, at 3500 58%; a reply started p50 144 µs, p99 986 µs late
-        # (a pass that began before the lead ran over the slot), so late_us stays 1000
+        # (a pass that began before the lead ran over the slot), so late_us was 1000. Since
+        # session 13 the replies go from the slot timer's interrupt and every POLL's end is
+        # stamped (rx_stamped): a reply starts p99 37-94 µs, at most 118 µs after its slot
+        # (3 Picos, 230400, 8 and 16 rounds), and the node counts its lateness from a byte
+        # time before the stamp, so late_us (None) is a byte time + 120 µs: 164 at 230400
         self.slot_first_us = slot_first_us
-        self.slot_late_us = slot_late_us
+        self.slot_late_us = slot_late_us  # (None: set below, once the UART's IRQs are known)
         self.slot_lead_us = slot_lead_us
         # within slot_spin_us of a slot the loop waits for it in a tight loop (a pass in the
         # lead window costs ~100 µs: a reply would start that late), and it calls the send
@@ -378,6 +389,9 @@ class Board:
         if self.rx_stamped:
             self.rx_lock = machine.disable_irq
             self.rx_unlock = machine.enable_irq
+        if self.slot_late_us is None:
+            timed = self.rx_stamped and getattr(self, "arm_slot", None) is not None
+            self.slot_late_us = slot_late_default(baud) if timed else 1000
 
     def _arm_slot(self, d, cb):
         """The slot timer: ``cb(timer)`` from a hard interrupt in ``d`` µs (d >= 1)."""

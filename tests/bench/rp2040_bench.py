@@ -208,6 +208,10 @@ def poll_v2(eng, seconds: float, first_us: int, late_us: int, rounds: int) -> di
             "per_s": {a: v / dur for a, v in replies.items()},
             "new_per_s": {a: len(v) / dur for a, v in seqs.items()},
             "ratio": total / dur / limit, "limit": limit, "slot_us": sched.slot_us,
+            # every slot answered: what the schedule's first_us / late_us leave of the limit
+            "schedule_max": rounds * len(addrs) * 1e6 / (
+                sched.request_bytes * eng.byte_us + sched.first_us
+                + rounds * len(addrs) * sched.slot_us + guard_s(baud) * 1e6) / limit,
             "first_us": sched.first_us, "late_us": sched.late_us,
             "request_bytes": sched.request_bytes,
             "late": (M_pct(late, 50), M_pct(late, 99), max(late) if late else math.nan,
@@ -1011,28 +1015,29 @@ def main() -> int:
     # issue 14: protocol v2 on 3 Picos at 230400, the POLL the daemon makes of their PONG
     import inspect
 
-    from firmware.board import Board
+    from firmware.board import Board, slot_late_default
 
     sig = inspect.signature(Board.__init__).parameters  # what the Pico's PONG says
     first = sig["slot_first_us"].default
-    late = sig["slot_late_us"].default
-    t1 = time.perf_counter()
-    eng = _engine(3, 230400)
-    try:
-        v = poll_v2(eng, _RUN_S, first, late, 1)
-    finally:
-        eng.close()
-    per = ", ".join(f"{a}: {x:.1f}" for a, x in v["per_s"].items())
-    new = ", ".join(f"{a}: {x:.1f}" for a, x in v["new_per_s"].items())
-    print(f"\n3 nodes at 230400, protocol v2 (POLL first_us {v['first_us']}, late_us "
-          f"{v['late_us']}, slot {v['slot_us']} µs, 1 round, {v['polls']} POLLs; "
-          f"{v['seconds']:.2f} emulated s, {time.perf_counter() - t1:.0f} s wall), states "
-          f"{v['states']}")
-    print(f"  BEARING2 replies/s per node {per} (new bearings/s {new}); empty slots "
-          f"{v['empty']}; achieved/wire limit {v['ratio']:.3f} (limit {v['limit']:.0f}/s; "
-          f"target >= 0.85)")
-    print(f"  reply start after its slot's start p50/p99/max µs: {_fmt3(v['late'])}, min "
-          f"{v['late_min']:.0f}; bus {v['counters']}")
+    late = slot_late_default(230400)
+    for rounds in (1, 16):  # the daemon's default, and enough to share the POLL's cost
+        t1 = time.perf_counter()
+        eng = _engine(3, 230400)
+        try:
+            v = poll_v2(eng, _RUN_S, first, late, rounds)
+        finally:
+            eng.close()
+        per = ", ".join(f"{a}: {x:.1f}" for a, x in v["per_s"].items())
+        new = ", ".join(f"{a}: {x:.1f}" for a, x in v["new_per_s"].items())
+        print(f"\n3 nodes at 230400, protocol v2 (POLL first_us {v['first_us']}, late_us "
+              f"{v['late_us']}, slot {v['slot_us']} µs, {rounds} round(s), {v['polls']} "
+              f"POLLs; {v['seconds']:.2f} emulated s, {time.perf_counter() - t1:.0f} s "
+              f"wall), states {v['states']}")
+        print(f"  BEARING2 replies/s per node {per} (new bearings/s {new}); empty slots "
+              f"{v['empty']}; achieved/wire limit {v['ratio']:.3f} (limit {v['limit']:.0f}/s;"
+              f" target >= 0.85; the schedule itself allows {v['schedule_max']:.3f})")
+        print(f"  reply start after its slot's start p50/p99/max µs: {_fmt3(v['late'])}, min "
+              f"{v['late_min']:.0f}; bus {v['counters']}")
     return 0
 
 
