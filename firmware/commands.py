@@ -142,8 +142,14 @@ class Commands:
         self._rx_idle = getattr(board, "rx_idle", None) if self._byte_us else None
         self._rt_us = getattr(board, "rx_idle_us", 0)
         # stamped reading (Board.rx_stamped): only the bytes the RX-idle stamps have counted
-        # are read, so each frame read has a stamp at or after its end (_stamped_end)
-        self._st_rd = self._rx_idle if getattr(board, "rx_stamped", False) else None
+        # are read, so each frame read has a stamp at or after its end (_stamped_end). It
+        # costs a request 32 bit times and its decode (read at once, not as it arrives: a
+        # v1 request's reply p50 1.7 -> 2.6 ms at 115200), so it is on only while the host
+        # polls this node with POLL: from a POLL taken until STAMPED_HOLD_US without one
+        # (Node._slow turns it off)
+        self._st_arr = self._rx_idle if getattr(board, "rx_stamped", False) else None
+        self._st_rd = None
+        self._st_t = 0  # when the last POLL was taken
         self._lock = getattr(board, "rx_lock", None)
         self._unlock = getattr(board, "rx_unlock", None)
         self.rx_clear = 0
@@ -396,6 +402,11 @@ class Commands:
         r = ((self._ticks() - t + TICKS_HALF) & TICKS_MASK) - TICKS_HALF + u
         r = r // 100 if r > 0 else 0
         self.slot_ready[r if r < 40 else 40] += 1
+        if self._st_arr is not None:  # polled with POLL: stamped reading from now on
+            self._st_t = t
+            if self._st_rd is None:
+                self._st_rd = self._st_arr
+                self.node._st_rd = self._st_arr
 
     def _stamped_end(self, t):
         """When the POLL just read ended, from the RX-idle stamps (stamped reading): the

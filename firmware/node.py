@@ -41,6 +41,7 @@ __all__ = ("ERROR_NAMES", "FW_VERSION", "Node")
 LATE_US = const(150)  # a step this late means the loop was held up
 RX_BATCH = const(32)   # bytes that make a read worth a step's delay (rx_guard_us > 0)
 RX_WAIT_US = const(1000)  # the longest a byte waits for a read then (part of T_reply)
+STAMPED_HOLD_US = const(1000000)  # stamped reading stays on this long after a POLL
 FEED_LOW = const(7)  # Node.feed refills once fewer steps than this are queued (of LEAD 8)
 
 
@@ -115,7 +116,7 @@ class Node:
         # stamped reading (firmware.board.Board.rx_stamped): what waits to be read is what
         # the RX-idle stamps counted, never UART.any() (which would empty the FIFO and so
         # lose the next stamp)
-        self._st_rd = self.commands._st_rd
+        self._st_rd = None  # (Commands turns it on with the first POLL, _slow off)
         self._receive = self.commands.receive
         self._ticks = board.ticks_us
         self._rx_guard = getattr(board, "rx_guard_us", 0)
@@ -208,7 +209,16 @@ class Node:
                 d = self._due
             else:
                 if self._rx_since < 0:
-                    self._rx_since = now
+                    if sr is None:
+                        self._rx_since = now
+                    else:
+                        # stamped reading sees bytes only once the line has gone idle: they
+                        # have waited since the first of them came (the stamp less 32 bit
+                        # times and their bytes' time), not since now
+                        j = sr[1] - 2
+                        cmd = self._cmd
+                        self._rx_since = (sr[j if j > 1 else 8] - cmd._rt_us
+                                          - n * cmd._byte_us) & TICKS_MASK
                 later = n >= RX_BATCH or ticks_diff(now, self._rx_since) >= RX_WAIT_US
         # the due checks are ticks_diff(now, due) >= 0 written out: this runs on every
         # poll, and on the hot path a call per check is the one cost the loop can save.
@@ -395,6 +405,10 @@ class Node:
         if ticks_diff(now, nd) >= 0:
             nd = ticks_add(now, SLOT_US)
         self._slow_due = nd
+        cmd = self._cmd
+        if cmd._st_rd is not None and ticks_diff(now, cmd._st_t) > STAMPED_HOLD_US:
+            cmd._st_rd = None  # no POLL for a while: read as bytes come again
+            self._st_rd = None
         self.status.slot(self.state, self.mode == M_SWEEP)
         if self.state == M.ST_BOOT and ticks_diff(now, self._boot_end) >= 0:
             if self.settings["auto_home"]:

@@ -155,6 +155,14 @@ def poll_v2(eng, seconds: float, first_us: int, late_us: int, rounds: int) -> di
     sched = poll_schedule(baud, addrs, rounds, margin_s=late_us * 1e-6, first_s=first_us * 1e-6)
     guard = int(guard_s(baud) * 1e6) + 1
     dec = FrameDecoder()
+    # one POLL before the window: the nodes were brought up with v1 requests, and the first
+    # POLL turns their stamped reading on (firmware/README.md), as it does once in a
+    # daemon's run; its slots may be skipped
+    seq = 0x80
+    data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, seq, m.POLL, sched.payload)
+    eng.host_write(data)
+    eng.advance_to(eng.t + int(len(data) * eng.byte_us) + sched.first_us
+                   + rounds * len(addrs) * sched.slot_us + guard)
     eng.take_host_bytes()
     n0 = len(eng.events)
     t_start = eng.t

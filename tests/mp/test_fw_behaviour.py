@@ -1203,6 +1203,9 @@ def test_stamped_reading_times_every_poll_from_its_rx_idle_stamp():
         b = Bench(addr=5, seed=45, target=_static(1.0), rx_bound=True, rx_idle=True,
                   rx_stamped=True)
         assert b.tracking()
+        assert b.node.commands._st_rd is None  # not polled with POLL yet: reads as bytes come
+        b.send(M.POLL, [3000, 500, 600, 1, 5], dst=M.ADDR_BROADCAST)  # now it is
+        assert b.node.commands._st_rd is not None
         b.run(100000)
         b.t += 1
         b._poll()
@@ -1246,6 +1249,26 @@ def test_stamped_reading_times_every_poll_from_its_rx_idle_stamp():
     got, late, *_ = run([(2000, n + 10), (2500, n + 20), (3000, n + 30), (3500, n + 40)],
                         delay_us=4000, extra=40)
     assert got == [] and late == 2
+
+
+def test_stamped_reading_is_on_only_while_the_host_polls_with_poll():
+    """It costs a request 32 bit times and its decode, so a node the host asks with v1
+    requests reads bytes as they come; a POLL turns stamped reading on, and a second without
+    one turns it off again."""
+    b = Bench(addr=5, seed=46, target=_static(1.0), rx_bound=True, rx_idle=True,
+              rx_stamped=True)
+    assert b.tracking()
+    cmd = b.node.commands
+    b.board.rx_stamped = False  # the Bench's stand-in interrupt off: no stamps from here on
+    assert cmd._st_rd is None
+    assert b.ask(M.GET_BEARING, expect=M.BEARING)  # read without a stamp: v1 as before
+    b.send(M.POLL, [3000, 500, 600, 1, 5], dst=M.ADDR_BROADCAST)
+    assert cmd._st_rd is not None
+    assert b.send(M.STATUS) == []  # no stamp: not read, not answered ...
+    b.run(200000)
+    assert b.heard[-1].kind == M.BEARING2  # (the POLL's slot)
+    b.run(1100000)  # ... until a second with no POLL has turned stamped reading off
+    assert cmd._st_rd is None and b.heard[-1].kind == M.STATUS_REPLY
 
 
 def test_a_new_request_cancels_the_slots_left():
