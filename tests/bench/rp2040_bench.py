@@ -36,6 +36,7 @@ from host.loopback.rp2040.images import missing
 
 NOMINAL_US = 1e6 / 2400
 _RUN_S = float(os.environ.get("OPTILOC_RP2040_BENCH_S", "1.5"))
+SETTLE_S = 3.0  # the longest a run waits for every node to be TRACKING before its window
 # 0: the instrumented loop steps from Python (the firmware before the PIO step generator)
 _STEP_PIO = os.environ.get("OPTILOC_RP2040_STEP_PIO", "1") != "0"
 # 1: the instrumented loop also says what its long passes (> 2 ms) did and which of them the
@@ -79,13 +80,12 @@ def track(eng, seconds: float, foreign: bool = False) -> dict:
     for i, a in enumerate(eng.addresses):
         _hint(probe, eng.world, i, a, link.now)
         link.wait(0.001)
-    n0 = len(eng.events)
-    t_start = eng.t
     seen: dict[int, set[int]] = {a: set() for a in eng.addresses}
     states: dict[int, int] = {}
     k = 0
-    end = eng.t + int(seconds * 1e6)
-    while eng.t < end:
+
+    def one_round() -> None:
+        nonlocal k
         for i, a in enumerate(eng.addresses):
             if k % 5 == 0:
                 _hint(probe, eng.world, i, a, link.now)
@@ -98,6 +98,14 @@ def track(eng, seconds: float, foreign: bool = False) -> dict:
                 if not p[m.F_QUAL] & m.Q_NONE:
                     seen[a].add(p[m.F_MSEQ])
         k += 1
+
+    _settle(eng, one_round, states)
+    seen = {a: set() for a in eng.addresses}
+    n0 = len(eng.events)
+    t_start = eng.t
+    end = eng.t + int(seconds * 1e6)
+    while eng.t < end:
+        one_round()
     dur = (eng.t - t_start) / 1e6
     ev = eng.events[n0:]
     steps = []
@@ -128,6 +136,18 @@ def track(eng, seconds: float, foreign: bool = False) -> dict:
     }
 
 
+def _settle(eng, one_round, states: dict[int, int], limit_s: float = SETTLE_S) -> None:
+    """Before a window: the same traffic (``one_round``) until every node's last reply said
+    TRACKING (a node still acquiring would count its full sweeps against the tracking
+    figures: 0.25 s of node 3's window, session 13), for at most ``limit_s``."""
+    from protocol import messages as m
+
+    end = eng.t + int(limit_s * 1e6)
+    while eng.t < end and not (len(states) == len(eng.addresses) and all(
+            v == m.ST_TRACKING for v in states.values())):
+        one_round()
+
+
 def poll_v2(eng, seconds: float, first_us: int, late_us: int, rounds: int) -> dict:
     """Protocol v2 on the emulated bus: bring the nodes up (home, SCAN, HINT), then a scripted
     host POLLs them back to back for ``seconds`` as the daemon's bus master does (slots from
@@ -155,24 +175,14 @@ def poll_v2(eng, seconds: float, first_us: int, late_us: int, rounds: int) -> di
     sched = poll_schedule(baud, addrs, rounds, margin_s=late_us * 1e-6, first_s=first_us * 1e-6)
     guard = int(guard_s(baud) * 1e6) + 1
     dec = FrameDecoder()
-    # one POLL before the window: the nodes were brought up with v1 requests, and the first
-    # POLL turns their stamped reading on (firmware/README.md), as it does once in a
-    # daemon's run; its slots may be skipped
-    seq = 0x80
-    data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, seq, m.POLL, sched.payload)
-    eng.host_write(data)
-    eng.advance_to(eng.t + int(len(data) * eng.byte_us) + sched.first_us
-                   + rounds * len(addrs) * sched.slot_us + guard)
-    eng.take_host_bytes()
-    n0 = len(eng.events)
-    t_start = eng.t
     replies = {a: 0 for a in addrs}
     seqs: dict[int, set[int]] = {a: set() for a in addrs}
     states: dict[int, int] = {}
     polls = 0
     seq = 0
-    end = eng.t + int(seconds * 1e6)
-    while eng.t < end:
+
+    def one_poll() -> None:
+        nonlocal polls, seq
         if polls % 5 == 4:  # the HINTs, as the daemon sends them between POLLs
             pl: list[int] = []
             for i, a in enumerate(addrs):
@@ -194,6 +204,20 @@ def poll_v2(eng, seconds: float, first_us: int, late_us: int, rounds: int) -> di
                 states[f.src] = p[m.B2_STATE]
                 if not p[m.B2_QUAL] & m.Q_NONE:
                     seqs[f.src].add(p[m.B2_MSEQ])
+
+    # before the window: one POLL (the nodes were brought up with v1 requests, and the
+    # first POLL turns their stamped reading on, firmware/README.md, as it does once in a
+    # daemon's run: its slots may be skipped), then POLLs until every node is TRACKING
+    one_poll()
+    _settle(eng, one_poll, states)
+    replies = {a: 0 for a in addrs}
+    seqs = {a: set() for a in addrs}
+    polls = 0
+    n0 = len(eng.events)
+    t_start = eng.t
+    end = eng.t + int(seconds * 1e6)
+    while eng.t < end:
+        one_poll()
     dur = (eng.t - t_start) / 1e6
     ev = eng.events[n0:]
     # each POLL's end, then each node's first byte after it, against its slots' starts
