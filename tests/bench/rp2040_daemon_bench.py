@@ -41,6 +41,9 @@ TARGET_HZ = 40.0
 TARGET_RATIO = 1.2
 
 
+BUS_EXTRA: dict[str, Any] = {}  # --poll-rounds / --slot-margin-us: more bus.* settings
+
+
 def _config(url: str, method: str, rate: float, sigma_deg: float | None) -> Any:
     from host.daemon.config import load_config
     from host.loopback.config import DEFAULT_SPEED
@@ -50,7 +53,7 @@ def _config(url: str, method: str, rate: float, sigma_deg: float | None) -> Any:
     cfg = load_config(None, {"bus.url": url, "server.listen": "127.0.0.1:0", "server.unix": "",
                              "estimator.method": method, "log_level": "error",
                              "bus.reprobe_min_s": 0.1, "bus.reprobe_max_s": 0.5,
-                             "bus.rate_hz": rate})
+                             "bus.rate_hz": rate, **BUS_EXTRA})
     if sigma_deg is not None:
         cfg = replace(cfg, beacons=tuple(replace(b, sigma_rad=math.radians(sigma_deg))
                                          for b in cfg.beacons))
@@ -128,7 +131,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=60.0, help="polls per node per second")
     ap.add_argument("--max-bringup", type=float, default=20.0,
                     help="emulated s allowed for every node to deliver bearings")
+    ap.add_argument("--poll-rounds", type=int, default=None,
+                    help="bus.poll_rounds (protocol v2: bearings per node per POLL)")
+    ap.add_argument("--slot-margin-us", type=float, default=None, help="bus.slot_margin_us")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    if a.poll_rounds is not None:
+        BUS_EXTRA["bus.poll_rounds"] = a.poll_rounds
+    if a.slot_margin_us is not None:
+        BUS_EXTRA["bus.slot_margin_us"] = a.slot_margin_us
     from host.loopback.rp2040.images import missing
 
     why = missing()
