@@ -123,6 +123,7 @@ class Commands:
         # a request's decode and reply hold the loop for milliseconds on the Pico: the step
         # queue is topped up inside them (Node.feed), so the motor does not run dry
         self._feed = node.feed
+        self._waiting = node._waiting
         # what the board's timing needs of a POLL (SPEC 4.1 PONG tfirst/tlate): 0 on boards
         # whose loop is instant (SimBoard), measured on the emulated Pico (firmware/board.py)
         self._tfirst = getattr(board, "slot_first_us", 0)
@@ -204,15 +205,8 @@ class Commands:
         chunk = self._chunk
         sr = self._st_rd
         for _ in range(_CHUNKS):
-            if sr is None:
-                n = self._any()
-            else:
-                # the bytes the last stamp counted that are not read yet (a stamp counts the
-                # bytes read plus the UART's own: older than the last read, it counts fewer)
-                j = sr[1] - 1
-                n = (sr[j if j > 2 else 9] - sr[0]) & 0xFFFFF
-                if n >= 0x80000:
-                    return
+            # stamped reading: the bytes the last stamp counted, not read yet (Node._waiting)
+            n = self._any() if sr is None else self._waiting()
             if n <= 0:
                 return
             if n > _CHUNK:

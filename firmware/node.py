@@ -187,7 +187,7 @@ class Node:
         sr = self._st_rd
         if sr is None:
             n = self._any()
-        else:
+        else:  # Node._waiting written out (this runs every pass)
             n = sr[1] - 1
             n = (sr[n if n > 2 else 9] - sr[0]) & 0xFFFFF
             if n >= 0x80000:
@@ -312,7 +312,9 @@ class Node:
         return 0
 
     def _waiting(self):
-        """Bytes wait to be read (as poll() counts them)."""
+        """Bytes wait to be read (as poll() counts them): with stamped reading, those the
+        last RX-idle stamp counted less those read (a stamp counts the bytes read plus the
+        UART's own; one older than the last read counts fewer: 0)."""
         sr = self._st_rd
         if sr is None:
             return self._any()

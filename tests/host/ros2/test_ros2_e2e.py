@@ -84,7 +84,7 @@ def _cfg(domain: int, ns: str = ""):
                               "ros2.domain_id": domain, "ros2.namespace": ns or None})
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(300)
 async def test_every_pose_of_a_30s_run_reaches_a_humble_subscriber_in_order(tmp_path):
     domain = _domain(1)
     cfg = _cfg(domain)
@@ -99,9 +99,12 @@ async def test_every_pose_of_a_30s_run_reaches_a_humble_subscriber_in_order(tmp_
         host, port = daemon.server.tcp_address
         watch.task = asyncio.create_task(watch.run(host, port))
         await _wait_line(sub.stderr, "matched", 30)
-        # every pose from the first one on: the subscriber matched before any pose existed
+        # every pose from the first one on: the subscriber matched before any pose existed.
+        # 30 s of fresh poses take 30 s of wall clock; on a 2-core machine running 4 other
+        # emulation jobs the loopback fell 9.5 s behind real time, its nodes went offline
+        # and fresh poses stopped for a while (26 s of them in 90 s, session 13): 200 s
         loop = asyncio.get_running_loop()
-        t_end = loop.time() + 90
+        t_end = loop.time() + 200
         while loop.time() < t_end:
             fresh = [p for p in watch.poses if p["status"] != "stale"]
             if fresh and fresh[-1]["time"] - fresh[0]["time"] >= RUN_S:
