@@ -399,8 +399,14 @@ class Commands:
         if self._st_arr is not None:  # polled with POLL: stamped reading from now on
             self._st_t = t
             if self._st_rd is None:
-                self._st_rd = self._st_arr
-                self.node._st_rd = self._st_arr
+                self.stamped(True)
+
+    def stamped(self, on):
+        """Stamped reading on or off, here and in the node's copy (Node.poll reads it every
+        pass); on a board without it, off whatever is asked."""
+        arr = self._st_arr if on else None
+        self._st_rd = arr
+        self.node._st_rd = arr
 
     def _stamped_end(self, t):
         """When the POLL just read ended, from the RX-idle stamps (stamped reading): the

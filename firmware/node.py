@@ -409,8 +409,7 @@ class Node:
         self._slow_due = nd
         cmd = self._cmd
         if cmd._st_rd is not None and ticks_diff(now, cmd._st_t) > STAMPED_HOLD_US:
-            cmd._st_rd = None  # no POLL for a while: read as bytes come again
-            self._st_rd = None
+            cmd.stamped(False)  # no POLL for a while: read as bytes come again
         self.status.slot(self.state, self.mode == M_SWEEP)
         if self.state == M.ST_BOOT and ticks_diff(now, self._boot_end) >= 0:
             if self.settings["auto_home"]:
