@@ -41,10 +41,8 @@ TARGET_HZ = 40.0
 TARGET_RATIO = 1.2
 
 
-BUS_EXTRA: dict[str, Any] = {}  # --poll-rounds / --slot-margin-us: more bus.* settings
-
-
-def _config(url: str, method: str, rate: float, sigma_deg: float | None) -> Any:
+def _config(url: str, method: str, rate: float, sigma_deg: float | None,
+            bus: dict[str, Any] | None = None) -> Any:
     from host.daemon.config import load_config
     from host.loopback.config import DEFAULT_SPEED
     from host.scene import DEFAULT_PATH, parse_path
@@ -53,7 +51,7 @@ def _config(url: str, method: str, rate: float, sigma_deg: float | None) -> Any:
     cfg = load_config(None, {"bus.url": url, "server.listen": "127.0.0.1:0", "server.unix": "",
                              "estimator.method": method, "log_level": "error",
                              "bus.reprobe_min_s": 0.1, "bus.reprobe_max_s": 0.5,
-                             "bus.rate_hz": rate, **BUS_EXTRA})
+                             "bus.rate_hz": rate, **(bus or {})})
     if sigma_deg is not None:
         cfg = replace(cfg, beacons=tuple(replace(b, sigma_rad=math.radians(sigma_deg))
                                          for b in cfg.beacons))
@@ -64,9 +62,9 @@ def _config(url: str, method: str, rate: float, sigma_deg: float | None) -> Any:
 
 
 def measure(url: str, method: str, seconds: float, max_bringup: float, rate: float,
-            sigma_deg: float | None = None) -> dict:
+            sigma_deg: float | None = None, bus: dict[str, Any] | None = None) -> dict:
     """Bring the nodes up, then measure a window of ``seconds`` emulated seconds."""
-    cfg = _config(url, method, rate, sigma_deg)
+    cfg = _config(url, method, rate, sigma_deg, bus)
     w_start = time.monotonic()
 
     async def body(d, sink, loop):
@@ -135,10 +133,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="bus.poll_rounds (protocol v2: bearings per node per POLL)")
     ap.add_argument("--slot-margin-us", type=float, default=None, help="bus.slot_margin_us")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    bus: dict[str, Any] = {}  # more bus.* settings, for every run below
     if a.poll_rounds is not None:
-        BUS_EXTRA["bus.poll_rounds"] = a.poll_rounds
+        bus["bus.poll_rounds"] = a.poll_rounds
     if a.slot_margin_us is not None:
-        BUS_EXTRA["bus.slot_margin_us"] = a.slot_margin_us
+        bus["bus.slot_margin_us"] = a.slot_margin_us
     from host.loopback.rp2040.images import missing
 
     why = missing()
@@ -149,18 +148,18 @@ def main(argv: list[str] | None = None) -> int:
 
     for baud in [int(b) for b in a.bauds.split(",") if b.strip()]:
         sim_url = f"sim://?nodes=3&seed=1&baud={baud}&time_scale=1"
-        cal = measure(sim_url, a.method, a.seconds, a.max_bringup, a.rate)
+        cal = measure(sim_url, a.method, a.seconds, a.max_bringup, a.rate, bus=bus)
         sigma_cfg = None
         if cal["up"] and cal["sigma_deg"]:
             sigma_cfg = float(np.sqrt(np.mean(np.square(list(cal["sigma_deg"].values())))))
             print(f"calibration on SimBoard, {baud} baud: bearing noise {sigma_cfg:.4f} deg; the "
                   f"daemon is configured with it in both runs below", flush=True)
         sil = measure(f"sim://?nodes=3&seed=1&rp2040=1&baud={baud}", a.method, a.seconds,
-                      a.max_bringup, a.rate, sigma_cfg)
+                      a.max_bringup, a.rate, sigma_cfg, bus)
         print(_line(f"emulated Picos, {baud} baud", sil), flush=True)
         if not sil["up"]:
             continue
-        ref = measure(sim_url, a.method, a.seconds, a.max_bringup, a.rate, sigma_cfg)
+        ref = measure(sim_url, a.method, a.seconds, a.max_bringup, a.rate, sigma_cfg, bus)
         print(_line(f"SimBoard (CPython loopback, same clock mechanism), {baud} baud", ref),
               flush=True)
         hz = float(np.mean(list(sil["hz"].values())))
