@@ -63,7 +63,7 @@ from host.daemon.sinks import RX, TX, Sink
 from host.daemon.wirelimit import PollSchedule, poll_schedule
 from host.errors import LinkError, NodeError, NodeTimeout
 from protocol import messages as m
-from protocol.frames import encode_frame
+from protocol.frames import CRC_LEN, HEADER_LEN, MAX_BODY, encode_frame, packb
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +74,10 @@ REPLY_ALLOWANCE = 64  # bytes of reply assumed when sizing a request's timeout
 HOMING_CHECK_S = 0.05
 SEARCH_HINT_S = 0.05  # HINT period for a node that is SCANNING or LOST
 HINT_BYTES = 24  # about the wire length of a HINT request
+# HINTS: the room a frame's body has for the ints (the array's header takes at most 3 bytes)
+# and how many nodes a frame usually carries (its time on the wire, for the hints' time)
+HINTS_ROOM = MAX_BODY - HEADER_LEN - CRC_LEN - 3
+HINTS_PER_FRAME_TYPICAL = 24
 #: T_guard (protocol/SPEC.md): the host's quiet time before its next request, after a reply's
 #: last byte or a reply timeout: at least GUARD_BYTES byte times and at least GUARD_MIN_S.
 GUARD_BYTES = 2
@@ -737,30 +741,49 @@ class BusMaster:
         _expire(fut)
 
     async def _hints(self, nodes: list[NodeLink]) -> None:
-        """One HINTS broadcast (v2, never answered) for ``nodes``: the line is then quiet
-        for the frame's own time plus the guard."""
+        """HINTS broadcasts (v2, never answered) for ``nodes``, as many frames as their
+        encoded size needs: a node's three ints take 3 to 12 bytes (MessagePack's shortest
+        form: a fast-turning or far-round hint takes 5-byte ints), so 40 nodes can need 2
+        frames of the 250-byte body. The line is quiet for each frame's own time plus the
+        guard."""
+        i = 0
+        while i < len(nodes):
+            i = await self._hints_frame(nodes, i)
+
+    async def _hints_frame(self, nodes: list[NodeLink], i: int) -> int:
+        """One HINTS frame for ``nodes[i:]``, as many as fit in its body; returns the index
+        of the first node left for the next frame."""
         assert self.hint_source is not None
         await self._guard()
         now_mono = self._mono()
         bt = self.backend.byte_time_s
         # each node takes its hint when the frame's last byte arrives (~10 bytes per node)
-        t = self.clock.from_mono(now_mono) + (8 + 10 * len(nodes)) * bt
+        k = min(len(nodes) - i, HINTS_PER_FRAME_TYPICAL)
+        t = self.clock.from_mono(now_mono) + (8 + 10 * k) * bt
         payload: list[int] = []
-        for n in nodes:
-            n.last_hint = now_mono
+        room = HINTS_ROOM
+        while i < len(nodes) and len(payload) < m.H_STRIDE * m.HINTS_MAX_NODES:
+            n = nodes[i]
             h = self.hint_source(n.index, t)
-            if h is None:
-                continue
-            theta, rate = h
-            payload += [n.address, rad_to_bau(theta - n.beacon.heading_rad),
-                        int(round(rate / BAU_TO_RAD))]
-            n.stats.hints += 1
-        if not payload:
-            return
-        data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, self._next_seq(), m.HINTS, payload)
-        self._send(data)
-        self.hints_sent += 1
-        self._quiet_until = now_mono + len(data) * bt + self.guard_s
+            if h is not None:
+                theta, rate = h
+                three = [n.address, rad_to_bau(theta - n.beacon.heading_rad),
+                         int(round(rate / BAU_TO_RAD))]
+                size = sum(len(packb(v)) for v in three)
+                if size > room:
+                    break  # the next frame's first
+                room -= size
+                payload += three
+                n.stats.hints += 1
+            n.last_hint = now_mono
+            i += 1
+        if payload:
+            data = encode_frame(m.ADDR_BROADCAST, m.ADDR_HOST, self._next_seq(), m.HINTS,
+                                payload)
+            self._send(data)
+            self.hints_sent += 1
+            self._quiet_until = now_mono + len(data) * bt + self.guard_s
+        return i
 
     def _cycle_reply(self, reply: Reply) -> None:
         """A BEARING2 in its slot: to the estimator now, not at the POLL's end."""

@@ -432,6 +432,54 @@ async def test_a_polls_timer_lets_the_loop_read_a_batched_port_first():
         os.close(w)
 
 
+async def test_hints_for_many_nodes_are_split_by_their_encoded_size():
+    """32 tracking nodes whose hints all take MessagePack's widest ints (a 2-byte address, a
+    5-byte angle and rate: 12 bytes a node, 384 for all) go out in as many HINTS frames as
+    the 250-byte body needs, each node's hint once, in order (the bus master raised
+    FrameTooLong and stopped at 312 bytes before)."""
+    from types import SimpleNamespace
+
+    from host.daemon.buscore import BAU_TO_RAD
+    from host.daemon.busmaster import BusMaster
+    from protocol.frames import MAX_BODY, decode_frame
+
+    sent: list[bytes] = []
+
+    async def guard():
+        return None
+
+    bm = BusMaster.__new__(BusMaster)
+    bm.hint_source = lambda i, t: (3.0 + 0.001 * i, -(1 << 20) * BAU_TO_RAD - i * BAU_TO_RAD)
+    bm._guard = guard
+    bm._mono = lambda: 5.0
+    bm.backend = SimpleNamespace(byte_time_s=10 / 230400)
+    bm.clock = SimpleNamespace(from_mono=lambda t: t)
+    bm._seq = 0
+
+    def next_seq():
+        bm._seq += 1
+        return bm._seq
+
+    bm._next_seq = next_seq
+    bm._send = sent.append
+    bm.hints_sent = 0
+    bm.guard_s = 1e-4
+    bm._quiet_until = 0.0
+    nodes = [SimpleNamespace(index=i, address=200 + i, beacon=SimpleNamespace(heading_rad=0.0),
+                             stats=SimpleNamespace(hints=0), last_hint=0.0) for i in range(32)]
+    await bm._hints(nodes)
+    frames = [decode_frame(w) for w in sent]
+    assert len(frames) == 2 and bm.hints_sent == 2
+    got = []
+    for w, f in zip(sent, frames, strict=True):
+        assert f.kind == m.HINTS and f.dst == m.ADDR_BROADCAST
+        assert len(w) - 2 <= MAX_BODY  # wire = COBS(body) + delimiter: body <= 250
+        got += [f.payload[j:j + 3] for j in range(0, len(f.payload), 3)]
+    assert [g[0] for g in got] == [200 + i for i in range(32)]
+    assert all(g[1] >= 1 << 16 and g[2] == -(1 << 20) - i for i, g in enumerate(got))
+    assert all(n.stats.hints == 1 and n.last_hint == 5.0 for n in nodes)
+
+
 def test_a_v2_session_records_and_replays_from_its_bus_bytes(tmp_path):
     """POLL and BEARING2 on the recording's /bus/frames replay through the same core: the
     replay's bearings and poses are the live ones (v1 recordings replay as before:
