@@ -13,8 +13,10 @@ request -> reply (last stop bit of the request to the first start bit of the rep
 DE release after the reply's last stop bit (p50/p99/max); bearings/s per node (one node alone,
 3 nodes at 115200 and 230400, a host polling GET_BEARING round robin with a HINT every 5th
 poll); free heap over the instrumented run (its slope) and the worst gc.collect() pause; the
-instrumented loop's TRACKING under micropython.heap_lock() (how long, and where it allocated
-if it did).
+instrumented loop from SCANNING on under micropython.heap_lock() (how long, and where it
+allocated if it did; the free heap is sampled only before: gc.mem_free() holds the loop ~8 ms,
+longer than the queued steps last, so a sample while the motor sweeps is an underrun the bench
+itself makes).
 Targets: no step delayed > 50 µs by UART traffic; DE released <= 1 byte time after the last
 stop bit; request -> reply p99 <= 2 ms; >= 40 bearings/s per node for 3 nodes at 230400.
 Issue 13: steps from the PIO step generator (the harness's PIO timing model): no underrun,
@@ -301,7 +303,7 @@ work = array('l', bytes(4 * 8))
 hk = 0
 lock = array('l', [-1, 0, -1])  # heap_lock: from (µs into the run), until, MemoryError at
 lock_err = None
-TRK = 4  # ST_TRACKING: the heap is locked from the first poll in TRACKING to the end
+LOCK_FROM = 3  # ST_SCANNING: the heap is locked from the first poll in SCANNING or later
 gc.collect()
 tk = time.ticks_us
 td = time.ticks_diff
@@ -329,7 +331,7 @@ while True:
     if el > DUR:
         break
     w = n.due_in_us()
-    if lock[0] < 0 and n.state == TRK:
+    if lock[0] < 0 and n.state >= LOCK_FROM:
         lock[0] = el
         micropython.heap_lock()
     if DIAG:
@@ -383,9 +385,11 @@ while True:
     if el >= nxt and hk < 64 and (HEAP_ALL or lock[0] < 0):
         # gc.mem_free() walks the heap's table and held the loop ~8 ms between two polls, longer
         # than the 8 queued steps last: every TRACKING underrun this bench counted (15-17 a
-        # run) followed such a gap, and none is left without it. So it is sampled only until
-        # the heap is locked (from then on any allocation raises MemoryError: the stronger
-        # check), and once after the loop; HEAP_ALL (poll_costs(heap_all=True): the
+        # run) followed such a gap, and none is left without it; the 2 SCANNING underruns of
+        # sessions 12-13 were two samples before a TRACKING lock (8.6 ms since the tick before,
+        # the polls around them short). So it is sampled only until the heap is locked, at
+        # the first SCANNING poll (from then on any allocation raises MemoryError: the
+        # stronger check), and once after the loop; HEAP_ALL (poll_costs(heap_all=True): the
         # allocation test, which counts no underruns) samples all the way
         heap[hk] = gc.mem_free()
         hk += 1
@@ -999,13 +1003,14 @@ def main() -> int:
     if "lock" in pc:
         a, b, at = pc["lock"]
         if a < 0:
-            print("heap_lock in TRACKING: never TRACKING in the instrumented run")
+            print("heap_lock from SCANNING: never SCANNING in the instrumented run")
         elif at < 0:
-            print(f"heap_lock in TRACKING on the rp2 port (Board: PIO steps, UART IRQ, ADC; the "
-                  f"host's STATUS, HINT, GET_BEARING and the neighbours' frames): "
+            print(f"heap_lock from SCANNING through TRACKING on the rp2 port (Board: PIO "
+                  f"steps, UART IRQ, ADC; the host's STATUS, HINT, GET_BEARING and the "
+                  f"neighbours' frames): "
                   f"{(b - a) / 1e6:.2f} emulated s locked, no allocation")
         else:
-            print(f"heap_lock in TRACKING: MemoryError {(at - a) / 1e6:.2f} emulated s after the "
+            print(f"heap_lock from SCANNING: MemoryError {(at - a) / 1e6:.2f} emulated s after the "
                   f"lock: an allocation in the steady state\n{pc.get('lock_trace', '')}")
     sc = step_costs()
     print(f"one step, µs a call (native; an empty Python call costs {sc['empty']:.0f}): planner "
