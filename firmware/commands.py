@@ -24,7 +24,7 @@ BEARING's ``now`` when the reply is written (SPEC 4.7, 7).
 
 from array import array
 
-from firmware.pack import bearing2, put_kv, put_raw
+from firmware.pack import bearing2, map_ints, put_kv, put_raw
 from firmware.wire import (
     INT_HUGE,
     INT_OK,
@@ -47,6 +47,13 @@ RATE_LIMIT = const(8388608)  # HINT rate limit, BAU/s (half a turn per second)
 _CHUNK = const(64)           # bytes read per readinto
 _CHUNKS = const(8)           # chunks per poll at most (512 bytes); the rest waits a poll
 _B2_BODY = const(32)  # a BEARING2's body: 5 + 24 + 2 bytes at most (SPEC 4.11), and a spare
+# a request's payload starts after its 5-byte header: the handlers take its end only. Four
+# arguments, not five: a call through a stored bound method with more than four arguments
+# makes MicroPython (py/objboundmeth.c) take the arguments' array from the heap, and on the
+# Pico that gc_alloc's search of the heap cost ~450 µs a request (a GET_BEARING's handling
+# 861 -> 406 µs; under heap_lock it falls back to the C stack, so no allocation test saw it)
+_P0 = const(5)
+_R_BODY = const(64)  # a BEARING's or an ACK's body: 5 + 1 + 8 keys of 4 bytes and ints of 5 + 2
 
 _K_HINT = encode_keys((M.F_ANGLE, M.F_RATE))
 _K_SYNC = encode_keys((M.F_HOST_TIME,))
@@ -58,15 +65,10 @@ _CONFIG_NAMES = ("sector", "speed", "accel", "thr", "lostk")
 # a FrameWriter put_* call costs hundreds of µs: put_key("a") ~400 µs, a str walked char by
 # char; a BEARING reply through put_raw/put_int took milliseconds): a key and its int are one
 # call. A map's header byte goes in front of its first key.
-_B_HEAD = bytes((0x88,)) + packb(M.F_ANGLE)  # a map of 8 (fixmap 0x88) and its first key
-_B_TIME = packb(M.F_TIME)
-_B_NOW = packb(M.F_NOW)
-_B_AMP = packb(M.F_AMP)
-_B_WIDTH = packb(M.F_WIDTH)
-_B_QUAL = packb(M.F_QUAL)
-_B_MSEQ = packb(M.F_MSEQ)
-_B_STATE = packb(M.F_STATE)
-_S_HEAD = bytes((0x81,)) + packb(M.F_STATE)  # the ACKs: {st: state}
+# a BEARING's keys back to back, in its ints' order (Commands._reply_bearing, map_ints)
+_B_KEYS = b"".join(packb(k) for k in (M.F_ANGLE, M.F_TIME, M.F_NOW, M.F_AMP, M.F_WIDTH,
+                                      M.F_QUAL, M.F_MSEQ, M.F_STATE))
+_S_KEYS = packb(M.F_STATE)  # the ACKs: {st: state}
 _ST_HEAD = bytes((0x84,)) + packb(M.F_STATE)  # STATUS: a map of 4, its first key
 _ST_UP = packb(M.F_UPTIME)
 _ST_ERR = packb(M.F_ERRORS)
@@ -114,6 +116,17 @@ class Commands:
         mv = memoryview(self._b2_wire)
         self._b2_views = [mv[:i] for i in range(_B2_BODY + 3)]
         self._slot_frame = None
+        # a BEARING's or an ACK's reply, built in place (map_ints) and ended with end_frame:
+        # two calls of machine code on the Pico, not FrameWriter's bytecode (begin, eight
+        # put_kv, finish: ~1 ms there); the header preset but its seq and kind
+        self._r_body = bytearray(_R_BODY)
+        self._r_body[0] = M.PROTOCOL_VERSION
+        self._r_body[1] = M.ADDR_HOST
+        self._r_body[2] = node.address
+        self._r_sc = array("i", bytes(4 * 8))
+        self._r_wire = bytearray(_R_BODY + 4)
+        mv = memoryview(self._r_wire)
+        self._r_views = [mv[:i] for i in range(_R_BODY + 5)]
         self._poll_out = array("i", bytes(4 * 5))  # a POLL's slot, first, late, rounds, count
         self._chunk = bytearray(_CHUNK)
         uart = board.uart
@@ -159,8 +172,9 @@ class Commands:
         self._rx_mark = 0  # bytes received (mod 2**20) up to that frame's end
         self._s_unsure = 0  # µs the last POLL may have ended before it was read
         self._address = node.address
-        # kind -> handler(bcast, seq, p0, p1, t); None: unknown kind. The three queries
-        # (no fields, a reply that reports) share one handler and a table of replies.
+        # kind -> handler(bcast, seq, p1, t) (p1: the payload's end; four arguments: _P0);
+        # None: unknown kind. The three queries (no fields, a reply that reports) share one
+        # handler and a table of replies.
         q = self._query
         self._pmax = node.settings["proto_max"]
         self._table = [None, q, q, self._config, self._home, self._scan, self._hint, q,
@@ -303,12 +317,12 @@ class Commands:
         if h is None:
             self._error(bcast, seq, kind, M.E_UNKNOWN_KIND, "unknown kind", "kind")
         else:
-            h(bcast, seq, 5, rd.size - 2, t)
+            h(bcast, seq, rd.size - 2, t)
 
     def _plain_map(self, p0, p1):
         """True if the payload is a map of scalars (fields the kind does not use ignored)."""
         mp = self._map
-        n = mp.begin(self.reader.body, p0, p1)
+        n = mp.begin(self.reader.body, _P0, p1)
         if n < 0:
             return False
         for _ in range(n):
@@ -317,15 +331,15 @@ class Commands:
         return mp.done()
 
     # ------------------------------------------------------------------ commands
-    def _query(self, bcast, seq, p0, p1, t):
+    def _query(self, bcast, seq, p1, t):
         """PING, STATUS, GET_BEARING: no fields (extra scalars ignored), one report back."""
         kind = self._kind
-        if not self._plain_map(p0, p1):
+        if not self._plain_map(_P0, p1):
             self._bad_field(bcast, seq, kind)
         elif not bcast:
             self._replies[kind](seq)
 
-    def _poll(self, bcast, seq, p0, p1, t):
+    def _poll(self, bcast, seq, p1, t):
         """POLL (v2): find this node in the address list and schedule its slots. Never
         answered with ERROR (there is no slot for one): a bad POLL is only counted. A POLL
         addressed to this node alone is a bad field, answered at once (SPEC 4.10)."""
@@ -335,7 +349,7 @@ class Commands:
         # the array's walk in one call (firmware.fastpack's machine code on the Pico: the
         # MapReader walk took ~1.3 ms there)
         out = self._poll_out
-        k = poll_take(self.reader.body, p0, p1, self._address, out)
+        k = poll_take(self.reader.body, _P0, p1, self._address, out)
         if k < 0:
             if k == POLL_SHAPE:
                 self._error(True, seq, M.POLL, M.E_BAD_FIELD, "bad field", "shape")
@@ -456,14 +470,14 @@ class Commands:
             self.slot_uns[41] += 1
         return end
 
-    def _hints(self, bcast, seq, p0, p1, t):
+    def _hints(self, bcast, seq, p1, t):
         """HINTS (v2): this node's (a, r) if it is named; never answered (SPEC 4.12). Addressed
         to this node alone it is a bad field, answered at once, like POLL."""
         if not bcast:
             self._bad_field(False, seq, M.HINTS)
             return
         mp = self._map
-        n = mp.array_begin(self.reader.body, p0, p1)
+        n = mp.array_begin(self.reader.body, _P0, p1)
         if n < 3 or n % 3:
             self._error(True, seq, M.HINTS, M.E_BAD_FIELD, "bad field", "shape")
             return
@@ -550,18 +564,18 @@ class Commands:
         else:
             self.slot_due = -1
 
-    def _home(self, bcast, seq, p0, p1, t):
-        if not self._plain_map(p0, p1):
+    def _home(self, bcast, seq, p1, t):
+        if not self._plain_map(_P0, p1):
             self._bad_field(bcast, seq, M.HOME)
             return
         self.node.homing.begin(t)
         if not bcast:
             self._reply_state(seq, M.HOME_ACK)
 
-    def _scan(self, bcast, seq, p0, p1, t):
+    def _scan(self, bcast, seq, p1, t):
         node = self.node
         st = node.state
-        if not self._plain_map(p0, p1):
+        if not self._plain_map(_P0, p1):
             self._bad_field(bcast, seq, M.SCAN)
         elif st == M.ST_BOOT or st == M.ST_HOMING or st == M.ST_FAULT:
             self._error(bcast, seq, M.SCAN, M.E_BAD_STATE, "not homed", "bad_state")
@@ -571,9 +585,9 @@ class Commands:
             if not bcast:
                 self._reply_state(seq, M.SCAN_ACK)
 
-    def _sync(self, bcast, seq, p0, p1, t):
+    def _sync(self, bcast, seq, p1, t):
         mp = self._map
-        n = mp.begin(self.reader.body, p0, p1)
+        n = mp.begin(self.reader.body, _P0, p1)
         ht = -1
         ok = n >= 0
         for _ in range(n if n > 0 else 0):
@@ -599,9 +613,9 @@ class Commands:
         else:
             self._error(True, seq, M.SYNC, M.E_BAD_FIELD, "bad field", "shape")
 
-    def _hint(self, bcast, seq, p0, p1, t):
+    def _hint(self, bcast, seq, p1, t):
         mp = self._map
-        n = mp.begin(self.reader.body, p0, p1)
+        n = mp.begin(self.reader.body, _P0, p1)
         a = 0
         r = 0
         have = 0
@@ -644,9 +658,9 @@ class Commands:
         if not bcast:
             self._reply_state(seq, M.HINT_ACK)
 
-    def _config(self, bcast, seq, p0, p1, t):
+    def _config(self, bcast, seq, p1, t):
         mp = self._map
-        n = mp.begin(self.reader.body, p0, p1)
+        n = mp.begin(self.reader.body, _P0, p1)
         if n < 0:
             self._bad_field(bcast, seq, M.CONFIG)
             return
@@ -705,18 +719,28 @@ class Commands:
 
     def _reply_bearing(self, seq):
         node = self.node
-        w = self._writer
-        w.begin(M.ADDR_HOST, self._address, seq, M.BEARING)
-        b = w.buf
-        n = put_kv(b, w.tell(), _B_HEAD, node.b_angle)
-        n = put_kv(b, n, _B_TIME, node.b_t)
-        n = put_kv(b, n, _B_NOW, self._ticks() & TICKS_MASK)  # read as the reply is made
-        n = put_kv(b, n, _B_AMP, node.b_amp)
-        n = put_kv(b, n, _B_WIDTH, node.b_width)
-        n = put_kv(b, n, _B_QUAL, node.b_q)
-        n = put_kv(b, n, _B_MSEQ, node.b_n)
-        w.seek(put_kv(b, n, _B_STATE, node.state))
-        self._put()
+        sc = self._r_sc
+        sc[0] = node.b_angle
+        sc[1] = node.b_t
+        sc[2] = self._ticks() & TICKS_MASK  # now: read as the reply is made
+        sc[3] = node.b_amp
+        sc[4] = node.b_width
+        sc[5] = node.b_q
+        sc[6] = node.b_n
+        sc[7] = node.state
+        self._put_map(seq, M.BEARING, 0x88, _B_KEYS, 8)
+
+    def _put_map(self, seq, kind, head, keys, k):
+        """Send the reply ``kind`` to ``seq`` whose payload is the map of ``k`` ints in
+        ``self._r_sc`` under the packed ``keys`` (``head``: the fixmap's header byte)."""
+        b = self._r_body
+        b[3] = seq
+        b[4] = kind
+        b[5] = head
+        m = end_frame(b, map_ints(b, 6, keys, self._r_sc, k), self._r_wire, TABLE)
+        self._feed()
+        self._send(self._r_views[m])
+        self.node.replies += 1
 
     def _bearing2(self, seq, now):
         """The BEARING2 (SPEC 4.11) of the last bearing for the slot starting at node time
@@ -730,10 +754,8 @@ class Commands:
         return self._b2_views[end_frame(b, n, self._b2_wire, TABLE)]
 
     def _reply_state(self, seq, kind):
-        w = self._writer
-        w.begin(M.ADDR_HOST, self._address, seq, kind)
-        w.seek(put_kv(w.buf, w.tell(), _S_HEAD, self.node.state))
-        self._put()
+        self._r_sc[0] = self.node.state
+        self._put_map(seq, kind, 0x81, _S_KEYS, 1)
 
     def _reply_pong(self, seq):
         node = self.node

@@ -117,6 +117,76 @@ def put_kv(buf, n: int, key, v: int) -> int:
     return n + 5
 
 
+@micropython.viper
+def map_ints(buf, n: int, keys, sc, k: int) -> int:
+    """A map's ``k`` entries at buf[n]: the packed keys ``keys`` (short strings, fixstr: back
+    to back, each 1 + its length bytes) each followed by its int ``sc[j]`` (an array('i')) in
+    MessagePack's shortest form. One call for a whole reply's payload (eight put_kv calls for
+    a BEARING cost ~250 µs on the emulated Pico); the index after it, or -1 if it would not
+    fit in ``len(buf)`` (then a part may have been written)."""
+    b = ptr8(buf)  # noqa: F821
+    s = ptr8(keys)  # noqa: F821
+    v32 = ptr32(sc)  # noqa: F821
+    cap = int(len(buf))
+    nk = int(len(keys))
+    p = 0
+    j = 0
+    while j < k:
+        if p >= nk:
+            return -1
+        kl = 1 + (s[p] & 0x1F)
+        if n < 0 or n + kl + 5 > cap:
+            return -1
+        i = 0
+        while i < kl:
+            b[n + i] = s[p + i]
+            i += 1
+        n += kl
+        p += kl
+        v = v32[j]
+        j += 1
+        if v >= 0:
+            if v < 0x80:
+                b[n] = v
+                n += 1
+                continue
+            if v <= 0xFF:
+                b[n] = 0xCC
+                b[n + 1] = v
+                n += 2
+                continue
+            if v <= 0xFFFF:
+                b[n] = 0xCD
+                b[n + 1] = v >> 8
+                b[n + 2] = v
+                n += 3
+                continue
+            b[n] = 0xCE
+        else:
+            if v >= -32:
+                b[n] = v
+                n += 1
+                continue
+            if v >= -0x80:
+                b[n] = 0xD0
+                b[n + 1] = v
+                n += 2
+                continue
+            if v >= -0x8000:
+                b[n] = 0xD1
+                b[n + 1] = v >> 8
+                b[n + 2] = v
+                n += 3
+                continue
+            b[n] = 0xD2
+        b[n + 1] = v >> 24
+        b[n + 2] = v >> 16
+        b[n + 3] = v >> 8
+        b[n + 4] = v
+        n += 5
+    return n
+
+
 _Q_NONE = const(8)  # protocol.messages.Q_NONE (a viper module reads no other module's consts)
 
 

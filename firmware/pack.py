@@ -1,11 +1,12 @@
 """MessagePack items written into a reply's body in place, for the node's replies
-(firmware.commands): an int, pre-packed bytes, a pre-packed key and its int, a BEARING2's whole
-payload (``bearing2``: one call, built when a POLL is taken). The plain functions here are the
-reference and what CPython and the WebAssembly port run; on a port with a native emitter (rp2)
-``put_int``, ``put_raw`` and ``put_kv`` are firmware.fastpack's machine code instead (a reply
-10x faster there: firmware/README.md), and so is ``bearing2``. Each returns the index after what
-it wrote, or -1 if it would not fit in ``len(buf)`` (nothing written then). Values are small
-ints (|v| < 2**30: what the node sends), packed as msgpack packs them (shortest form).
+(firmware.commands): an int, pre-packed bytes, a pre-packed key and its int, a map of ints with
+its keys packed once (``map_ints``: a BEARING's or an ACK's whole payload in one call), a
+BEARING2's whole payload (``bearing2``: one call, built when a POLL is taken). The plain
+functions here are the reference and what CPython and the WebAssembly port run; on a port with
+a native emitter (rp2) they are firmware.fastpack's machine code instead (a reply 10x faster
+there: firmware/README.md). Each returns the index after what it wrote, or -1 if it would not
+fit in ``len(buf)``. Values are small ints (|v| < 2**30: what the node sends), packed as msgpack
+packs them (shortest form). None allocates.
 """
 
 from protocol import minipack
@@ -37,6 +38,24 @@ def put_kv_py(buf, n, key, v):
     return minipack.put_int(buf, put_raw_py(buf, n, key), v)
 
 
+def map_ints_py(buf, n, keys, sc, k):
+    """A map's ``k`` entries at buf[n]: the packed short-string keys ``keys`` back to back
+    (fixstr, 1 + length bytes each), each followed by its int ``sc[j]``; the index after them,
+    or -1 if they do not fit (a part may have been written)."""
+    p = 0
+    for j in range(k):
+        if p >= len(keys):
+            return -1
+        kl = 1 + (keys[p] & 0x1F)
+        if n < 0 or n + kl + 5 > len(buf):
+            return -1
+        for i in range(kl):
+            buf[n + i] = keys[p + i]
+        n = minipack.put_int(buf, n + kl, sc[j])
+        p += kl
+    return n
+
+
 def bearing2_py(body, sc, seq, a, now, t, amp, q, st, n):
     """A BEARING2's payload in ``body`` after its preset 6 bytes (header, fixarray header):
     ``seq`` at body[3], then a, now, age (now - t, at least 0; 0 with Q_NONE), amp (at least
@@ -57,8 +76,9 @@ def bearing2_py(body, sc, seq, a, now, t, amp, q, st, n):
 
 
 try:  # machine code where the port has a native emitter (never on CPython, WebAssembly)
-    from firmware.fastpack import bearing2, put_int, put_kv, put_raw
+    from firmware.fastpack import bearing2, map_ints, put_int, put_kv, put_raw
 except (ImportError, SyntaxError, ValueError):
+    map_ints = map_ints_py
     put_int = put_int_py
     put_raw = put_raw_py
     put_kv = put_kv_py

@@ -339,6 +339,39 @@ def _poll_payload(rng: random.Random) -> bytes:
 
 
 @pytest.mark.parametrize("seed", range(3))
+def test_fastpack_map_ints_equals_the_plain_one_and_msgpack(seed: int) -> None:
+    """firmware.fastpack.map_ints' source writes pack.map_ints_py's bytes: a map of up to 8
+    short-string keys, each with its int at every MessagePack size boundary, that msgpack
+    reads back as the same dict; both say -1 when the map does not fit (the same bytes up to
+    where each stopped are not required then)."""
+    import msgpack
+
+    from firmware import pack
+
+    rng = random.Random(seed)
+    values = _pack_values(rng)
+    names = ["a", "t", "now", "amp", "w", "q", "n", "st", "x" * 31, ""]
+    for _ in range(600):
+        k = rng.randrange(9)
+        ks = rng.sample(names, k)
+        keys = b"".join(msgpack.packb(x) for x in ks)
+        sc = array("i", [rng.choice(values) for _ in range(8)])
+        cap = rng.choice((64, 80, rng.randrange(8, 64)))
+        n0 = rng.randrange(3)
+        b1 = bytearray(cap)
+        b2 = bytearray(cap)
+        e1 = FASTPACK["map_ints"](b1, n0, keys, sc, k)
+        e2 = pack.map_ints_py(b2, n0, keys, sc, k)
+        assert e1 == e2
+        if e1 < 0:
+            continue
+        assert b1 == b2
+        got = msgpack.unpackb(bytes([0x80 | k]) + bytes(b1[n0:e1]))
+        assert got == dict(zip(ks, sc[:k], strict=False))
+    assert FASTPACK["map_ints"](bytearray(64), 0, b"", array("i", [1]), 1) == -1  # no keys
+
+
+@pytest.mark.parametrize("seed", range(3))
 def test_fastpack_poll_take_equals_the_plain_walk(seed: int) -> None:
     """firmware.fastpack.poll_take's source reads every POLL payload as wire.poll_take_py
     (MapReader's walk: the node's path before it): the same index or verdict, the same

@@ -5,8 +5,9 @@ node's range and random ones, after keys of several lengths, and both refuse (-1
 written) what would not fit; and a node's replies built through them decode on the host to the
 fields the node holds. The POLL path's machine code too: fastpack.poll_take reads 100 POLLs
 (well formed and broken) as wire.poll_take_py does, fastpack.bearing2 writes pack.bearing2_py's
-bytes, fastloops.frame_end frames.end_frame_py's. tests/firmware/test_viper_twins.py checks the
-same source's logic on CPython. One board, a few emulated seconds."""
+bytes, fastpack.map_ints pack.map_ints_py's, fastloops.frame_end frames.end_frame_py's.
+tests/firmware/test_viper_twins.py checks the same source's logic on CPython. One board, a few
+emulated seconds."""
 
 from __future__ import annotations
 
@@ -111,6 +112,18 @@ for i in range(200):
     if r1 != r2 or a1 != a2:
         bad += 1
 print('@@end', bad)
+bad = 0
+KEYS = b'\xa1a\xa1t\xa3now\xa3amp\xa1w\xa1q\xa1n\xa2st'
+sc = array('i', bytes(32))
+for i in range(200):
+    for j in range(8):
+        sc[j] = (random.getrandbits(30) >> random.getrandbits(5)) * (1 - 2 * (i & 1))
+    k = i % 9
+    m1 = bytearray(64)
+    m2 = bytearray(64)
+    if P.map_ints(m1, 6, KEYS, sc, k) != P.map_ints_py(m2, 6, KEYS, sc, k) or m1 != m2:
+        bad += 1
+print('@@map', bad, P.map_ints is not P.map_ints_py)
 """
 
 
@@ -154,3 +167,4 @@ def test_viper_packers_write_the_plain_bytes_and_the_replies_decode(board):
     bad, n = (int(v) for v in got["@@poll"])
     assert bad == 0 and n == 100, lines
     assert got["@@end"] == ["0"], lines
+    assert got["@@map"] == ["0", "True"], lines  # map_ints: machine code, the plain bytes
