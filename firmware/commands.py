@@ -24,7 +24,7 @@ BEARING's ``now`` when the reply is written (SPEC 4.7, 7).
 
 from array import array
 
-from firmware.pack import bearing2, map_ints, put_kv, put_raw
+from firmware.pack import bearing2, map_ints, put_kv, put_raw, put_str
 from firmware.wire import (
     INT_HUGE,
     INT_OK,
@@ -69,6 +69,9 @@ _CONFIG_NAMES = ("sector", "speed", "accel", "thr", "lostk")
 _B_KEYS = b"".join(packb(k) for k in (M.F_ANGLE, M.F_TIME, M.F_NOW, M.F_AMP, M.F_WIDTH,
                                       M.F_QUAL, M.F_MSEQ, M.F_STATE))
 _S_KEYS = packb(M.F_STATE)  # the ACKs: {st: state}
+_E_CODE = packb(M.F_CODE)  # ERROR: {c: code, m: text, k: the request's kind}
+_E_TEXT = packb(M.F_TEXT)
+_E_KIND = packb(M.F_REQ_KIND)
 _ST_HEAD = bytes((0x84,)) + packb(M.F_STATE)  # STATUS: a map of 4, its first key
 _ST_UP = packb(M.F_UPTIME)
 _ST_ERR = packb(M.F_ERRORS)
@@ -705,6 +708,18 @@ class Commands:
         node.err[counter] += 1
         node.last_error = code
         if bcast:
+            return
+        b = self._r_body
+        b[3] = seq
+        b[4] = M.ERROR
+        b[5] = 0x83  # a map of 3
+        n = put_str(b, put_raw(b, put_kv(b, 6, _E_CODE, code), _E_TEXT), text)
+        n = put_kv(b, n, _E_KIND, kind)
+        if n > 0:  # (a text of 32 characters or more: the writer's own put_str below)
+            m = end_frame(b, n, self._r_wire, TABLE)
+            self._feed()
+            self._send(self._r_views[m])
+            node.replies += 1
             return
         w = self._writer
         w.begin(M.ADDR_HOST, self._address, seq, M.ERROR)

@@ -187,6 +187,25 @@ def map_ints(buf, n: int, keys, sc, k: int) -> int:
     return n
 
 
+@micropython.viper
+def put_str(buf, n: int, s) -> int:
+    """The ASCII text ``s`` (a str or bytes of fewer than 32 characters) at buf[n] as a
+    MessagePack fixstr: its bytes read in place (a str is a buffer on MicroPython), not char
+    by char (an ERROR's text through minipack took ~9 ms on the emulated Pico). -1 if it
+    does not fit or is 32 characters or more."""
+    b = ptr8(buf)  # noqa: F821
+    src = ptr8(s)  # noqa: F821
+    k = int(len(s))
+    if k > 31 or n < 0 or n + 1 + k > int(len(buf)):
+        return -1
+    b[n] = 0xA0 | k
+    i = 0
+    while i < k:
+        b[n + 1 + i] = src[i]
+        i += 1
+    return n + 1 + k
+
+
 _Q_NONE = const(8)  # protocol.messages.Q_NONE (a viper module reads no other module's consts)
 
 

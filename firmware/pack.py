@@ -1,12 +1,12 @@
 """MessagePack items written into a reply's body in place, for the node's replies
-(firmware.commands): an int, pre-packed bytes, a pre-packed key and its int, a map of ints with
-its keys packed once (``map_ints``: a BEARING's or an ACK's whole payload in one call), a
-BEARING2's whole payload (``bearing2``: one call, built when a POLL is taken). The plain
-functions here are the reference and what CPython and the WebAssembly port run; on a port with
-a native emitter (rp2) they are firmware.fastpack's machine code instead (a reply 10x faster
-there: firmware/README.md). Each returns the index after what it wrote, or -1 if it would not
-fit in ``len(buf)``. Values are small ints (|v| < 2**30: what the node sends), packed as msgpack
-packs them (shortest form). None allocates.
+(firmware.commands): an int, a short text, pre-packed bytes, a pre-packed key and its int, a
+map of ints with its keys packed once (``map_ints``: a BEARING's or an ACK's whole payload in
+one call), a BEARING2's whole payload (``bearing2``: one call, built when a POLL is taken). The
+plain functions here are the reference and what CPython and the WebAssembly port run; on a port
+with a native emitter (rp2) they are firmware.fastpack's machine code instead (a reply 10x
+faster there: firmware/README.md). Each returns the index after what it wrote, or -1 if it
+would not fit in ``len(buf)``. Values are small ints (|v| < 2**30: what the node sends), packed
+as msgpack packs them (shortest form).
 """
 
 from protocol import minipack
@@ -36,6 +36,15 @@ def put_kv_py(buf, n, key, v):
     if n < 0 or n + len(key) + 5 > len(buf):
         return -1
     return minipack.put_int(buf, put_raw_py(buf, n, key), v)
+
+
+def put_str_py(buf, n, s):
+    """The ASCII text ``s`` (fewer than 32 characters) at buf[n] as a fixstr; -1 if it does
+    not fit or is longer."""
+    k = len(s)
+    if k > 31 or n < 0 or n + 1 + k > len(buf):
+        return -1
+    return minipack.put_str(buf, n, s)
 
 
 def map_ints_py(buf, n, keys, sc, k):
@@ -76,9 +85,10 @@ def bearing2_py(body, sc, seq, a, now, t, amp, q, st, n):
 
 
 try:  # machine code where the port has a native emitter (never on CPython, WebAssembly)
-    from firmware.fastpack import bearing2, map_ints, put_int, put_kv, put_raw
+    from firmware.fastpack import bearing2, map_ints, put_int, put_kv, put_raw, put_str
 except (ImportError, SyntaxError, ValueError):
     map_ints = map_ints_py
+    put_str = put_str_py
     put_int = put_int_py
     put_raw = put_raw_py
     put_kv = put_kv_py

@@ -371,6 +371,28 @@ def test_fastpack_map_ints_equals_the_plain_one_and_msgpack(seed: int) -> None:
     assert FASTPACK["map_ints"](bytearray(64), 0, b"", array("i", [1]), 1) == -1  # no keys
 
 
+def test_fastpack_put_str_equals_the_plain_one_and_msgpack() -> None:
+    """firmware.fastpack.put_str's source writes pack.put_str_py's fixstr (the text's bytes:
+    the machine code reads a str's own buffer) that msgpack reads back; both refuse 32
+    characters and a text that does not fit."""
+    import msgpack
+
+    from firmware import pack
+
+    for text in ("", "bad field", "not scanning", "x" * 31, "x" * 32, "hint out of range"):
+        for cap in (8, 40):
+            for n in (0, 3, -1):
+                b1 = bytearray(cap)
+                b2 = bytearray(cap)
+                e1 = FASTPACK["put_str"](b1, n, text.encode())
+                e2 = pack.put_str_py(b2, n, text)
+                assert e1 == e2 and b1 == b2
+                if e1 >= 0:
+                    assert msgpack.unpackb(bytes(b1[n:e1])) == text
+                else:
+                    assert len(text) > 31 or n < 0 or n + 1 + len(text) > cap
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_fastpack_poll_take_equals_the_plain_walk(seed: int) -> None:
     """firmware.fastpack.poll_take's source reads every POLL payload as wire.poll_take_py

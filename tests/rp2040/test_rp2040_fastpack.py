@@ -66,6 +66,7 @@ c._reply_pong(11)
 c._reply_state(12, SCAN_ACK)
 c._reply_config(13)
 sent.append(bytes(c._bearing2(14, 123456)))
+c._error(False, 15, 6, 3, 'not scanning', 'bad_state')
 print('@@frames', b''.join(sent).hex())
 """
 
@@ -155,7 +156,7 @@ def test_viper_packers_write_the_plain_bytes_and_the_replies_decode(board):
     assert bad == 0 and n >= 300, lines
     frames = FrameDecoder().feed(bytes.fromhex(got["@@frames"][0]))
     assert [f.kind for f in frames] == [m.BEARING, m.STATUS_REPLY, m.PONG, m.SCAN_ACK,
-                                         m.CONFIG_ACK, m.BEARING2]
+                                         m.CONFIG_ACK, m.BEARING2, m.ERROR]
     b = frames[0].payload
     assert (b[m.F_ANGLE], b[m.F_TIME], b[m.F_AMP], b[m.F_WIDTH], b[m.F_QUAL], b[m.F_MSEQ]) \
         == (4200000, 1041234567, 812, 93206, 0, 517)
@@ -163,6 +164,8 @@ def test_viper_packers_write_the_plain_bytes_and_the_replies_decode(board):
     assert frames[2].payload[m.F_ADDR] == 1 and frames[2].payload[m.F_TFIRST] == 3500
     b2 = frames[5].payload
     assert b2[m.B2_ANGLE] == 4200000 and b2[m.B2_NOW] == 123456 and b2[m.B2_MSEQ] == 517 & 0xFF
+    e = frames[6]  # the ERROR: its text through fastpack.put_str (a str's own bytes)
+    assert e.seq == 15 and e.payload == {m.F_CODE: 3, m.F_TEXT: "not scanning", m.F_REQ_KIND: 6}
     assert got["@@loaded2"] == ["True", "True", "True"], "the POLL path's machine code"
     bad, n = (int(v) for v in got["@@poll"])
     assert bad == 0 and n == 100, lines
