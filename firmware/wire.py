@@ -18,7 +18,7 @@ answers with E_BAD_FIELD. The payload shapes are those of protocol.messages.SHAP
 """
 
 from protocol import cobs
-from protocol.crc16 import crc16_fast
+from protocol.crc16 import TABLE, crc16_fast
 from protocol.messages import ADDR_BROADCAST, PROTOCOL_MAX, PROTOCOL_VERSION
 from protocol.ticks import const
 
@@ -27,6 +27,12 @@ MAX_ENCODED = const(251)
 HEADER_LEN = const(5)
 MIN_BODY = const(8)
 _DELIMITER = b"\x00"
+
+try:  # machine code where the port has a native emitter (never on CPython, WebAssembly)
+    from protocol.fastloops import copy_span as _ncopy
+    from protocol.fastloops import frame_try as _ntry
+except (ImportError, SyntaxError, ValueError):
+    _ncopy = _ntry = None
 
 # poll_take() results besides this node's index (>= 0)
 POLL_NOT_ASKED = const(-1)
@@ -106,9 +112,12 @@ class RequestReader:
                 if check and w < 3 and not self.over:
                     if stop > i + 3 - w:
                         stop = i + 3 - w  # up to the header's dst, then decide
-                for k in range(i, stop):
-                    win[w] = buf[k]
-                    w += 1
+                if _ncopy is not None:
+                    w = _ncopy(win, w, buf, i, stop)  # (a byte a runtime call otherwise)
+                else:
+                    for k in range(i, stop):
+                        win[w] = buf[k]
+                        w += 1
                 i = stop
                 if check and w == 3 and not self.over and self._foreign():
                     self.skipping = True
@@ -179,6 +188,14 @@ class RequestReader:
     def _try(self, k, n):
         """0 if win[k:n] is a good frame (then body/size are set), else a reason 1..4."""
         win = self.win
+        if _ntry is not None:  # the same checks in one call of machine code
+            m = _ntry(win, k, n, self.body, TABLE)
+            if m < 0:
+                return -m
+            self.size = m
+            self.ready = True
+            self.frames += 1
+            return 0
         if not cobs.check(win, k, n):
             return 1
         # decoded size: at most n - k - 1 (the first code byte is overhead)

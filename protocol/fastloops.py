@@ -130,3 +130,69 @@ def cobs_decode_span(src, start: int, end: int, dst) -> int:
             o[w] = 0
             w += 1
     return w
+
+
+@micropython.viper
+def frame_try(win, k: int, n: int, body, table) -> int:
+    """A node's check of one received frame (firmware.wire.RequestReader._try) in one call:
+    win[k:n] COBS-checked and decoded into ``body`` (its length the largest body), at least 8
+    bytes, its CRC-16 (the last two, big-endian) right. The decoded length, or the reason it
+    is not a frame: -1 a COBS error, -2 too short, -3 too long, -4 a bad CRC. On the emulated
+    Pico the plain path (cobs.check, the decode loop, crc16_fast: three calls) cost ~230 µs
+    for a 10-byte request."""
+    s = ptr8(win)  # noqa: F821
+    o = ptr8(body)  # noqa: F821
+    t = ptr16(table)  # noqa: F821
+    if n <= k:
+        return -1
+    i = k
+    while i < n:  # the structure first: one hop a block
+        c = s[i]
+        if c == 0:
+            return -1
+        i += c
+    if i != n:
+        return -1
+    cap = int(len(body))
+    if n - k - 1 > cap + 1:
+        return -3
+    i = k
+    w = 0
+    while i < n:
+        c = s[i]
+        nxt = i + c
+        i += 1
+        if w + (nxt - i) > cap:
+            return -3
+        while i < nxt:
+            o[w] = s[i]
+            w += 1
+            i += 1
+        if c < 0xFF and i < n:
+            if w >= cap:
+                return -3
+            o[w] = 0
+            w += 1
+    if w < 8:
+        return -2
+    crc = 0xFFFF
+    i = 0
+    e = w - 2
+    while i < e:
+        crc = ((crc << 8) & 0xFF00) ^ t[((crc >> 8) ^ o[i]) & 0xFF]
+        i += 1
+    if crc != ((o[e] << 8) | o[e + 1]):
+        return -4
+    return w
+
+
+@micropython.viper
+def copy_span(dst, d: int, src, i: int, j: int) -> int:
+    """src[i:j] into dst from d (the caller checks the bounds); the index after it in dst."""
+    a = ptr8(dst)  # noqa: F821
+    b = ptr8(src)  # noqa: F821
+    while i < j:
+        a[d] = b[i]
+        d += 1
+        i += 1
+    return d

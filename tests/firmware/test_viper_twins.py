@@ -255,6 +255,57 @@ FASTLOOPS = _load_viper("protocol/fastloops.py")
 
 
 @pytest.mark.parametrize("seed", range(3))
+def test_fastloops_frame_try_judges_every_window_as_the_plain_reader(seed: int) -> None:
+    """protocol.fastloops.frame_try's source gives RequestReader._try's verdict (plain: the
+    COBS check, the decode, the CRC) on good frames of every size, and on the same with a
+    byte changed, zeroed, cut or added, on garbage and on runs longer than a body; the body
+    decoded is the plain one's; copy_span copies a span as a slice would."""
+    from firmware.wire import MAX_ENCODED, RequestReader
+    from protocol.crc16 import TABLE
+    from protocol.frames import encode_frame
+
+    rng = random.Random(seed)
+    try_ = FASTLOOPS["frame_try"]
+    seen = set()
+    for _ in range(1500):
+        size = rng.choice((0, 1, 3, 20, 120, 238))
+        wire = bytearray(encode_frame(1, 0, rng.randrange(256), 0x07,
+                                      {"x": bytes(rng.randrange(256) for _ in range(size))}
+                                      if size else {}, check=False)[:-1])
+        how = rng.randrange(7)
+        if how == 6:  # well-formed COBS decoding to more than a body: too long
+            wire = bytearray([0xFF]) + bytearray(rng.randrange(1, 256) for _ in range(254))
+            wire += bytearray([3, 7, 7])
+        elif how == 1:
+            wire[rng.randrange(len(wire))] ^= 1 << rng.randrange(8)
+        elif how == 2:
+            wire[rng.randrange(len(wire))] = 0
+        elif how == 3:
+            wire = wire[:rng.randrange(1, len(wire) + 1)]
+        elif how == 4:
+            wire = bytearray(rng.randrange(1, 256) for _ in range(rng.randrange(1, 260)))
+        elif how == 5:
+            wire += bytearray(rng.randrange(1, 256) for _ in range(rng.randrange(1, 9)))
+        k = rng.choice((0, 0, 1))
+        win = bytearray(MAX_ENCODED + 8)
+        n = min(k + len(wire), len(win))
+        win[k:n] = wire[:n - k]
+        rd = RequestReader(1)
+        rd.win = win
+        want = rd._try(k, n)
+        body = bytearray(len(rd.body))
+        got = try_(win, k, n, body, TABLE)
+        assert (-got if got < 0 else 0) == want, (how, bytes(wire).hex())
+        if want == 0:
+            assert got == rd.size and body[:got] == rd.body[:got]
+        seen.add(want)
+    assert seen == {0, 1, 2, 3, 4}
+    src = bytes(range(40))
+    dst = bytearray(50)
+    assert FASTLOOPS["copy_span"](dst, 7, src, 3, 30) == 34 and dst[7:34] == src[3:30]
+
+
+@pytest.mark.parametrize("seed", range(3))
 def test_fastloops_frame_end_and_crc_equal_the_plain_encoder(seed: int) -> None:
     """The table CRC loop and the frame's end in one call (protocol.fastloops) give the CRC,
     body and wire bytes of protocol.crc16 / cobs / encode_frame, zeros and long runs

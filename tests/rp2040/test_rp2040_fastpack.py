@@ -15,7 +15,7 @@ import pytest
 
 from host.loopback.rp2040.repl import raw_finish, raw_start
 from protocol import messages as m
-from protocol.frames import FrameDecoder
+from protocol.frames import FrameDecoder, encode_frame
 from tests.rp2040.grace import make_bare, stopped_in_grace
 
 _CODE = """
@@ -128,6 +128,50 @@ print('@@map', bad, P.map_ints is not P.map_ints_py)
 """
 
 
+def _wires(rng) -> list[str]:
+    """Byte streams for the node's reader: requests to node 1 (good, one byte flipped, cut,
+    glued behind garbage), frames for other nodes, runs without a delimiter."""
+    out = []
+    for i in range(60):
+        f = bytearray(encode_frame(1 if i % 4 else 2, 0, i, m.HINT,
+                                   {"a": rng.randrange(1 << 24), "r": rng.randrange(-999, 999)}))
+        j = i % 5
+        if j == 1:
+            f[rng.randrange(len(f) - 1)] ^= 0x10
+        elif j == 2:
+            f = f[:rng.randrange(2, len(f) - 1)] + b"\x00"
+        elif j == 3:
+            f = bytes(rng.randrange(1, 256) for _ in range(rng.randrange(1, 12))) + f
+        out.append(bytes(f).hex())
+    return out
+
+
+_CODE3 = """
+import firmware.wire as W
+WIRES = WIRESLIST
+def wire_run():
+    rd = W.RequestReader(1)
+    out = []
+    for h in WIRES:
+        b = bytes.fromhex(h)
+        i = 0
+        while i < len(b):
+            i = rd.feed(b, i, len(b))
+            if rd.ready:
+                rd.ready = False
+                out.append(bytes(rd.body[:rd.size]))
+    return (out, rd.frames, rd.skipped, rd.bad, rd.discarded,
+            [rd.errors[k] for k in ('cobs', 'short', 'long', 'crc')])
+nat = W._ntry is not None and W._ncopy is not None
+r1 = wire_run()
+keep = (W._ntry, W._ncopy)
+W._ntry = W._ncopy = None
+r2 = wire_run()
+W._ntry, W._ncopy = keep
+print('@@wire', nat, r1 == r2, len(r1[0]), r1[3])
+"""
+
+
 @pytest.fixture(scope="module")
 def board():
     for eng in stopped_in_grace(record=False):
@@ -145,8 +189,11 @@ def test_viper_packers_write_the_plain_bytes_and_the_replies_decode(board):
     # the POLL path first, a script of its own: its POLLs as constants beside the script's Node
     # did not fit in the heap, and run after it (its Board's interrupts still armed) the
     # board stopped with "FATAL: uncaught exception"
+    wires = _wires(rng)
     out = raw_start(board, 1, _CODE2.replace("POLLS", repr(polls)), board.t + 120_000_000)
     lines = raw_finish(board, 1, out, board.t + 120_000_000).splitlines()
+    out = raw_start(board, 1, _CODE3.replace("WIRESLIST", repr(wires)), board.t + 120_000_000)
+    lines += raw_finish(board, 1, out, board.t + 120_000_000).splitlines()
     code = _CODE.replace("SCAN_ACK", str(m.SCAN_ACK))
     out = raw_start(board, 1, code, board.t + 120_000_000)
     lines += raw_finish(board, 1, out, board.t + 120_000_000).splitlines()
@@ -171,3 +218,7 @@ def test_viper_packers_write_the_plain_bytes_and_the_replies_decode(board):
     assert bad == 0 and n == 100, lines
     assert got["@@end"] == ["0"], lines
     assert got["@@map"] == ["0", "True"], lines  # map_ints: machine code, the plain bytes
+    # the reader's frame check and copy in machine code (fastloops.frame_try, copy_span):
+    # the same frames, bodies and counters as the plain path on good, damaged and foreign ones
+    assert got["@@wire"][:2] == ["True", "True"], lines
+    assert int(got["@@wire"][2]) >= 20 and int(got["@@wire"][3]) >= 10, lines
