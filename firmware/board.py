@@ -219,7 +219,7 @@ class Board:
                  driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
                  step_pio=True, slot_first_us=3500, slot_late_us=None, slot_lead_us=1200,
                  slot_spin_us=250, slot_send_us=0, sample_stride=2, split_passes=False,
-                 split_end=False, slot_irq=True, slot_irq_lead_us=250,
+                 split_end=True, slot_irq=True, slot_irq_lead_us=250,
                  slot_irq_send_us=200, rx_stamped=True):
         import time
 
@@ -281,10 +281,12 @@ class Board:
         # queue ran dry (a step held 988 µs, tests/rp2040/test_rp2040_defects.py)
         self.split_passes = split_passes
         # split_end: a sweep's end (the peak detector's finish, ~1.2 ms for a sector sweep on
-        # the emulated Pico, ~3 ms for a full one) in parts, one a pass, so the loop reads
-        # requests and serves POLL slots between them (firmware.sweeps). Off: on the emulated
-        # Pico it took request -> reply p99 ~6.2 -> ~3.8 ms but cost one node ~1.1 of 51.4
-        # bearings/s (firmware/README.md "A sweep's end in parts: measured, left off")
+        # the emulated Pico, ~3 ms for a full one; a whole done() 3-5 ms) in parts, one a
+        # pass, so the loop reads requests and serves POLL slots between them
+        # (firmware.sweeps). On since session 14: with requests ~1 ms cheaper it took request
+        # -> reply p99 5652 -> 3706 µs for 3 nodes at 230400 (147.1 -> 145.1 bearings/s in
+        # all) and cost one node nothing (54.4 / 54.5 bearings/s); session 11 left it off for
+        # ~1.1 of 51.4 bearings/s (firmware/README.md "A sweep's end in parts")
         self.split_end = split_end
         # a sample slot every this many steps: one sample pass (three ADC readings, the
         # detector, the refill) costs more than a step at 2400 steps/s on the emulated Pico

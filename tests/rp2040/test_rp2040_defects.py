@@ -92,6 +92,40 @@ def test_de_released_within_a_byte_time_of_the_last_stop_bit(node):
     assert max(rel) <= eng.byte_us, f"DE released {max(rel):.0f} us after the last stop bit"
 
 
+def test_every_reply_starts_within_the_t_reply_bound(node):
+    """SPEC 1.1's T_reply bound (never more than 10 ms from the request's last stop bit to
+    the reply's first start bit) for every kind a host sends back to back while the node
+    sweeps: GET_BEARING, HINT, STATUS, PING, and requests answered with ERROR (an unknown
+    kind, a CONFIG out of range). Before session 14 an ERROR's text alone took 9.4 ms to pack
+    on the Pico. The p99 aim (2 ms) is a benchmark figure (rp2040_bench), not asserted."""
+    eng, link, probe = node
+    n0 = len(eng.events)
+    kinds = []
+    for k in range(40):
+        j = k % 8
+        if j == 0:
+            f = probe.hint(1, 0.3, 0.05)
+        elif j == 1:
+            f = probe.status(1)
+        elif j == 2:
+            f = probe.ping(1)
+        elif j == 3:
+            f = probe.request(1, 0x3E)  # no such kind: ERROR E_UNKNOWN_KIND
+        elif j == 4:
+            f = probe.request(1, m.CONFIG, {m.F_SPEED: 10 ** 6})  # ERROR E_OUT_OF_RANGE
+        else:
+            f = probe.get_bearing(1)
+        assert f is not None, f"request {k} unanswered"
+        kinds.append(f.kind)
+        link.wait(0.0005)
+    assert kinds.count(m.ERROR) == 10 and kinds.count(m.BEARING) == 15
+    gaps = M.request_reply_gaps(eng.events[n0:])
+    assert len(gaps) == 40
+    gaps.sort()
+    print(f"T_reply over 40 requests: p50 {gaps[20]:.0f} us, max {gaps[-1]:.0f} us")
+    assert gaps[-1] <= 10_000, f"a reply started {gaps[-1]:.0f} us after its request"
+
+
 def test_reply_timestamp_is_not_before_the_request(node):
     """Defect 4 (before the fixes: `now` up to 781 us before the request's last stop bit)."""
     eng, link, probe = node
