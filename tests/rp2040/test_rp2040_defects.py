@@ -96,8 +96,10 @@ def test_every_reply_starts_within_the_t_reply_bound(node):
     """SPEC 1.1's T_reply bound (never more than 10 ms from the request's last stop bit to
     the reply's first start bit) for every kind a host sends back to back while the node
     sweeps: GET_BEARING, HINT, STATUS, PING, and requests answered with ERROR (an unknown
-    kind, a CONFIG out of range). Before session 14 an ERROR's text alone took 9.4 ms to pack
-    on the Pico. The p99 aim (2 ms) is a benchmark figure (rp2040_bench), not asserted."""
+    kind, a CONFIG out of range). It failed on the firmware before session 14 (3d10758: p50
+    1745 µs, max 11 096 µs, an ERROR: its text alone took 9.4 ms to pack on the Pico); after,
+    p50 1328, max 2547 µs. The p99 aim (2 ms) is a benchmark figure (rp2040_bench), not
+    asserted."""
     eng, link, probe = node
     n0 = len(eng.events)
     kinds = []
