@@ -127,9 +127,8 @@ class Commands:
         self._r_body[1] = M.ADDR_HOST
         self._r_body[2] = node.address
         self._r_sc = array("i", bytes(4 * 8))
-        self._r_wire = bytearray(_R_BODY + 4)
-        mv = memoryview(self._r_wire)
-        self._r_views = [mv[:i] for i in range(_R_BODY + 5)]
+        self._r_wire = self._writer.wire  # the writer's wire and views: no second set (heap)
+        self._r_views = self._writer.views
         self._poll_out = array("i", bytes(4 * 5))  # a POLL's slot, first, late, rounds, count
         self._chunk = bytearray(_CHUNK)
         uart = board.uart

@@ -465,6 +465,11 @@ class FrameWriter:
         self._wire = bytearray(cobs.max_encoded_len(max_body) + 1)
         mv = memoryview(self._wire)
         self._views = [mv[:i] for i in range(len(self._wire) + 1)]
+        # the wire buffer and a view of each of its lengths, for a frame built in place in
+        # another body and ended with end_frame into ``wire`` (the node's BEARING and ACKs:
+        # firmware.commands); valid until this writer's next frame
+        self.wire = self._wire
+        self.views = self._views
         self._n = -1
 
     def begin(self, dst, src, seq, kind, version=PROTOCOL_VERSION):

@@ -288,7 +288,7 @@ kw = dict(getattr(cfg, 'BOARD', {}))
 kw['step_pio'] = STEP_PIO
 b = Board(**kw)
 n = Node(b, cfg.ADDRESS, getattr(cfg, 'SETTINGS', None))
-H = 500  # 8 µs bins up to 4 ms (the native firmware leaves less heap than 8 x 2 KB)
+H = 250  # 16 µs bins up to 4 ms (8 x 500 B: the firmware since session 14 leaves ~5 KB less)
 gc.collect()
 SLOT = {2: 0, 3: 1, 4: 2, 5: 3}
 hist = []
@@ -378,7 +378,7 @@ while True:
         cnt[k] += 1
         if d > mx[k]:
             mx[k] = d
-        j = d >> 3
+        j = d >> 4
         if j >= H:
             j = H - 1
         hist[k][j] += 1
@@ -413,7 +413,7 @@ def pc(h, q):
     for i in range(len(h)):
         acc += h[i]
         if acc > lim:
-            return 8 * i + 4
+            return 16 * i + 8
     return -1
 gcp = 0
 for _ in range(3):
@@ -942,14 +942,14 @@ def main() -> int:
     pc = poll_costs(max(2.0, 2 * _RUN_S))
     print(f"(instrumented loop: {time.perf_counter() - t0:.0f} s wall)")
     names = m.STATE_NAMES
-    print("per poll() cost, µs (median / p99 / max, polls; 8 µs bins), "
+    print("per poll() cost, µs (median / p99 / max, polls; 16 µs bins), "
           "without | with other nodes' traffic:")
     by = {k: (n, p50, p99, mx) for k, n, p50, p99, mx in pc.get("poll", [])}
     for st in (m.ST_IDLE, m.ST_SCANNING, m.ST_TRACKING):
         cells = []
         for ph in (0, 1):
             v = by.get(st * 2 + ph)
-            p99 = ">4000" if v is not None and v[2] >= 3996 else (v[2] if v else 0)
+            p99 = ">4000" if v is not None and v[2] >= 3992 else (v[2] if v else 0)
             cells.append("-" if v is None else f"{v[1]} / {p99} / {v[3]} ({v[0]})")
         print(f"  {names[st]:9s} {cells[0]:>26s} | {cells[1]}")
     if "hot" in pc:
