@@ -219,7 +219,7 @@ class Board:
                  driver="a4988", settle_us=30, home_active=0, rx_guard_us=250,
                  step_pio=True, slot_first_us=3500, slot_late_us=None, slot_lead_us=1200,
                  slot_spin_us=250, slot_send_us=0, sample_stride=2, split_passes=False,
-                 split_end=True, slot_irq=True, slot_irq_lead_us=250,
+                 split_end=False, slot_irq=True, slot_irq_lead_us=250,
                  slot_irq_send_us=200, rx_stamped=True):
         import time
 
@@ -283,10 +283,11 @@ class Board:
         # split_end: a sweep's end (the peak detector's finish, ~1.2 ms for a sector sweep on
         # the emulated Pico, ~3 ms for a full one; a whole done() 3-5 ms) in parts, one a
         # pass, so the loop reads requests and serves POLL slots between them
-        # (firmware.sweeps). On since session 14: with requests ~1 ms cheaper it took request
-        # -> reply p99 5652 -> 3706 µs for 3 nodes at 230400 (147.1 -> 145.1 bearings/s in
-        # all) and cost one node nothing (54.4 / 54.5 bearings/s); session 11 left it off for
-        # ~1.1 of 51.4 bearings/s (firmware/README.md "A sweep's end in parts")
+        # (firmware.sweeps). Off: session 14, with requests ~1 ms cheaper, measured it on
+        # the emulated Pico: request -> reply p99 5652 -> 3706 µs for 3 nodes at 230400 and
+        # no bearing lost, but at 3 nodes and 115200 a step held 3.6-3.7 ms in 2 of 3 world
+        # seeds (none with it off): a late step is what issue 13 rules out, a p99 is an aim
+        # (firmware/README.md "What a request cost, and why")
         self.split_end = split_end
         # a sample slot every this many steps: one sample pass (three ADC readings, the
         # detector, the refill) costs more than a step at 2400 steps/s on the emulated Pico
