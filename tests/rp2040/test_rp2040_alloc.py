@@ -1,7 +1,7 @@
 """The node's steady state allocates nothing on MicroPython's rp2 port itself: the real Board
 (PIO step generator, the UART's receive-idle hard IRQ, the ADC) from SCANNING through
-TRACKING under ``micropython.heap_lock()``, while a host sends STATUS, HINT and GET_BEARING and three
-neighbours' 57-byte frames cross the bus every other 200 ms. Any allocation in the locked
+TRACKING under ``micropython.heap_lock()``, while a host sends STATUS, HINT and GET_BEARING
+and three neighbours' 57-byte frames cross the bus every other 200 ms. Any allocation in the locked
 window raises MemoryError there (the instrumented loop of tests/bench/rp2040_bench.py catches
 it, unlocks and carries on, so the test can say where). tests/mp/test_fw_alloc.py proves the
 same on the WebAssembly port with a replayed board; this is the port the beacons run."""
