@@ -715,10 +715,7 @@ class Commands:
         n = put_str(b, put_raw(b, put_kv(b, 6, _E_CODE, code), _E_TEXT), text)
         n = put_kv(b, n, _E_KIND, kind)
         if n > 0:  # (a text of 32 characters or more: the writer's own put_str below)
-            m = end_frame(b, n, self._r_wire, TABLE)
-            self._feed()
-            self._send(self._r_views[m])
-            node.replies += 1
+            self._send_r(n)
             return
         w = self._writer
         w.begin(M.ADDR_HOST, self._address, seq, M.ERROR)
@@ -751,7 +748,12 @@ class Commands:
         b[3] = seq
         b[4] = kind
         b[5] = head
-        m = end_frame(b, map_ints(b, 6, keys, self._r_sc, k), self._r_wire, TABLE)
+        self._send_r(map_ints(b, 6, keys, self._r_sc, k))
+
+    def _send_r(self, n):
+        """End the reply built in ``self._r_body[0:n]`` (CRC, COBS into the writer's wire)
+        and send it, the step queue topped up first."""
+        m = end_frame(self._r_body, n, self._r_wire, TABLE)
         self._feed()
         self._send(self._r_views[m])
         self.node.replies += 1
